@@ -1,0 +1,196 @@
+"""The ``posetsearch`` command line: parse, call one library function, render.
+
+No training logic lives here, and heavy libraries (torch, tslearn, optuna) are imported only
+inside the commands that need them, so ``--help``, ``validate``, ``plan`` and ``schema`` answer
+quickly. Every :class:`PosetsearchError` becomes a message and exit code 2 in :func:`main`.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from . import __version__
+from .errors import PosetsearchError
+
+app = typer.Typer(
+    name="posetsearch",
+    help="Infer the structure of branching Deep Q-Networks from module uncertainty "
+    "(Sakryukin et al., ICML 2020).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+SpecArg = Annotated[Path, typer.Argument(help="The YAML spec file.", show_default=False)]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        help="Override a spec field: path=value, value parsed as YAML "
+        "(e.g. --set agent.lr=3e-4 --set network.trunk='[64, 64]'). Repeatable.",
+    ),
+]
+OutOpt = Annotated[Path | None, typer.Option("--out", help="Output folder.")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"posetsearch {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
+    ] = False,
+) -> None:
+    """Infer the structure of branching Deep Q-Networks from module uncertainty."""
+
+
+def _load(spec: Path, sets: list[str] | None, seed: int | None = None):
+    from .spec import load_spec
+
+    overrides = list(sets or [])
+    if seed is not None:
+        overrides.append(f"seed={seed}")
+    return load_spec(spec, overrides)
+
+
+@app.command()
+def validate(spec: SpecArg, set_: SetOpt = None) -> None:
+    """Check a spec, its environment included, and say ok or what is wrong."""
+    from .plan import make_plan
+
+    plan = make_plan(_load(spec, set_))
+    typer.echo(f"ok: {spec} ({plan.env_id}, {len(plan.modules)} modules: {', '.join(plan.names)})")
+
+
+@app.command()
+def plan(
+    spec: SpecArg,
+    set_: SetOpt = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the plan as JSON.")] = False,
+    out: OutOpt = None,
+) -> None:
+    """Print the explicit plan a spec compiles into: modules, bins, probe jobs, stop rule."""
+    from .plan import make_plan
+
+    resolved = make_plan(_load(spec, set_), out_dir=out)
+    typer.echo(json.dumps(resolved.to_dict(), indent=2) if as_json else resolved.render())
+
+
+@app.command()
+def schema(
+    which: Annotated[str, typer.Argument(help="spec or structure.", show_default=False)],
+) -> None:
+    """Print the JSON Schema of the spec or of the structure file."""
+    if which == "spec":
+        from .spec import spec_json_schema
+
+        typer.echo(json.dumps(spec_json_schema(), indent=2))
+    elif which == "structure":
+        from .structure import structure_json_schema
+
+        typer.echo(json.dumps(structure_json_schema(), indent=2))
+    else:
+        raise PosetsearchError(f"unknown schema {which!r}; choose 'spec' or 'structure'", "schema")
+
+
+@app.command()
+def train(
+    spec: SpecArg,
+    structure: Annotated[
+        str,
+        typer.Option(
+            "--structure",
+            "-s",
+            help="parallel | sequential | independent | inverse:PATH | PATH to a structure file.",
+        ),
+    ] = "parallel",
+    out: OutOpt = None,
+    steps: Annotated[int | None, typer.Option("--steps", help="Override train.steps.")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Override the spec's seed.")] = None,
+    set_: SetOpt = None,
+    quiet: QuietOpt = False,
+) -> None:
+    """Train a (Noisy) Double DQN with a given structure; write curve.csv, summary.json."""
+    from .api import train as run_train
+
+    result = run_train(
+        _load(spec, set_, seed), structure, out=out, steps=steps, quiet=quiet, argv=sys.argv
+    )
+    typer.echo(result.render())
+
+
+@app.command()
+def infer(
+    spec: SpecArg,
+    out: OutOpt = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="Worker processes (default min(n, cores)).")
+    ] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Override the spec's seed.")] = None,
+    set_: SetOpt = None,
+    quiet: QuietOpt = False,
+) -> None:
+    """Stage 1 and inference: probe uncertainty, cluster, write structure.json."""
+    from .api import infer as run_infer
+
+    result = run_infer(
+        _load(spec, set_, seed), out=out, workers=workers, quiet=quiet, argv=sys.argv
+    )
+    typer.echo(result.render())
+
+
+@app.command()
+def show(
+    file: Annotated[Path, typer.Argument(help="A structure file.", show_default=False)],
+    fmt: Annotated[
+        str, typer.Option("--format", "-f", help="text | dot | graphml | node-link.")
+    ] = "text",
+) -> None:
+    """Print a structure file as text, or convert it to dot, GraphML or node-link JSON."""
+    from .render import render_structure
+
+    typer.echo(render_structure(file, fmt))
+
+
+def _not_built(command: str, issue: str) -> None:
+    raise PosetsearchError(f"'{command}' is not built yet ({issue})", where=command)
+
+
+@app.command()
+def compare(spec: SpecArg, set_: SetOpt = None) -> None:
+    """Train several structures side by side and write a report (not built yet)."""
+    _not_built("compare", "see the compare issue")
+
+
+@app.command()
+def tune(spec: SpecArg, set_: SetOpt = None) -> None:
+    """Optuna study around bins, k and n (not built yet)."""
+    _not_built("tune", "see the tuning issue")
+
+
+def main() -> None:
+    """Console entry point: the one place user errors become exit code 2."""
+    try:
+        app()
+    except PosetsearchError as exc:
+        where = f"{exc.where}: " if exc.where else ""
+        sys.stderr.write(f"error: {where}{exc.message}\n")
+        sys.exit(exc.exit_code)
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,184 @@
+"""Make the environment a spec names and resolve its action modules.
+
+A failure here (unknown id, import error, unusable action space) is the user's mistake and
+raises :class:`EnvironmentSpecError` naming the spec field, before any training starts.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ..errors import EnvironmentSpecError
+from ..spec import ActionsSpec, EnvSpec
+
+
+@dataclass(frozen=True)
+class ModuleInfo:
+    """One action module: a dimension of the Box action space, discretised into ``bins``."""
+
+    name: str
+    index: int
+    bins: int
+    low: float
+    high: float
+
+
+def _load_entry_point(target: str) -> type:
+    module_name, _, attr = target.partition(":")
+    if not module_name or not attr:
+        raise EnvironmentSpecError(
+            f"entry point {target!r} must look like 'package.module:Class'", where="env.id"
+        )
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # any import failure is the spec's problem, reported as such
+        raise EnvironmentSpecError(
+            f"cannot import module '{module_name}' of entry point {target!r}: "
+            f"{type(exc).__name__}: {exc}",
+            where="env.id",
+        ) from None
+    try:
+        obj = module
+        for name in attr.split("."):
+            obj = getattr(obj, name)
+    except AttributeError:
+        raise EnvironmentSpecError(
+            f"module '{module_name}' has no attribute '{attr}'", where="env.id"
+        ) from None
+    if not callable(obj):
+        raise EnvironmentSpecError(f"entry point {target!r} is not callable", where="env.id")
+    return obj
+
+
+def make_env(env_spec: EnvSpec, render_mode: str | None = None) -> gym.Env:
+    """Create the environment, checking that its action space is a bounded ``Box``."""
+    kwargs: dict[str, Any] = dict(env_spec.kwargs)
+    if render_mode is not None:
+        kwargs["render_mode"] = render_mode
+    if ":" in env_spec.id:
+        factory = _load_entry_point(env_spec.id)
+        try:
+            env = factory(**kwargs)
+        except Exception as exc:
+            raise EnvironmentSpecError(
+                f"creating {env_spec.id} with env.kwargs {env_spec.kwargs} failed: "
+                f"{type(exc).__name__}: {exc}",
+                where="env.id",
+            ) from None
+        if not isinstance(env, gym.Env):
+            raise EnvironmentSpecError(
+                f"{env_spec.id} made a {type(env).__name__}, not a gymnasium.Env", where="env.id"
+            )
+        if env_spec.max_episode_steps is not None:
+            env = gym.wrappers.TimeLimit(env, env_spec.max_episode_steps)
+    else:
+        try:
+            env = gym.make(env_spec.id, max_episode_steps=env_spec.max_episode_steps, **kwargs)
+        except gym.error.Error as exc:
+            raise EnvironmentSpecError(
+                f"gymnasium cannot make {env_spec.id!r}: {exc}", where="env.id"
+            ) from None
+        except TypeError as exc:
+            raise EnvironmentSpecError(
+                f"env.kwargs do not fit {env_spec.id!r}: {exc}", where="env.kwargs"
+            ) from None
+        except Exception as exc:
+            raise EnvironmentSpecError(
+                f"making {env_spec.id!r} failed: {type(exc).__name__}: {exc}", where="env.id"
+            ) from None
+    space = env.action_space
+    if not isinstance(space, gym.spaces.Box):
+        env.close()
+        raise EnvironmentSpecError(
+            f"{env_spec.id} has a {type(space).__name__} action space; posetsearch needs a "
+            "continuous Box to discretise",
+            where="env.id",
+        )
+    if len(space.shape) != 1:
+        env.close()
+        raise EnvironmentSpecError(
+            f"{env_spec.id} has a Box action space of shape {space.shape}; a flat vector is needed",
+            where="env.id",
+        )
+    if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
+        env.close()
+        raise EnvironmentSpecError(
+            f"{env_spec.id} has unbounded actions (low {space.low}, high {space.high}); "
+            "bins need finite bounds",
+            where="env.id",
+        )
+    if not isinstance(env.observation_space, gym.spaces.Box):
+        env.close()
+        raise EnvironmentSpecError(
+            f"{env_spec.id} has a {type(env.observation_space).__name__} observation space; "
+            "a Box of numbers is needed",
+            where="env.id",
+        )
+    return env
+
+
+def _mujoco_names(env: gym.Env) -> list[str] | None:
+    """Actuator names, falling back to the joint each actuator drives (Hopper's are unnamed)."""
+    model = getattr(env.unwrapped, "model", None)
+    if model is None or not hasattr(model, "nu"):
+        return None
+    try:
+        import mujoco
+    except ImportError:  # pragma: no cover - mujoco is a dependency
+        return None
+    names = []
+    for i in range(model.nu):
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i)
+        if not name and int(model.actuator_trntype[i]) == int(mujoco.mjtTrn.mjTRN_JOINT):
+            name = mujoco.mj_id2name(
+                model, mujoco.mjtObj.mjOBJ_JOINT, int(model.actuator_trnid[i, 0])
+            )
+        names.append(name or f"a{i}")
+    return names
+
+
+def _dedupe(names: list[str]) -> list[str]:
+    seen: dict[str, int] = {}
+    out = []
+    for name in names:
+        count = seen.get(name, 0)
+        seen[name] = count + 1
+        out.append(name if count == 0 else f"{name}_{count}")
+    return out
+
+
+def resolve_modules(env: gym.Env, actions: ActionsSpec) -> list[ModuleInfo]:
+    """The action modules of ``env``: names, indices, bins and bounds per dimension."""
+    space = env.action_space
+    m = int(space.shape[0])
+    if actions.names == "auto":
+        names = getattr(env.unwrapped, "module_names", None) or _mujoco_names(env)
+        if names is None or len(names) != m:
+            names = [f"a{i}" for i in range(m)]
+        names = _dedupe(list(names))
+    else:
+        names = list(actions.names)
+        if len(names) != m:
+            raise EnvironmentSpecError(
+                f"{len(names)} names given but the action space has {m} dimensions",
+                where="actions.names",
+            )
+    if isinstance(actions.bins, dict):
+        unknown = sorted(set(actions.bins) - set(names))
+        if unknown:
+            raise EnvironmentSpecError(
+                f"bins given for unknown module(s) {unknown}; modules are {names}",
+                where="actions.bins",
+            )
+        bins = [actions.bins.get(n, 17) for n in names]
+    else:
+        bins = [int(actions.bins)] * m
+    return [
+        ModuleInfo(name, i, bins[i], float(space.low[i]), float(space.high[i]))
+        for i, name in enumerate(names)
+    ]

@@ -1,0 +1,169 @@
+"""Spec -> Plan: everything a run will do, resolved and checked before any training.
+
+The environment is created once here, so a wrong id or an unusable action space fails at
+``validate``/``plan`` time with the spec field named.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .envs.make import ModuleInfo, make_env, resolve_modules
+from .errors import PosetsearchError
+from .spec import Spec
+from .structure import from_levels
+
+
+@dataclass(frozen=True)
+class ProbeJob:
+    """One stage-1 run: its index and seed (derived from the spec's seed)."""
+
+    run: int
+    seed: int
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The resolved, explicit form of a spec."""
+
+    spec: Spec
+    env_id: str
+    obs_dim: int
+    episode_limit: int | None
+    modules: tuple[ModuleInfo, ...]
+    probe_algorithm: str
+    probe_jobs: tuple[ProbeJob, ...]
+    stop_rule: str
+    out_dir: Path
+    step_estimate: int
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def names(self) -> list[str]:
+        return [m.name for m in self.modules]
+
+    @property
+    def joint_actions(self) -> int:
+        return math.prod(m.bins for m in self.modules)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.spec.name,
+            "env": {
+                "id": self.env_id,
+                "observation_dim": self.obs_dim,
+                "episode_limit": self.episode_limit,
+            },
+            "modules": [asdict(m) for m in self.modules],
+            "joint_actions": self.joint_actions,
+            "joint_actions_text": f"{float(self.joint_actions):.3g}",
+            "outputs": sum(m.bins for m in self.modules),
+            "probe": {
+                "estimator": self.spec.probe.estimator,
+                "algorithm": self.probe_algorithm,
+                "jobs": [asdict(j) for j in self.probe_jobs],
+                "stop_rule": self.stop_rule,
+                "max_steps_per_run": self.spec.probe.max_steps,
+            },
+            "cluster": self.spec.cluster.model_dump(),
+            "out_dir": str(self.out_dir),
+            "step_estimate": self.step_estimate,
+            "notes": list(self.notes),
+        }
+
+    def render(self) -> str:
+        d = self.to_dict()
+        lines = [
+            f"plan for '{self.spec.name}' (seed {self.spec.seed}, device {self.spec.device})",
+            f"  env            {self.env_id}  obs {self.obs_dim}  episode limit "
+            f"{self.episode_limit or 'none'}",
+            f"  modules        {len(self.modules)}   joint actions {d['joint_actions_text']}   "
+            f"Q outputs {d['outputs']}",
+        ]
+        for m in self.modules:
+            lines.append(
+                f"    [{m.index:2d}] {m.name:<20} bins {m.bins:3d}  [{m.low:+.3g}, {m.high:+.3g}]"
+            )
+        lines += [
+            f"  stage 1        {len(self.probe_jobs)} run(s) of parallel {self.probe_algorithm}, "
+            f"estimator u_{self.spec.probe.estimator}",
+            "    seeds        " + ", ".join(str(j.seed) for j in self.probe_jobs),
+            f"    stop         {self.stop_rule}",
+            f"  clustering     DTW k-means, c = 1..{min(self.spec.cluster.max_clusters, len(self.modules))}, "
+            f"smooth {self.spec.cluster.smooth} episodes, grid {self.spec.cluster.length}",
+            f"  out            {self.out_dir}",
+            f"  step estimate  at most {self.step_estimate:,} environment steps in stage 1",
+        ]
+        lines += [f"  note           {n}" for n in self.notes]
+        return "\n".join(lines)
+
+
+def derive_seeds(seed: int, count: int) -> list[int]:
+    """``count`` independent 31-bit seeds from one root seed (stable across versions)."""
+    state = np.random.SeedSequence(seed).generate_state(count, dtype=np.uint32)
+    return [int(s) & 0x7FFFFFFF for s in state]
+
+
+def default_out_dir(spec: Spec, command: str) -> Path:
+    """The documented default run folder: ``runs/<spec name>/<command>``."""
+    return Path("runs") / str(spec.name) / command
+
+
+def make_plan(spec: Spec, out_dir: Path | None = None, command: str = "infer") -> Plan:
+    """Resolve ``spec`` against its environment; raise a :class:`PosetsearchError` if unusable.
+
+    Errors found here name a spec field; they are re-raised with the file and line of it.
+    """
+    try:
+        return _make_plan(spec, out_dir, command)
+    except PosetsearchError as exc:
+        if exc.where and not exc.where.startswith(spec._source):
+            raise type(exc)(exc.message, where=spec.where(exc.where)) from None
+        raise
+
+
+def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
+    env = make_env(spec.env)
+    try:
+        modules = resolve_modules(env, spec.actions)
+        obs_shape = env.observation_space.shape
+        limit = getattr(env.spec, "max_episode_steps", None) if env.spec is not None else None
+        limit = spec.env.max_episode_steps or limit
+    finally:
+        env.close()
+    names = [m.name for m in modules]
+    for ref_name, levels in spec.reference_structures.items():
+        from_levels(levels).check_partition(names, where=f"reference_structures.{ref_name}")
+    if len(obs_shape) != 1:
+        raise PosetsearchError(
+            f"observations of shape {obs_shape}; posetsearch's MLP trunk needs flat vectors",
+            where="env.id",
+        )
+    probe = spec.probe
+    jobs = tuple(ProbeJob(i, s) for i, s in enumerate(derive_seeds(spec.seed, probe.runs)))
+    stop = (
+        f"after {probe.warmup_episodes} warm-up episodes, IS = mean return of the last "
+        f"{probe.score_window}; stop when that mean reaches S = IS + {probe.k - 1:g} x |IS| "
+        f"(k = {probe.k:g}), or at {probe.max_steps:,} steps"
+    )
+    notes = []
+    if spec.probe.estimator == "sigma":
+        notes.append("u_sigma needs noisy layers: stage 1 runs noisy-ddqn")
+    return Plan(
+        spec=spec,
+        env_id=spec.env.id,
+        obs_dim=int(obs_shape[0]),
+        episode_limit=limit,
+        modules=tuple(modules),
+        probe_algorithm=spec.probe_agent().algorithm,
+        probe_jobs=jobs,
+        stop_rule=stop,
+        out_dir=Path(out_dir) if out_dir is not None else default_out_dir(spec, command),
+        step_estimate=probe.runs * probe.max_steps,
+        notes=tuple(notes),
+    )

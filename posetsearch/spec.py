@@ -1,0 +1,539 @@
+"""The YAML spec: pydantic models, safe loading with line numbers, and ``--set`` overrides.
+
+Every field says what it does where it is defined; ``posetsearch schema spec`` and the README's
+reference come from these descriptions. Config is data: nothing here evaluates a string.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import types
+import typing
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    WithJsonSchema,
+    field_validator,
+    model_validator,
+)
+
+from .errors import SpecError
+
+
+def _int_from_text(value: Any) -> Any:
+    """Accept ``1e6`` and ``1_000_000`` for integer fields: PyYAML reads ``1e6`` as a string."""
+    if isinstance(value, str):
+        text = value.strip().replace("_", "")
+        try:
+            number = float(text)
+        except ValueError:
+            return value
+        if math.isfinite(number) and number.is_integer():
+            return int(number)
+    return value
+
+
+def _float_from_text(value: Any) -> Any:
+    if isinstance(value, str):
+        try:
+            return float(value.strip().replace("_", ""))
+        except ValueError:
+            return value
+    return value
+
+
+Int = Annotated[int, BeforeValidator(_int_from_text)]
+Float = Annotated[float, BeforeValidator(_float_from_text)]
+PosInt = Annotated[int, BeforeValidator(_int_from_text), Field(ge=1)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_default=True)
+
+
+class EnvSpec(_Model):
+    """Which environment stage 1 and training run on."""
+
+    id: str = Field(
+        description="A gymnasium id (e.g. 'Hopper-v5') or an entry point 'package.module:Class' "
+        "(only that module is imported)."
+    )
+    kwargs: dict[str, Any] = Field(
+        default_factory=dict, description="Keyword arguments for gymnasium.make or the class."
+    )
+    max_episode_steps: PosInt | None = Field(
+        default=None, description="Time limit per episode; null keeps the environment's own."
+    )
+
+
+class ActionsSpec(_Model):
+    """How each continuous action dimension becomes one action module with ``b`` bins."""
+
+    bins: Annotated[
+        Any,
+        WithJsonSchema(
+            {
+                "anyOf": [
+                    {"type": "integer", "minimum": 2},
+                    {"type": "object", "additionalProperties": {"type": "integer", "minimum": 2}},
+                ]
+            }
+        ),
+    ] = Field(
+        default=17,
+        description="Bins per dimension: one int for all, or {module_name: int} (the others keep "
+        "17). Bins are evenly spaced from the action's low to its high bound, both included.",
+    )
+    names: Annotated[
+        Any,
+        WithJsonSchema(
+            {"anyOf": [{"const": "auto"}, {"type": "array", "items": {"type": "string"}}]}
+        ),
+    ] = Field(
+        default="auto",
+        description="Module names: 'auto' takes the MuJoCo actuator names, falling back to the "
+        "joint each actuator drives, then a0, a1, ...; or an explicit list, one per dimension.",
+    )
+
+    @field_validator("bins", mode="before")
+    @classmethod
+    def _check_bins(cls, value: Any) -> int | dict[str, int]:
+        def one(v: Any, where: str) -> int:
+            v = _int_from_text(v)
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ValueError(f"{where} must be a whole number of bins, got {v!r}")
+            if not 2 <= v <= 255:
+                raise ValueError(f"{where} must be between 2 and 255, got {v}")
+            return v
+
+        if isinstance(value, dict):
+            return {str(k): one(v, f"bins for '{k}'") for k, v in value.items()}
+        return one(value, "bins")
+
+    @field_validator("names", mode="before")
+    @classmethod
+    def _check_names(cls, value: Any) -> str | list[str]:
+        if value == "auto":
+            return value
+        if isinstance(value, list) and all(isinstance(n, str) and n for n in value):
+            if len(set(value)) != len(value):
+                raise ValueError("names must be unique")
+            return value
+        raise ValueError("names must be 'auto' or a list of non-empty strings")
+
+
+class NetworkSpec(_Model):
+    """The branching Q-network (METHOD.md section 2)."""
+
+    trunk: list[PosInt] = Field(
+        default_factory=lambda: [512, 256],
+        description="Hidden sizes of the shared trunk MLP (ReLU). Paper: 512-256.",
+    )
+    module_hidden: list[PosInt] = Field(
+        default_factory=lambda: [128],
+        description="Hidden sizes of every action module. Paper: [128].",
+    )
+    noisy_sigma0: Float = Field(
+        default=0.5,
+        gt=0,
+        description="noisy-ddqn only: initial sigma = sigma0 / sqrt(fan_in) (Fortunato et al.).",
+    )
+
+
+class EpsilonSpec(_Model):
+    """Per-module epsilon-greedy schedule (each dimension draws a random bin with prob. eps)."""
+
+    start: Float = Field(default=1.0, ge=0, le=1, description="Epsilon at step 0.")
+    end: Float = Field(default=0.05, ge=0, le=1, description="Epsilon after decay_steps.")
+    decay_steps: PosInt = Field(default=50_000, description="Steps of linear decay start -> end.")
+    points: list[tuple[Int, Float]] | None = Field(
+        default=None,
+        description="Optional piecewise-linear schedule [[step, eps], ...] that replaces "
+        "start/end/decay_steps; the authors' runs used [[0, 1.0], [10000, 0.1], [100000, 0.01]].",
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> EpsilonSpec:
+        if self.points is not None:
+            steps = [s for s, _ in self.points]
+            if not self.points or steps != sorted(steps) or steps[0] < 0:
+                raise ValueError("points must be non-empty with steps ascending from >= 0")
+            if any(not 0 <= e <= 1 for _, e in self.points):
+                raise ValueError("every epsilon in points must lie in [0, 1]")
+        return self
+
+
+class AgentSpec(_Model):
+    """Double DQN per module (METHOD.md section 3)."""
+
+    algorithm: Literal["ddqn", "noisy-ddqn"] = Field(
+        default="ddqn", description="ddqn (epsilon or Gaussian exploration) or noisy-ddqn."
+    )
+    lr: Float = Field(default=1.0e-4, gt=0, description="Adam learning rate.")
+    gamma: Float = Field(default=0.99, ge=0, lt=1, description="Discount factor.")
+    batch_size: PosInt = Field(default=64, description="Transitions per update.")
+    buffer_size: PosInt = Field(default=1_000_000, description="Replay capacity (transitions).")
+    target_update: PosInt = Field(
+        default=1000, description="Hard copy online -> target every this many env steps."
+    )
+    learning_starts: Int = Field(
+        default=1000, ge=0, description="Random-action steps before the first update."
+    )
+    train_every: PosInt = Field(default=1, description="One update every this many env steps.")
+    exploration: Literal["epsilon", "gaussian"] = Field(
+        default="epsilon",
+        description="ddqn only. epsilon: per-module epsilon-greedy (the authors' default). "
+        "gaussian: N(0, gaussian_std) around the greedy continuous action, clipped to the "
+        "bounds and re-discretised (Tavakoli et al.).",
+    )
+    epsilon: EpsilonSpec = Field(default_factory=EpsilonSpec, description="Epsilon schedule.")
+    gaussian_std: Float = Field(
+        default=0.2, gt=0, description="Std of Gaussian exploration, in action units."
+    )
+    target_reduction: Literal["module", "mean"] = Field(
+        default="module",
+        description="module: each module bootstraps from its own target (the paper's). "
+        "mean: every module gets the mean over modules (Tianshou's BDQ).",
+    )
+    loss: Literal["mse", "huber"] = Field(default="mse", description="TD loss per module.")
+    grad_clip: Float | None = Field(
+        default=10.0, gt=0, description="Max global gradient norm; null disables clipping."
+    )
+
+
+class TrainSpec(_Model):
+    """Stage 2 (``posetsearch train``): budget, evaluation and checkpoints."""
+
+    steps: PosInt = Field(default=1_000_000, description="Environment steps to train.")
+    eval_every: PosInt = Field(
+        default=50, description="Evaluate every this many training episodes (paper: 50)."
+    )
+    eval_games: PosInt = Field(default=30, description="Greedy games per evaluation (paper: 30).")
+    threads: PosInt | None = Field(
+        default=None, description="torch CPU threads; null: all cores (split among workers)."
+    )
+
+
+class ProbeSpec(_Model):
+    """Stage 1: uncertainty probes on the parallel structure (METHOD.md sections 4-5)."""
+
+    estimator: Literal["q", "sigma"] = Field(
+        default="q",
+        description="q: minus the within-vector variance of the module's Q-values (plain DDQN). "
+        "sigma: std of the module's noisy sigmas (implies agent.algorithm noisy-ddqn).",
+    )
+    runs: PosInt = Field(default=3, description="n: independent stage-1 runs, averaged.")
+    warmup_episodes: PosInt = Field(
+        default=350, description="W: episodes before the initial score IS is measured."
+    )
+    k: Float = Field(
+        default=1.5,
+        ge=1,
+        description="Stop when the score reaches S = IS + (k - 1) * |IS| (= k * IS for IS > 0).",
+    )
+    score_window: PosInt = Field(
+        default=20, description="Episodes in the moving mean return that is the score."
+    )
+    max_steps: PosInt = Field(
+        default=1_000_000,
+        description="Step budget per run; hitting it ends the run with a warning.",
+    )
+
+
+class ClusterSpec(_Model):
+    """Structure inference from the series (METHOD.md section 6)."""
+
+    max_clusters: PosInt = Field(
+        default=6, description="Largest cluster count tried (capped at the number of modules)."
+    )
+    length: Int = Field(
+        default=200, ge=2, description="Points of the common training-progress grid (0..1)."
+    )
+    smooth: PosInt = Field(
+        default=100,
+        description="Trailing moving mean over this many episodes before averaging (authors: 100).",
+    )
+    explained: Float = Field(
+        default=0.8,
+        gt=0,
+        le=1,
+        description="Elbow rule: the smallest c whose inertia is at most (1 - explained) x the "
+        "inertia of c = 1.",
+    )
+    min_spread: Float = Field(
+        default=0.01,
+        ge=0,
+        description="If the RMS DTW distance of the series to their common centroid is below "
+        "this fraction of their mean |u|, the modules are alike: one level (parallel).",
+    )
+
+
+class RangeSpec(_Model):
+    """A numeric search range: float or int by its bounds."""
+
+    low: float
+    high: float
+    log: bool = False
+
+
+class SearchSpec(_Model):
+    """An Optuna study around the inference (``posetsearch tune``; not built yet)."""
+
+    trials: PosInt = Field(default=30, description="Total trials of the study.")
+    objective: Literal["stability", "score"] = Field(default="stability", description="Objective.")
+    storage: str | None = Field(default=None, description="Optuna storage URL; null: local file.")
+    study: str | None = Field(default=None, description="Study name; null: the spec name.")
+    reference: str | None = Field(default=None, description="Reference structure file.")
+    repeats: PosInt = Field(default=3, description="stability: inferences per trial.")
+    train_steps: PosInt = Field(default=200_000, description="score: stage-2 steps per trial.")
+    space: dict[str, list[Any] | RangeSpec] = Field(
+        default_factory=dict, description="Parameter -> list (categorical) or {low, high, log}."
+    )
+
+
+Levels = list[list[str]]
+
+
+class Spec(_Model):
+    """A posetsearch experiment."""
+
+    name: str | None = Field(
+        default=None, description="Experiment name (default: the spec file's stem)."
+    )
+    seed: Int = Field(default=0, ge=0, description="Root seed; every run's seed derives from it.")
+    device: Literal["auto", "cpu", "cuda"] = Field(
+        default="auto", description="auto: CUDA when available, else CPU."
+    )
+    env: EnvSpec = Field(description="The environment.")
+    actions: ActionsSpec = Field(default_factory=ActionsSpec, description="Discretisation.")
+    network: NetworkSpec = Field(default_factory=NetworkSpec, description="Q-network.")
+    agent: AgentSpec = Field(default_factory=AgentSpec, description="Learner.")
+    train: TrainSpec = Field(default_factory=TrainSpec, description="Stage 2 training.")
+    probe: ProbeSpec = Field(default_factory=ProbeSpec, description="Stage 1 probes.")
+    cluster: ClusterSpec = Field(default_factory=ClusterSpec, description="Clustering.")
+    search: SearchSpec | None = Field(default=None, description="Optuna study (tune).")
+    reference_structures: dict[str, Levels] = Field(
+        default_factory=dict,
+        description="name -> levels of module names (top first), e.g. a skeleton order.",
+    )
+
+    _source: str = PrivateAttr(default="<spec>")
+    _lines: dict[str, int] = PrivateAttr(default_factory=dict)
+
+    def where(self, field: str) -> str:
+        """``file:line: field`` for a dotted field path (the line where the file sets it)."""
+        parts = field.split(".")
+        for n in range(len(parts), 0, -1):
+            line = self._lines.get(".".join(parts[:n]))
+            if line is not None:
+                return f"{self._source}:{line}: {field}"
+        return f"{self._source}: {field}"
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> Spec:
+        if self.probe.estimator == "sigma" and self.agent.algorithm != "noisy-ddqn":
+            if "algorithm" in self.agent.model_fields_set:
+                raise ValueError(
+                    "probe.estimator 'sigma' needs agent.algorithm 'noisy-ddqn' "
+                    "(the sigmas exist only in noisy layers)"
+                )
+            self.agent.algorithm = "noisy-ddqn"
+        if self.agent.epsilon.points is None and self.agent.epsilon.end > self.agent.epsilon.start:
+            raise ValueError("agent.epsilon.end must not exceed agent.epsilon.start")
+        return self
+
+    def probe_agent(self) -> AgentSpec:
+        """The agent stage 1 runs: the spec's, with noisy layers when the estimator needs them."""
+        if self.probe.estimator == "sigma":
+            return self.agent.model_copy(update={"algorithm": "noisy-ddqn"})
+        return self.agent
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading
+
+
+def _unwrap_model(annotation: Any) -> type[BaseModel] | None:
+    """The pydantic model inside ``X | None`` / ``Annotated[X, ...]``, if any."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    origin = typing.get_origin(annotation)
+    if origin is Annotated:
+        return _unwrap_model(typing.get_args(annotation)[0])
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(annotation):
+            found = _unwrap_model(arg)
+            if found is not None:
+                return found
+    return None
+
+
+def _model_at(path: tuple[Any, ...]) -> type[BaseModel] | None:
+    """The model class whose fields live at ``path`` (None where the path leaves the models)."""
+    model: type[BaseModel] | None = Spec
+    for part in path:
+        if model is None or part not in model.model_fields:
+            return None
+        model = _unwrap_model(model.model_fields[part].annotation)
+    return model
+
+
+def _node_at(root: yaml.Node | None, loc: tuple[Any, ...]) -> tuple[yaml.Node | None, bool]:
+    """The YAML node deepest along ``loc``; the flag says whether ``loc`` ended on a key."""
+    node = root
+    for i, part in enumerate(loc):
+        if isinstance(node, yaml.MappingNode):
+            for key, value in node.value:
+                if key.value == str(part):
+                    if i == len(loc) - 1:
+                        return key, True
+                    node = value
+                    break
+            else:
+                return node, False
+        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int):
+            if part >= len(node.value):
+                return node, False
+            node = node.value[part]
+        else:
+            return node, False
+    return node, False
+
+
+def _describe(errors: list[dict[str, Any]], source: str, root: yaml.Node | None) -> str:
+    lines = []
+    for err in errors:
+        loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and "[" in p))
+        field = ".".join(str(p) for p in loc) or "(top level)"
+        node, _ = _node_at(root, loc)
+        where = f"{source}:{node.start_mark.line + 1}" if node is not None else source
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "extra_forbidden":
+            known = list((_model_at(loc[:-1]) or Spec).model_fields)
+            close = difflib.get_close_matches(str(loc[-1]), known, n=1)
+            msg = f"unknown key '{loc[-1]}'"
+            msg += f" (did you mean '{close[0]}'?)" if close else f" (known: {', '.join(known)})"
+        elif err["type"] == "missing":
+            msg = "required field is missing"
+        elif loc and "input" in err and err["type"] not in ("model_type", "dict_type"):
+            msg += f" (got {err['input']!r})"
+        lines.append(f"{where}: {field}: {msg}")
+    return "\n".join(lines)
+
+
+_FREE_FORM = {"kwargs", "bins", "reference_structures", "space"}
+
+
+def _apply_override(raw: dict[str, Any], text: str) -> None:
+    """Apply one ``--set path=value`` (value parsed as YAML) to the raw spec mapping."""
+    if "=" not in text:
+        raise SpecError(f"expected path=value, got {text!r}", where="--set")
+    path_text, value_text = text.split("=", 1)
+    parts = path_text.strip().split(".")
+    if not all(parts):
+        raise SpecError(f"malformed path {path_text!r}", where="--set")
+    try:
+        value = yaml.safe_load(value_text) if value_text.strip() else None
+    except yaml.YAMLError as exc:
+        raise SpecError(f"{path_text}: value is not valid YAML: {exc}", where="--set") from None
+    model: type[BaseModel] | None = Spec
+    node: Any = raw
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        if model is not None:
+            if part not in model.model_fields:
+                close = difflib.get_close_matches(part, list(model.model_fields), n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                prefix = ".".join(parts[:i]) or "the spec"
+                raise SpecError(
+                    f"{path_text}: '{part}' is not a field of {prefix}{hint}", where="--set"
+                )
+            free = part in _FREE_FORM
+            next_model = None if free else _unwrap_model(model.model_fields[part].annotation)
+            if not last and next_model is None and not free:
+                raise SpecError(
+                    f"{path_text}: '{part}' is a value, it has no field '{parts[i + 1]}'",
+                    where="--set",
+                )
+            model = next_model
+        if last:
+            node[part] = value
+        else:
+            child = node.get(part)
+            if not isinstance(child, dict):
+                child = {}
+                node[part] = child
+            node = child
+
+
+def load_spec(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Spec:
+    """Read, override and validate a spec file; every problem raises a :class:`SpecError`."""
+    path = Path(path)
+    source = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SpecError("spec file not found", where=source) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpecError(f"cannot read spec file: {exc}", where=source) from None
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{source}:{mark.line + 1}" if mark is not None else source
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise SpecError(f"malformed YAML: {problem}", where=where) from None
+    if raw is None:
+        raise SpecError("spec file is empty", where=source)
+    if not isinstance(raw, dict):
+        raise SpecError(
+            f"a spec is a mapping of sections, got a YAML {type(raw).__name__}", where=source
+        )
+    for override in overrides:
+        _apply_override(raw, override)
+    raw.setdefault("name", path.stem)
+    return validate_spec_data(raw, source=source, root=root)
+
+
+def validate_spec_data(raw: Any, source: str = "<spec>", root: yaml.Node | None = None) -> Spec:
+    """Validate an already-parsed spec mapping (used by the loader and by tuning overrides)."""
+    try:
+        spec = Spec.model_validate(raw)
+    except ValidationError as exc:
+        raise SpecError(
+            "invalid spec\n" + _describe(exc.errors(), source, root), where=source
+        ) from None
+    spec._source = source
+    spec._lines = _line_index(root)
+    return spec
+
+
+def _line_index(root: yaml.Node | None, prefix: str = "") -> dict[str, int]:
+    """Dotted field path -> 1-based line of its key, for messages found after validation."""
+    lines: dict[str, int] = {}
+    if isinstance(root, yaml.MappingNode):
+        for key, value in root.value:
+            path = f"{prefix}{key.value}"
+            lines[path] = key.start_mark.line + 1
+            lines.update(_line_index(value, path + "."))
+    return lines
+
+
+def spec_json_schema() -> dict[str, Any]:
+    """The spec's JSON Schema, for editor completion (``posetsearch schema spec``)."""
+    return Spec.model_json_schema()
+
+
+def spec_to_yaml(spec: Spec) -> str:
+    """The resolved spec as YAML, as written beside every run's outputs."""
+    return yaml.safe_dump(spec.model_dump(mode="json"), sort_keys=False)

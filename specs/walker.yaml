@@ -1,0 +1,37 @@
+# Walker2d-v5 in the paper's setting (METHOD.md sections 2-5, 8).
+name: walker
+seed: 0
+env:
+  id: Walker2d-v5
+actions:
+  bins: 17
+network:
+  trunk: [512, 256]
+  module_hidden: [128]
+agent:
+  algorithm: ddqn
+  lr: 1.0e-4
+  gamma: 0.99
+  batch_size: 64
+  buffer_size: 1_000_000
+  target_update: 1000
+  learning_starts: 1000
+  epsilon:
+    points: [[0, 1.0], [10000, 0.1], [100000, 0.01]]
+train:
+  steps: 1_000_000
+  eval_every: 50
+  eval_games: 30
+probe:
+  estimator: q
+  runs: 3
+  warmup_episodes: 350
+  k: 1.5
+  score_window: 20
+  max_steps: 200_000
+cluster:
+  max_clusters: 6
+  length: 200
+  smooth: 100
+reference_structures:
+  skeleton: [[thigh_joint, thigh_left_joint], [leg_joint, leg_left_joint], [foot_joint, foot_left_joint]]
