@@ -1,0 +1,1 @@
+"""Networks, replay, learner and the training loop."""

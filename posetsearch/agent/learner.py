@@ -1,0 +1,115 @@
+"""Double DQN per action module (METHOD.md section 3).
+
+For module i: ``y_i = r + gamma (1 - terminated) Q'_i(s', argmax_a Q_i(s', a))`` and
+``L = (1/M) sum_i mean_batch (Q_i(s, a_i) - y_i)^2``. Truncation is not termination: a
+transition cut by a time limit bootstraps. The modules' inputs at ``s'`` come from the same
+network's own forward pass (online for the argmax, target for the value).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+import torch.nn.functional as F
+
+from ..errors import TrainingError
+from ..spec import AgentSpec
+from .network import BranchingQNetwork
+from .replay import ReplaySamples
+
+
+def double_dqn_targets(
+    q_next_online_BMK: torch.Tensor,
+    q_next_target_BMK: torch.Tensor,
+    rewards_B: torch.Tensor,
+    terminated_B: torch.Tensor,
+    gamma: float,
+    reduction: str = "module",
+) -> torch.Tensor:
+    """Per-module Double DQN targets ``y_BM`` (``reduction='mean'``: Tianshou's BDQ mean)."""
+    best_BM1 = q_next_online_BMK.argmax(dim=-1, keepdim=True)
+    value_BM = q_next_target_BMK.gather(-1, best_BM1).squeeze(-1)
+    if reduction == "mean":
+        value_BM = value_BM.mean(dim=1, keepdim=True).expand_as(value_BM)
+    return rewards_B.unsqueeze(1) + gamma * (1.0 - terminated_B).unsqueeze(1) * value_BM
+
+
+class DoubleDQNLearner:
+    """Online and target networks, Adam, hard target copies and the update step."""
+
+    def __init__(self, online: BranchingQNetwork, agent: AgentSpec, seed: int) -> None:
+        self.online = online
+        self.target = copy.deepcopy(online)
+        self.target.requires_grad_(False)
+        self.agent = agent
+        self.noisy = agent.algorithm == "noisy-ddqn"
+        device = next(online.parameters()).device
+        self.generator = torch.Generator(device=device)
+        self.generator.manual_seed(seed)
+        fused = device.type == "cuda"
+        self.optimizer = torch.optim.Adam(online.parameters(), lr=agent.lr, fused=fused)
+        self.updates = 0
+        self.last_loss = float("nan")
+        if self.noisy:
+            self.online.reset_noise(self.generator)
+            self.target.reset_noise(self.generator)
+
+    def sync_target(self) -> None:
+        self.target.load_state_dict(self.online.state_dict())
+
+    def update(self, batch: ReplaySamples, step: int) -> torch.Tensor:
+        """One gradient step on ``batch``; returns the loss (a 0-dim tensor, not synced)."""
+        agent = self.agent
+        if self.noisy:
+            self.online.reset_noise(self.generator)
+            self.target.reset_noise(self.generator)
+        with torch.no_grad():
+            y_BM = double_dqn_targets(
+                self.online(batch.next_obs_BI),
+                self.target(batch.next_obs_BI),
+                batch.rewards_B,
+                batch.terminated_B,
+                agent.gamma,
+                agent.target_reduction,
+            )
+        q_BMK = self.online(batch.obs_BI)
+        q_BM = q_BMK.gather(-1, batch.actions_BM.unsqueeze(-1)).squeeze(-1)
+        if agent.loss == "huber":
+            loss = F.smooth_l1_loss(q_BM, y_BM)
+        else:
+            loss = F.mse_loss(q_BM, y_BM)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if agent.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(self.online.parameters(), agent.grad_clip, foreach=True)
+        self.optimizer.step()
+        self.updates += 1
+        return loss.detach()
+
+    def check_finite(self, loss: torch.Tensor, step: int) -> None:
+        """Stop with a clear error naming the step if the loss is NaN or infinite."""
+        value = float(loss)
+        self.last_loss = value
+        if not torch.isfinite(loss):
+            raise TrainingError(
+                f"the loss became {value} at step {step}: training diverged (try a smaller "
+                "agent.lr, agent.loss: huber, or agent.grad_clip)",
+                where="training",
+            )
+
+    def state_dict(self) -> dict:
+        return {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "updates": self.updates,
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = int(state["updates"])
+        self.generator.set_state(state["generator"])

@@ -1,0 +1,280 @@
+"""The training loop both stages run on, with callbacks at every step and episode.
+
+Stage 1 attaches its uncertainty probes and stop rule as callbacks; stage 2 attaches none.
+The loop itself knows nothing of either.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from ..envs.discretise import DiscretiseActions
+from ..envs.make import ModuleInfo, make_env
+from ..spec import AgentSpec, Spec
+from ..structure import Structure
+from .learner import DoubleDQNLearner
+from .network import BranchingQNetwork
+from .replay import ReplayBuffer
+
+
+@dataclass
+class StepInfo:
+    """What one environment step did. ``q_MK`` is the online Q at ``obs`` (used to act)."""
+
+    step: int
+    episode: int
+    q_MK: torch.Tensor
+    reward: float
+
+
+@dataclass
+class EpisodeInfo:
+    """A finished training episode."""
+
+    episode: int
+    step: int
+    ret: float
+    length: int
+    eval_return: float | None = None
+
+
+class Callback(Protocol):
+    def on_step(self, trainer: Trainer, info: StepInfo) -> None: ...
+
+    def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
+        """Return True to stop training after this episode."""
+        ...
+
+
+@dataclass
+class TrainStats:
+    steps: int = 0
+    episodes: int = 0
+    train_seconds: float = 0.0
+    eval_seconds: float = 0.0
+    evaluations: list[tuple[int, int, float]] = field(default_factory=list)  # episode, step, ret
+    stopped_by_callback: bool = False
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.steps / self.train_seconds if self.train_seconds > 0 else 0.0
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        from ..errors import PosetsearchError
+
+        raise PosetsearchError("device 'cuda' asked for but CUDA is not available", "device")
+    return torch.device(name)
+
+
+def epsilon_at(agent: AgentSpec, step: int) -> float:
+    """Per-module exploration probability at ``step`` (linear or piecewise-linear)."""
+    eps = agent.epsilon
+    if eps.points is not None:
+        xs = [p[0] for p in eps.points]
+        ys = [p[1] for p in eps.points]
+        return float(np.interp(step, xs, ys))
+    frac = min(1.0, step / eps.decay_steps)
+    return eps.start + frac * (eps.end - eps.start)
+
+
+class Trainer:
+    """A (Noisy) Double DQN agent with a given structure on the spec's environment."""
+
+    def __init__(
+        self,
+        spec: Spec,
+        modules: Sequence[ModuleInfo],
+        structure: Structure,
+        seed: int,
+        agent: AgentSpec | None = None,
+        threads: int | None = None,
+    ) -> None:
+        self.spec = spec
+        self.agent = agent or spec.agent
+        self.modules = list(modules)
+        self.structure = structure
+        self.seed = int(seed)
+        if threads:
+            torch.set_num_threads(threads)
+        torch.manual_seed(self.seed)
+        random.seed(self.seed)
+        self.rng = np.random.default_rng(self.seed)
+        self.device = resolve_device(spec.device)
+        self.env = DiscretiseActions(make_env(spec.env), self.modules)
+        self._eval_env: DiscretiseActions | None = None
+        obs_dim = int(self.env.observation_space.shape[0])
+        index = {m.name: m.index for m in self.modules}
+        levels = [[index[n] for n in level] for level in structure.levels]
+        self.bins = np.array([m.bins for m in self.modules])
+        self.net = BranchingQNetwork(
+            obs_dim,
+            self.bins.tolist(),
+            levels,
+            spec.network.trunk,
+            spec.network.module_hidden,
+            noisy=self.agent.algorithm == "noisy-ddqn",
+            sigma0=spec.network.noisy_sigma0,
+            independent=structure.independent,
+        ).to(self.device)
+        self.learner = DoubleDQNLearner(self.net, self.agent, self.seed)
+        self.buffer = ReplayBuffer(
+            self.agent.buffer_size, obs_dim, len(self.modules), self.seed, str(self.device)
+        )
+        self.step = 0
+        self.episode = 0
+        self._obs: np.ndarray | None = None
+        mask = self.net.valid_mask()
+        self.valid_MK = None if mask is None else mask.to(self.device)
+
+    # -- acting -------------------------------------------------------------------------------
+
+    @torch.inference_mode()
+    def q_values(self, obs: np.ndarray) -> torch.Tensor:
+        """Online Q-values ``(M, K)`` at one observation (padding bins are -inf)."""
+        x = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
+        return self.net(x)[0]
+
+    def act(self, obs: np.ndarray) -> tuple[np.ndarray, torch.Tensor]:
+        """Bins to play and the Q-values they came from, with the spec's exploration."""
+        q_MK = self.q_values(obs)
+        greedy = q_MK.argmax(dim=-1).cpu().numpy()
+        if self.step < self.agent.learning_starts:
+            return self.rng.integers(0, self.bins), q_MK
+        if self.agent.algorithm == "noisy-ddqn":
+            return greedy, q_MK  # the noise explores
+        if self.agent.exploration == "gaussian":
+            cont = self.env.table_MK[np.arange(len(self.modules)), greedy]
+            cont = cont + self.rng.normal(0.0, self.agent.gaussian_std, size=cont.shape)
+            return self.env.to_bins(cont), q_MK
+        explore = self.rng.random(len(self.modules)) < epsilon_at(self.agent, self.step)
+        if explore.any():
+            greedy = np.where(explore, self.rng.integers(0, self.bins), greedy)
+        return greedy, q_MK
+
+    def evaluate(self, games: int) -> float:
+        """Mean return of ``games`` greedy games (noisy layers at their mean weights)."""
+        if self._eval_env is None:
+            self._eval_env = DiscretiseActions(make_env(self.spec.env), self.modules)
+            self._eval_env.reset(seed=self.seed + 1_000_003)
+        self.net.eval()
+        try:
+            returns = []
+            for _ in range(games):
+                obs, _ = self._eval_env.reset()
+                total, done = 0.0, False
+                while not done:
+                    action = self.q_values(obs).argmax(dim=-1).cpu().numpy()
+                    obs, reward, terminated, truncated, _ = self._eval_env.step(action)
+                    total += float(reward)
+                    done = terminated or truncated
+                returns.append(total)
+        finally:
+            self.net.train()
+        return float(np.mean(returns))
+
+    # -- the loop -----------------------------------------------------------------------------
+
+    def run(
+        self,
+        steps: int,
+        callbacks: Sequence[Callback] = (),
+        eval_every: int | None = None,
+        eval_games: int = 1,
+        progress: object | None = None,
+        checkpoint: Path | None = None,
+    ) -> TrainStats:
+        """Train for ``steps`` environment steps (or until a callback stops it).
+
+        ``progress`` is anything with ``update(step, info)`` (see :mod:`posetsearch.progress`).
+        """
+        stats = TrainStats()
+        agent = self.agent
+        if self._obs is None:
+            self._obs, _ = self.env.reset(seed=self.seed)
+        obs = self._obs
+        ep_return, ep_len = 0.0, 0
+        end = self.step + int(steps)
+        t0 = time.perf_counter()
+        while self.step < end:
+            action, q_MK = self.act(obs)
+            next_obs, reward, terminated, truncated, _ = self.env.step(action)
+            done = terminated or truncated
+            self.buffer.add(obs, action, reward, next_obs, terminated, done)
+            self.step += 1
+            ep_return += float(reward)
+            ep_len += 1
+            if self.step >= agent.learning_starts and self.step % agent.train_every == 0:
+                loss = self.learner.update(self.buffer.sample(agent.batch_size), self.step)
+                self.learner.check_finite(loss, self.step)
+            if self.step % agent.target_update == 0:
+                self.learner.sync_target()
+            if callbacks:
+                info = StepInfo(self.step, self.episode, q_MK, float(reward))
+                for cb in callbacks:
+                    cb.on_step(self, info)
+            obs = next_obs
+            if done:
+                self.episode += 1
+                episode = EpisodeInfo(self.episode, self.step, ep_return, ep_len)
+                ep_return, ep_len = 0.0, 0
+                obs, _ = self.env.reset()
+                if eval_every and self.episode % eval_every == 0:
+                    stats.train_seconds += time.perf_counter() - t0
+                    t_eval = time.perf_counter()
+                    episode.eval_return = self.evaluate(eval_games)
+                    stats.evaluations.append((self.episode, self.step, episode.eval_return))
+                    if checkpoint is not None:
+                        self.save_checkpoint(checkpoint)
+                    stats.eval_seconds += time.perf_counter() - t_eval
+                    t0 = time.perf_counter()
+                stop = False
+                for cb in callbacks:
+                    stop = bool(cb.on_episode_end(self, episode)) or stop
+                if progress is not None:
+                    progress.update(self.step, episode)
+                if stop:
+                    stats.stopped_by_callback = True
+                    break
+            elif progress is not None and self.step % 500 == 0:
+                progress.update(self.step, None)
+        stats.train_seconds += time.perf_counter() - t0
+        self._obs = obs
+        stats.steps = self.step
+        stats.episodes = self.episode
+        return stats
+
+    # -- checkpoints --------------------------------------------------------------------------
+
+    def checkpoint_state(self) -> dict:
+        return {
+            "format": "posetsearch.checkpoint",
+            "version": 1,
+            "learner": self.learner.state_dict(),
+            "step": self.step,
+            "episode": self.episode,
+            "rng": {
+                "numpy": self.rng.bit_generator.state,
+                "buffer": self.buffer.rng.bit_generator.state,
+                "torch": torch.get_rng_state(),
+            },
+            "structure": [list(level) for level in self.structure.levels],
+            "independent": self.structure.independent,
+            "modules": [m.name for m in self.modules],
+        }
+
+    def save_checkpoint(self, path: Path) -> None:
+        from ..runs import atomic_torch_save
+
+        atomic_torch_save(self.checkpoint_state(), path)
