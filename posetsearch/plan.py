@@ -48,6 +48,10 @@ class Plan:
         return [m.name for m in self.modules]
 
     @property
+    def max_clusters(self) -> int:
+        return min(self.spec.cluster.max_clusters, len(self.modules))
+
+    @property
     def joint_actions(self) -> int:
         return math.prod(m.bins for m in self.modules)
 
@@ -94,7 +98,7 @@ class Plan:
             f"estimator u_{self.spec.probe.estimator}",
             "    seeds        " + ", ".join(str(j.seed) for j in self.probe_jobs),
             f"    stop         {self.stop_rule}",
-            f"  clustering     DTW k-means, c = 1..{min(self.spec.cluster.max_clusters, len(self.modules))}, "
+            f"  clustering     DTW k-means, c = 1..{self.max_clusters}, "
             f"smooth {self.spec.cluster.smooth} episodes, grid {self.spec.cluster.length}",
             f"  out            {self.out_dir}",
             f"  step estimate  at most {self.step_estimate:,} environment steps in stage 1",

@@ -1,0 +1,125 @@
+"""From per-run uncertainty series to ordered levels (METHOD.md sections 5-6).
+
+Shape letters: R runs, M modules, E episodes (differs per run), L grid points.
+
+1. smooth every series with a trailing moving mean (authors: 100 episodes);
+2. resample each run onto a common grid of training progress 0..1 and average the runs;
+3. DTW k-means (tslearn) for c = 1..c_max, pick c with the documented elbow rule;
+4. order clusters by mean uncertainty, lowest (most confident) on top.
+The series are not z-normalised: the ordering uses their level (STYLE.md).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def moving_mean(u_ME: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over up to ``window`` episodes (the first episodes use what exists)."""
+    u_ME = np.asarray(u_ME, dtype=np.float64)
+    csum = np.cumsum(u_ME, axis=1)
+    e = u_ME.shape[1]
+    idx = np.arange(e)
+    lo = idx - window
+    upper = csum[:, idx]
+    lower = np.where(lo >= 0, csum[:, np.clip(lo, 0, None)], 0.0)
+    counts = np.minimum(idx + 1, window)
+    return (upper - lower) / counts
+
+
+def to_progress_grid(u_ME: np.ndarray, length: int) -> np.ndarray:
+    """Resample onto ``length`` points of training progress 0..1 (runs differ in length)."""
+    u_ME = np.asarray(u_ME, dtype=np.float64)
+    e = u_ME.shape[1]
+    if e == 1:
+        return np.repeat(u_ME, length, axis=1)
+    src = np.linspace(0.0, 1.0, e)
+    dst = np.linspace(0.0, 1.0, length)
+    return np.stack([np.interp(dst, src, row) for row in u_ME])
+
+
+def average_runs(
+    runs: Sequence[np.ndarray], smooth: int, length: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Smoothed, gridded series of every run -> (mean over runs, std over runs), each (M, L)."""
+    if not runs:
+        raise ValueError("no runs to average")
+    grids = np.stack([to_progress_grid(moving_mean(u, smooth), length) for u in runs])  # R,M,L
+    return grids.mean(axis=0), grids.std(axis=0)
+
+
+@dataclass(frozen=True)
+class Clustering:
+    """The outcome of DTW k-means and the elbow rule."""
+
+    levels: tuple[tuple[int, ...], ...]  # module indices, top (most confident) first
+    n_clusters: int
+    inertias: tuple[float, ...]  # for c = 1..c_max
+    spread: float  # RMS DTW distance to the common centroid / mean |u|
+    per_module: tuple[float, ...]  # mean u of each module over the grid
+    per_level: tuple[float, ...]
+    rule: str
+
+
+def _kmeans(u_NL: np.ndarray, c: int, seed: int):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from tslearn.clustering import TimeSeriesKMeans
+
+        model = TimeSeriesKMeans(
+            n_clusters=c, metric="dtw", max_iter=50, n_init=2, random_state=seed
+        )
+        labels = model.fit_predict(u_NL[:, :, None])
+    return labels, float(model.inertia_)
+
+
+def choose_clusters(inertias: Sequence[float], spread: float, explained: float, min_spread: float):
+    """The elbow rule, with c = 1 (parallel) a possible answer.
+
+    - If the series are alike (``spread < min_spread``: their RMS DTW distance to one common
+      centroid is a small fraction of their level), c = 1.
+    - Else the smallest c whose inertia is at most ``(1 - explained)`` x the inertia of c = 1,
+      i.e. the first c that explains ``explained`` of the dispersion (Thorndike's
+      variance-explained elbow, automated; Kodinariya & Makwana 2013 survey it).
+    """
+    if spread < min_spread or inertias[0] <= 0:
+        return 1, f"spread {spread:.4f} < min_spread {min_spread}: one level"
+    for c, inertia in enumerate(inertias, start=1):
+        if inertia <= (1.0 - explained) * inertias[0]:
+            return c, (
+                f"smallest c with inertia <= {1 - explained:.2f} x inertia(1): c = {c} "
+                f"(explains {1 - inertia / inertias[0]:.1%})"
+            )
+    c = len(inertias)
+    return c, f"no c explains {explained:.0%}; taking the largest tried, c = {c}"
+
+
+def cluster_series(
+    u_ML: np.ndarray,
+    max_clusters: int,
+    seed: int,
+    explained: float = 0.8,
+    min_spread: float = 0.01,
+) -> Clustering:
+    """Cluster M averaged series (M, L) and order the clusters, lowest mean u on top."""
+    u_ML = np.asarray(u_ML, dtype=np.float64)
+    m, length = u_ML.shape
+    c_max = max(1, min(max_clusters, m))
+    per_module = u_ML.mean(axis=1)
+    results = [_kmeans(u_ML, c, seed) for c in range(1, c_max + 1)]
+    inertias = tuple(r[1] for r in results)
+    scale = float(np.mean(np.abs(u_ML))) or 1.0
+    spread = float(np.sqrt(inertias[0] / length)) / scale
+    c, rule = choose_clusters(inertias, spread, explained, min_spread)
+    labels = results[c - 1][0] if c > 1 else np.zeros(m, dtype=int)
+    groups = [np.flatnonzero(labels == g) for g in np.unique(labels)]
+    groups.sort(key=lambda idx: (float(per_module[idx].mean()), int(idx[0])))
+    levels = tuple(tuple(int(i) for i in idx) for idx in groups)
+    per_level = tuple(float(per_module[list(level)].mean()) for level in levels)
+    return Clustering(
+        levels, len(levels), inertias, spread, tuple(float(x) for x in per_module), per_level, rule
+    )

@@ -1,0 +1,101 @@
+"""Figures people would rather look at than read (matplotlib, written atomically as PNG)."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .runs import atomic_write_bytes  # noqa: E402
+from .structure import Structure  # noqa: E402
+
+
+def _save(fig, path: Path) -> None:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def plot_uncertainty(
+    mean_ML: np.ndarray, std_ML: np.ndarray, names: Sequence[str], estimator: str, path: Path
+) -> None:
+    """Per-module uncertainty over training progress: mean and spread over runs (Fig. 3)."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    x = np.linspace(0, 1, mean_ML.shape[1])
+    for i, name in enumerate(names):
+        line = ax.plot(x, mean_ML[i], label=name, lw=1.5)[0]
+        ax.fill_between(
+            x, mean_ML[i] - std_ML[i], mean_ML[i] + std_ML[i], alpha=0.2, color=line.get_color()
+        )
+    ax.set_xlabel("training progress (fraction of each run)")
+    ax.set_ylabel(f"u_{estimator} (higher = less confident)")
+    ax.set_title("module uncertainty, mean and std over runs")
+    ax.legend(fontsize=7, ncol=2 if len(names) > 6 else 1)
+    ax.grid(alpha=0.3)
+    _save(fig, path)
+
+
+def plot_elbow(inertias: Sequence[float], chosen: int, path: Path) -> None:
+    """Inertia against the cluster count, with the elbow rule's choice marked."""
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    cs = np.arange(1, len(inertias) + 1)
+    ax.plot(cs, inertias, "o-")
+    ax.plot(
+        [chosen],
+        [inertias[chosen - 1]],
+        "o",
+        ms=12,
+        mfc="none",
+        mec="red",
+        label=f"chosen c = {chosen}",
+    )
+    ax.set_xlabel("clusters c")
+    ax.set_ylabel("inertia (mean squared DTW distance)")
+    ax.set_xticks(cs)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    _save(fig, path)
+
+
+def plot_structure(structure: Structure, per_module: Mapping[str, float], path: Path) -> None:
+    """Modules as boxes by level (top = most confident) with their edges (Fig. 4)."""
+    levels = structure.levels
+    width = max(len(level) for level in levels)
+    fig, ax = plt.subplots(figsize=(max(4, 1.6 * width), 1.4 * len(levels) + 0.6))
+    pos = {}
+    for j, level in enumerate(levels):
+        for i, name in enumerate(level):
+            pos[name] = ((i + 0.5) * width / len(level), -j)
+    for src, dst in structure.edges():
+        (x0, y0), (x1, y1) = pos[src], pos[dst]
+        ax.annotate(
+            "",
+            xy=(x1, y1 + 0.18),
+            xytext=(x0, y0 - 0.18),
+            arrowprops={"arrowstyle": "->", "alpha": 0.35},
+        )
+    for name, (x, y) in pos.items():
+        label = f"{name}\n{per_module[name]:.3g}" if name in per_module else name
+        ax.text(
+            x,
+            y,
+            label,
+            ha="center",
+            va="center",
+            fontsize=8,
+            bbox={"boxstyle": "round", "fc": "#e8f0fe", "ec": "#3366cc"},
+        )
+    for j in range(len(levels)):
+        ax.text(-0.3, -j, f"L{j}", ha="right", va="center", fontweight="bold")
+    ax.set_xlim(-0.6, width + 0.1)
+    ax.set_ylim(-len(levels) + 0.4, 0.6)
+    ax.axis("off")
+    ax.set_title("inferred structure (top: most confident)")
+    _save(fig, path)

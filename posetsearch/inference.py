@@ -1,0 +1,328 @@
+"""``posetsearch infer``: n stage-1 runs in worker processes, then clustering and the file.
+
+Run folder (``--out``, default ``runs/<spec name>/infer``)::
+
+    structure.json          the portable structure file
+    spec.resolved.yaml      the spec as validated, overrides applied
+    provenance.json         version, command line, seed, packages, machine, time
+    series_mean.csv         averaged series on the progress grid (mean and std per module)
+    uncertainty.png         per-module series, mean and spread over runs (paper Fig. 3)
+    elbow.png               inertia against the cluster count, the chosen c marked
+    structure.png           modules by level with their edges (paper Fig. 4)
+    traces/run_<i>/series.csv    episode, step, return, u per module (appended live)
+    traces/run_<i>/summary.json  seed, steps, wall time, IS, S, whether S was reached
+"""
+
+from __future__ import annotations
+
+import csv
+import multiprocessing as mp
+import os
+import queue as queue_mod
+import time
+import warnings
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .envs.make import ModuleInfo
+from .errors import PosetsearchError
+from .plan import Plan, ProbeJob, make_plan
+from .spec import Spec
+from .structure import Structure, StructureFile, build_file, parallel
+
+
+class _QueueProgress:
+    """Sends a worker's progress to the parent, which draws the bars."""
+
+    def __init__(self, q: Any, run: int) -> None:
+        self.q, self.run = q, run
+
+    def update(self, step: int, episode: Any) -> None:
+        self.q.put((self.run, step, None if episode is None else float(episode.ret)))
+
+
+def probe_run(
+    spec: Spec,
+    modules: Sequence[ModuleInfo],
+    job: ProbeJob,
+    out_dir: Path,
+    threads: int | None,
+    progress: Any = None,
+) -> dict[str, Any]:
+    """One stage-1 run on the parallel structure; series go to ``traces/run_<i>/``."""
+    from .agent.trainer import Trainer
+    from .probes import ScoreStopRule, UncertaintyProbe
+    from .runs import atomic_write_json
+
+    names = [m.name for m in modules]
+    run_dir = Path(out_dir) / "traces" / f"run_{job.run}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    trainer = Trainer(
+        spec, modules, parallel(names), seed=job.seed, agent=spec.probe_agent(), threads=threads
+    )
+    probe = UncertaintyProbe(spec.probe.estimator, names, run_dir / "series.csv")
+    stop = ScoreStopRule(spec.probe.warmup_episodes, spec.probe.k, spec.probe.score_window)
+    try:
+        stats = trainer.run(spec.probe.max_steps, [probe, stop], progress=progress)
+    finally:
+        probe.close()
+    summary = {
+        "run": job.run,
+        "seed": job.seed,
+        "steps": stats.steps,
+        "episodes": stats.episodes,
+        "wall_seconds": round(time.perf_counter() - started, 3),
+        "steps_per_second": round(stats.steps_per_second, 1),
+        "initial_score": stop.initial_score,
+        "target_score": stop.target,
+        "final_score": stop.score,
+        "reached_target": stop.reached,
+        "hit_budget": not stop.reached,
+        "note": stop.note,
+    }
+    atomic_write_json(run_dir / "summary.json", summary)
+    return summary
+
+
+def _worker(payload: dict[str, Any]) -> dict[str, Any]:
+    """Process-pool entry point (spawned: arguments are plain data)."""
+    warnings.filterwarnings("ignore")
+    spec = Spec.model_validate(payload["spec"])
+    modules = [ModuleInfo(**m) for m in payload["modules"]]
+    job = ProbeJob(**payload["job"])
+    progress = _QueueProgress(payload["queue"], job.run) if payload["queue"] is not None else None
+    return probe_run(spec, modules, job, Path(payload["out"]), payload["threads"], progress)
+
+
+def read_series(path: Path, names: Sequence[str]) -> np.ndarray:
+    """A run's ``series.csv`` as (modules, episodes)."""
+    with path.open(encoding="utf-8") as f:
+        reader = csv.DictReader(f)
+        rows = [[float(r[n]) for n in names] for r in reader]
+    return np.array(rows, dtype=np.float64).T.reshape(len(names), -1)
+
+
+@dataclass(frozen=True)
+class InferResult:
+    out_dir: Path
+    structure: Structure
+    file: StructureFile
+    runs: list[dict[str, Any]]
+    wall_seconds: float
+    cluster_seconds: float
+
+    def render(self) -> str:
+        unc = self.file.uncertainty
+        lines = [f"inferred structure ({len(self.structure.levels)} level(s), top first):"]
+        for j, level in enumerate(self.structure.levels):
+            vals = ", ".join(f"{n} ({unc.per_module[n]:.4g})" for n in level)
+            lines.append(f"  L{j}: {vals}")
+        for r in self.runs:
+            is_ = r["initial_score"]
+            s = r["target_score"]
+            fmt = lambda v: "n/a" if v is None else f"{v:.1f}"
+            flag = "reached S" if r["reached_target"] else "HIT THE STEP BUDGET before S"
+            lines.append(
+                f"  run {r['run']} (seed {r['seed']}): IS {fmt(is_)}, S {fmt(s)}, "
+                f"{r['steps']:,} steps, {r['episodes']} episodes, {r['wall_seconds']:.0f} s, {flag}"
+            )
+        clustering = self.file.model_extra.get("clustering", {})
+        lines += [
+            f"  elbow: {clustering.get('rule', '')}",
+            f"  wall time {self.wall_seconds:.0f} s (clustering {self.cluster_seconds:.1f} s)",
+            f"  files in {self.out_dir}: structure.json, uncertainty.png, elbow.png, "
+            "structure.png, series_mean.csv, traces/",
+        ]
+        return "\n".join(lines)
+
+
+def _run_jobs(
+    plan: Plan, out_dir: Path, workers: int, threads: int, quiet: bool
+) -> list[dict[str, Any]]:
+    spec = plan.spec
+    jobs = plan.probe_jobs
+    budget = spec.probe.max_steps
+    if quiet:
+        progress = None
+    else:
+        from .progress import make_progress
+
+        progress = make_progress()
+    if workers == 1:
+        from .progress import TaskProgress
+
+        results = []
+        ctx = progress if progress is not None else _null()
+        with ctx:
+            for job in jobs:
+                bar = (
+                    TaskProgress(progress, f"run {job.run}", budget)
+                    if progress is not None
+                    else None
+                )
+                results.append(probe_run(spec, plan.modules, job, out_dir, threads, bar))
+        return results
+    manager = mp.Manager()
+    q = manager.Queue() if progress is not None else None
+    payloads = [
+        {
+            "spec": spec.model_dump(mode="json"),
+            "modules": [m.__dict__ for m in plan.modules],
+            "job": job.__dict__,
+            "out": str(out_dir),
+            "threads": threads,
+            "queue": q,
+        }
+        for job in jobs
+    ]
+    ctx = progress if progress is not None else _null()
+    with ctx, ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        futures = [pool.submit(_worker, p) for p in payloads]
+        bars = {}
+        if progress is not None:
+            from .progress import TaskProgress
+
+            bars = {j.run: TaskProgress(progress, f"run {j.run}", budget) for j in jobs}
+        while not all(f.done() for f in futures):
+            _drain(q, bars, timeout=0.5)
+        _drain(q, bars, timeout=0.0)
+        results = [f.result() for f in futures]
+    manager.shutdown()
+    return results
+
+
+class _null:
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *exc):
+        return False
+
+
+class _Ep:
+    def __init__(self, ret: float) -> None:
+        self.ret = ret
+
+
+def _drain(q: Any, bars: dict[int, Any], timeout: float) -> None:
+    if q is None:
+        time.sleep(timeout)
+        return
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            run, step, ret = q.get(timeout=max(0.0, deadline - time.monotonic()))
+        except (queue_mod.Empty, EOFError, OSError):
+            return
+        if run in bars:
+            bars[run].update(step, None if ret is None else _Ep(ret))
+
+
+def run_inference(
+    spec: Spec,
+    out: Path | None = None,
+    workers: int | None = None,
+    quiet: bool = False,
+    argv: Sequence[str] | None = None,
+) -> InferResult:
+    """Probe, cluster, order; write ``structure.json`` and the figures into the run folder."""
+    from .cluster import average_runs, cluster_series
+    from .runs import atomic_write_csv, atomic_write_json, prepare_out_dir, write_run_header
+
+    started = time.perf_counter()
+    plan = make_plan(spec, out_dir=out, command="infer")
+    n = len(plan.probe_jobs)
+    cores = os.cpu_count() or 1
+    if workers is not None and workers < 1:
+        raise PosetsearchError("must be at least 1", where="--workers")
+    workers = min(workers or min(n, cores), n)
+    threads = spec.train.threads or max(1, cores // workers)
+    out_dir = prepare_out_dir(plan.out_dir)
+    if not quiet:
+        import sys
+
+        sys.stderr.write(f"posetsearch infer: writing to {out_dir}\n")
+    write_run_header(out_dir, spec, argv, workers=workers, threads_per_worker=threads)
+    runs = _run_jobs(plan, out_dir, workers, threads, quiet)
+    names = plan.names
+    series = []
+    for r in runs:
+        u_ME = read_series(out_dir / "traces" / f"run_{r['run']}" / "series.csv", names)
+        if u_ME.shape[1] < 2:
+            raise PosetsearchError(
+                f"run {r['run']} finished {u_ME.shape[1]} episode(s) within probe.max_steps "
+                f"({spec.probe.max_steps}); at least 2 are needed to cluster a series",
+                where=spec.where("probe.max_steps"),
+            )
+        series.append(u_ME)
+    mean_ML, std_ML = average_runs(series, spec.cluster.smooth, spec.cluster.length)
+    t0 = time.perf_counter()
+    clustering = cluster_series(
+        mean_ML,
+        plan.max_clusters,
+        seed=spec.seed,
+        explained=spec.cluster.explained,
+        min_spread=spec.cluster.min_spread,
+    )
+    cluster_seconds = time.perf_counter() - t0
+    structure = Structure(
+        tuple(tuple(names[i] for i in level) for level in clustering.levels), label="inferred"
+    )
+    from .runs import provenance
+
+    prov = provenance(
+        spec,
+        argv,
+        resolved_spec=spec.model_dump(mode="json"),
+        seeds=[j.seed for j in plan.probe_jobs],
+        k=spec.probe.k,
+        n=n,
+        runs=runs,
+        wall_seconds=round(time.perf_counter() - started, 3),
+    )
+    file = build_file(
+        structure,
+        spec.env.id,
+        plan.modules,
+        uncertainty={
+            "estimator": spec.probe.estimator,
+            "per_module": dict(zip(names, clustering.per_module, strict=True)),
+            "per_level": list(clustering.per_level),
+        },
+        provenance=prov,
+    )
+    file_data = file.model_dump(mode="json")
+    file_data["clustering"] = {
+        "method": "tslearn TimeSeriesKMeans(metric='dtw')",
+        "n_clusters": clustering.n_clusters,
+        "inertias": list(clustering.inertias),
+        "spread": clustering.spread,
+        "rule": clustering.rule,
+        "smooth": spec.cluster.smooth,
+        "grid": spec.cluster.length,
+        "seconds": round(cluster_seconds, 3),
+    }
+    file = StructureFile.model_validate(file_data)
+    atomic_write_csv(
+        out_dir / "series_mean.csv",
+        ["progress", *[f"{n}_mean" for n in names], *[f"{n}_std" for n in names]],
+        [
+            [round(float(p), 6), *mean_ML[:, i].tolist(), *std_ML[:, i].tolist()]
+            for i, p in enumerate(np.linspace(0, 1, mean_ML.shape[1]))
+        ],
+    )
+    from .figures import plot_elbow, plot_structure, plot_uncertainty
+
+    plot_uncertainty(mean_ML, std_ML, names, spec.probe.estimator, out_dir / "uncertainty.png")
+    plot_elbow(clustering.inertias, clustering.n_clusters, out_dir / "elbow.png")
+    plot_structure(structure, file.uncertainty.per_module, out_dir / "structure.png")
+    atomic_write_json(out_dir / "structure.json", file_data)
+    return InferResult(
+        out_dir, structure, file, runs, time.perf_counter() - started, cluster_seconds
+    )

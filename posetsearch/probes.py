@@ -1,0 +1,123 @@
+"""Stage-1 callbacks: the uncertainty probes (METHOD.md 4) and the stop rule (METHOD.md 5).
+
+Both attach to :class:`posetsearch.agent.trainer.Trainer` as callbacks; the loop is unchanged.
+Higher u = less confident = lower in the hierarchy, for both estimators.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+import torch
+
+
+def q_spread_MK(q_MK: torch.Tensor, valid_MK: torch.Tensor | None) -> torch.Tensor:
+    """Within-vector variance of each module's Q-values over its real bins, shape (M,)."""
+    if valid_MK is None:
+        return q_MK.var(dim=-1, correction=0)
+    q = torch.where(valid_MK, q_MK, torch.zeros_like(q_MK))
+    count = valid_MK.sum(dim=-1)
+    mean = q.sum(dim=-1) / count
+    dev = torch.where(valid_MK, q_MK - mean.unsqueeze(-1), torch.zeros_like(q_MK))
+    return (dev * dev).sum(dim=-1) / count
+
+
+def sigma_spread(net: Any, modules: int) -> np.ndarray:
+    """u_sigma per module: std over the union of its noisy layers' sigma_W and sigma_b."""
+    with torch.no_grad():
+        return np.array(
+            [
+                float(torch.cat([t.reshape(-1) for t in net.module_sigmas(i)]).std(correction=0))
+                for i in range(modules)
+            ]
+        )
+
+
+class UncertaintyProbe:
+    """Records one u value per module after every episode and appends it to a CSV at once.
+
+    ``q``: ``u_i = -mean over the episode's steps of var_j q_ij`` (Eq. 6).
+    ``sigma``: ``u_i = std(sigmas of module i)`` (Eq. 5).
+    """
+
+    def __init__(self, estimator: str, names: list[str], path: Path | None = None) -> None:
+        self.estimator = estimator
+        self.names = list(names)
+        self.rows: list[tuple[int, int, float, list[float]]] = []  # episode, step, return, u
+        self._sum: torch.Tensor | None = None
+        self._count = 0
+        self._file: TextIO | None = None
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = path.open("w", encoding="utf-8")
+            self._file.write(",".join(["episode", "step", "return", *self.names]) + "\n")
+            self._file.flush()
+
+    def on_step(self, trainer: Any, info: Any) -> None:
+        if self.estimator == "q":
+            spread = q_spread_MK(info.q_MK, trainer.valid_MK)
+            self._sum = spread if self._sum is None else self._sum + spread
+            self._count += 1
+
+    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+        if self.estimator == "q":
+            u = (-(self._sum / max(self._count, 1))).cpu().numpy()
+            self._sum, self._count = None, 0
+        else:
+            u = sigma_spread(trainer.net, len(self.names))
+        values = [float(v) for v in u]
+        self.rows.append((info.episode, info.step, float(info.ret), values))
+        if self._file is not None:
+            cells = [str(info.episode), str(info.step), repr(float(info.ret))]
+            self._file.write(",".join(cells + [repr(v) for v in values]) + "\n")
+            self._file.flush()
+        return False
+
+    def series_ME(self) -> np.ndarray:
+        """The recorded series, modules x episodes."""
+        return np.array([r[3] for r in self.rows], dtype=np.float64).T.reshape(len(self.names), -1)
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+class ScoreStopRule:
+    """Algorithm 1: after ``warmup`` episodes, IS = moving mean return; stop at score >= S.
+
+    ``S = IS + (k - 1) |IS|``, equal to ``k IS`` for positive IS and still a 50% (for k=1.5)
+    improvement when IS <= 0, where ``k IS`` would be meaningless (METHOD.md 5 decision).
+    """
+
+    def __init__(self, warmup: int, k: float, window: int) -> None:
+        self.warmup, self.k, self.window = warmup, k, window
+        self.recent: deque[float] = deque(maxlen=window)
+        self.initial_score: float | None = None
+        self.target: float | None = None
+        self.score: float | None = None
+        self.reached = False
+        self.note = ""
+
+    def on_step(self, trainer: Any, info: Any) -> None:
+        pass
+
+    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+        self.recent.append(float(info.ret))
+        self.score = float(np.mean(self.recent))
+        if info.episode == self.warmup:
+            self.initial_score = self.score
+            self.target = self.score + (self.k - 1.0) * abs(self.score)
+            if self.score <= 0:
+                self.note = (
+                    f"IS = {self.score:.4g} <= 0: k x IS is meaningless, using "
+                    f"S = IS + (k - 1) |IS| = {self.target:.4g}"
+                )
+            return False
+        if self.target is not None and self.score >= self.target:
+            self.reached = True
+            return True
+        return False
