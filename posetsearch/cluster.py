@@ -77,25 +77,39 @@ def _kmeans(u_NL: np.ndarray, c: int, seed: int):
     return labels, float(model.inertia_)
 
 
-def choose_clusters(inertias: Sequence[float], spread: float, explained: float, min_spread: float):
+def choose_clusters(
+    inertias: Sequence[float],
+    spread: float,
+    explained: float,
+    min_spread: float,
+    split_ratio: float = 0.2,
+    n_series: int | None = None,
+) -> tuple[int, str]:
     """The elbow rule, with c = 1 (parallel) a possible answer.
 
-    - If the series are alike (``spread < min_spread``: their RMS DTW distance to one common
-      centroid is a small fraction of their level), c = 1.
-    - Else the smallest c whose inertia is at most ``(1 - explained)`` x the inertia of c = 1,
-      i.e. the first c that explains ``explained`` of the dispersion (Thorndike's
-      variance-explained elbow, automated; Kodinariya & Makwana 2013 survey it).
+    1. Alike series (``spread < min_spread``: their RMS DTW distance to one common centroid
+       is a small fraction of their level): c = 1.
+    2. Else the smallest c whose inertia is at most ``(1 - explained)`` x inertia(1): the
+       first c that explains ``explained`` of the dispersion (Thorndike's elbow, automated;
+       Kodinariya & Makwana 2013 survey it).
+    3. Then, while the next split still removes most of what is left
+       (``inertia(c + 1) <= split_ratio x inertia(c)``), take it. A split into one cluster
+       per series has zero inertia by construction, so it is never taken by this step.
     """
+    n_series = n_series if n_series is not None else len(inertias)
     if spread < min_spread or inertias[0] <= 0:
         return 1, f"spread {spread:.4f} < min_spread {min_spread}: one level"
-    for c, inertia in enumerate(inertias, start=1):
-        if inertia <= (1.0 - explained) * inertias[0]:
-            return c, (
-                f"smallest c with inertia <= {1 - explained:.2f} x inertia(1): c = {c} "
-                f"(explains {1 - inertia / inertias[0]:.1%})"
-            )
-    c = len(inertias)
-    return c, f"no c explains {explained:.0%}; taking the largest tried, c = {c}"
+    c = next(
+        (c for c, i in enumerate(inertias, start=1) if i <= (1.0 - explained) * inertias[0]),
+        len(inertias),
+    )
+    rule = f"c = {c} explains {1 - inertias[c - 1] / inertias[0]:.1%} (>= {explained:.0%})"
+    if c == len(inertias) and inertias[c - 1] > (1.0 - explained) * inertias[0]:
+        rule = f"no c explains {explained:.0%}; taking the largest tried, c = {c}"
+    while c < len(inertias) and c + 1 < n_series and inertias[c] <= split_ratio * inertias[c - 1]:
+        c += 1
+        rule += f"; c = {c} removes {1 - inertias[c - 1] / inertias[c - 2]:.0%} of the rest"
+    return c, rule
 
 
 def cluster_series(
@@ -104,6 +118,7 @@ def cluster_series(
     seed: int,
     explained: float = 0.8,
     min_spread: float = 0.01,
+    split_ratio: float = 0.2,
 ) -> Clustering:
     """Cluster M averaged series (M, L) and order the clusters, lowest mean u on top."""
     u_ML = np.asarray(u_ML, dtype=np.float64)
@@ -114,7 +129,7 @@ def cluster_series(
     inertias = tuple(r[1] for r in results)
     scale = float(np.mean(np.abs(u_ML))) or 1.0
     spread = float(np.sqrt(inertias[0] / length)) / scale
-    c, rule = choose_clusters(inertias, spread, explained, min_spread)
+    c, rule = choose_clusters(inertias, spread, explained, min_spread, split_ratio, m)
     labels = results[c - 1][0] if c > 1 else np.zeros(m, dtype=int)
     groups = [np.flatnonzero(labels == g) for g in np.unique(labels)]
     groups.sort(key=lambda idx: (float(per_module[idx].mean()), int(idx[0])))

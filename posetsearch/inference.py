@@ -269,6 +269,7 @@ def run_inference(
         seed=spec.seed,
         explained=spec.cluster.explained,
         min_spread=spec.cluster.min_spread,
+        split_ratio=spec.cluster.split_ratio,
     )
     cluster_seconds = time.perf_counter() - t0
     structure = Structure(

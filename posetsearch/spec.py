@@ -269,6 +269,13 @@ class ClusterSpec(_Model):
         description="Elbow rule: the smallest c whose inertia is at most (1 - explained) x the "
         "inertia of c = 1.",
     )
+    split_ratio: Float = Field(
+        default=0.2,
+        gt=0,
+        lt=1,
+        description="Elbow rule: after the explained-dispersion choice, take c + 1 while its "
+        "inertia is at most this fraction of inertia(c) (a split that removes most of the rest).",
+    )
     min_spread: Float = Field(
         default=0.01,
         ge=0,

@@ -181,7 +181,7 @@ class BranchingQNetwork(nn.Module):
         for level in self.levels_idx:
             level_bins = [bins[i] for i in level]
             self.levels.append(Level(fan_in, level_bins, module_hidden, independent, noisy, sigma0))
-            fan_in += len(level) * max(level_bins)
+            fan_in += len(level) * self.k  # the padded softmax of every module above
         order = [i for level in self.levels_idx for i in level]
         self.identity_order = order == list(range(self.m))
         # position in level order of each module index, to restore index order in one gather

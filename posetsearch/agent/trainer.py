@@ -6,6 +6,7 @@ The loop itself knows nothing of either.
 
 from __future__ import annotations
 
+import bisect
 import random
 import time
 from collections.abc import Sequence
@@ -81,12 +82,14 @@ def resolve_device(name: str) -> torch.device:
 def epsilon_at(agent: AgentSpec, step: int) -> float:
     """Per-module exploration probability at ``step`` (linear or piecewise-linear)."""
     eps = agent.epsilon
-    if eps.points is not None:
-        xs = [p[0] for p in eps.points]
-        ys = [p[1] for p in eps.points]
-        return float(np.interp(step, xs, ys))
-    frac = min(1.0, step / eps.decay_steps)
-    return eps.start + frac * (eps.end - eps.start)
+    points = eps.points or [(0, eps.start), (eps.decay_steps, eps.end)]
+    if step >= points[-1][0]:
+        return float(points[-1][1])
+    i = bisect.bisect_right([p[0] for p in points], step)
+    if i == 0:
+        return float(points[0][1])
+    (x0, y0), (x1, y1) = points[i - 1], points[i]
+    return float(y0 + (y1 - y0) * (step - x0) / (x1 - x0))
 
 
 class Trainer:
@@ -108,6 +111,9 @@ class Trainer:
         self.seed = int(seed)
         if threads:
             torch.set_num_threads(threads)
+        # Adam's second moments drift into denormal floats, which are ~6x slower on x86 CPUs;
+        # flushing them to zero changes nothing a DQN can notice (process-wide setting).
+        torch.set_flush_denormal(True)
         torch.manual_seed(self.seed)
         random.seed(self.seed)
         self.rng = np.random.default_rng(self.seed)

@@ -1,0 +1,253 @@
+"""Training speed at the paper setting, measured side by side in one run.
+
+    python benchmarks/bench_train.py                 # Hopper-v5 and Humanoid-v5
+    python benchmarks/bench_train.py --envs Hopper-v5 --steps 1500 --repeats 3
+
+For each environment (17 bins, trunk 512-256, module hidden 128, batch 64, one update per
+env step, 2 threads) it prints the median steps/s over repeats of:
+1. posetsearch's Trainer, parallel and a 3-level structure;
+2. a plain reference a user would write by hand: an nn.ModuleList of heads looped in
+   Python, a replay that stores next observations too, separate forward passes;
+3. the update-only rate of both against this CPU's compute limit (FLOPs per update over
+   measured matmul FLOP/s).
+Runs alternate between implementations so that machine noise hits both alike.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from posetsearch.envs.make import resolve_modules
+from posetsearch.spec import ActionsSpec, Spec
+from posetsearch.structure import from_levels, parallel
+
+BINS, TRUNK, HIDDEN, BATCH = 17, (512, 256), 128, 64
+
+
+# --- the plain reference -------------------------------------------------------------------
+class PlainBranchingQ(nn.Module):
+    def __init__(self, obs_dim: int, m: int):
+        super().__init__()
+        self.trunk = nn.Sequential(
+            nn.Linear(obs_dim, TRUNK[0]), nn.ReLU(), nn.Linear(TRUNK[0], TRUNK[1]), nn.ReLU()
+        )
+        self.heads = nn.ModuleList(
+            nn.Sequential(nn.Linear(TRUNK[1], HIDDEN), nn.ReLU(), nn.Linear(HIDDEN, BINS))
+            for _ in range(m)
+        )
+
+    def forward(self, x):
+        h = self.trunk(x)
+        return torch.stack([head(h) for head in self.heads], dim=1)
+
+
+class PlainReplay:
+    def __init__(self, cap, obs_dim, m):
+        self.o = np.zeros((cap, obs_dim), np.float32)
+        self.o2 = np.zeros((cap, obs_dim), np.float32)
+        self.a = np.zeros((cap, m), np.int64)
+        self.r = np.zeros(cap, np.float32)
+        self.d = np.zeros(cap, np.float32)
+        self.n, self.i, self.cap = 0, 0, cap
+
+    def add(self, o, a, r, o2, d):
+        self.o[self.i], self.a[self.i], self.r[self.i], self.o2[self.i], self.d[self.i] = (
+            o,
+            a,
+            r,
+            o2,
+            d,
+        )
+        self.i = (self.i + 1) % self.cap
+        self.n = min(self.n + 1, self.cap)
+
+    def sample(self, b):
+        idx = np.random.randint(0, self.n, b)
+        t = torch.as_tensor
+        return t(self.o[idx]), t(self.a[idx]), t(self.r[idx]), t(self.o2[idx]), t(self.d[idx])
+
+
+class PlainAgent:
+    def __init__(self, env):
+        obs_dim, self.m = env.observation_space.shape[0], env.action_space.shape[0]
+        self.q = PlainBranchingQ(obs_dim, self.m)
+        self.qt = PlainBranchingQ(obs_dim, self.m)
+        self.qt.load_state_dict(self.q.state_dict())
+        self.opt = torch.optim.Adam(self.q.parameters(), lr=1e-4)
+        self.buf = PlainReplay(100_000, obs_dim, self.m)
+        self.low, self.high = env.action_space.low, env.action_space.high
+        self.env = env
+
+    def act(self, o, eps=0.1):
+        with torch.no_grad():
+            a = self.q(torch.as_tensor(o, dtype=torch.float32)[None])[0].argmax(-1).numpy()
+        rnd = np.random.rand(self.m) < eps
+        a[rnd] = np.random.randint(0, BINS, rnd.sum())
+        return a
+
+    def update(self):
+        o, a, r, o2, d = self.buf.sample(BATCH)
+        q = self.q(o).gather(-1, a[..., None]).squeeze(-1)
+        with torch.no_grad():
+            a2 = self.q(o2).argmax(-1, keepdim=True)
+            y = r[:, None] + 0.99 * (1 - d[:, None]) * self.qt(o2).gather(-1, a2).squeeze(-1)
+        loss = ((q - y) ** 2).mean()
+        self.opt.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.q.parameters(), 10.0)
+        self.opt.step()
+
+    def run(self, steps, warm):
+        env = self.env
+        o, _ = env.reset(seed=0)
+        for t in range(warm + steps):
+            if t == warm:
+                start = time.perf_counter()
+            a = self.act(o)
+            cont = self.low + (self.high - self.low) * a / (BINS - 1)
+            o2, r, term, trunc, _ = env.step(cont)
+            self.buf.add(o, a, r, o2, float(term))
+            if t >= 200:
+                self.update()
+            o = o2
+            if term or trunc:
+                o, _ = env.reset()
+        return steps / (time.perf_counter() - start)
+
+
+# --- posetsearch ----------------------------------------------------------------------------
+def make_trainer(env_id: str, levels):
+    from posetsearch.agent.trainer import Trainer
+
+    spec = Spec.model_validate(
+        {
+            "name": "bench",
+            "env": {"id": env_id},
+            "device": "cpu",
+            "agent": {"learning_starts": 200, "buffer_size": 100_000},
+        }
+    )
+    env = gym.make(env_id)
+    modules = resolve_modules(env, ActionsSpec())
+    names = [m.name for m in modules]
+    structure = parallel(names) if levels is None else from_levels(levels(names))
+    return Trainer(spec, modules, structure, seed=0)
+
+
+def posetsearch_rate(env_id, levels, steps, warm):
+    tr = make_trainer(env_id, levels)
+    tr.run(warm)
+    t0 = time.perf_counter()
+    stats = tr.run(steps)
+    return steps / (time.perf_counter() - t0), stats, tr
+
+
+def three_levels(names):
+    k = len(names)
+    return [
+        names[: max(1, k // 3)],
+        names[max(1, k // 3) : max(2, 2 * k // 3)],
+        names[max(2, 2 * k // 3) :],
+    ]
+
+
+def update_rate_posetsearch(tr, n=300):
+    for _ in range(20):
+        tr.learner.update(tr.buffer.sample(BATCH), 0)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        tr.learner.update(tr.buffer.sample(BATCH), 0)
+    return n / (time.perf_counter() - t0)
+
+
+def update_rate_plain(agent, n=300):
+    for _ in range(20):
+        agent.update()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        agent.update()
+    return n / (time.perf_counter() - t0)
+
+
+def flops_per_update(obs_dim: int, m: int) -> float:
+    """Matmul FLOPs of one update: forward on s (B), s' online and target (2B), backward
+    of the s pass (~2x its forward)."""
+    macs = obs_dim * TRUNK[0] + TRUNK[0] * TRUNK[1] + m * (TRUNK[1] * HIDDEN + HIDDEN * BINS)
+    per_sample_fwd = 2 * macs
+    return BATCH * per_sample_fwd * (1 + 2 + 2)
+
+
+def matmul_flops() -> float:
+    a, b = torch.randn(1024, 1024), torch.randn(1024, 1024)
+    for _ in range(3):
+        a @ b
+    times = []
+    for _ in range(10):
+        t0 = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - t0)
+    return 2 * 1024**3 / statistics.median(times)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--envs", nargs="+", default=["Hopper-v5", "Humanoid-v5"])
+    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--warm", type=int, default=500)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    # posetsearch's Trainer flushes denormals (process-wide); set it for both sides so the
+    # ratio measures the implementations, not that setting.
+    torch.set_flush_denormal(True)
+    peak = matmul_flops()
+    print(
+        f"torch {torch.__version__}, {args.threads} threads, flush-denormal on, matmul peak {peak / 1e9:.0f} GFLOP/s"
+    )
+    print(
+        f"{args.steps} measured steps after {args.warm} warm-up steps, median of {args.repeats}\n"
+    )
+    header = (
+        f"{'env':<13}{'implementation':<28}{'steps/s':>9}{'x plain':>9}{'upd/s':>8}{'% peak':>8}"
+    )
+    print(header)
+    print("-" * len(header))
+    for env_id in args.envs:
+        env = gym.make(env_id)
+        obs_dim, m = env.observation_space.shape[0], env.action_space.shape[0]
+        fl = flops_per_update(obs_dim, m)
+        rates = {"plain": [], "parallel": [], "3 levels": []}
+        upd = {"plain": [], "parallel": [], "3 levels": []}
+        for _ in range(args.repeats):
+            torch.manual_seed(0)
+            agent = PlainAgent(gym.make(env_id))
+            rates["plain"].append(agent.run(args.steps, args.warm))
+            upd["plain"].append(update_rate_plain(agent))
+            for label, levels in (("parallel", None), ("3 levels", three_levels)):
+                rate, _, tr = posetsearch_rate(env_id, levels, args.steps, args.warm)
+                rates[label].append(rate)
+                upd[label].append(update_rate_posetsearch(tr))
+        base = statistics.median(rates["plain"])
+        for label, name in (
+            ("plain", "plain reference"),
+            ("parallel", "posetsearch parallel"),
+            ("3 levels", "posetsearch 3 levels"),
+        ):
+            r = statistics.median(rates[label])
+            u = statistics.median(upd[label])
+            print(
+                f"{env_id:<13}{name:<28}{r:>9.0f}{r / base:>9.2f}{u:>8.0f}{100 * u * fl / peak:>7.1f}%"
+            )
+    print("\n% peak: update-only rate x matmul FLOPs per update / measured matmul FLOP/s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,70 @@
+"""Shared test helpers: run the real CLI in-process, write small specs."""
+
+from __future__ import annotations
+
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from posetsearch.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+SPECS = ROOT / "specs"
+
+TOY_SPEC = """
+name: toy
+env: {id: "posetsearch.envs.toy:ToyOrderEnv"}
+actions: {bins: 11}
+network: {trunk: [64], module_hidden: [32]}
+agent:
+  learning_starts: 300
+  buffer_size: 20000
+  target_update: 250
+  lr: 1.0e-3
+  epsilon: {decay_steps: 2000}
+probe: {runs: 2, warmup_episodes: 20, k: 1.5, score_window: 10, max_steps: 5000}
+cluster: {smooth: 10, length: 50, max_clusters: 3}
+"""
+
+TINY_HOPPER = """
+name: tiny-hopper
+env: {id: Hopper-v5}
+network: {trunk: [32], module_hidden: [16]}
+agent: {learning_starts: 100, buffer_size: 5000, target_update: 200}
+train: {steps: 400, eval_every: 10, eval_games: 1}
+probe: {runs: 2, warmup_episodes: 5, score_window: 5, max_steps: 600}
+cluster: {smooth: 3, length: 20}
+"""
+
+
+def run_cli(args: list[str], capsys) -> tuple[int, str, str]:
+    """Run ``posetsearch ARGS`` through the real entry point; return (code, stdout, stderr)."""
+    old = sys.argv
+    sys.argv = ["posetsearch", *map(str, args)]
+    code = 0
+    try:
+        main()
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    finally:
+        sys.argv = old
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def write_spec(tmp_path: Path, text: str, name: str = "spec.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text).lstrip(), encoding="utf-8")
+    return path
+
+
+@pytest.fixture
+def toy_spec(tmp_path: Path) -> Path:
+    return write_spec(tmp_path, TOY_SPEC, "toy.yaml")
+
+
+@pytest.fixture
+def tiny_hopper(tmp_path: Path) -> Path:
+    return write_spec(tmp_path, TINY_HOPPER, "tiny.yaml")

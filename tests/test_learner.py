@@ -1,0 +1,83 @@
+"""Double DQN targets by hand, the replay ring, epsilon schedule, discretiser."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from posetsearch.agent.learner import double_dqn_targets
+from posetsearch.agent.replay import ReplayBuffer
+from posetsearch.agent.trainer import epsilon_at
+from posetsearch.envs import DiscretiseActions, make_env, resolve_modules
+from posetsearch.spec import ActionsSpec, AgentSpec, EnvSpec
+
+
+def test_double_dqn_target_by_hand_terminal_and_truncated():
+    # two transitions, two modules, three bins
+    q_online = torch.tensor(
+        [[[1.0, 5.0, 2.0], [0.0, -1.0, 3.0]], [[9.0, 0.0, 0.0], [0.0, 8.0, 0.0]]]
+    )
+    q_target = torch.tensor(
+        [[[10.0, 20.0, 30.0], [4.0, 5.0, 6.0]], [[7.0, 1.0, 1.0], [2.0, 3.0, 4.0]]]
+    )
+    rewards = torch.tensor([1.0, 2.0])
+    terminated = torch.tensor([0.0, 1.0])  # transition 0 was truncated (not terminal): bootstrap
+    y = double_dqn_targets(q_online, q_target, rewards, terminated, gamma=0.5)
+    # online argmax: (1, 2) for transition 0 -> target values 20 and 6
+    assert y.tolist() == [[1.0 + 0.5 * 20.0, 1.0 + 0.5 * 6.0], [2.0, 2.0]]
+    y_mean = double_dqn_targets(q_online, q_target, rewards, terminated, 0.5, reduction="mean")
+    assert y_mean.tolist() == [[1.0 + 0.5 * 13.0, 1.0 + 0.5 * 13.0], [2.0, 2.0]]
+
+
+def test_replay_finds_next_observation_by_index_and_respects_episode_ends():
+    buf = ReplayBuffer(capacity=8, obs_dim=1, modules=2, seed=0)
+    # episode A: 0 -> 1 -> 2 (terminated); episode B: 10 -> 11 -> 12 -> 13 (truncated)
+    for o, o2, term, over in [(0, 1, False, False), (1, 2, True, True)]:
+        buf.add(np.array([o]), np.array([o, o]), float(o), np.array([o2]), term, over)
+    for o in (10, 11, 12):
+        buf.add(np.array([o]), np.array([1, 1]), float(o), np.array([o + 1]), False, o == 12)
+    assert len(buf) == 5
+    seen = set()
+    for _ in range(30):
+        b = buf.sample(4)
+        for o, o2, r, t in zip(b.obs_BI[:, 0], b.next_obs_BI[:, 0], b.rewards_B, b.terminated_B):
+            assert o2 == o + 1 and r == o  # next observation is the stored successor
+            assert bool(t) == (o.item() == 1)
+            seen.add(int(o))
+    assert seen == {0, 1, 10, 11, 12}  # never a transition from a final observation
+
+
+def test_replay_overwrites_the_oldest_and_stays_consistent():
+    buf = ReplayBuffer(capacity=5, obs_dim=1, modules=1, seed=1)
+    for o in range(20):
+        buf.add(np.array([o]), np.array([0]), float(o), np.array([o + 1]), False, False)
+    b = buf.sample(64)
+    assert torch.all(b.next_obs_BI == b.obs_BI + 1) and b.obs_BI.min() >= 16
+
+
+def test_replay_memory_for_humanoid_at_one_million_fits_the_goal():
+    buf = ReplayBuffer(capacity=1_000_000, obs_dim=348, modules=17, seed=0)
+    assert buf.nbytes() <= 1.6e9
+
+
+def test_epsilon_schedules():
+    agent = AgentSpec(epsilon={"start": 1.0, "end": 0.1, "decay_steps": 100})
+    assert epsilon_at(agent, 0) == 1.0 and epsilon_at(agent, 50) == pytest.approx(0.55)
+    assert epsilon_at(agent, 10**6) == pytest.approx(0.1)
+    paper = AgentSpec(epsilon={"points": [[0, 1.0], [10000, 0.1], [100000, 0.01]]})
+    assert epsilon_at(paper, 5000) == pytest.approx(0.55)
+    assert epsilon_at(paper, 55000) == pytest.approx(0.055)
+    assert epsilon_at(paper, 200000) == pytest.approx(0.01)
+
+
+def test_discretiser_maps_bins_to_the_box_and_back():
+    env = make_env(EnvSpec(id="Hopper-v5"))
+    modules = resolve_modules(env, ActionsSpec(bins={"foot_joint": 5}))
+    wrapped = DiscretiseActions(env, modules)
+    assert isinstance(wrapped.action_space, gym.spaces.MultiDiscrete)
+    assert wrapped.action_space.nvec.tolist() == [17, 17, 5]
+    np.testing.assert_allclose(wrapped.action(np.array([0, 8, 4])), [-1.0, 0.0, 1.0])
+    assert wrapped.to_bins(np.array([-1.0, 0.01, 0.55])).tolist() == [0, 8, 3]
+    assert wrapped.to_bins(np.array([5.0, -5.0, 0.0])).tolist() == [16, 0, 2]

@@ -1,0 +1,109 @@
+"""The level-batched network equals a module-by-module computation, and blocks gradients."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from posetsearch.agent.network import BranchingQNetwork
+
+
+def module_by_module(net: BranchingQNetwork, obs: torch.Tensor) -> torch.Tensor:
+    """The same weights, computed one module at a time as Eq. 3-4 read."""
+    h = obs
+    for layer in net.trunk:
+        w, b = layer.effective()
+        h = F.relu(h @ w + b)
+    q = {}
+    feats = []
+    for level_idx, level in zip(net.levels_idx, net.levels, strict=True):
+        x = torch.cat([h, *feats], dim=1)
+        first, *rest = level.layers
+        w1, b1 = first.effective()
+        hidden = w1.shape[1] // len(level_idx)
+        for pos, i in enumerate(level_idx):
+            z = x @ w1[:, pos * hidden : (pos + 1) * hidden] + b1[pos * hidden : (pos + 1) * hidden]
+            for layer in rest:
+                w, b = layer.effective()
+                z = F.relu(z) @ w[pos] + b[pos]
+            z = z[:, : net.bins[i]]
+            q[i] = z
+        for i in level_idx:
+            soft = torch.softmax(q[i] - q[i].min(dim=1, keepdim=True).values, dim=1)
+            feats.append(F.pad(soft, (0, net.k - net.bins[i])).detach())
+    return q
+
+
+def test_level_batched_equals_module_by_module():
+    torch.manual_seed(0)
+    net = BranchingQNetwork(
+        7, [5, 5, 3, 4], [[2], [0, 3], [1]], trunk=[16, 12], module_hidden=[8, 6]
+    )
+    obs = torch.randn(9, 7)
+    q_BMK = net(obs)
+    ref = module_by_module(net, obs)
+    for i, b in enumerate(net.bins):
+        torch.testing.assert_close(q_BMK[:, i, :b], ref[i], rtol=1e-5, atol=1e-5)
+        if b < net.k:
+            assert torch.isinf(q_BMK[:, i, b:]).all()
+
+
+def test_noisy_network_equals_module_by_module_with_its_noise():
+    torch.manual_seed(1)
+    net = BranchingQNetwork(5, [4, 4, 4], [[0, 1], [2]], trunk=[8], module_hidden=[6], noisy=True)
+    net.reset_noise()
+    obs = torch.randn(3, 5)
+    ref = module_by_module(net, obs)
+    for i in range(3):
+        torch.testing.assert_close(net(obs)[:, i], ref[i], rtol=1e-5, atol=1e-5)
+
+
+def test_no_gradient_reaches_a_module_from_the_modules_that_read_it():
+    torch.manual_seed(0)
+    net = BranchingQNetwork(4, [3, 3, 3], [[0], [1], [2]], trunk=[8], module_hidden=[5])
+    q = net(torch.randn(6, 4))
+    q[:, 2].sum().backward()  # only the bottom module's output
+    top, middle, bottom = net.levels
+    for level in (top, middle):
+        for p in level.parameters():
+            assert p.grad is None or torch.count_nonzero(p.grad) == 0
+    assert any(p.grad is not None and torch.count_nonzero(p.grad) > 0 for p in bottom.parameters())
+    assert all(torch.count_nonzero(p.grad) > 0 for p in net.trunk.parameters())
+
+
+def test_lower_levels_do_read_the_upper_modules():
+    torch.manual_seed(0)
+    net = BranchingQNetwork(4, [3, 3], [[0], [1]], trunk=[8], module_hidden=[5])
+    obs = torch.randn(2, 4)
+    before = net(obs)[:, 1].clone()
+    with torch.no_grad():
+        net.levels[0].layers[-1].bias += 5 * torch.tensor([1.0, -1.0, 0.0])
+    after = net(obs)
+    assert not torch.allclose(before, after[:, 1])
+
+
+def test_independent_modules_have_their_own_trunks():
+    torch.manual_seed(0)
+    net = BranchingQNetwork(4, [3, 3], [[0, 1]], trunk=[8], module_hidden=[5], independent=True)
+    q = net(torch.randn(5, 4))
+    q[:, 0].sum().backward()
+    w = net.trunk[0].weight.grad
+    assert torch.count_nonzero(w[0]) > 0 and torch.count_nonzero(w[1]) == 0
+
+
+def test_noisy_layers_use_their_mean_in_eval_mode():
+    torch.manual_seed(0)
+    net = BranchingQNetwork(4, [3, 3], [[0, 1]], trunk=[8], module_hidden=[5], noisy=True)
+    obs = torch.randn(2, 4)
+    net.reset_noise()
+    noisy = net(obs)
+    net.eval()
+    mean1 = net(obs)
+    net.reset_noise()
+    assert torch.equal(mean1, net(obs)) and not torch.allclose(noisy, mean1)
+
+
+def test_module_sigmas_cover_every_noisy_layer_of_the_module():
+    net = BranchingQNetwork(4, [3, 3], [[0, 1]], trunk=[8], module_hidden=[5], noisy=True)
+    sizes = sum(t.numel() for t in net.module_sigmas(1))
+    assert sizes == 8 * 5 + 5 + 5 * 3 + 3

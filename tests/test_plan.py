@@ -1,0 +1,68 @@
+"""The planner resolves real MuJoCo environments into modules, bins and probe jobs."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from conftest import SPECS, run_cli, write_spec
+
+from posetsearch.plan import derive_seeds, make_plan
+from posetsearch.spec import load_spec
+
+EXPECTED = {
+    "hopper": ["thigh_joint", "leg_joint", "foot_joint"],
+    "walker": [
+        "thigh_joint",
+        "leg_joint",
+        "foot_joint",
+        "thigh_left_joint",
+        "leg_left_joint",
+        "foot_left_joint",
+    ],
+    "halfcheetah": ["bthigh", "bshin", "bfoot", "fthigh", "fshin", "ffoot"],
+}
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_plan_resolves_module_names_from_the_mujoco_model(name):
+    plan = make_plan(load_spec(SPECS / f"{name}.yaml"))
+    assert plan.names == EXPECTED[name]
+    assert all(m.bins == 17 and m.low == -1.0 and m.high == 1.0 for m in plan.modules)
+    assert plan.joint_actions == 17 ** len(EXPECTED[name])
+
+
+def test_humanoid_plan_has_17_named_modules_and_the_papers_joint_action_count():
+    plan = make_plan(load_spec(SPECS / "humanoid.yaml"))
+    assert len(plan.modules) == 17
+    assert plan.names[0] == "abdomen_y" and plan.names[-1] == "left_elbow"
+    assert plan.modules[0].low == pytest.approx(-0.4)
+    assert f"{float(plan.joint_actions):.3g}" == "8.27e+20"  # METHOD.md section 1
+
+
+def test_plan_json_lists_jobs_stop_rule_and_bins_per_module(tmp_path, capsys):
+    path = write_spec(tmp_path, "env: {id: Hopper-v5}\nseed: 3\nactions: {bins: {foot_joint: 5}}\n")
+    code, out, _ = run_cli(["plan", path, "--json", "--set", "probe.runs=4"], capsys)
+    assert code == 0
+    plan = json.loads(out)
+    assert [m["bins"] for m in plan["modules"]] == [17, 17, 5]
+    assert plan["joint_actions"] == 17 * 17 * 5
+    assert [j["seed"] for j in plan["probe"]["jobs"]] == derive_seeds(3, 4)
+    assert "S = IS + 0.5 x |IS|" in plan["probe"]["stop_rule"]
+
+
+def test_plan_text_and_explicit_names(tmp_path, capsys):
+    path = write_spec(tmp_path, "env: {id: Hopper-v5}\nactions: {names: [hip, knee, ankle]}\n")
+    code, out, _ = run_cli(["plan", path], capsys)
+    assert code == 0 and "hip" in out and "ankle" in out and "joint actions" in out
+
+
+def test_seeds_are_distinct_and_stable():
+    seeds = derive_seeds(0, 5)
+    assert len(set(seeds)) == 5 and seeds == derive_seeds(0, 5) and seeds != derive_seeds(1, 5)
+
+
+def test_validate_all_shipped_specs(capsys):
+    for spec in sorted(SPECS.glob("*.yaml")):
+        code, out, err = run_cli(["validate", spec], capsys)
+        assert code == 0 and out.startswith("ok:"), err
