@@ -210,7 +210,8 @@ def main() -> None:
     torch.set_flush_denormal(True)
     peak = matmul_flops()
     print(
-        f"torch {torch.__version__}, {args.threads} threads, flush-denormal on, matmul peak {peak / 1e9:.0f} GFLOP/s"
+        f"torch {torch.__version__}, {args.threads} threads, flush-denormal on, "
+        f"matmul peak {peak / 1e9:.0f} GFLOP/s"
     )
     print(
         f"{args.steps} measured steps after {args.warm} warm-up steps, median of {args.repeats}\n"
@@ -244,7 +245,8 @@ def main() -> None:
             r = statistics.median(rates[label])
             u = statistics.median(upd[label])
             print(
-                f"{env_id:<13}{name:<28}{r:>9.0f}{r / base:>9.2f}{u:>8.0f}{100 * u * fl / peak:>7.1f}%"
+                f"{env_id:<13}{name:<28}{r:>9.0f}{r / base:>9.2f}{u:>8.0f}"
+                f"{100 * u * fl / peak:>7.1f}%"
             )
     print("\n% peak: update-only rate x matmul FLOPs per update / measured matmul FLOP/s")
 

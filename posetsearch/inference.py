@@ -108,6 +108,10 @@ def read_series(path: Path, names: Sequence[str]) -> np.ndarray:
     return np.array(rows, dtype=np.float64).T.reshape(len(names), -1)
 
 
+def _fmt(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1f}"
+
+
 @dataclass(frozen=True)
 class InferResult:
     out_dir: Path
@@ -126,10 +130,9 @@ class InferResult:
         for r in self.runs:
             is_ = r["initial_score"]
             s = r["target_score"]
-            fmt = lambda v: "n/a" if v is None else f"{v:.1f}"
             flag = "reached S" if r["reached_target"] else "HIT THE STEP BUDGET before S"
             lines.append(
-                f"  run {r['run']} (seed {r['seed']}): IS {fmt(is_)}, S {fmt(s)}, "
+                f"  run {r['run']} (seed {r['seed']}): IS {_fmt(is_)}, S {_fmt(s)}, "
                 f"{r['steps']:,} steps, {r['episodes']} episodes, {r['wall_seconds']:.0f} s, {flag}"
             )
         clustering = self.file.model_extra.get("clustering", {})

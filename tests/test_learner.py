@@ -42,7 +42,9 @@ def test_replay_finds_next_observation_by_index_and_respects_episode_ends():
     seen = set()
     for _ in range(30):
         b = buf.sample(4)
-        for o, o2, r, t in zip(b.obs_BI[:, 0], b.next_obs_BI[:, 0], b.rewards_B, b.terminated_B):
+        for o, o2, r, t in zip(
+            b.obs_BI[:, 0], b.next_obs_BI[:, 0], b.rewards_B, b.terminated_B, strict=True
+        ):
             assert o2 == o + 1 and r == o  # next observation is the stored successor
             assert bool(t) == (o.item() == 1)
             seen.add(int(o))

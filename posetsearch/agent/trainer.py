@@ -111,9 +111,6 @@ class Trainer:
         self.seed = int(seed)
         if threads:
             torch.set_num_threads(threads)
-        # Adam's second moments drift into denormal floats, which are ~6x slower on x86 CPUs;
-        # flushing them to zero changes nothing a DQN can notice (process-wide setting).
-        torch.set_flush_denormal(True)
         torch.manual_seed(self.seed)
         random.seed(self.seed)
         self.rng = np.random.default_rng(self.seed)
@@ -205,6 +202,24 @@ class Trainer:
 
         ``progress`` is anything with ``update(step, info)`` (see :mod:`posetsearch.progress`).
         """
+        # Adam's second moments drift into denormal floats, which make its step ~6x slower on
+        # x86 CPUs; flushing them to zero changes nothing a DQN can notice. The setting is
+        # process-wide, so it is switched off again when the loop ends.
+        torch.set_flush_denormal(True)
+        try:
+            return self._run(steps, callbacks, eval_every, eval_games, progress, checkpoint)
+        finally:
+            torch.set_flush_denormal(False)
+
+    def _run(
+        self,
+        steps: int,
+        callbacks: Sequence[Callback],
+        eval_every: int | None,
+        eval_games: int,
+        progress: object | None,
+        checkpoint: Path | None,
+    ) -> TrainStats:
         stats = TrainStats()
         agent = self.agent
         if self._obs is None:

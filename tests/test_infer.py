@@ -1,0 +1,123 @@
+"""``posetsearch infer`` end to end: the toy env's known answer, Hopper-v5, determinism."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import jsonschema
+import pytest
+from conftest import ROOT, TOY_SPEC, run_cli, write_spec
+
+from posetsearch import load_structure
+from posetsearch.api import infer
+from posetsearch.envs import make_env
+from posetsearch.spec import EnvSpec, load_spec
+from posetsearch.structure import structure_json_schema
+
+
+@pytest.mark.slow
+def test_toy_inference_recovers_the_known_top_level(tmp_path):
+    tops = []
+    for seed in range(5):
+        spec = load_spec(write_spec(tmp_path, TOY_SPEC), [f"seed={seed}"])
+        result = infer(spec, out=tmp_path / f"toy{seed}", workers=1, quiet=True)
+        tops.append(result.structure.levels[0])
+    hits = sum(top == ("lead",) for top in tops)
+    assert hits >= 4, tops
+
+
+@pytest.mark.slow
+def test_hopper_inference_end_to_end(tmp_path, capsys, tiny_hopper):
+    out = tmp_path / "a"
+    code, stdout, err = run_cli(
+        ["infer", tiny_hopper, "--out", out, "--workers", "2", "--set", "train.threads=1"], capsys
+    )
+    assert code == 0, err
+    assert "inferred structure" in stdout
+    data = json.loads((out / "structure.json").read_text())
+    jsonschema.validate(data, structure_json_schema())
+    structure = load_structure(out / "structure.json", env=make_env(EnvSpec(id="Hopper-v5")))
+    assert sorted(structure.names) == sorted(["thigh_joint", "leg_joint", "foot_joint"])
+    prov = data["provenance"]
+    assert prov["n"] == 2 and prov["k"] == 1.5 and len(prov["runs"]) == 2
+    assert all(r["steps"] <= 600 and r["wall_seconds"] > 0 for r in prov["runs"])
+    for r in prov["runs"]:
+        assert r["hit_budget"] == (r["steps"] == 600 and not r["reached_target"])
+    assert ("HIT THE STEP BUDGET" in stdout) == any(r["hit_budget"] for r in prov["runs"])
+    assert prov["resolved_spec"]["name"] == "tiny-hopper" and prov["posetsearch_version"]
+    assert data["uncertainty"]["estimator"] == "q"
+    assert set(data["uncertainty"]["per_module"]) == set(structure.names)
+    for name in ("uncertainty.png", "elbow.png", "structure.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for run in (0, 1):
+        lines = (out / "traces" / f"run_{run}" / "series.csv").read_text().splitlines()
+        assert lines[0] == "episode,step,return,thigh_joint,leg_joint,foot_joint"
+        assert len(lines) > 3
+    # the same seed gives the same levels (and the same series), in-process with one worker
+    again = tmp_path / "b"
+    code, _, err = run_cli(
+        ["infer", tiny_hopper, "--out", again, "--workers", "1", "--set", "train.threads=1", "-q"],
+        capsys,
+    )
+    assert code == 0, err
+    assert json.loads((again / "structure.json").read_text())["levels"] == data["levels"]
+    assert (again / "traces/run_1/series.csv").read_text() == (
+        out / "traces/run_1/series.csv"
+    ).read_text()
+
+
+@pytest.mark.slow
+def test_sigma_estimator_runs_noisy_ddqn(tmp_path, capsys, tiny_hopper):
+    out = tmp_path / "s"
+    code, _, err = run_cli(
+        [
+            "infer",
+            tiny_hopper,
+            "--out",
+            out,
+            "--workers",
+            "1",
+            "-q",
+            "--set",
+            "probe.estimator=sigma",
+            "--set",
+            "probe.runs=1",
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    data = json.loads((out / "structure.json").read_text())
+    assert data["uncertainty"]["estimator"] == "sigma"
+    assert data["provenance"]["resolved_spec"]["agent"]["algorithm"] == "noisy-ddqn"
+    assert all(v > 0 for v in data["uncertainty"]["per_module"].values())
+
+
+@pytest.mark.slow
+def test_portable_example_trains_from_the_file_alone(tmp_path):
+    from posetsearch.envs import resolve_modules
+    from posetsearch.spec import ActionsSpec
+    from posetsearch.structure import build_file, from_levels
+
+    modules = resolve_modules(make_env(EnvSpec(id="Hopper-v5")), ActionsSpec(bins=7))
+    s = from_levels([["foot_joint"], ["thigh_joint", "leg_joint"]])
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps(build_file(s, "Hopper-v5", modules).model_dump(mode="json")))
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "examples" / "train_from_structure.py"),
+            str(path),
+            "--steps",
+            "700",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "levels [['foot_joint'], ['thigh_joint', 'leg_joint']]" in proc.stdout
+    source = (ROOT / "examples" / "train_from_structure.py").read_text()
+    assert "import posetsearch" not in source and "from posetsearch" not in source
