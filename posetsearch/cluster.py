@@ -52,6 +52,18 @@ def average_runs(
     return grids.mean(axis=0), grids.std(axis=0)
 
 
+def relative(u_ML: np.ndarray) -> np.ndarray:
+    """Divide every module's value by the mean over modules at each point: removes the trend
+    all modules share and keeps their differences (``cluster.normalise: relative``). The sign
+    is kept, so "lower = more confident" still holds for the negative u_q."""
+    return u_ML / _shared_scale(u_ML)
+
+
+def _shared_scale(u_ML: np.ndarray) -> np.ndarray:
+    scale = np.abs(u_ML.mean(axis=0, keepdims=True))
+    return np.where(scale > 0, scale, 1.0)
+
+
 @dataclass(frozen=True)
 class Clustering:
     """The outcome of DTW k-means and the elbow rule."""
@@ -138,3 +150,21 @@ def cluster_series(
     return Clustering(
         levels, len(levels), inertias, spread, tuple(float(x) for x in per_module), per_level, rule
     )
+
+
+def infer_from_runs(runs: Sequence[np.ndarray], cluster, seed: int):
+    """The whole of section 6 for a set of runs' series (each (M, E_r)), as the spec's
+    ``cluster`` section says: returns (Clustering, mean_ML, std_ML) of what was clustered."""
+    mean_ML, std_ML = average_runs(runs, cluster.smooth, cluster.length)
+    if cluster.normalise == "relative":
+        scale = _shared_scale(mean_ML)
+        mean_ML, std_ML = mean_ML / scale, std_ML / scale
+    result = cluster_series(
+        mean_ML,
+        cluster.max_clusters,
+        seed=seed,
+        explained=cluster.explained,
+        min_spread=cluster.min_spread,
+        split_ratio=cluster.split_ratio,
+    )
+    return result, mean_ML, std_ML

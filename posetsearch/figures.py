@@ -99,3 +99,43 @@ def plot_structure(structure: Structure, per_module: Mapping[str, float], path: 
     ax.axis("off")
     ax.set_title("inferred structure (top: most confident)")
     _save(fig, path)
+
+
+def plot_confidence(confidence, names: Sequence[str], path: Path) -> None:
+    """Pairwise bootstrap support: cell (a, b) = fraction of resamples with a above b;
+    the diagonal band shows how often a pair shares a level (in the labels)."""
+    m = len(names)
+    fig, ax = plt.subplots(figsize=(1.0 + 0.55 * m, 0.8 + 0.5 * m))
+    img = ax.imshow(confidence.above_MM, vmin=0, vmax=1, cmap="viridis")
+    for a in range(m):
+        for b in range(m):
+            if a != b and m <= 12:
+                ax.text(
+                    b,
+                    a,
+                    f"{confidence.above_MM[a, b]:.2f}\n={confidence.same_MM[a, b]:.2f}",
+                    ha="center",
+                    va="center",
+                    fontsize=6,
+                    color="w",
+                )
+    ax.set_xticks(range(m), names, rotation=60, ha="right", fontsize=7)
+    ax.set_yticks(range(m), names, fontsize=7)
+    ax.set_title(
+        f"P(row above column), '=' same level; {confidence.resamples} resamples", fontsize=8
+    )
+    fig.colorbar(img, ax=ax, fraction=0.046)
+    _save(fig, path)
+
+
+def plot_settling(points, path: Path) -> None:
+    """Agreement with the final structure when inferring from the first t episodes."""
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ts = [p[0] for p in points]
+    ax.plot(ts, [p[1] for p in points], "o-")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_xlabel("episodes per run used")
+    ax.set_ylabel("agreement with final structure")
+    ax.set_title("when did the order settle?")
+    ax.grid(alpha=0.3)
+    _save(fig, path)

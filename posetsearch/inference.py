@@ -8,6 +8,8 @@ Run folder (``--out``, default ``runs/<spec name>/infer``)::
     series_mean.csv         averaged series on the progress grid (mean and std per module)
     uncertainty.png         per-module series, mean and spread over runs (paper Fig. 3)
     elbow.png               inertia against the cluster count, the chosen c marked
+    confidence.png          bootstrap: how often each module is above / level with another
+    settling.png            agreement with the final structure, inferred from the first t episodes
     structure.png           modules by level with their edges (paper Fig. 4)
     traces/run_<i>/series.csv    episode, step, return, u per module (appended live)
     traces/run_<i>/summary.json  seed, steps, wall time, IS, S, whether S was reached
@@ -56,7 +58,7 @@ def probe_run(
 ) -> dict[str, Any]:
     """One stage-1 run on the parallel structure; series go to ``traces/run_<i>/``."""
     from .agent.trainer import Trainer
-    from .probes import ScoreStopRule, UncertaintyProbe
+    from .probes import ScoreStopRule, SettledStopRule, UncertaintyProbe
     from .runs import atomic_write_json
 
     names = [m.name for m in modules]
@@ -67,11 +69,30 @@ def probe_run(
         spec, modules, parallel(names), seed=job.seed, agent=spec.probe_agent(), threads=threads
     )
     probe = UncertaintyProbe(spec.probe.estimator, names, run_dir / "series.csv")
-    stop = ScoreStopRule(spec.probe.warmup_episodes, spec.probe.k, spec.probe.score_window)
+    score = ScoreStopRule(spec.probe.warmup_episodes, spec.probe.k, spec.probe.score_window)
+    callbacks: list[Any] = [probe, score]
+    settled = None
+    if spec.probe.stop == "settled":
+        # the score rule still measures IS and S (reported), but only settling stops the run
+        score.stops = False
+        settled = SettledStopRule(
+            probe,
+            spec.cluster,
+            job.seed,
+            spec.probe.warmup_episodes,
+            spec.probe.settle_episodes,
+            spec.probe.settle_every,
+        )
+        callbacks.append(settled)
     try:
-        stats = trainer.run(spec.probe.max_steps, [probe, stop], progress=progress)
+        stats = trainer.run(spec.probe.max_steps, callbacks, progress=progress)
     finally:
         probe.close()
+    stop_rule = settled if settled is not None else score
+    if stop_rule.reached:
+        stopped_by = spec.probe.stop
+    else:
+        stopped_by = "budget"
     summary = {
         "run": job.run,
         "seed": job.seed,
@@ -79,12 +100,14 @@ def probe_run(
         "episodes": stats.episodes,
         "wall_seconds": round(time.perf_counter() - started, 3),
         "steps_per_second": round(stats.steps_per_second, 1),
-        "initial_score": stop.initial_score,
-        "target_score": stop.target,
-        "final_score": stop.score,
-        "reached_target": stop.reached,
-        "hit_budget": not stop.reached,
-        "note": stop.note,
+        "initial_score": score.initial_score,
+        "target_score": score.target,
+        "final_score": score.score,
+        "reached_target": score.reached,
+        "stop_rule": spec.probe.stop,
+        "stopped_by": stopped_by,
+        "hit_budget": stopped_by == "budget",
+        "note": score.note,
     }
     atomic_write_json(run_dir / "summary.json", summary)
     return summary
@@ -130,17 +153,27 @@ class InferResult:
         for r in self.runs:
             is_ = r["initial_score"]
             s = r["target_score"]
-            flag = "reached S" if r["reached_target"] else "HIT THE STEP BUDGET before S"
+            flag = {
+                "score": "reached S",
+                "settled": "structure settled",
+                "budget": "HIT THE STEP BUDGET",
+            }[r["stopped_by"]]
             lines.append(
                 f"  run {r['run']} (seed {r['seed']}): IS {_fmt(is_)}, S {_fmt(s)}, "
                 f"{r['steps']:,} steps, {r['episodes']} episodes, {r['wall_seconds']:.0f} s, {flag}"
             )
-        clustering = self.file.model_extra.get("clustering", {})
+        extra = self.file.model_extra
+        clustering = extra.get("clustering", {})
         lines += [
             f"  elbow: {clustering.get('rule', '')}",
+            f"  confidence: {extra.get('confidence', {}).get('verdict', 'n/a')}",
+            "  settling (episodes per run: agreement with the final structure): "
+            + ", ".join(
+                f"{p['episodes']}: {p['agreement']:.2f}" for p in extra.get("settling", [])
+            ),
             f"  wall time {self.wall_seconds:.0f} s (clustering {self.cluster_seconds:.1f} s)",
             f"  files in {self.out_dir}: structure.json, uncertainty.png, elbow.png, "
-            "structure.png, series_mean.csv, traces/",
+            "structure.png, confidence.png, settling.png, series_mean.csv, traces/",
         ]
         return "\n".join(lines)
 
@@ -235,7 +268,7 @@ def run_inference(
     argv: Sequence[str] | None = None,
 ) -> InferResult:
     """Probe, cluster, order; write ``structure.json`` and the figures into the run folder."""
-    from .cluster import average_runs, cluster_series
+    from .cluster import infer_from_runs
     from .runs import atomic_write_csv, atomic_write_json, prepare_out_dir, write_run_header
 
     started = time.perf_counter()
@@ -264,17 +297,17 @@ def run_inference(
                 where=spec.where("probe.max_steps"),
             )
         series.append(u_ME)
-    mean_ML, std_ML = average_runs(series, spec.cluster.smooth, spec.cluster.length)
     t0 = time.perf_counter()
-    clustering = cluster_series(
-        mean_ML,
-        plan.max_clusters,
-        seed=spec.seed,
-        explained=spec.cluster.explained,
-        min_spread=spec.cluster.min_spread,
-        split_ratio=spec.cluster.split_ratio,
-    )
+    clustering, mean_ML, std_ML = infer_from_runs(series, spec.cluster, spec.seed)
     cluster_seconds = time.perf_counter() - t0
+    from .confidence import bootstrap, settling
+
+    confidence = None
+    if spec.cluster.bootstrap > 0 and len(series) > 1:
+        confidence = bootstrap(
+            series, clustering.levels, spec.cluster, spec.seed, spec.cluster.bootstrap, names
+        )
+    settled = settling(series, clustering.levels, spec.cluster, spec.seed)
     structure = Structure(
         tuple(tuple(names[i] for i in level) for level in clustering.levels), label="inferred"
     )
@@ -312,6 +345,19 @@ def run_inference(
         "grid": spec.cluster.length,
         "seconds": round(cluster_seconds, 3),
     }
+    file_data["confidence"] = (
+        confidence.to_json(names)
+        if confidence is not None
+        else {
+            "method": "bootstrap over runs",
+            "resamples": 0,
+            "verdict": "not measured: needs n >= 2 runs and cluster.bootstrap > 0",
+        }
+    )
+    file_data["settling"] = [
+        {"episodes": t, "agreement": a, "levels": [[names[i] for i in lv] for lv in levels]}
+        for t, a, levels in settled
+    ]
     file = StructureFile.model_validate(file_data)
     atomic_write_csv(
         out_dir / "series_mean.csv",
@@ -321,7 +367,17 @@ def run_inference(
             for i, p in enumerate(np.linspace(0, 1, mean_ML.shape[1]))
         ],
     )
-    from .figures import plot_elbow, plot_structure, plot_uncertainty
+    from .figures import (
+        plot_confidence,
+        plot_elbow,
+        plot_settling,
+        plot_structure,
+        plot_uncertainty,
+    )
+
+    if confidence is not None:
+        plot_confidence(confidence, names, out_dir / "confidence.png")
+    plot_settling(settled, out_dir / "settling.png")
 
     plot_uncertainty(mean_ML, std_ML, names, spec.probe.estimator, out_dir / "uncertainty.png")
     plot_elbow(clustering.inertias, clustering.n_clusters, out_dir / "elbow.png")

@@ -100,6 +100,7 @@ class ScoreStopRule:
         self.target: float | None = None
         self.score: float | None = None
         self.reached = False
+        self.stops = True  # False: measure IS, S and whether S was reached, but never stop
         self.note = ""
 
     def on_step(self, trainer: Any, info: Any) -> None:
@@ -117,7 +118,46 @@ class ScoreStopRule:
                     f"S = IS + (k - 1) |IS| = {self.target:.4g}"
                 )
             return False
-        if self.target is not None and self.score >= self.target:
+        if self.target is not None and self.score >= self.target and not self.reached:
+            self.reached = True
+        return self.reached and self.stops
+
+
+class SettledStopRule:
+    """``probe.stop: settled``: stop once the structure inferred from this run's series so far
+    has not changed for ``settle_episodes`` episodes (checked every ``every`` episodes, after
+    the warm-up). It reads the series from the run's :class:`UncertaintyProbe`."""
+
+    def __init__(
+        self,
+        probe: UncertaintyProbe,
+        cluster: Any,
+        seed: int,
+        warmup: int,
+        settle_episodes: int,
+        every: int,
+    ) -> None:
+        self.probe, self.cluster, self.seed = probe, cluster, seed
+        self.warmup, self.settle_episodes, self.every = warmup, settle_episodes, every
+        self.levels: tuple | None = None
+        self.since: int | None = None  # episode at which the current structure appeared
+        self.reached = False
+        self.history: list[tuple[int, tuple]] = []
+
+    def on_step(self, trainer: Any, info: Any) -> None:
+        pass
+
+    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+        if info.episode < self.warmup or info.episode % self.every:
+            return False
+        from .confidence import infer_levels
+
+        levels = infer_levels([self.probe.series_ME()], self.cluster, self.seed)
+        self.history.append((info.episode, levels))
+        if levels != self.levels:
+            self.levels, self.since = levels, info.episode
+            return False
+        if info.episode - self.since >= self.settle_episodes:
             self.reached = True
             return True
         return False

@@ -57,6 +57,9 @@ def render_structure(path: Path, fmt: str = "text") -> str:
     lines.append(f"  edges: {len(data.edges)} (every higher -> lower pair)")
     if unc.estimator:
         lines.append(f"  estimator: u_{unc.estimator}")
+    confidence = (data.model_extra or {}).get("confidence")
+    if isinstance(confidence, dict) and confidence.get("verdict"):
+        lines.append(f"  confidence: {confidence['verdict']}")
     if prov:
         lines.append(
             f"  made by posetsearch {prov.get('posetsearch_version', '?')} on "

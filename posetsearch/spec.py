@@ -247,6 +247,17 @@ class ProbeSpec(_Model):
         default=1_000_000,
         description="Step budget per run; hitting it ends the run with a warning.",
     )
+    stop: Literal["score", "settled"] = Field(
+        default="score",
+        description="score: stop at S (Algorithm 1). settled: stop once the structure inferred "
+        "from the run's series so far has not changed for settle_episodes (after warm-up).",
+    )
+    settle_episodes: PosInt = Field(
+        default=100, description="settled: episodes the structure must stay unchanged."
+    )
+    settle_every: PosInt = Field(
+        default=10, description="settled: re-infer the run's structure every this many episodes."
+    )
 
 
 class ClusterSpec(_Model):
@@ -275,6 +286,16 @@ class ClusterSpec(_Model):
         lt=1,
         description="Elbow rule: after the explained-dispersion choice, take c + 1 while its "
         "inertia is at most this fraction of inertia(c) (a split that removes most of the rest).",
+    )
+    normalise: Literal["none", "relative"] = Field(
+        default="none",
+        description="none: cluster the series as recorded (the paper's). relative: divide each "
+        "episode's values by their mean over modules, removing the trend all modules share.",
+    )
+    bootstrap: Int = Field(
+        default=30,
+        ge=0,
+        description="Bootstrap resamples of the runs for the confidence report (0: none).",
     )
     min_spread: Float = Field(
         default=0.01,

@@ -44,12 +44,14 @@ def test_hopper_inference_end_to_end(tmp_path, capsys, tiny_hopper):
     assert prov["n"] == 2 and prov["k"] == 1.5 and len(prov["runs"]) == 2
     assert all(r["steps"] <= 600 and r["wall_seconds"] > 0 for r in prov["runs"])
     for r in prov["runs"]:
-        assert r["hit_budget"] == (r["steps"] == 600 and not r["reached_target"])
+        assert r["hit_budget"] == (r["stopped_by"] == "budget") == (not r["reached_target"])
     assert ("HIT THE STEP BUDGET" in stdout) == any(r["hit_budget"] for r in prov["runs"])
     assert prov["resolved_spec"]["name"] == "tiny-hopper" and prov["posetsearch_version"]
     assert data["uncertainty"]["estimator"] == "q"
     assert set(data["uncertainty"]["per_module"]) == set(structure.names)
-    for name in ("uncertainty.png", "elbow.png", "structure.png"):
+    assert data["confidence"]["resamples"] == 30 and data["confidence"]["verdict"]
+    assert data["settling"][-1]["agreement"] == 1.0
+    for name in ("uncertainty.png", "elbow.png", "structure.png", "confidence.png", "settling.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for run in (0, 1):
         lines = (out / "traces" / f"run_{run}" / "series.csv").read_text().splitlines()

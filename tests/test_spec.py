@@ -153,7 +153,8 @@ yaml_scalars = st.one_of(
     st.none(),
     st.booleans(),
     st.integers(-5, 10**7),
-    st.floats(allow_nan=True, allow_infinity=True),
+    # no subnormals: importing posetsearch's trainer flushes them to zero in this process
+    st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=False),
     st.text(max_size=8),
 )
 
@@ -173,3 +174,11 @@ def test_any_override_is_a_valid_spec_or_a_clean_error(tmp_path_factory, section
         assert str(exc)
     else:
         assert isinstance(spec, Spec)
+
+
+def test_readme_spec_reference_is_generated_from_the_models():
+    from conftest import ROOT
+
+    from posetsearch.docs import spec_reference_markdown
+
+    assert spec_reference_markdown() in (ROOT / "README.md").read_text(encoding="utf-8")

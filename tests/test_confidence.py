@@ -1,0 +1,109 @@
+"""Structure confidence: bootstrap support, settling, relative normalisation, agreement."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from posetsearch.cluster import infer_from_runs, relative
+from posetsearch.confidence import agreement, bootstrap, infer_levels, settling
+from posetsearch.probes import SettledStopRule
+from posetsearch.spec import ClusterSpec
+
+CLUSTER = ClusterSpec(smooth=5, length=40, max_clusters=4)
+
+
+def runs_with(levels: list[float], n: int, noise: float, seed: int, episodes: int = 60):
+    """n runs of per-module series around the given levels, each run offset by noise."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, episodes)
+    out = []
+    for _ in range(n):
+        offsets = noise * rng.standard_normal(len(levels))
+        out.append(
+            np.array([(lv + o) * (1 + 0.2 * t) for lv, o in zip(levels, offsets, strict=True)])
+            + 0.01 * rng.standard_normal((len(levels), episodes))
+        )
+    return out
+
+
+def test_agreement_identical_reversed_merged():
+    a = [["x"], ["y"], ["z"]]
+    assert agreement(a, a) == 1.0
+    assert agreement(a, [["z"], ["y"], ["x"]]) == 0.0
+    assert agreement(a, [["x"], ["y", "z"]]) == pytest.approx(2 / 3)
+    assert agreement([["x", "y", "z"]], a) == 0.0
+    with pytest.raises(ValueError):
+        agreement(a, [["x"], ["y"]])
+
+
+def test_clear_order_is_firm():
+    runs = runs_with([-3.0, -1.0, -1.05], n=4, noise=0.02, seed=0)
+    chosen = infer_levels(runs, CLUSTER, seed=0)
+    assert chosen == ((0,), (1, 2))
+    conf = bootstrap(runs, chosen, CLUSTER, seed=0, resamples=20, names=["a", "b", "c"])
+    assert conf.exact == 1.0 and conf.verdict.startswith("firm")
+    assert conf.above_MM[0, 1] == 1.0 and conf.above_MM[1, 0] == 0.0
+
+
+def test_nearly_equal_modules_are_reported_ambiguous():
+    cluster = ClusterSpec(smooth=5, length=40, max_clusters=2, min_spread=0.0)
+    runs = runs_with([-1.0, -1.0], n=6, noise=0.1, seed=3)
+    chosen = infer_levels(runs, cluster, seed=0)
+    conf = bootstrap(runs, chosen, cluster, seed=0, resamples=40, names=["hip", "knee"])
+    assert conf.exact < 0.9
+    assert conf.verdict.startswith("ambiguous between") and "hip" in conf.verdict
+    assert 0.0 < conf.above_MM[0, 1] < 1.0
+
+
+def test_bootstrap_is_deterministic_for_a_seed():
+    runs = runs_with([-1.0, -1.1, -2.0], n=5, noise=0.1, seed=1)
+    chosen = infer_levels(runs, CLUSTER, seed=0)
+    a = bootstrap(runs, chosen, CLUSTER, seed=5, resamples=15, names=list("abc"))
+    b = bootstrap(runs, chosen, CLUSTER, seed=5, resamples=15, names=list("abc"))
+    assert a.verdict == b.verdict and np.array_equal(a.above_MM, b.above_MM)
+    assert a.alternatives == b.alternatives
+
+
+def test_relative_removes_a_shared_growing_factor():
+    t = np.linspace(0, 1, 50)
+    growth = 1 + 3 * t  # every module grows alike with the Q-values
+    u = np.array([-1.0 * growth, -1.0 * growth * 1.0005, -1.0 * growth * 0.9995])
+    flat = relative(u)
+    np.testing.assert_allclose(flat, np.round(flat, 2), atol=1e-3)  # constant over time
+    assert np.ptp(flat, axis=1).max() < 1e-9
+    result, _, _ = infer_from_runs([u], ClusterSpec(normalise="relative", smooth=1), seed=0)
+    assert result.levels == ((0, 1, 2),)
+
+
+def test_relative_keeps_real_differences():
+    t = np.linspace(0, 1, 50)
+    u = np.array([-3.0 * (1 + t), -1.0 * (1 + t), -1.02 * (1 + t)])
+    result, _, _ = infer_from_runs([u], ClusterSpec(normalise="relative", smooth=1), seed=0)
+    assert result.levels == ((0,), (1, 2))
+
+
+def test_settling_reaches_full_agreement_with_the_final_structure():
+    runs = runs_with([-3.0, -1.0, -1.05], n=2, noise=0.01, seed=0, episodes=80)
+    final = infer_levels(runs, CLUSTER, seed=0)
+    points = settling(runs, final, CLUSTER, seed=0, points=5)
+    assert [p[0] for p in points] == sorted(p[0] for p in points)
+    assert points[-1][1] == 1.0 and points[-1][2] == final
+
+
+def test_settled_stop_rule_stops_once_the_structure_holds():
+    series = runs_with([-3.0, -1.0, -1.05], n=1, noise=0.0, seed=0, episodes=200)[0]
+    probe = SimpleNamespace()
+    rows = []
+    probe.series_ME = lambda: np.array(rows).T
+    rule = SettledStopRule(probe, CLUSTER, seed=0, warmup=20, settle_episodes=30, every=10)
+    stopped_at = None
+    for ep in range(1, 201):
+        rows.append(series[:, ep - 1])
+        if rule.on_episode_end(None, SimpleNamespace(episode=ep)):
+            stopped_at = ep
+            break
+    assert stopped_at is not None and rule.reached
+    assert stopped_at - rule.since >= 30 and stopped_at <= 80
