@@ -97,18 +97,34 @@ def train(
     argv: Sequence[str] | None = None,
 ) -> TrainResult:
     """Stage 2: train ``spec``'s agent with a structure; write curve, summary, checkpoint."""
-    import time
-
-    from .agent.trainer import Trainer
-    from .progress import TaskProgress
-    from .runs import atomic_write_csv, atomic_write_json, prepare_out_dir, write_run_header
-    from .structure import build_file
+    from .runs import FolderLock, fresh_default_dir, prepare_out_dir
 
     plan = make_plan(spec, out_dir=out, command="train")
     chosen = resolve_structure(structure, plan)
     if out is None:
-        plan = make_plan(spec, out_dir=plan.out_dir.parent / f"train-{_slug(chosen.label)}")
+        default = fresh_default_dir(plan.out_dir.parent / f"train-{_slug(chosen.label)}")
+        plan = make_plan(spec, out_dir=default)
     out_dir = prepare_out_dir(plan.out_dir)
+    with FolderLock(out_dir):
+        return _train_locked(spec, plan, chosen, out_dir, steps, quiet, argv)
+
+
+def _train_locked(
+    spec: Spec,
+    plan: Plan,
+    chosen: Structure,
+    out_dir: Path,
+    steps: int | None,
+    quiet: bool,
+    argv: Sequence[str] | None,
+) -> TrainResult:
+    import time
+
+    from .agent.trainer import Trainer
+    from .progress import TaskProgress
+    from .runs import atomic_write_csv, atomic_write_json, write_run_header
+    from .structure import build_file
+
     write_run_header(out_dir, spec, argv, structure=chosen.describe())
     n_steps = steps if steps is not None else spec.train.steps
     if n_steps < 1:
@@ -170,8 +186,9 @@ def infer(
     workers: int | None = None,
     quiet: bool = False,
     argv: Sequence[str] | None = None,
+    resume: bool = False,
 ):
     """Stage 1 and structure inference (see :mod:`posetsearch.inference`)."""
     from .inference import run_inference
 
-    return run_inference(spec, out=out, workers=workers, quiet=quiet, argv=argv)
+    return run_inference(spec, out=out, workers=workers, quiet=quiet, argv=argv, resume=resume)

@@ -140,12 +140,27 @@ def infer(
     seed: Annotated[int | None, typer.Option("--seed", help="Override the spec's seed.")] = None,
     set_: SetOpt = None,
     quiet: QuietOpt = False,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume",
+            help="Continue an interrupted inference in --out: finished runs are kept, the "
+            "others continue from their last checkpoint.",
+        ),
+    ] = False,
 ) -> None:
     """Stage 1 and inference: probe uncertainty, cluster, write structure.json."""
     from .api import infer as run_infer
 
+    if resume and out is None:
+        raise PosetsearchError("--resume needs the --out folder of the inference", "--resume")
     result = run_infer(
-        _load(spec, set_, seed), out=out, workers=workers, quiet=quiet, argv=sys.argv
+        _load(spec, set_, seed),
+        out=out,
+        workers=workers,
+        quiet=quiet,
+        argv=sys.argv,
+        resume=resume,
     )
     typer.echo(result.render())
 

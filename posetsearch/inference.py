@@ -18,6 +18,7 @@ Run folder (``--out``, default ``runs/<spec name>/infer``)::
 from __future__ import annotations
 
 import csv
+import json
 import multiprocessing as mp
 import os
 import queue as queue_mod
@@ -55,27 +56,45 @@ def probe_run(
     out_dir: Path,
     threads: int | None,
     progress: Any = None,
+    resume: bool = False,
 ) -> dict[str, Any]:
-    """One stage-1 run on the parallel structure; series go to ``traces/run_<i>/``."""
+    """One stage-1 run on the parallel structure; series go to ``traces/run_<i>/``.
+
+    With ``resume``, a finished run (its ``summary.json`` exists) is returned as it is, and an
+    unfinished one continues from its last intact checkpoint.
+    """
     from .agent.trainer import Trainer
-    from .probes import ScoreStopRule, SettledStopRule, UncertaintyProbe
-    from .runs import atomic_write_json
+    from .probes import ScoreStopRule, SettledStopRule, StageCheckpointer, UncertaintyProbe
+    from .runs import atomic_write_json, load_checkpoint
 
     names = [m.name for m in modules]
     run_dir = Path(out_dir) / "traces" / f"run_{job.run}"
+    summary_path = run_dir / "summary.json"
+    ckpt_path = run_dir / "checkpoint.pt"
+    if resume and summary_path.exists():
+        return json.loads(summary_path.read_text(encoding="utf-8"))
     run_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     trainer = Trainer(
         spec, modules, parallel(names), seed=job.seed, agent=spec.probe_agent(), threads=threads
     )
-    probe = UncertaintyProbe(spec.probe.estimator, names, run_dir / "series.csv")
+    state = None
+    notes: list[str] = []
+    if resume and ckpt_path.exists():
+        state, notes = load_checkpoint(ckpt_path)
+        trainer.restore(state)
+    probe = UncertaintyProbe(
+        spec.probe.estimator,
+        names,
+        run_dir / "series.csv",
+        resume_episodes=state["stage1"]["episodes"] if state else None,
+    )
     score = ScoreStopRule(spec.probe.warmup_episodes, spec.probe.k, spec.probe.score_window)
-    callbacks: list[Any] = [probe, score]
-    settled = None
+    rules: dict[str, Any] = {"score": score}
     if spec.probe.stop == "settled":
         # the score rule still measures IS and S (reported), but only settling stops the run
         score.stops = False
-        settled = SettledStopRule(
+        rules["settled"] = SettledStopRule(
             probe,
             spec.cluster,
             job.seed,
@@ -83,16 +102,22 @@ def probe_run(
             spec.probe.settle_episodes,
             spec.probe.settle_every,
         )
-        callbacks.append(settled)
+    if state:
+        for name, rule in rules.items():
+            rule.load_state_dict(state["stage1"][name])
+    checkpointer = StageCheckpointer(
+        ckpt_path, probe, rules, spec.probe.checkpoint_every, spec.probe.checkpoint_minutes
+    )
     try:
-        stats = trainer.run(spec.probe.max_steps, callbacks, progress=progress)
+        stats = trainer.run(
+            spec.probe.max_steps - trainer.step,
+            [probe, *rules.values(), checkpointer],
+            progress=progress,
+        )
     finally:
         probe.close()
-    stop_rule = settled if settled is not None else score
-    if stop_rule.reached:
-        stopped_by = spec.probe.stop
-    else:
-        stopped_by = "budget"
+    stop_rule = rules.get("settled", score)
+    stopped_by = spec.probe.stop if stop_rule.reached else "budget"
     summary = {
         "run": job.run,
         "seed": job.seed,
@@ -107,9 +132,10 @@ def probe_run(
         "stop_rule": spec.probe.stop,
         "stopped_by": stopped_by,
         "hit_budget": stopped_by == "budget",
-        "note": score.note,
+        "resumed_from_step": int(state["step"]) if state else None,
+        "note": "; ".join([score.note, *notes]).strip("; "),
     }
-    atomic_write_json(run_dir / "summary.json", summary)
+    atomic_write_json(summary_path, summary)
     return summary
 
 
@@ -120,7 +146,9 @@ def _worker(payload: dict[str, Any]) -> dict[str, Any]:
     modules = [ModuleInfo(**m) for m in payload["modules"]]
     job = ProbeJob(**payload["job"])
     progress = _QueueProgress(payload["queue"], job.run) if payload["queue"] is not None else None
-    return probe_run(spec, modules, job, Path(payload["out"]), payload["threads"], progress)
+    return probe_run(
+        spec, modules, job, Path(payload["out"]), payload["threads"], progress, payload["resume"]
+    )
 
 
 def read_series(path: Path, names: Sequence[str]) -> np.ndarray:
@@ -179,7 +207,7 @@ class InferResult:
 
 
 def _run_jobs(
-    plan: Plan, out_dir: Path, workers: int, threads: int, quiet: bool
+    plan: Plan, out_dir: Path, workers: int, threads: int, quiet: bool, resume: bool
 ) -> list[dict[str, Any]]:
     spec = plan.spec
     jobs = plan.probe_jobs
@@ -202,7 +230,7 @@ def _run_jobs(
                     if progress is not None
                     else None
                 )
-                results.append(probe_run(spec, plan.modules, job, out_dir, threads, bar))
+                results.append(probe_run(spec, plan.modules, job, out_dir, threads, bar, resume))
         return results
     manager = mp.Manager()
     q = manager.Queue() if progress is not None else None
@@ -214,6 +242,7 @@ def _run_jobs(
             "out": str(out_dir),
             "threads": threads,
             "queue": q,
+            "resume": resume,
         }
         for job in jobs
     ]
@@ -260,32 +289,87 @@ def _drain(q: Any, bars: dict[int, Any], timeout: float) -> None:
             bars[run].update(step, None if ret is None else _Ep(ret))
 
 
+def _check_resumable(spec: Spec, out_dir: Path, resume: bool) -> None:
+    """Refuse to overwrite an earlier inference, or to resume one made from another spec."""
+    from .errors import RunFolderError
+
+    saved = out_dir / "spec.resolved.yaml"
+    has_runs = (out_dir / "traces").exists()
+    if not resume:
+        if has_runs:
+            raise RunFolderError(
+                "holds an earlier inference; pass --resume to continue it, or choose another --out",
+                where=f"--out {out_dir}",
+            )
+        return
+    if not saved.exists():
+        raise RunFolderError(
+            "nothing to resume here (no spec.resolved.yaml)", where=f"--out {out_dir}"
+        )
+    import yaml
+
+    before = yaml.safe_load(saved.read_text(encoding="utf-8"))
+    now = spec.model_dump(mode="json")
+    changed = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
+    if changed:
+        raise RunFolderError(
+            f"the spec differs from the one this inference started with (in {', '.join(changed)}); "
+            "resume with the same spec and overrides",
+            where=f"--resume {out_dir}",
+        )
+
+
 def run_inference(
     spec: Spec,
     out: Path | None = None,
     workers: int | None = None,
     quiet: bool = False,
     argv: Sequence[str] | None = None,
+    resume: bool = False,
 ) -> InferResult:
-    """Probe, cluster, order; write ``structure.json`` and the figures into the run folder."""
+    """Probe, cluster, order; write ``structure.json`` and the figures into the run folder.
+
+    ``resume`` continues an interrupted inference in ``out``: finished runs are kept, the
+    others continue from their last checkpoint. The out folder is locked while this runs.
+    """
+    from .runs import FolderLock, fresh_default_dir, prepare_out_dir
+
+    plan = make_plan(spec, out_dir=out, command="infer")
+    if out is None and not resume:
+        plan = make_plan(spec, out_dir=fresh_default_dir(plan.out_dir), command="infer")
+    out_dir = prepare_out_dir(plan.out_dir)
+    with FolderLock(out_dir):
+        return _infer_locked(spec, plan, out_dir, workers, quiet, argv, resume)
+
+
+def _infer_locked(
+    spec: Spec,
+    plan: Plan,
+    out_dir: Path,
+    workers: int | None,
+    quiet: bool,
+    argv: Sequence[str] | None,
+    resume: bool,
+) -> InferResult:
     from .cluster import infer_from_runs
-    from .runs import atomic_write_csv, atomic_write_json, prepare_out_dir, write_run_header
+    from .runs import atomic_write_csv, atomic_write_json, write_run_header
 
     started = time.perf_counter()
-    plan = make_plan(spec, out_dir=out, command="infer")
+    _check_resumable(spec, out_dir, resume)
     n = len(plan.probe_jobs)
     cores = os.cpu_count() or 1
     if workers is not None and workers < 1:
         raise PosetsearchError("must be at least 1", where="--workers")
     workers = min(workers or min(n, cores), n)
     threads = spec.train.threads or max(1, cores // workers)
-    out_dir = prepare_out_dir(plan.out_dir)
     if not quiet:
         import sys
 
-        sys.stderr.write(f"posetsearch infer: writing to {out_dir}\n")
-    write_run_header(out_dir, spec, argv, workers=workers, threads_per_worker=threads)
-    runs = _run_jobs(plan, out_dir, workers, threads, quiet)
+        verb = "resuming in" if resume else "writing to"
+        sys.stderr.write(f"posetsearch infer: {verb} {out_dir}\n")
+    if not resume:
+        write_run_header(out_dir, spec, argv, workers=workers, threads_per_worker=threads)
+    runs = _run_jobs(plan, out_dir, workers, threads, quiet, resume)
     names = plan.names
     series = []
     for r in runs:

@@ -43,18 +43,38 @@ class UncertaintyProbe:
     ``sigma``: ``u_i = std(sigmas of module i)`` (Eq. 5).
     """
 
-    def __init__(self, estimator: str, names: list[str], path: Path | None = None) -> None:
+    def __init__(
+        self,
+        estimator: str,
+        names: list[str],
+        path: Path | None = None,
+        resume_episodes: int | None = None,
+    ) -> None:
+        """``resume_episodes``: continue the series at ``path`` after its first that many
+        episodes (rows written after the checkpoint are dropped: the run replays them)."""
         self.estimator = estimator
         self.names = list(names)
         self.rows: list[tuple[int, int, float, list[float]]] = []  # episode, step, return, u
         self._sum: torch.Tensor | None = None
         self._count = 0
         self._file: TextIO | None = None
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = path.open("w", encoding="utf-8")
-            self._file.write(",".join(["episode", "step", "return", *self.names]) + "\n")
-            self._file.flush()
+        if path is None:
+            return
+        path.parent.mkdir(parents=True, exist_ok=True)
+        header = ",".join(["episode", "step", "return", *self.names]) + "\n"
+        kept: list[str] = []
+        if resume_episodes is not None and path.exists():
+            lines = path.read_text(encoding="utf-8").splitlines()[1:]
+            kept = lines[:resume_episodes]
+            for line in kept:
+                cells = line.split(",")
+                self.rows.append(
+                    (int(cells[0]), int(cells[1]), float(cells[2]), [float(c) for c in cells[3:]])
+                )
+        from .runs import atomic_write_text
+
+        atomic_write_text(path, header + "".join(line + "\n" for line in kept))
+        self._file = path.open("a", encoding="utf-8")
 
     def on_step(self, trainer: Any, info: Any) -> None:
         if self.estimator == "q":
@@ -106,6 +126,21 @@ class ScoreStopRule:
     def on_step(self, trainer: Any, info: Any) -> None:
         pass
 
+    def state_dict(self) -> dict:
+        return {
+            "recent": list(self.recent),
+            "initial_score": self.initial_score,
+            "target": self.target,
+            "score": self.score,
+            "reached": self.reached,
+            "note": self.note,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.recent.extend(state["recent"])
+        self.initial_score, self.target = state["initial_score"], state["target"]
+        self.score, self.reached, self.note = state["score"], state["reached"], state["note"]
+
     def on_episode_end(self, trainer: Any, info: Any) -> bool:
         self.recent.append(float(info.ret))
         self.score = float(np.mean(self.recent))
@@ -121,6 +156,14 @@ class ScoreStopRule:
         if self.target is not None and self.score >= self.target and not self.reached:
             self.reached = True
         return self.reached and self.stops
+
+
+def _as_lists(levels: Any) -> list | None:
+    return None if levels is None else [list(level) for level in levels]
+
+
+def _as_tuples(levels: Any) -> tuple | None:
+    return None if levels is None else tuple(tuple(level) for level in levels)
 
 
 class SettledStopRule:
@@ -147,6 +190,19 @@ class SettledStopRule:
     def on_step(self, trainer: Any, info: Any) -> None:
         pass
 
+    def state_dict(self) -> dict:
+        return {
+            "levels": _as_lists(self.levels),
+            "since": self.since,
+            "reached": self.reached,
+            "history": [[ep, _as_lists(lv)] for ep, lv in self.history],
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.levels, self.since = _as_tuples(state["levels"]), state["since"]
+        self.reached = state["reached"]
+        self.history = [(ep, _as_tuples(lv)) for ep, lv in state["history"]]
+
     def on_episode_end(self, trainer: Any, info: Any) -> bool:
         if info.episode < self.warmup or info.episode % self.every:
             return False
@@ -160,4 +216,39 @@ class SettledStopRule:
         if info.episode - self.since >= self.settle_episodes:
             self.reached = True
             return True
+        return False
+
+
+class StageCheckpointer:
+    """Saves a resumable stage-1 checkpoint every ``every`` episodes or ``minutes``.
+
+    It must come after the probe and stop rules in the callback list, so that what it saves
+    includes this episode's values; the trainer calls it before the env resets.
+    """
+
+    def __init__(
+        self, path: Path, probe: UncertaintyProbe, rules: dict[str, Any], every: int, minutes: float
+    ) -> None:
+        import time
+
+        self.path, self.probe, self.rules = path, probe, rules
+        self.every, self.seconds = every, 60.0 * minutes
+        self._clock = time.monotonic
+        self._last = self._clock()
+
+    def on_step(self, trainer: Any, info: Any) -> None:
+        pass
+
+    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+        if info.episode % self.every and self._clock() - self._last < self.seconds:
+            return False
+        from .runs import save_checkpoint
+
+        state = trainer.checkpoint_state(replay=True)
+        state["stage1"] = {
+            "episodes": len(self.probe.rows),
+            **{name: rule.state_dict() for name, rule in self.rules.items()},
+        }
+        save_checkpoint(state, self.path)
+        self._last = self._clock()
         return False

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import os
@@ -18,6 +19,17 @@ from typing import Any
 from . import __version__
 from .errors import RunFolderError
 from .spec import Spec, spec_to_yaml
+
+
+def fresh_default_dir(path: Path) -> Path:
+    """``path`` if unused, else ``path-2``, ``path-3``, ... (default folders never clash)."""
+    path = Path(path)
+    if not path.exists() or not any(path.iterdir()):
+        return path
+    n = 2
+    while (candidate := path.with_name(f"{path.name}-{n}")).exists():
+        n += 1
+    return candidate
 
 
 def prepare_out_dir(path: Path) -> Path:
@@ -66,12 +78,78 @@ def atomic_write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[
     atomic_write_text(path, buf.getvalue())
 
 
-def atomic_torch_save(obj: Any, path: Path) -> None:
+def save_checkpoint(state: Any, path: Path) -> None:
+    """Write ``path`` atomically with a sha256 sidecar; the previous one becomes ``.prev``."""
     import torch
 
+    path = Path(path)
     buf = io.BytesIO()
-    torch.save(obj, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    torch.save(state, buf)
+    data = buf.getvalue()
+    side = path.with_name(path.name + ".sha256")
+    if path.exists() and side.exists():
+        os.replace(path, path.with_name(path.name + ".prev"))
+        os.replace(side, path.with_name(path.name + ".prev.sha256"))
+    atomic_write_bytes(path, data)
+    atomic_write_text(side, hashlib.sha256(data).hexdigest() + "\n")
+
+
+def load_checkpoint(path: Path) -> tuple[Any, list[str]]:
+    """The newest intact checkpoint at ``path`` (else its ``.prev``), and warnings.
+
+    A file whose sha256 does not match its sidecar is reported and skipped. Raises
+    :class:`RunFolderError` when neither is intact.
+    """
+    import torch
+
+    path = Path(path)
+    warnings: list[str] = []
+    for candidate in (path, path.with_name(path.name + ".prev")):
+        side = candidate.with_name(candidate.name + ".sha256")
+        if not candidate.exists():
+            continue
+        data = candidate.read_bytes()
+        expected = side.read_text().strip() if side.exists() else None
+        if expected != hashlib.sha256(data).hexdigest():
+            warnings.append(f"{candidate} is corrupt (checksum mismatch); skipped")
+            continue
+        return torch.load(io.BytesIO(data), weights_only=True), warnings
+    raise RunFolderError(
+        "no intact checkpoint to resume from" + (f" ({'; '.join(warnings)})" if warnings else ""),
+        where=str(path),
+    )
+
+
+class FolderLock:
+    """An exclusive lock on a run folder: a second process on it is refused, clearly."""
+
+    def __init__(self, folder: Path) -> None:
+        self.path = Path(folder) / ".lock"
+        self._fd: int | None = None
+
+    def __enter__(self) -> FolderLock:
+        import fcntl
+
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 64).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise RunFolderError(
+                f"another posetsearch process (pid {holder}) is using this folder; wait for "
+                "it or choose another --out",
+                where=str(self.path.parent),
+            ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self._fd = fd
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing releases the lock
+            self._fd = None
 
 
 _PACKAGES = ("torch", "gymnasium", "mujoco", "numpy", "tslearn", "networkx", "pydantic", "optuna")

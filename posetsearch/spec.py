@@ -258,6 +258,14 @@ class ProbeSpec(_Model):
     settle_every: PosInt = Field(
         default=10, description="settled: re-infer the run's structure every this many episodes."
     )
+    checkpoint_every: PosInt = Field(
+        default=50,
+        description="Save a resumable checkpoint (weights, optimiser, replay, RNG states, "
+        "series) every this many episodes of a run...",
+    )
+    checkpoint_minutes: Float = Field(
+        default=5.0, gt=0, description="...and at least every this many minutes."
+    )
 
 
 class ClusterSpec(_Model):

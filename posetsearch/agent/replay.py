@@ -93,6 +93,30 @@ class ReplayBuffer:
             torch.from_numpy(self.terminated[idx].astype(np.float32)).to(dev),
         )
 
+    def state_dict(self) -> dict:
+        """The filled part of the ring as tensors (loadable with ``weights_only=True``)."""
+        n = self.filled
+        return {
+            "obs": torch.from_numpy(self.obs[:n].copy()),
+            "actions": torch.from_numpy(self.actions[:n].copy()),
+            "rewards": torch.from_numpy(self.rewards[:n].copy()),
+            "terminated": torch.from_numpy(self.terminated[:n].copy()),
+            "starts": torch.from_numpy(self.starts[:n].copy()),
+            "head": self.head,
+            "filled": self.filled,
+            "open_slot": -1 if self._open_slot is None else self._open_slot,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        n = int(state["filled"])
+        if n > self.capacity:
+            raise ValueError("checkpointed replay is larger than this buffer")
+        for name in ("obs", "actions", "rewards", "terminated", "starts"):
+            getattr(self, name)[:n] = state[name].numpy()
+        self.head = int(state["head"])
+        self.filled = n
+        self._open_slot = None if int(state["open_slot"]) < 0 else int(state["open_slot"])
+
     def nbytes(self) -> int:
         return sum(
             a.nbytes for a in (self.obs, self.actions, self.rewards, self.terminated, self.starts)

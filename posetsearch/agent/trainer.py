@@ -153,6 +153,7 @@ class Trainer:
         self.step = 0
         self.episode = 0
         self._obs: np.ndarray | None = None
+        self._started = False
         mask = self.net.valid_mask()
         self.valid_MK = None if mask is None else mask.to(self.device)
 
@@ -232,7 +233,10 @@ class Trainer:
         stats = TrainStats()
         agent = self.agent
         if self._obs is None:
-            self._obs, _ = self.env.reset(seed=self.seed)
+            # The first episode is seeded; later ones (also after a restore) continue the
+            # env's own RNG stream, so a resumed run resets exactly as the original did.
+            self._obs, _ = self.env.reset(seed=None if self._started else self.seed)
+            self._started = True
         obs = self._obs
         ep_return, ep_len = 0.0, 0
         end = self.step + int(steps)
@@ -259,7 +263,6 @@ class Trainer:
                 self.episode += 1
                 episode = EpisodeInfo(self.episode, self.step, ep_return, ep_len)
                 ep_return, ep_len = 0.0, 0
-                obs, _ = self.env.reset()
                 if eval_every and self.episode % eval_every == 0:
                     stats.train_seconds += time.perf_counter() - t0
                     t_eval = time.perf_counter()
@@ -276,7 +279,11 @@ class Trainer:
                     progress.update(self.step, episode)
                 if stop:
                     stats.stopped_by_callback = True
+                    obs = None
                     break
+                # reset after the callbacks: a checkpoint taken there holds the env's RNG
+                # as it was before this reset, which a resumed run replays
+                obs, _ = self.env.reset()
             elif progress is not None and self.step % 500 == 0:
                 progress.update(self.step, None)
         stats.train_seconds += time.perf_counter() - t0
@@ -287,8 +294,12 @@ class Trainer:
 
     # -- checkpoints --------------------------------------------------------------------------
 
-    def checkpoint_state(self) -> dict:
-        return {
+    def checkpoint_state(self, replay: bool = False) -> dict:
+        """Everything needed to continue: weights, target, optimiser, counters, RNG states
+        (numpy, replay, torch, the env's), and with ``replay`` the replay buffer. Take it at
+        an episode boundary (in ``on_episode_end``), before the env resets."""
+        env_rng = getattr(self.env.unwrapped, "np_random", None)
+        state = {
             "format": "posetsearch.checkpoint",
             "version": 1,
             "learner": self.learner.state_dict(),
@@ -298,13 +309,32 @@ class Trainer:
                 "numpy": self.rng.bit_generator.state,
                 "buffer": self.buffer.rng.bit_generator.state,
                 "torch": torch.get_rng_state(),
+                "env": env_rng.bit_generator.state if env_rng is not None else None,
             },
             "structure": [list(level) for level in self.structure.levels],
             "independent": self.structure.independent,
             "modules": [m.name for m in self.modules],
         }
+        if replay:
+            state["replay"] = self.buffer.state_dict()
+        return state
 
-    def save_checkpoint(self, path: Path) -> None:
-        from ..runs import atomic_torch_save
+    def restore(self, state: dict) -> None:
+        """Continue from :meth:`checkpoint_state`; the next ``run`` resets the env."""
+        self.learner.load_state_dict(state["learner"])
+        self.step = int(state["step"])
+        self.episode = int(state["episode"])
+        self.rng.bit_generator.state = state["rng"]["numpy"]
+        self.buffer.rng.bit_generator.state = state["rng"]["buffer"]
+        torch.set_rng_state(state["rng"]["torch"])
+        if state["rng"]["env"] is not None:
+            self.env.unwrapped.np_random.bit_generator.state = state["rng"]["env"]
+        if "replay" in state:
+            self.buffer.load_state_dict(state["replay"])
+        self._obs = None
+        self._started = True
 
-        atomic_torch_save(self.checkpoint_state(), path)
+    def save_checkpoint(self, path: Path, replay: bool = False) -> None:
+        from ..runs import save_checkpoint
+
+        save_checkpoint(self.checkpoint_state(replay), path)

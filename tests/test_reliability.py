@@ -1,0 +1,136 @@
+"""Resume after kill -9, locks, checksummed checkpoints, divergence guard."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+from conftest import run_cli, write_spec
+
+from posetsearch.errors import RunFolderError
+from posetsearch.runs import FolderLock, load_checkpoint, save_checkpoint
+
+RESUMABLE = """
+name: resumable
+env: {id: Hopper-v5}
+network: {trunk: [32], module_hidden: [16]}
+agent: {learning_starts: 100, buffer_size: 5000, target_update: 200}
+train: {threads: 1}
+probe: {runs: 2, warmup_episodes: 400, score_window: 5, max_steps: 2500, checkpoint_every: 5}
+cluster: {smooth: 3, length: 20, bootstrap: 5}
+"""
+
+
+@pytest.mark.slow
+def test_resume_after_kill_gives_the_same_series_and_structure(tmp_path, capsys):
+    spec = write_spec(tmp_path, RESUMABLE)
+    ref = tmp_path / "ref"
+    code, _, err = run_cli(["infer", spec, "--out", ref, "--workers", "1", "-q"], capsys)
+    assert code == 0, err
+
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "posetsearch",
+            "infer",
+            str(spec),
+            "--out",
+            str(out),
+            "--workers",
+            "1",
+            "-q",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    ckpt = out / "traces" / "run_1" / "checkpoint.pt"
+    deadline = time.monotonic() + 120
+    while not ckpt.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)  # mid-way through run 1, run 0 finished
+    proc.wait()
+    assert not (out / "structure.json").exists()
+    run0_summary = (out / "traces" / "run_0" / "summary.json").read_text()
+
+    code, _, err = run_cli(
+        ["infer", spec, "--out", out, "--resume", "--workers", "1", "-q"], capsys
+    )
+    assert code == 0, err
+    for run in (0, 1):
+        a = (ref / "traces" / f"run_{run}" / "series.csv").read_text()
+        b = (out / "traces" / f"run_{run}" / "series.csv").read_text()
+        assert a == b, f"run {run} differs after resume"
+    assert (out / "traces" / "run_0" / "summary.json").read_text() == run0_summary  # not rerun
+    resumed = json.loads((out / "traces" / "run_1" / "summary.json").read_text())
+    assert resumed["resumed_from_step"] and resumed["resumed_from_step"] < resumed["steps"]
+    s_ref = json.loads((ref / "structure.json").read_text())
+    s_out = json.loads((out / "structure.json").read_text())
+    assert s_ref["levels"] == s_out["levels"]
+    assert s_ref["uncertainty"] == s_out["uncertainty"]
+
+
+def test_a_second_process_on_one_folder_is_refused(tmp_path, capsys, tiny_hopper):
+    out = tmp_path / "busy"
+    out.mkdir()
+    with FolderLock(out):
+        code, _, err = run_cli(["infer", tiny_hopper, "--out", out, "-q"], capsys)
+        assert code == 2 and "another posetsearch process" in err and str(os.getpid()) in err
+        code, _, err = run_cli(["train", tiny_hopper, "--out", out, "-q"], capsys)
+        assert code == 2 and "another posetsearch process" in err
+    code, _, err = run_cli(["train", tiny_hopper, "--out", out, "-q"], capsys)
+    assert code == 0, err  # free again once the holder is gone
+
+
+def test_corrupt_checkpoint_is_reported_and_the_previous_one_used(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint({"step": torch.tensor(1)}, path)
+    save_checkpoint({"step": torch.tensor(2)}, path)
+    state, warnings = load_checkpoint(path)
+    assert int(state["step"]) == 2 and not warnings
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    state, warnings = load_checkpoint(path)
+    assert int(state["step"]) == 1 and "corrupt" in warnings[0]
+    prev = tmp_path / "checkpoint.pt.prev"
+    prev.write_bytes(b"garbage")
+    with pytest.raises(RunFolderError, match="no intact checkpoint"):
+        load_checkpoint(path)
+
+
+def test_existing_inference_is_not_overwritten_and_resume_needs_the_same_spec(
+    tmp_path, capsys, toy_spec
+):
+    out = tmp_path / "o"
+    assert run_cli(["infer", toy_spec, "--out", out, "--workers", "1", "-q"], capsys)[0] == 0
+    before = (out / "structure.json").read_text()
+    code, _, err = run_cli(["infer", toy_spec, "--out", out, "-q"], capsys)
+    assert code == 2 and "--resume" in err
+    code, _, err = run_cli(["infer", toy_spec, "--out", out, "--resume", "--seed", "9"], capsys)
+    assert code == 2 and "seed" in err
+    code, _, err = run_cli(["infer", toy_spec, "--resume"], capsys)
+    assert code == 2 and "--out" in err
+    assert (out / "structure.json").read_text() == before
+
+
+def test_diverging_loss_stops_with_the_step_named(tmp_path, capsys):
+    spec = write_spec(
+        tmp_path,
+        """
+        env: {id: Hopper-v5}
+        network: {trunk: [16], module_hidden: [8]}
+        agent: {learning_starts: 50, lr: 1.0e+30, grad_clip: null, buffer_size: 1000}
+        train: {steps: 400, eval_every: 1000, eval_games: 1}
+        """,
+    )
+    code, out, err = run_cli(["train", spec, "--out", tmp_path / "o", "-q"], capsys)
+    assert code == 2 and "diverged" in err and "at step" in err and "Traceback" not in err
