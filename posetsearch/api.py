@@ -72,22 +72,6 @@ def _progress(quiet: bool):
         yield progress
 
 
-class _CurveRecorder:
-    """Collects one row per training episode for ``curve.csv``."""
-
-    def __init__(self) -> None:
-        self.rows: list[tuple[Any, ...]] = []
-
-    def on_step(self, trainer: Any, info: Any) -> None:
-        pass
-
-    def on_episode_end(self, trainer: Any, info: Any) -> bool:
-        self.rows.append(
-            (info.episode, info.step, round(info.ret, 6), info.length, info.eval_return)
-        )
-        return False
-
-
 def train(
     spec: Spec,
     structure: str = "parallel",
@@ -118,61 +102,17 @@ def _train_locked(
     quiet: bool,
     argv: Sequence[str] | None,
 ) -> TrainResult:
-    import time
-
-    from .agent.trainer import Trainer
     from .progress import TaskProgress
-    from .runs import atomic_write_csv, atomic_write_json, write_run_header
-    from .structure import build_file
+    from .runs import write_run_header
+    from .training import train_run
 
-    write_run_header(out_dir, spec, argv, structure=chosen.describe())
     n_steps = steps if steps is not None else spec.train.steps
     if n_steps < 1:
         raise PosetsearchError("must be at least 1", where="--steps")
-    started = time.perf_counter()
-    trainer = Trainer(spec, plan.modules, chosen, seed=spec.seed, threads=spec.train.threads)
-    recorder = _CurveRecorder()
+    write_run_header(out_dir, spec, argv, structure=chosen.describe())
     with _progress(quiet) as progress:
         bar = TaskProgress(progress, f"train {chosen.label}", n_steps) if progress else None
-        stats = trainer.run(
-            n_steps,
-            [recorder],
-            eval_every=spec.train.eval_every,
-            eval_games=spec.train.eval_games,
-            progress=bar,
-            checkpoint=out_dir / "checkpoint.pt",
-        )
-    t_eval = time.perf_counter()
-    final = trainer.evaluate(spec.train.eval_games)
-    stats.eval_seconds += time.perf_counter() - t_eval
-    stats.evaluations.append((trainer.episode, trainer.step, final))
-    trainer.save_checkpoint(out_dir / "checkpoint.pt")
-    atomic_write_csv(
-        out_dir / "curve.csv", ["episode", "step", "return", "length", "eval_return"], recorder.rows
-    )
-    structure_file = build_file(chosen, spec.env.id, plan.modules).model_dump(mode="json")
-    evals = [e[2] for e in stats.evaluations]
-    summary = {
-        "steps": stats.steps,
-        "episodes": stats.episodes,
-        "wall_seconds": round(time.perf_counter() - started, 3),
-        "train_seconds": round(stats.train_seconds, 3),
-        "eval_seconds": round(stats.eval_seconds, 3),
-        "steps_per_second": round(stats.steps_per_second, 2),
-        "final_eval_return": final,
-        "best_eval_return": max(evals) if evals else None,
-        "evaluations": [{"episode": e, "step": s, "return": r} for e, s, r in stats.evaluations],
-        "structure": {
-            "description": chosen.describe(),
-            "label": chosen.label,
-            "levels": structure_file["levels"],
-            "independent": chosen.independent,
-        },
-        "seed": spec.seed,
-        "device": str(trainer.device),
-        "spec": spec.model_dump(mode="json"),
-    }
-    atomic_write_json(out_dir / "summary.json", summary)
+        summary = train_run(spec, plan.modules, chosen, spec.seed, n_steps, out_dir, bar)
     return TrainResult(out_dir, chosen, summary)
 
 

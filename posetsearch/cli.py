@@ -183,9 +183,48 @@ def _not_built(command: str, issue: str) -> None:
 
 
 @app.command()
-def compare(spec: SpecArg, set_: SetOpt = None) -> None:
-    """Train several structures side by side and write a report (not built yet)."""
-    _not_built("compare", "see the compare issue")
+def compare(
+    spec: SpecArg,
+    structures: Annotated[
+        str | None,
+        typer.Option(
+            "--structures",
+            help="Comma-separated: parallel, sequential, independent, inferred, inverse, ddpg, "
+            "or a name from reference_structures. Default: all of them (ddpg when "
+            "stable-baselines3 is installed).",
+        ),
+    ] = None,
+    structure_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--structure-file", help="The inferred structure; without it, inference runs first."
+        ),
+    ] = None,
+    seeds: Annotated[int, typer.Option("--seeds", help="Seeds per structure.")] = 2,
+    steps: Annotated[int | None, typer.Option("--steps", help="Override train.steps.")] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="Worker processes (default: cores).")
+    ] = None,
+    out: OutOpt = None,
+    set_: SetOpt = None,
+    quiet: QuietOpt = False,
+) -> None:
+    """Train several structures for the same budget and seeds; write report.md, curves.png."""
+    from .compare import run_compare
+
+    labels = [s.strip() for s in structures.split(",") if s.strip()] if structures else None
+    result = run_compare(
+        _load(spec, set_),
+        structures=labels,
+        seeds=seeds,
+        steps=steps,
+        workers=workers,
+        out=out,
+        structure_file=structure_file,
+        quiet=quiet,
+        argv=sys.argv,
+    )
+    typer.echo(result.render())
 
 
 @app.command()

@@ -1,7 +1,7 @@
 """Reference documentation generated from the code, so the README cannot drift from it.
 
-``python -m posetsearch.docs`` prints the spec reference that README.md embeds; a test
-checks that the README holds exactly this text.
+``python -m posetsearch.docs`` prints the spec reference that README.md embeds, and
+``python -m posetsearch.docs --write`` updates README.md; a test checks that they agree.
 """
 
 from __future__ import annotations
@@ -56,5 +56,20 @@ def spec_reference_markdown() -> str:
     return "\n".join([START, "", *out, END])
 
 
+def update_readme(path: str = "README.md") -> None:
+    """Replace the README's generated block with the current reference."""
+    from pathlib import Path
+
+    readme = Path(path)
+    text = readme.read_text(encoding="utf-8")
+    i, j = text.index(START), text.index(END) + len(END)
+    readme.write_text(text[:i] + spec_reference_markdown() + text[j:], encoding="utf-8")
+
+
 if __name__ == "__main__":
-    print(spec_reference_markdown())
+    import sys
+
+    if sys.argv[1:] == ["--write"]:
+        update_readme()
+    else:
+        print(spec_reference_markdown())

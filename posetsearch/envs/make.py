@@ -7,6 +7,8 @@ raises :class:`EnvironmentSpecError` naming the spec field, before any training 
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,6 +30,23 @@ class ModuleInfo:
     high: float
 
 
+def _import_from_here(module_name: str):
+    """Import a module from the installed packages or, failing that, the current folder
+    (as ``python -m`` would), so ``examples.sailing:SailingEnv`` works from a checkout."""
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        here = os.getcwd()
+        if exc.name != module_name.split(".")[0] or here in sys.path:
+            raise
+        sys.path.insert(0, here)
+        try:
+            return importlib.import_module(module_name)
+        except ModuleNotFoundError:
+            sys.path.remove(here)
+            raise exc from None
+
+
 def _load_entry_point(target: str) -> type:
     module_name, _, attr = target.partition(":")
     if not module_name or not attr:
@@ -35,11 +54,16 @@ def _load_entry_point(target: str) -> type:
             f"entry point {target!r} must look like 'package.module:Class'", where="env.id"
         )
     try:
-        module = importlib.import_module(module_name)
+        module = _import_from_here(module_name)
     except Exception as exc:  # any import failure is the spec's problem, reported as such
+        hint = (
+            " (is it installed, or in the folder you run posetsearch from?)"
+            if isinstance(exc, ModuleNotFoundError)
+            else ""
+        )
         raise EnvironmentSpecError(
             f"cannot import module '{module_name}' of entry point {target!r}: "
-            f"{type(exc).__name__}: {exc}",
+            f"{type(exc).__name__}: {exc}{hint}",
             where="env.id",
         ) from None
     try:

@@ -1,0 +1,460 @@
+"""``posetsearch compare``: train several structures for the same budget and seeds, report.
+
+Out folder (``--out``, default ``runs/<spec name>/compare``)::
+
+    report.md                 the table, the structures side by side, the figure, run times
+    table.csv                 per structure: max mean eval return (paper Table 2), its std, ...
+    curves.png                training return (smoothed over 20 episodes) and evaluation
+                              return, mean and std over seeds, against steps (paper Fig. 5)
+    runs/<structure>/seed_<s>/  curve.csv, summary.json, checkpoint.pt of each run
+    infer/                    the inference, when ``inferred`` had to be run first
+
+A finished run (its ``summary.json`` exists) is never repeated when the command is re-run
+with the same out folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import multiprocessing as mp
+import os
+import time
+import warnings
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .envs.make import ModuleInfo
+from .errors import PosetsearchError
+from .plan import Plan, make_plan
+from .spec import Spec
+from .structure import Structure, from_levels, independent, load_structure, parallel, sequential
+
+DEFAULT = ("parallel", "sequential", "independent", "inferred", "inverse")
+
+
+def _ddpg_available() -> bool:
+    try:
+        import stable_baselines3  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def resolve_structures(
+    labels: Sequence[str], plan: Plan, inferred: Path | None
+) -> dict[str, Structure | None]:
+    """label -> Structure (``None`` for ddpg, the continuous-action baseline)."""
+    names = plan.names
+    out: dict[str, Structure | None] = {}
+    for label in labels:
+        if label == "parallel":
+            out[label] = parallel(names)
+        elif label == "sequential":
+            out[label] = sequential(names)
+        elif label == "independent":
+            out[label] = independent(names)
+        elif label in ("inferred", "inverse"):
+            if inferred is None:
+                raise PosetsearchError("needs the inferred structure file", where=label)
+            s = load_structure(inferred, plan.modules)
+            s = Structure(s.levels, s.independent, label="inferred")
+            out[label] = (
+                s if label == "inferred" else Structure(s.inverse().levels, False, label="inverse")
+            )
+        elif label in plan.spec.reference_structures:
+            out[label] = from_levels(plan.spec.reference_structures[label], label=label)
+        elif label == "ddpg":
+            if not _ddpg_available():
+                raise PosetsearchError(
+                    "ddpg needs stable-baselines3: pip install 'posetsearch[baselines]'",
+                    where="--structures ddpg",
+                )
+            out[label] = None
+        else:
+            known = ", ".join([*DEFAULT, *plan.spec.reference_structures, "ddpg"])
+            raise PosetsearchError(f"unknown structure {label!r}; known: {known}", "--structures")
+    return out
+
+
+def _ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> dict[str, Any]:
+    """DDPG from stable-baselines3 on the continuous env, recorded like our runs."""
+    from stable_baselines3 import DDPG
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    from .envs.make import make_env
+    from .runs import atomic_write_csv, atomic_write_json
+    from .training import CURVE_HEADER
+
+    env = make_env(spec.env)
+    eval_env = make_env(spec.env)
+    eval_env.reset(seed=seed + 1_000_003)
+    m = env.action_space.shape[0]
+    rows: list[tuple[Any, ...]] = []
+    evals: list[tuple[int, int, float]] = []
+    clock = {"eval": 0.0}
+
+    def evaluate(model) -> float:
+        t0 = time.perf_counter()
+        total = []
+        for _ in range(spec.train.eval_games):
+            obs, _ = eval_env.reset()
+            ret, done = 0.0, False
+            while not done:
+                action, _ = model.predict(obs, deterministic=True)
+                obs, r, term, trunc, _ = eval_env.step(action)
+                ret += float(r)
+                done = term or trunc
+            total.append(ret)
+        clock["eval"] += time.perf_counter() - t0
+        return float(np.mean(total))
+
+    class Record(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.ret, self.len, self.episode = 0.0, 0, 0
+
+        def _on_step(self) -> bool:
+            self.ret += float(self.locals["rewards"][0])
+            self.len += 1
+            if self.locals["dones"][0]:
+                self.episode += 1
+                ev = None
+                if self.episode % spec.train.eval_every == 0:
+                    ev = evaluate(self.model)
+                    evals.append((self.episode, self.num_timesteps, ev))
+                rows.append((self.episode, self.num_timesteps, round(self.ret, 6), self.len, ev))
+                self.ret, self.len = 0.0, 0
+            return True
+
+    started = time.perf_counter()
+    model = DDPG(
+        "MlpPolicy",
+        env,
+        learning_rate=spec.agent.lr,
+        buffer_size=min(spec.agent.buffer_size, max(steps, 1)),
+        learning_starts=spec.agent.learning_starts,
+        batch_size=spec.agent.batch_size,
+        gamma=spec.agent.gamma,
+        action_noise=NormalActionNoise(np.zeros(m), 0.1 * np.ones(m)),
+        policy_kwargs={"net_arch": list(spec.network.trunk)},
+        seed=seed,
+        device="auto" if spec.device == "auto" else spec.device,
+        verbose=0,
+    )
+    model.learn(total_timesteps=steps, callback=Record())
+    wall = time.perf_counter() - started
+    final = evaluate(model)
+    evals.append((len(rows), steps, final))
+    atomic_write_csv(out_dir / "curve.csv", CURVE_HEADER, rows)
+    summary = {
+        "steps": steps,
+        "episodes": len(rows),
+        "wall_seconds": round(time.perf_counter() - started, 3),
+        "eval_seconds": round(clock["eval"], 3),
+        "steps_per_second": round(steps / max(wall - clock["eval"], 1e-9), 2),
+        "final_eval_return": final,
+        "best_eval_return": max(e[2] for e in evals),
+        "evaluations": [{"episode": e, "step": s, "return": r} for e, s, r in evals],
+        "structure": {"description": "DDPG (stable-baselines3)", "label": "ddpg", "levels": []},
+        "seed": seed,
+        "spec": spec.model_dump(mode="json"),
+    }
+    atomic_write_json(out_dir / "summary.json", summary)
+    return summary
+
+
+def _job(payload: dict[str, Any]) -> tuple[str, int, dict[str, Any]]:
+    """Worker entry point: one (structure, seed) run into its folder (plain-data arguments)."""
+    warnings.filterwarnings("ignore")
+    from .training import train_run
+
+    spec = Spec.model_validate(payload["spec"])
+    out_dir = Path(payload["out"])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if payload["levels"] is None:
+        summary = _ddpg_run(spec, payload["seed"], payload["steps"], out_dir)
+    else:
+        structure = Structure(
+            tuple(tuple(level) for level in payload["levels"]),
+            payload["independent"],
+            payload["label"],
+        )
+        modules = [ModuleInfo(**m) for m in payload["modules"]]
+        summary = train_run(
+            spec,
+            modules,
+            structure,
+            payload["seed"],
+            payload["steps"],
+            out_dir,
+            threads=payload["threads"],
+        )
+    return payload["label"], payload["seed"], summary
+
+
+@dataclass(frozen=True)
+class CompareResult:
+    out_dir: Path
+    table: list[dict[str, Any]]
+    ran: int
+    reused: int
+
+    def render(self) -> str:
+        lines = [
+            f"compared {len(self.table)} structures ({self.ran} runs trained, "
+            f"{self.reused} reused) in {self.out_dir}:"
+        ]
+        lines.append(
+            f"  {'structure':<14}{'max mean eval':>14}{'std':>8}{'final':>9}{'steps/s':>9}"
+        )
+        for row in self.table:
+            lines.append(
+                f"  {row['structure']:<14}{row['max_mean_eval_return']:>14.1f}"
+                f"{row['std_at_max']:>8.1f}{row['final_mean_eval_return']:>9.1f}"
+                f"{row['mean_steps_per_second']:>9.0f}"
+            )
+        lines.append(f"  report: {self.out_dir / 'report.md'}")
+        return "\n".join(lines)
+
+
+def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    with path.open(encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    return (
+        np.array([float(r["step"]) for r in rows]),
+        np.array([float(r["return"]) for r in rows]),
+    )
+
+
+def aggregate(labels: Sequence[str], summaries: dict[tuple[str, int], dict]) -> list[dict]:
+    """Paper Table 2: per structure, the maximum over evaluation points of the mean over seeds."""
+    table = []
+    for label in labels:
+        runs = [s for (lab, _), s in sorted(summaries.items()) if lab == label]
+        per_seed = [[e["return"] for e in s["evaluations"]] for s in runs]
+        n = min(len(p) for p in per_seed)
+        grid = np.array([p[:n] for p in per_seed])  # seeds x evaluation points
+        mean, std = grid.mean(axis=0), grid.std(axis=0)
+        k = int(np.argmax(mean))
+        table.append(
+            {
+                "structure": label,
+                "description": runs[0]["structure"]["description"],
+                "seeds": len(runs),
+                "max_mean_eval_return": float(mean[k]),
+                "std_at_max": float(std[k]),
+                "final_mean_eval_return": float(np.mean([s["final_eval_return"] for s in runs])),
+                "mean_steps_per_second": float(np.mean([s["steps_per_second"] for s in runs])),
+                "mean_wall_seconds": float(np.mean([s["wall_seconds"] for s in runs])),
+            }
+        )
+    return table
+
+
+def plot_curves(
+    labels: Sequence[str],
+    run_dirs: dict[tuple[str, int], Path],
+    summaries: dict[tuple[str, int], dict],
+    steps: int,
+    path: Path,
+) -> None:
+    from .cluster import moving_mean
+    from .figures import _save, plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    grid = np.linspace(0, steps, 100)
+    for label in labels:
+        keys = [k for k in run_dirs if k[0] == label]
+        curves = []
+        for key in keys:
+            x, y = _read_curve(run_dirs[key] / "curve.csv")
+            if len(x) == 0:
+                continue
+            smooth = moving_mean(y[None, :], 20)[0]
+            curves.append(np.interp(grid, x, smooth, left=np.nan))
+        if curves:
+            c = np.array(curves)
+            with warnings.catch_warnings():  # grid points before any seed's first episode
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean, std = np.nanmean(c, axis=0), np.nanstd(c, axis=0)
+            line = ax1.plot(grid, mean, label=label)[0]
+            ax1.fill_between(grid, mean - std, mean + std, alpha=0.2, color=line.get_color())
+        evals = [summaries[k]["evaluations"] for k in keys]
+        n = min(len(e) for e in evals)
+        xs = np.mean([[p["step"] for p in e[:n]] for e in evals], axis=0)
+        ys = np.array([[p["return"] for p in e[:n]] for e in evals])
+        line = ax2.plot(xs, ys.mean(axis=0), "o-", ms=3, label=label)[0]
+        ax2.fill_between(
+            xs, ys.mean(0) - ys.std(0), ys.mean(0) + ys.std(0), alpha=0.2, color=line.get_color()
+        )
+    ax1.set_title("training return (moving mean over 20 episodes)")
+    ax2.set_title("evaluation return (greedy)")
+    for ax in (ax1, ax2):
+        ax.set_xlabel("environment steps")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    ax1.set_ylabel("return, mean and std over seeds")
+    _save(fig, path)
+
+
+def write_report(
+    out_dir: Path,
+    spec: Spec,
+    table: list[dict],
+    structures: dict,
+    summaries: dict,
+    steps: int,
+    seeds: list[int],
+    argv: Sequence[str] | None,
+) -> None:
+    from .runs import atomic_write_csv, atomic_write_text
+
+    atomic_write_csv(out_dir / "table.csv", list(table[0]), [list(r.values()) for r in table])
+    lines = [
+        f"# posetsearch compare: {spec.name} ({spec.env.id})",
+        "",
+        f"{len(seeds)} seeds ({', '.join(map(str, seeds))}), {steps:,} steps per run, evaluation "
+        f"every {spec.train.eval_every} episodes over {spec.train.eval_games} greedy games.",
+        "",
+        f"Command: `{' '.join(argv) if argv else 'posetsearch compare'}`",
+        "",
+        "## Maximum mean evaluation return (as the paper's Table 2)",
+        "",
+        "| structure | max mean eval return | std over seeds | final mean eval | steps/s |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for r in table:
+        lines.append(
+            f"| {r['structure']} | {r['max_mean_eval_return']:.1f} | {r['std_at_max']:.1f} | "
+            f"{r['final_mean_eval_return']:.1f} | {r['mean_steps_per_second']:.0f} |"
+        )
+    lines += ["", "![learning curves](curves.png)", "", "## Structures", ""]
+    for label, s in structures.items():
+        lines.append(f"- **{label}**: {s.describe() if s is not None else 'DDPG (continuous)'}")
+    lines += [
+        "",
+        "## Runs",
+        "",
+        "| structure | seed | steps | wall s | steps/s | best eval |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for (label, seed), s in sorted(summaries.items()):
+        lines.append(
+            f"| {label} | {seed} | {s['steps']:,} | {s['wall_seconds']:.0f} | "
+            f"{s['steps_per_second']:.0f} | {s['best_eval_return']:.1f} |"
+        )
+    atomic_write_text(out_dir / "report.md", "\n".join(lines) + "\n")
+
+
+def run_compare(
+    spec: Spec,
+    structures: Sequence[str] | None = None,
+    seeds: int = 2,
+    steps: int | None = None,
+    workers: int | None = None,
+    out: Path | None = None,
+    structure_file: Path | None = None,
+    quiet: bool = False,
+    argv: Sequence[str] | None = None,
+) -> CompareResult:
+    """Train every structure for the same budget and seeds; write the report."""
+    from .plan import derive_seeds
+    from .runs import FolderLock, prepare_out_dir, write_run_header
+
+    if seeds < 1:
+        raise PosetsearchError("must be at least 1", where="--seeds")
+    n_steps = steps if steps is not None else spec.train.steps
+    if n_steps < 1:
+        raise PosetsearchError("must be at least 1", where="--steps")
+    plan = make_plan(spec, out_dir=out, command="compare")
+    labels = (
+        list(structures)
+        if structures
+        else [*DEFAULT, *spec.reference_structures, *(["ddpg"] if _ddpg_available() else [])]
+    )
+    if len(set(labels)) != len(labels):
+        raise PosetsearchError("a structure is named twice", where="--structures")
+    out_dir = prepare_out_dir(plan.out_dir)
+    with FolderLock(out_dir):
+        write_run_header(out_dir, spec, argv, structures=labels, seeds=seeds, steps=n_steps)
+        inferred = structure_file
+        if inferred is None and {"inferred", "inverse"} & set(labels):
+            inferred = out_dir / "infer" / "structure.json"
+            if not inferred.exists():
+                from .inference import run_inference
+
+                resume = (out_dir / "infer" / "traces").exists()
+                run_inference(
+                    spec,
+                    out=out_dir / "infer",
+                    workers=workers,
+                    quiet=quiet,
+                    argv=argv,
+                    resume=resume,
+                )
+        resolved = resolve_structures(labels, plan, inferred)
+        run_seeds = derive_seeds(spec.seed + 7919, seeds)  # a stream apart from stage 1's
+        cores = os.cpu_count() or 1
+        jobs, summaries, run_dirs = [], {}, {}
+        for label, s in resolved.items():
+            for seed in run_seeds:
+                run_dir = out_dir / "runs" / label / f"seed_{seed}"
+                run_dirs[(label, seed)] = run_dir
+                done = run_dir / "summary.json"
+                if done.exists():
+                    summaries[(label, seed)] = json.loads(done.read_text(encoding="utf-8"))
+                    continue
+                jobs.append(
+                    {
+                        "spec": spec.model_dump(mode="json"),
+                        "modules": [m.__dict__ for m in plan.modules],
+                        "levels": None if s is None else [list(level) for level in s.levels],
+                        "independent": False if s is None else s.independent,
+                        "label": label,
+                        "seed": seed,
+                        "steps": n_steps,
+                        "out": str(run_dir),
+                    }
+                )
+        reused = len(summaries)
+        n_workers = max(1, min(workers or cores, len(jobs) or 1))
+        threads = spec.train.threads or max(1, cores // n_workers)
+        for job in jobs:
+            job["threads"] = threads
+        _run_all(jobs, n_workers, summaries, quiet)
+        table = aggregate(labels, summaries)
+        from .figures import plt  # noqa: F401  (Agg backend)
+
+        plot_curves(labels, run_dirs, summaries, n_steps, out_dir / "curves.png")
+        write_report(out_dir, spec, table, resolved, summaries, n_steps, run_seeds, argv)
+    return CompareResult(out_dir, table, len(jobs), reused)
+
+
+def _run_all(jobs: list[dict], workers: int, summaries: dict, quiet: bool) -> None:
+    import sys
+
+    def report(label: str, seed: int, s: dict) -> None:
+        summaries[(label, seed)] = s
+        if not quiet:
+            sys.stderr.write(
+                f"  done {label} seed {seed}: best eval {s['best_eval_return']:.1f}, "
+                f"{s['steps_per_second']:.0f} steps/s, {s['wall_seconds']:.0f} s "
+                f"({len(summaries)} runs finished)\n"
+            )
+
+    if not quiet and jobs:
+        sys.stderr.write(f"posetsearch compare: {len(jobs)} runs on {workers} worker(s)\n")
+    if workers == 1:
+        for job in jobs:
+            report(*_job(job))
+        return
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        for future in as_completed([pool.submit(_job, job) for job in jobs]):
+            report(*future.result())

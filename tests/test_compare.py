@@ -1,0 +1,114 @@
+"""``posetsearch compare``: the report's table, the figure, no repeated runs; the sailing env."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from conftest import ROOT, run_cli, write_spec
+
+from examples.sailing import SailingEnv
+
+
+@pytest.mark.slow
+def test_compare_two_structures_two_seeds(tmp_path, capsys, tiny_hopper):
+    out = tmp_path / "cmp"
+    args = [
+        "compare",
+        tiny_hopper,
+        "--structures",
+        "parallel,sequential",
+        "--seeds",
+        "2",
+        "--steps",
+        "300",
+        "--out",
+        out,
+        "--workers",
+        "1",
+        "-q",
+    ]
+    code, stdout, err = run_cli(args, capsys)
+    assert code == 0, err
+    rows = list(csv.DictReader((out / "table.csv").open()))
+    assert [r["structure"] for r in rows] == ["parallel", "sequential"]
+    for r in rows:
+        assert int(r["seeds"]) == 2 and np.isfinite(float(r["max_mean_eval_return"]))
+        assert float(r["max_mean_eval_return"]) >= float(r["final_mean_eval_return"]) - 1e-9
+    # the table's figure is the max over evaluation points of the mean over seeds
+    runs = sorted((out / "runs" / "parallel").glob("seed_*/summary.json"))
+    evals = np.array(
+        [[e["return"] for e in json.loads(p.read_text())["evaluations"]] for p in runs]
+    )
+    n = min(len(e) for e in evals)
+    assert float(rows[0]["max_mean_eval_return"]) == pytest.approx(evals[:, :n].mean(0).max())
+    report = (out / "report.md").read_text()
+    assert "| parallel |" in report and "| sequential |" in report and "curves.png" in report
+    assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "curves.png").stat().st_size > 10_000
+    stamps = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/*/summary.json")}
+    assert len(stamps) == 4
+    code, stdout, err = run_cli(args, capsys)
+    assert code == 0 and "0 runs trained, 4 reused" in stdout
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps  # nothing was repeated
+
+
+def test_compare_rejects_unknown_structures(tmp_path, capsys, tiny_hopper):
+    code, _, err = run_cli(
+        ["compare", tiny_hopper, "--structures", "parallel,zigzag", "--out", tmp_path / "c", "-q"],
+        capsys,
+    )
+    assert code == 2 and "zigzag" in err and "--structures" in err
+
+
+def test_sailing_env_rewards_follow_the_papers_description():
+    env = SailingEnv()
+    env.reset(seed=0)
+    rewards = []
+    for _ in range(400):
+        _, r, term, trunc, info = env.step(env.action_space.sample())
+        rewards.append(r)
+        if term or trunc:
+            break
+    rewards = np.array(rewards)
+    assert rewards.max() <= 1.01 and rewards.min() >= -0.02
+    assert info["collisions"] >= 0
+    env.reset(seed=1)
+    env.obstacles[:] = -1000.0  # out of the way
+    env.pos = env.goal - np.array([env.goal_radius * 3, 0.0])
+    env.heading, env.wind_dir = 0.0, 0.0  # wind from behind, boat pointing at the goal
+    for _ in range(30):  # sail at 45 degrees, full opening, rudder straight
+        _, r, term, trunc, _ = env.step(np.array([0.5, 0.0, 1.0]))
+        if term or trunc:
+            break
+    assert term and r > 0.99  # reaching the destination pays 1.0 and ends the episode
+
+
+@pytest.mark.slow
+def test_infer_runs_on_the_sailing_env(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(ROOT)  # the entry point examples.sailing:SailingEnv lives in the checkout
+    spec = write_spec(
+        tmp_path,
+        """
+    name: sail
+    env: {id: "examples.sailing:SailingEnv", kwargs: {max_steps: 60}}
+    actions: {bins: 25}
+    network: {trunk: [32], module_hidden: [16]}
+    agent: {learning_starts: 100, buffer_size: 5000}
+    probe: {runs: 2, warmup_episodes: 5, score_window: 5, max_steps: 800}
+    cluster: {smooth: 3, length: 20, bootstrap: 5}
+    """,
+    )
+    code, stdout, err = run_cli(
+        ["infer", spec, "--out", tmp_path / "o", "--workers", "1", "-q"], capsys
+    )
+    assert code == 0, err
+    data = json.loads((tmp_path / "o" / "structure.json").read_text())
+    assert sorted(n for level in data["levels"] for n in level) == [
+        "rudder",
+        "sail_opening",
+        "sail_rotation",
+    ]
+    assert all(m["bins"] == 25 for m in data["modules"])
