@@ -112,3 +112,22 @@ def test_infer_runs_on_the_sailing_env(tmp_path, capsys, monkeypatch):
         "sail_rotation",
     ]
     assert all(m["bins"] == 25 for m in data["modules"])
+
+
+def test_tianshou_adapter_builds_from_a_structure_file(tmp_path):
+    import torch
+
+    from examples.tianshou_adapter import StructuredBranchingNet
+    from posetsearch.envs import make_env, resolve_modules
+    from posetsearch.spec import ActionsSpec, EnvSpec
+    from posetsearch.structure import build_file, from_levels
+
+    modules = resolve_modules(make_env(EnvSpec(id="Hopper-v5")), ActionsSpec(bins=9))
+    s = from_levels([["foot_joint"], ["thigh_joint", "leg_joint"]])
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps(build_file(s, "Hopper-v5", modules).model_dump(mode="json")))
+    net = StructuredBranchingNet.from_file(path, obs_dim=11)
+    q, state = net(torch.zeros(4, 11))
+    assert q.shape == (4, 3, 9) and state is None
+    assert net.num_branches == 3 and net.action_per_branch == 9
+    assert net.parents["thigh_joint"] == ["foot_joint"] and net.parents["foot_joint"] == []
