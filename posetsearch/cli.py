@@ -178,10 +178,6 @@ def show(
     typer.echo(render_structure(file, fmt))
 
 
-def _not_built(command: str, issue: str) -> None:
-    raise PosetsearchError(f"'{command}' is not built yet ({issue})", where=command)
-
-
 @app.command()
 def compare(
     spec: SpecArg,
@@ -228,9 +224,35 @@ def compare(
 
 
 @app.command()
-def tune(spec: SpecArg, set_: SetOpt = None) -> None:
-    """Optuna study around bins, k and n (not built yet)."""
-    _not_built("tune", "see the tuning issue")
+def tune(
+    spec: SpecArg,
+    trials: Annotated[
+        int | None, typer.Option("--trials", help="Total finished trials (not per worker).")
+    ] = None,
+    workers: Annotated[int, typer.Option("--workers", help="Local worker processes.")] = 1,
+    storage: Annotated[
+        str | None,
+        typer.Option("--storage", help="Optuna storage URL (default: out/study.db, SQLite)."),
+    ] = None,
+    study: Annotated[str | None, typer.Option("--study", help="Study name.")] = None,
+    out: OutOpt = None,
+    set_: SetOpt = None,
+    quiet: QuietOpt = False,
+) -> None:
+    """Optuna study around bins, k, n (and any spec field); re-running resumes it."""
+    from .tune import run_tune
+
+    result = run_tune(
+        _load(spec, set_),
+        trials=trials,
+        workers=workers,
+        storage=storage,
+        study=study,
+        out=out,
+        quiet=quiet,
+        argv=sys.argv,
+    )
+    typer.echo(result.render())
 
 
 def main() -> None:

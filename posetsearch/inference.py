@@ -391,7 +391,11 @@ def _infer_locked(
         confidence = bootstrap(
             series, clustering.levels, spec.cluster, spec.seed, spec.cluster.bootstrap, names
         )
-    settled = settling(series, clustering.levels, spec.cluster, spec.seed)
+    settled = (
+        settling(series, clustering.levels, spec.cluster, spec.seed, spec.cluster.settling)
+        if spec.cluster.settling > 0
+        else []
+    )
     structure = Structure(
         tuple(tuple(names[i] for i in level) for level in clustering.levels), label="inferred"
     )
@@ -461,7 +465,8 @@ def _infer_locked(
 
     if confidence is not None:
         plot_confidence(confidence, names, out_dir / "confidence.png")
-    plot_settling(settled, out_dir / "settling.png")
+    if settled:
+        plot_settling(settled, out_dir / "settling.png")
 
     plot_uncertainty(mean_ML, std_ML, names, spec.probe.estimator, out_dir / "uncertainty.png")
     plot_elbow(clustering.inertias, clustering.n_clusters, out_dir / "elbow.png")

@@ -42,6 +42,7 @@ def train_run(
     out_dir: Path,
     progress: Any = None,
     threads: int | None = None,
+    callbacks: Sequence[Any] = (),
 ) -> dict[str, Any]:
     """Train ``structure`` for ``steps`` env steps with ``seed``; write the run's files."""
     from .agent.trainer import Trainer
@@ -52,7 +53,7 @@ def train_run(
     recorder = CurveRecorder()
     stats = trainer.run(
         steps,
-        [recorder],
+        [recorder, *callbacks],
         eval_every=spec.train.eval_every,
         eval_games=spec.train.eval_games,
         progress=progress,

@@ -1,0 +1,147 @@
+"""``posetsearch tune``: real Optuna storages, worker processes, kill and resume."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import optuna
+import pytest
+from conftest import run_cli, write_spec
+
+TUNE_SPEC = """
+name: tunetoy
+env: {id: "posetsearch.envs.toy:ToyOrderEnv"}
+actions: {bins: 11}
+network: {trunk: [32], module_hidden: [16]}
+agent: {learning_starts: 200, buffer_size: 5000, target_update: 250, lr: 1.0e-3,
+        epsilon: {decay_steps: 1000}}
+probe: {runs: 1, warmup_episodes: 10, k: 1.5, score_window: 5, max_steps: 1200}
+cluster: {smooth: 5, length: 30, max_clusters: 3}
+search:
+  trials: 3
+  repeats: 1
+  heartbeat: 1
+  space:
+    k: [1.2, 1.5]
+    agent.lr: {low: 1.0e-4, high: 1.0e-2, log: true}
+"""
+
+
+def finished(url: str, name: str = "tunetoy") -> list[optuna.trial.FrozenTrial]:
+    study = optuna.load_study(study_name=name, storage=url)
+    return [t for t in study.get_trials() if t.state == optuna.trial.TrialState.COMPLETE]
+
+
+@pytest.mark.slow
+def test_two_workers_on_one_sqlite_storage_finish_every_trial_once(tmp_path, capsys):
+    spec = write_spec(tmp_path, TUNE_SPEC)
+    out = tmp_path / "study"
+    code, stdout, err = run_cli(["tune", spec, "--workers", "2", "--out", out, "-q"], capsys)
+    assert code == 0, err
+    url = f"sqlite:///{out / 'study.db'}"
+    done = finished(url)
+    assert len(done) == 3  # --trials is the total over both workers
+    assert len({t.number for t in done}) == 3
+    rows = list(csv.DictReader((out / "trials.csv").open()))
+    assert [r["state"] for r in rows].count("COMPLETE") == 3
+    for t in done:
+        assert t.user_attrs["overrides"][0].startswith("probe.k=")  # replayable
+        assert 0.0 <= t.values[0] <= 1.0 and t.values[1] > 0
+    assert (out / "pareto.png").exists() and (out / "history.png").exists()
+    assert list((out / "best").glob("trial_*.json"))
+    assert "Pareto front" in stdout
+    # running the same command again resumes the study: nothing more to do
+    code, stdout, err = run_cli(["tune", spec, "--workers", "2", "--out", out, "-q"], capsys)
+    assert code == 0, err
+    assert len(finished(url)) == 3
+
+
+@pytest.mark.slow
+def test_a_killed_study_resumes_to_completion(tmp_path, capsys):
+    spec = write_spec(tmp_path, TUNE_SPEC.replace("trials: 3", "trials: 2"))
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "posetsearch", "tune", str(spec), "--out", str(out), "-q"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    url = f"sqlite:///{out / 'study.db'}"
+    deadline = time.monotonic() + 180
+    running = []
+    while time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+        if (out / "study.db").exists():
+            try:
+                study = optuna.load_study(study_name="tunetoy", storage=url)
+            except Exception:
+                continue
+            running = study.get_trials(states=(optuna.trial.TrialState.RUNNING,))
+            if running:
+                break
+    assert running, "no trial started before the deadline"
+    os.killpg(proc.pid, signal.SIGKILL)  # the coordinator and its worker, mid-trial
+    proc.wait()
+    time.sleep(3)  # past the heartbeat grace period (2 x 1 s)
+    code, _, err = run_cli(["tune", spec, "--out", out, "-q"], capsys)
+    assert code == 0, err
+    study = optuna.load_study(study_name="tunetoy", storage=url)
+    states = [t.state for t in study.get_trials()]
+    assert states.count(optuna.trial.TrialState.COMPLETE) == 2
+    assert optuna.trial.TrialState.FAIL in states  # the killed trial, failed by its heartbeat
+    assert optuna.trial.TrialState.RUNNING not in states
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    not os.environ.get("POSETSEARCH_TEST_POSTGRES"),
+    reason="set POSETSEARCH_TEST_POSTGRES to a PostgreSQL URL (.ci/run does)",
+)
+def test_postgresql_storage(tmp_path, capsys):
+    url = os.environ["POSETSEARCH_TEST_POSTGRES"]
+    name = f"pg{os.getpid()}{int(time.time())}"
+    spec = write_spec(tmp_path, TUNE_SPEC.replace("trials: 3", "trials: 2"))
+    code, _, err = run_cli(
+        [
+            "tune",
+            spec,
+            "--workers",
+            "2",
+            "--storage",
+            url,
+            "--study",
+            name,
+            "--out",
+            tmp_path / "pg",
+            "-q",
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    assert len(finished(url, name)) == 2
+
+
+def test_tune_bad_inputs(tmp_path, capsys):
+    no_search = write_spec(tmp_path, "env: {id: Hopper-v5}\n", "a.yaml")
+    code, _, err = run_cli(["tune", no_search, "--out", tmp_path / "a"], capsys)
+    assert code == 2 and "search" in err
+    spec = write_spec(tmp_path, TUNE_SPEC.replace("agent.lr:", "agent.lrr:"), "b.yaml")
+    code, _, err = run_cli(["tune", spec, "--out", tmp_path / "b"], capsys)
+    assert code == 2 and "search.space.agent.lrr" in err and "did you mean 'lr'" in err
+    spec = write_spec(tmp_path, TUNE_SPEC, "c.yaml")
+    code, _, err = run_cli(
+        ["tune", spec, "--storage", "redis://x", "--out", tmp_path / "c"], capsys
+    )
+    assert code == 2 and "--storage" in err
+    spec = write_spec(
+        tmp_path,
+        TUNE_SPEC.replace("{low: 1.0e-4, high: 1.0e-2, log: true}", "{low: 1.0, high: 0.5}"),
+        "d.yaml",
+    )
+    code, _, err = run_cli(["validate", spec], capsys)
+    assert code == 2 and "search.space" in err and "below high" in err
