@@ -308,7 +308,15 @@ def _check_resumable(spec: Spec, out_dir: Path, resume: bool) -> None:
         )
     import yaml
 
-    before = yaml.safe_load(saved.read_text(encoding="utf-8"))
+    try:  # through the current model, so fields added since then take their defaults
+        before = Spec.model_validate(yaml.safe_load(saved.read_text(encoding="utf-8")))
+    except Exception as exc:
+        raise RunFolderError(
+            f"its spec.resolved.yaml no longer validates ({type(exc).__name__}); start a new "
+            "inference",
+            where=f"--resume {out_dir}",
+        ) from None
+    before = before.model_dump(mode="json")
     now = spec.model_dump(mode="json")
     changed = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
     if changed:

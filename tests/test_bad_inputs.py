@@ -127,6 +127,6 @@ def test_zero_steps(tmp_path, capsys, tiny_hopper):
     assert code == 2 and "--steps" in err
 
 
-def test_not_built_commands_say_so(capsys):
-    code, _, err = run_cli(["tune", SPECS / "hopper.yaml"], capsys)
-    assert code == 2 and "not built yet" in err
+def test_tune_without_a_search_section(capsys, tmp_path):
+    code, _, err = run_cli(["tune", SPECS / "hopper.yaml", "--out", tmp_path / "t"], capsys)
+    assert code == 2 and "search" in err and "hopper.yaml" in err
