@@ -6,6 +6,7 @@ The CLI only parses arguments and prints ``result.render()``.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -87,7 +88,7 @@ def train(
     chosen = resolve_structure(structure, plan)
     if out is None:
         default = fresh_default_dir(plan.out_dir.parent / f"train-{_slug(chosen.label)}")
-        plan = make_plan(spec, out_dir=default)
+        plan = dataclasses.replace(plan, out_dir=default)  # same plan, another folder
     out_dir = prepare_out_dir(plan.out_dir)
     with FolderLock(out_dir):
         return _train_locked(spec, plan, chosen, out_dir, steps, quiet, argv)

@@ -323,7 +323,7 @@ def write_report(
         f"{len(seeds)} seeds ({', '.join(map(str, seeds))}), {steps:,} steps per run, evaluation "
         f"every {spec.train.eval_every} episodes over {spec.train.eval_games} greedy games.",
         "",
-        f"Command: `{' '.join(argv) if argv else 'posetsearch compare'}`",
+        f"Command: `{' '.join(['posetsearch', *argv[1:]]) if argv else 'posetsearch compare'}`",
         "",
         "## Maximum mean evaluation return (as the paper's Table 2)",
         "",

@@ -18,6 +18,7 @@ Run folder (``--out``, default ``runs/<spec name>/infer``)::
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import multiprocessing as mp
 import os
@@ -344,7 +345,7 @@ def run_inference(
 
     plan = make_plan(spec, out_dir=out, command="infer")
     if out is None and not resume:
-        plan = make_plan(spec, out_dir=fresh_default_dir(plan.out_dir), command="infer")
+        plan = dataclasses.replace(plan, out_dir=fresh_default_dir(plan.out_dir))
     out_dir = prepare_out_dir(plan.out_dir)
     with FolderLock(out_dir):
         return _infer_locked(spec, plan, out_dir, workers, quiet, argv, resume)

@@ -61,9 +61,14 @@ def test_two_workers_on_one_sqlite_storage_finish_every_trial_once(tmp_path, cap
     assert len(finished(url)) == 3
 
 
+GRID_SPEC = TUNE_SPEC.replace("trials: 3", "trials: 2\n  grid: true").replace(
+    "    agent.lr: {low: 1.0e-4, high: 1.0e-2, log: true}\n", ""
+)
+
+
 @pytest.mark.slow
 def test_a_killed_study_resumes_to_completion(tmp_path, capsys):
-    spec = write_spec(tmp_path, TUNE_SPEC.replace("trials: 3", "trials: 2"))
+    spec = write_spec(tmp_path, GRID_SPEC)
     out = tmp_path / "killed"
     proc = subprocess.Popen(
         [sys.executable, "-m", "posetsearch", "tune", str(spec), "--out", str(out), "-q"],
@@ -95,6 +100,12 @@ def test_a_killed_study_resumes_to_completion(tmp_path, capsys):
     assert states.count(optuna.trial.TrialState.COMPLETE) == 2
     assert optuna.trial.TrialState.FAIL in states  # the killed trial, failed by its heartbeat
     assert optuna.trial.TrialState.RUNNING not in states
+    # grid mode: each k once, and the paper-style table
+    done = [t for t in study.get_trials() if t.state == optuna.trial.TrialState.COMPLETE]
+    assert sorted(t.params["k"] for t in done) == [1.2, 1.5]
+    table = (out / "grid.md").read_text()
+    assert "| k | identical | repeats | success | stage1_steps |" in table
+    assert len(list(csv.DictReader((out / "grid.csv").open()))) == 2
 
 
 @pytest.mark.slow
