@@ -18,11 +18,11 @@ CAPACITY, OBS, MODULES = 1_000_000, 348, 17
 CHILD = """
 import resource, sys
 import numpy as np
+from posetsearch.agent.replay import ReplayBuffer  # imports (torch) before measuring
 kind = sys.argv[1]
 cap, obs, m = {cap}, {obs}, {m}
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 if kind == "posetsearch":
-    from posetsearch.agent.replay import ReplayBuffer
     buf = ReplayBuffer(cap, obs, m, seed=0)
     arrays = [buf.obs, buf.actions, buf.rewards, buf.terminated, buf.starts]
 else:
