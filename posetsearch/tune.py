@@ -162,7 +162,8 @@ def _sampler(spec: Spec, worker: int):
     seed = spec.seed + 1000 * worker  # workers must not propose the same points
     search = spec.search
     if search.grid:
-        return optuna.samplers.GridSampler(dict(search.space), seed=seed)
+        # every worker must shuffle the grid alike: GridSampler maps trial numbers to points
+        return optuna.samplers.GridSampler(dict(search.space), seed=spec.seed)
     if search.objective == "stability":
         return optuna.samplers.NSGAIISampler(seed=seed)
     return optuna.samplers.TPESampler(seed=seed)

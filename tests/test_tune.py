@@ -109,6 +109,22 @@ def test_a_killed_study_resumes_to_completion(tmp_path, capsys):
 
 
 @pytest.mark.slow
+def test_grid_points_are_shared_out_across_workers(tmp_path, capsys):
+    text = (
+        GRID_SPEC.replace("k: [1.2, 1.5]", "k: [1.2, 1.5, 2.0]")
+        .replace("trials: 2", "trials: 3")
+        .replace("max_steps: 1200", "max_steps: 400")
+    )
+    out = tmp_path / "grid"
+    code, _, err = run_cli(
+        ["tune", write_spec(tmp_path, text), "--workers", "2", "--out", out, "-q"], capsys
+    )
+    assert code == 0, err
+    done = finished(f"sqlite:///{out / 'study.db'}")
+    assert sorted(t.params["k"] for t in done) == [1.2, 1.5, 2.0]  # each point exactly once
+
+
+@pytest.mark.slow
 @pytest.mark.skipif(
     not os.environ.get("POSETSEARCH_TEST_POSTGRES"),
     reason="set POSETSEARCH_TEST_POSTGRES to a PostgreSQL URL (.ci/run does)",
