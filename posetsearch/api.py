@@ -82,15 +82,13 @@ def train(
     argv: Sequence[str] | None = None,
 ) -> TrainResult:
     """Stage 2: train ``spec``'s agent with a structure; write curve, summary, checkpoint."""
-    from .runs import FolderLock, fresh_default_dir, prepare_out_dir
+    from .runs import run_folder
 
     plan = make_plan(spec, out_dir=out, command="train")
     chosen = resolve_structure(structure, plan)
-    if out is None:
-        default = fresh_default_dir(plan.out_dir.parent / f"train-{_slug(chosen.label)}")
-        plan = dataclasses.replace(plan, out_dir=default)  # same plan, another folder
-    out_dir = prepare_out_dir(plan.out_dir)
-    with FolderLock(out_dir):
+    folder = out if out is not None else plan.out_dir.parent / f"train-{_slug(chosen.label)}"
+    with run_folder(folder, fresh=out is None) as out_dir:
+        plan = dataclasses.replace(plan, out_dir=out_dir)
         return _train_locked(spec, plan, chosen, out_dir, steps, quiet, argv)
 
 

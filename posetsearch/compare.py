@@ -366,7 +366,7 @@ def run_compare(
 ) -> CompareResult:
     """Train every structure for the same budget and seeds; write the report."""
     from .plan import derive_seeds
-    from .runs import FolderLock, prepare_out_dir, write_run_header
+    from .runs import run_folder, write_run_header
 
     if seeds < 1:
         raise PosetsearchError("must be at least 1", where="--seeds")
@@ -381,8 +381,7 @@ def run_compare(
     )
     if len(set(labels)) != len(labels):
         raise PosetsearchError("a structure is named twice", where="--structures")
-    out_dir = prepare_out_dir(plan.out_dir)
-    with FolderLock(out_dir):
+    with run_folder(plan.out_dir, fresh=False) as out_dir:
         write_run_header(out_dir, spec, argv, structures=labels, seeds=seeds, steps=n_steps)
         inferred = structure_file
         if inferred is None and {"inferred", "inverse"} & set(labels):

@@ -341,13 +341,11 @@ def run_inference(
     ``resume`` continues an interrupted inference in ``out``: finished runs are kept, the
     others continue from their last checkpoint. The out folder is locked while this runs.
     """
-    from .runs import FolderLock, fresh_default_dir, prepare_out_dir
+    from .runs import run_folder
 
     plan = make_plan(spec, out_dir=out, command="infer")
-    if out is None and not resume:
-        plan = dataclasses.replace(plan, out_dir=fresh_default_dir(plan.out_dir))
-    out_dir = prepare_out_dir(plan.out_dir)
-    with FolderLock(out_dir):
+    with run_folder(plan.out_dir, fresh=out is None and not resume) as out_dir:
+        plan = dataclasses.replace(plan, out_dir=out_dir)
         return _infer_locked(spec, plan, out_dir, workers, quiet, argv, resume)
 
 

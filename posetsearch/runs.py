@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
@@ -10,7 +11,7 @@ import os
 import platform
 import sys
 import tempfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
@@ -118,6 +119,14 @@ def load_checkpoint(path: Path) -> tuple[Any, list[str]]:
         "no intact checkpoint to resume from" + (f" ({'; '.join(warnings)})" if warnings else ""),
         where=str(path),
     )
+
+
+@contextlib.contextmanager
+def run_folder(path: Path, fresh: bool) -> Iterator[Path]:
+    """Create (``fresh``: a not-yet-used variant of) the run folder and hold its lock."""
+    folder = prepare_out_dir(fresh_default_dir(path) if fresh else path)
+    with FolderLock(folder):
+        yield folder
 
 
 class FolderLock:

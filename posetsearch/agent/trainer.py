@@ -154,6 +154,7 @@ class Trainer:
         self.episode = 0
         self._obs: np.ndarray | None = None
         self._started = False
+        self._check_every_update = self.device.type == "cpu"
         mask = self.net.valid_mask()
         self.valid_MK = None if mask is None else mask.to(self.device)
 
@@ -251,7 +252,9 @@ class Trainer:
             ep_len += 1
             if self.step >= agent.learning_starts and self.step % agent.train_every == 0:
                 loss = self.learner.update(self.buffer.sample(agent.batch_size), self.step)
-                self.learner.check_finite(loss, self.step)
+                # a host sync: free on CPU, so every update; on accelerators every 100th
+                if self._check_every_update or self.learner.updates % 100 == 0:
+                    self.learner.check_finite(loss, self.step)
             if self.step % agent.target_update == 0:
                 self.learner.sync_target()
             if callbacks:
