@@ -137,6 +137,9 @@ def probe_run(
         "note": "; ".join([score.note, *notes]).strip("; "),
     }
     atomic_write_json(summary_path, summary)
+    # a finished run is never resumed: its checkpoints (replay included) only cost disk
+    for leftover in run_dir.glob("checkpoint.pt*"):
+        leftover.unlink(missing_ok=True)
     return summary
 
 
