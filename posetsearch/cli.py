@@ -35,7 +35,10 @@ SetOpt = Annotated[
         "(e.g. --set agent.lr=3e-4 --set network.trunk='[64, 64]'). Repeatable.",
     ),
 ]
-OutOpt = Annotated[Path | None, typer.Option("--out", help="Output folder.")]
+OutOpt = Annotated[
+    Path | None,
+    typer.Option("--out", help="Output folder (default: runs/<spec name>/<command>, printed)."),
+]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
 
 
