@@ -17,6 +17,7 @@ Run folder (``--out``, default ``runs/<spec name>/infer``)::
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
@@ -226,7 +227,7 @@ def _run_jobs(
         from .progress import TaskProgress
 
         results = []
-        ctx = progress if progress is not None else _null()
+        ctx = progress if progress is not None else contextlib.nullcontext()
         with ctx:
             for job in jobs:
                 bar = (
@@ -250,7 +251,7 @@ def _run_jobs(
         }
         for job in jobs
     ]
-    ctx = progress if progress is not None else _null()
+    ctx = progress if progress is not None else contextlib.nullcontext()
     with ctx, ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
         futures = [pool.submit(_worker, p) for p in payloads]
         bars = {}
@@ -264,14 +265,6 @@ def _run_jobs(
         results = [f.result() for f in futures]
     manager.shutdown()
     return results
-
-
-class _null:
-    def __enter__(self):
-        return None
-
-    def __exit__(self, *exc):
-        return False
 
 
 class _Ep:
