@@ -83,3 +83,26 @@ def test_discretiser_maps_bins_to_the_box_and_back():
     np.testing.assert_allclose(wrapped.action(np.array([0, 8, 4])), [-1.0, 0.0, 1.0])
     assert wrapped.to_bins(np.array([-1.0, 0.01, 0.55])).tolist() == [0, 8, 3]
     assert wrapped.to_bins(np.array([5.0, -5.0, 0.0])).tolist() == [16, 0, 2]
+
+
+def test_fast_adam_matches_torch_adam_bit_for_bit_and_after_a_reload():
+    from posetsearch.agent.adam import FastAdam
+
+    torch.manual_seed(0)
+    shapes = [(5, 7), (7,), (3, 7, 4)]
+    ours = [torch.nn.Parameter(torch.randn(s)) for s in shapes]
+    ref = [torch.nn.Parameter(p.detach().clone()) for p in ours]
+    fast = FastAdam(ours, lr=1e-2)
+    adam = torch.optim.Adam(ref, lr=1e-2, fused=True)
+    for i in range(6):
+        grads = [torch.randn(s) for s in shapes]
+        if i == 3:  # a checkpoint round trip in the middle rebuilds the cached state lists
+            fast.load_state_dict(fast.state_dict())
+        fast.step(grads)
+        for p, g in zip(ref, grads, strict=True):
+            p.grad = g.clone()
+        adam.step()
+        for a, b in zip(ours, ref, strict=True):
+            assert torch.equal(a, b), f"step {i}"
+    assert all(p.grad is None for p in ours)  # gradients stay outside .grad
+    assert float(fast.state_dict()["state"][0]["step"]) == 6

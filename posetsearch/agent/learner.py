@@ -9,12 +9,14 @@ network's own forward pass (online for the argmax, target for the value).
 from __future__ import annotations
 
 import copy
+import math
 
 import torch
 import torch.nn.functional as F
 
 from ..errors import TrainingError
 from ..spec import AgentSpec
+from .adam import FastAdam
 from .network import BranchingQNetwork
 from .replay import ReplaySamples
 
@@ -32,7 +34,10 @@ def double_dqn_targets(
     value_BM = q_next_target_BMK.gather(-1, best_BM1).squeeze(-1)
     if reduction == "mean":
         value_BM = value_BM.mean(dim=1, keepdim=True).expand_as(value_BM)
-    return rewards_B.unsqueeze(1) + gamma * (1.0 - terminated_B).unsqueeze(1) * value_BM
+    # r + gamma (1 - terminated) value, as one fused op
+    return torch.addcmul(
+        rewards_B.unsqueeze(1), (1.0 - terminated_B).unsqueeze(1), value_BM, value=gamma
+    )
 
 
 class DoubleDQNLearner:
@@ -47,13 +52,11 @@ class DoubleDQNLearner:
         device = next(online.parameters()).device
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed)
+        self._params = [p for p in online.parameters() if p.requires_grad]
         # The fused kernel does Adam in one pass over memory: about 8x faster than the
         # per-tensor loop on CPU at the paper's sizes, where Adam is memory-bound.
-        try:
-            self.optimizer = torch.optim.Adam(online.parameters(), lr=agent.lr, fused=True)
-        except (RuntimeError, ValueError):  # a device without the fused kernel
-            self.optimizer = torch.optim.Adam(online.parameters(), lr=agent.lr)
-        self._params = [p for p in online.parameters() if p.requires_grad]
+        self.adam = FastAdam(self._params, agent.lr)
+        self.optimizer = self.adam.optimizer
         self._on_cpu = device.type == "cpu"
         self.updates = 0
         self.last_loss = float("nan")
@@ -85,18 +88,17 @@ class DoubleDQNLearner:
             loss = F.smooth_l1_loss(q_BM, y_BM)
         else:
             loss = F.mse_loss(q_BM, y_BM)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        # Gradients as a list, never stored in .grad: no zeroing, no accumulation.
+        grads = list(torch.autograd.grad(loss, self._params))
         if agent.grad_clip is not None:
-            self._clip_gradients(agent.grad_clip)
-        self.optimizer.step()
+            self._clip_gradients(grads, agent.grad_clip)
+        self.adam.step(grads)
         self.updates += 1
         return loss.detach()
 
-    def _clip_gradients(self, max_norm: float) -> None:
+    def _clip_gradients(self, grads: list[torch.Tensor], max_norm: float) -> None:
         """Global-norm clipping that skips the rescale when the norm is within bounds
         (``clip_grad_norm_`` always rescales; the branch is free on CPU)."""
-        grads = [p.grad for p in self._params if p.grad is not None]
         total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
         if self._on_cpu:
             if float(total) > max_norm:
@@ -108,7 +110,7 @@ class DoubleDQNLearner:
         """Stop with a clear error naming the step if the loss is NaN or infinite."""
         value = float(loss)
         self.last_loss = value
-        if not torch.isfinite(loss):
+        if not math.isfinite(value):
             raise TrainingError(
                 f"the loss became {value} at step {step}: training diverged (try a smaller "
                 "agent.lr, agent.loss: huber, or agent.grad_clip)",
@@ -119,7 +121,7 @@ class DoubleDQNLearner:
         return {
             "online": self.online.state_dict(),
             "target": self.target.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
+            "optimizer": self.adam.state_dict(),
             "updates": self.updates,
             "generator": self.generator.get_state(),
         }
@@ -127,6 +129,6 @@ class DoubleDQNLearner:
     def load_state_dict(self, state: dict) -> None:
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        self.adam.load_state_dict(state["optimizer"])
         self.updates = int(state["updates"])
         self.generator.set_state(state["generator"])

@@ -83,7 +83,10 @@ class Dense(nn.Module):
         return self.weight + self.sigma_weight * eps_w, self.bias + self.sigma_bias * eps_b
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        w, b = self.effective()
+        if self.noisy and self.training:
+            w, b = self.effective()
+        else:  # the hot path of plain DDQN and of acting greedily: no extra call
+            w, b = self.weight, self.bias
         if self.groups:
             return torch.baddbmm(b, x, w)
         return torch.addmm(b, x, w) if x.dim() == 2 else x @ w + b
