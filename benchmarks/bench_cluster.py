@@ -2,18 +2,23 @@
 
     python benchmarks/bench_cluster.py
 
-Times ``cluster_series`` (DTW k-means for c = 1..6 plus the elbow rule) on synthetic series,
-cold (first call: numba compiles tslearn's DTW) and warm (median of 5).
+Times ``cluster_series`` (DTW k-means for c = 1..6 plus the elbow rule) on synthetic series in
+two fresh processes that share an empty numba cache folder (``NUMBA_CACHE_DIR``): the first
+compiles tslearn's DTW and fills the cache, the second starts from the cache, as every later
+``infer``, tune trial or worker does. Each prints its first call and the median of 5 warm
+calls, so the ratio first/warm shows what compilation costs and what the cache saves.
 """
 
 from __future__ import annotations
 
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
-
-from posetsearch.cluster import cluster_series
 
 
 def series(m: int = 17, length: int = 200, seed: int = 0) -> np.ndarray:
@@ -23,7 +28,9 @@ def series(m: int = 17, length: int = 200, seed: int = 0) -> np.ndarray:
     return np.array([lv * (1 + 0.5 * t) + 0.05 * rng.standard_normal(length) for lv in levels])
 
 
-def main() -> None:
+def child() -> None:
+    from posetsearch.cluster import cluster_series
+
     u = series()
     t0 = time.perf_counter()
     first = cluster_series(u, max_clusters=6, seed=0)
@@ -33,10 +40,25 @@ def main() -> None:
         t0 = time.perf_counter()
         cluster_series(u, max_clusters=6, seed=0)
         warm.append(time.perf_counter() - t0)
+    w = statistics.median(warm)
     print(
-        f"17 modules x 200 points, c = 1..6: cold {cold:.2f} s (includes numba compilation), "
-        f"warm median {statistics.median(warm):.2f} s; found {first.n_clusters} levels"
+        f"first call {cold:6.2f} s, warm median {w:5.2f} s, first/warm {cold / w:4.1f}x; "
+        f"{first.n_clusters} levels"
     )
+
+
+def main() -> None:
+    if "--child" in sys.argv:
+        child()
+        return
+    print("17 modules x 200 points, c = 1..6, each line a fresh process")
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for label in ("empty cache (compiles)", "from the cache"):
+            out = subprocess.run(
+                [sys.executable, __file__, "--child"], env=env, capture_output=True, text=True
+            )
+            print(f"{label:<24}{out.stdout.strip() or out.stderr.strip()[-500:]}")
 
 
 if __name__ == "__main__":

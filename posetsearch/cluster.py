@@ -82,6 +82,9 @@ def _kmeans(u_NL: np.ndarray, c: int, seed: int):
         warnings.simplefilter("ignore")
         from tslearn.clustering import TimeSeriesKMeans
 
+        from .numba_cache import enable_tslearn_cache
+
+        enable_tslearn_cache()
         model = TimeSeriesKMeans(
             n_clusters=c, metric="dtw", max_iter=50, n_init=2, random_state=seed
         )

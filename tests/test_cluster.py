@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 
 from posetsearch.cluster import average_runs, cluster_series, moving_mean, to_progress_grid
@@ -57,3 +61,24 @@ def test_runs_of_unequal_length_average_on_a_progress_grid():
     mean, std = average_runs([short, long], smooth=1, length=21)
     np.testing.assert_allclose(mean, [np.linspace(0, 1, 21)], atol=1e-12)
     np.testing.assert_allclose(std, 0, atol=1e-12)
+
+
+def test_tslearn_dtw_is_cached_on_disk_between_processes(tmp_path):
+    # a fresh process with an empty cache folder: after clustering, numba has written
+    # tslearn's compiled DTW there, so the next process loads instead of compiling
+    code = (
+        "import numpy as np\n"
+        "from posetsearch.cluster import cluster_series\n"
+        "cluster_series(np.array([[1.0, 2.0, 3.0, 4.0], [1.0, 2.0, 3.0, 5.0], [-5.0, -6.0,"
+        " -7.0, -8.0]]), max_clusters=2, seed=0)\n"
+        "from tslearn.metrics import _dtw\n"
+        "print(type(_dtw._njit_accumulated_matrix._cache).__name__)\n"
+    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip().endswith("FunctionCache")
+    assert any(
+        p.suffix == ".nbi" and "_njit_accumulated_matrix" in p.name for p in tmp_path.rglob("*")
+    )
