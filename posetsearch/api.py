@@ -80,16 +80,26 @@ def train(
     steps: int | None = None,
     quiet: bool = False,
     argv: Sequence[str] | None = None,
+    resume: bool = False,
 ) -> TrainResult:
-    """Stage 2: train ``spec``'s agent with a structure; write curve, summary, checkpoint."""
-    from .runs import run_folder
+    """Stage 2: train ``spec``'s agent with a structure; write curve, summary, checkpoint.
 
+    ``resume`` continues the run in ``out`` from its last resumable state (or returns it when
+    it is finished); without it an earlier run in ``out`` is never overwritten.
+    """
+    from .runs import check_resumable, run_folder
+    from .training import RESUME_FILE
+
+    if resume and out is None:
+        raise PosetsearchError("--resume needs the --out folder of the run", "--resume")
     plan = make_plan(spec, out_dir=out, command="train")
     chosen = resolve_structure(structure, plan)
     folder = out if out is not None else plan.out_dir.parent / f"train-{_slug(chosen.label)}"
     with run_folder(folder, fresh=out is None) as out_dir:
+        started = (out_dir / "summary.json").exists() or (out_dir / RESUME_FILE).exists()
+        check_resumable(spec, out_dir, resume, started, "training run")
         plan = dataclasses.replace(plan, out_dir=out_dir)
-        return _train_locked(spec, plan, chosen, out_dir, steps, quiet, argv)
+        return _train_locked(spec, plan, chosen, out_dir, steps, quiet, argv, resume)
 
 
 def _train_locked(
@@ -100,6 +110,7 @@ def _train_locked(
     steps: int | None,
     quiet: bool,
     argv: Sequence[str] | None,
+    resume: bool = False,
 ) -> TrainResult:
     from .progress import TaskProgress
     from .runs import write_run_header
@@ -108,10 +119,13 @@ def _train_locked(
     n_steps = steps if steps is not None else spec.train.steps
     if n_steps < 1:
         raise PosetsearchError("must be at least 1", where="--steps")
-    write_run_header(out_dir, spec, argv, structure=chosen.describe())
+    if not resume:
+        write_run_header(out_dir, spec, argv, structure=chosen.describe())
     with _progress(quiet) as progress:
         bar = TaskProgress(progress, f"train {chosen.label}", n_steps) if progress else None
-        summary = train_run(spec, plan.modules, chosen, spec.seed, n_steps, out_dir, bar)
+        summary = train_run(
+            spec, plan.modules, chosen, spec.seed, n_steps, out_dir, bar, resume=resume
+        )
     return TrainResult(out_dir, chosen, summary)
 
 

@@ -7,6 +7,7 @@ quickly. Every :class:`PosetsearchError` becomes a message and exit code 2 in :f
 
 from __future__ import annotations
 
+import errno
 import json
 import sys
 from pathlib import Path
@@ -123,12 +124,26 @@ def train(
     seed: Annotated[int | None, typer.Option("--seed", help="Override the spec's seed.")] = None,
     set_: SetOpt = None,
     quiet: QuietOpt = False,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume",
+            help="Continue an interrupted run in --out from its last resumable state "
+            "(resume.pt, saved at every evaluation and every train.checkpoint_minutes).",
+        ),
+    ] = False,
 ) -> None:
     """Train a (Noisy) Double DQN with a given structure; write curve.csv, summary.json."""
     from .api import train as run_train
 
     result = run_train(
-        _load(spec, set_, seed), structure, out=out, steps=steps, quiet=quiet, argv=sys.argv
+        _load(spec, set_, seed),
+        structure,
+        out=out,
+        steps=steps,
+        quiet=quiet,
+        argv=sys.argv,
+        resume=resume,
     )
     typer.echo(result.render())
 
@@ -269,6 +284,22 @@ def main() -> None:
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")
         sys.exit(130)
+    except OSError as exc:
+        # A full disk or a folder that became unwritable mid-run is the machine's state, not a
+        # bug: say which file, and that what was written before stays valid (every artifact is
+        # written to a temporary file and renamed; checkpoints keep their previous copy).
+        if exc.errno not in _STORAGE_ERRNOS:
+            raise
+        name = f"{exc.filename}: " if exc.filename else ""
+        sys.stderr.write(
+            f"error: {name}cannot write: {exc.strerror}. Files finished before this (and the "
+            "last checkpoint) are intact; free space or choose another --out, then run the "
+            "same command again (with --resume where it has one).\n"
+        )
+        sys.exit(2)
+
+
+_STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
 
 
 if __name__ == "__main__":

@@ -10,7 +10,8 @@ Out folder (``--out``, default ``runs/<spec name>/compare``)::
     infer/                    the inference, when ``inferred`` had to be run first
 
 A finished run (its ``summary.json`` exists) is never repeated when the command is re-run
-with the same out folder.
+with the same out folder, and an interrupted one (killed, crashed) continues from the
+``resume.pt`` it saved at its last evaluation. Re-running with a different spec is refused.
 """
 
 from __future__ import annotations
@@ -195,6 +196,7 @@ def _job(payload: dict[str, Any]) -> tuple[str, int, dict[str, Any]]:
             payload["steps"],
             out_dir,
             threads=payload["threads"],
+            resume=True,  # an interrupted run continues from its resume.pt
         )
     return payload["label"], payload["seed"], summary
 
@@ -366,7 +368,7 @@ def run_compare(
 ) -> CompareResult:
     """Train every structure for the same budget and seeds; write the report."""
     from .plan import derive_seeds
-    from .runs import run_folder, write_run_header
+    from .runs import check_resumable, run_folder, write_run_header
 
     if seeds < 1:
         raise PosetsearchError("must be at least 1", where="--seeds")
@@ -382,6 +384,8 @@ def run_compare(
     if len(set(labels)) != len(labels):
         raise PosetsearchError("a structure is named twice", where="--structures")
     with run_folder(plan.out_dir, fresh=False) as out_dir:
+        if (out_dir / "spec.resolved.yaml").exists():  # a re-run resumes: same spec only
+            check_resumable(spec, out_dir, True, True, "comparison")
         write_run_header(out_dir, spec, argv, structures=labels, seeds=seeds, steps=n_steps)
         inferred = structure_file
         if inferred is None and {"inferred", "inverse"} & set(labels):

@@ -288,40 +288,9 @@ def _drain(q: Any, bars: dict[int, Any], timeout: float) -> None:
 
 def _check_resumable(spec: Spec, out_dir: Path, resume: bool) -> None:
     """Refuse to overwrite an earlier inference, or to resume one made from another spec."""
-    from .errors import RunFolderError
+    from .runs import check_resumable
 
-    saved = out_dir / "spec.resolved.yaml"
-    has_runs = (out_dir / "traces").exists()
-    if not resume:
-        if has_runs:
-            raise RunFolderError(
-                "holds an earlier inference; pass --resume to continue it, or choose another --out",
-                where=f"--out {out_dir}",
-            )
-        return
-    if not saved.exists():
-        raise RunFolderError(
-            "nothing to resume here (no spec.resolved.yaml)", where=f"--out {out_dir}"
-        )
-    import yaml
-
-    try:  # through the current model, so fields added since then take their defaults
-        before = Spec.model_validate(yaml.safe_load(saved.read_text(encoding="utf-8")))
-    except Exception as exc:
-        raise RunFolderError(
-            f"its spec.resolved.yaml no longer validates ({type(exc).__name__}); start a new "
-            "inference",
-            where=f"--resume {out_dir}",
-        ) from None
-    before = before.model_dump(mode="json")
-    now = spec.model_dump(mode="json")
-    changed = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
-    if changed:
-        raise RunFolderError(
-            f"the spec differs from the one this inference started with (in {', '.join(changed)}); "
-            "resume with the same spec and overrides",
-            where=f"--resume {out_dir}",
-        )
+    check_resumable(spec, out_dir, resume, (out_dir / "traces").exists(), "inference")
 
 
 def run_inference(

@@ -121,6 +121,42 @@ def load_checkpoint(path: Path) -> tuple[Any, list[str]]:
     )
 
 
+def check_resumable(spec: Spec, out_dir: Path, resume: bool, started: bool, what: str) -> None:
+    """Refuse to overwrite an earlier run (``started``), or to resume one made from another
+    spec; ``what`` names the kind of run in the messages."""
+    saved = out_dir / "spec.resolved.yaml"
+    if not resume:
+        if started:
+            raise RunFolderError(
+                f"holds an earlier {what}; pass --resume to continue it, or choose another --out",
+                where=f"--out {out_dir}",
+            )
+        return
+    if not saved.exists():
+        raise RunFolderError(
+            "nothing to resume here (no spec.resolved.yaml)", where=f"--out {out_dir}"
+        )
+    import yaml
+
+    try:  # through the current model, so fields added since then take their defaults
+        before = Spec.model_validate(yaml.safe_load(saved.read_text(encoding="utf-8")))
+    except Exception as exc:
+        raise RunFolderError(
+            f"its spec.resolved.yaml no longer validates ({type(exc).__name__}); start a new "
+            f"{what}",
+            where=f"--resume {out_dir}",
+        ) from None
+    before = before.model_dump(mode="json")
+    now = spec.model_dump(mode="json")
+    changed = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
+    if changed:
+        raise RunFolderError(
+            f"the spec differs from the one this {what} started with (in {', '.join(changed)}); "
+            "resume with the same spec and overrides",
+            where=f"--resume {out_dir}",
+        )
+
+
 @contextlib.contextmanager
 def run_folder(path: Path, fresh: bool) -> Iterator[Path]:
     """Create (``fresh``: a not-yet-used variant of) the run folder and hold its lock."""

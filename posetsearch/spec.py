@@ -221,6 +221,12 @@ class TrainSpec(_Model):
     threads: PosInt | None = Field(
         default=None, description="torch CPU threads; null: all cores (split among workers)."
     )
+    checkpoint_minutes: Float = Field(
+        default=5.0,
+        gt=0,
+        description="Save a resumable state (checkpoint.pt plus resume.pt with the replay "
+        "buffer and the curve so far) at every evaluation and at least every this many minutes.",
+    )
 
 
 class ProbeSpec(_Model):

@@ -33,6 +33,54 @@ class CurveRecorder:
         return False
 
 
+class TrainCheckpointer:
+    """Saves ``checkpoint.pt`` and a resumable ``resume.pt`` at every evaluation and at least
+    every ``minutes``.
+
+    ``resume.pt`` adds the replay buffer, the curve so far and the time spent, so that
+    ``train --resume`` after a crash continues exactly where this left off. It must come after
+    the :class:`CurveRecorder` in the callback list (so this episode's row is saved); the
+    trainer calls it before the env resets.
+    """
+
+    def __init__(
+        self,
+        out_dir: Path,
+        recorder: CurveRecorder,
+        every: int,
+        minutes: float,
+        prior: dict[str, Any],
+    ) -> None:
+        self.out_dir, self.recorder, self.every = out_dir, recorder, every
+        self.seconds = 60.0 * minutes
+        self.prior = prior  # what earlier (resumed-from) parts of this run spent
+        self._last = time.monotonic()
+
+    def on_step(self, trainer: Any, info: Any) -> None:
+        pass
+
+    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+        if info.episode % self.every and time.monotonic() - self._last < self.seconds:
+            return False
+        from .runs import save_checkpoint
+
+        state = trainer.checkpoint_state(replay=True)
+        stats = trainer.current_stats
+        state["train"] = {
+            "rows": [list(row) for row in self.recorder.rows],
+            "train_seconds": self.prior["train_seconds"] + trainer.train_seconds_so_far(),
+            "eval_seconds": self.prior["eval_seconds"] + stats.eval_seconds,
+            "evaluations": self.prior["evaluations"] + [list(e) for e in stats.evaluations],
+        }
+        save_checkpoint(state, self.out_dir / RESUME_FILE)
+        trainer.save_checkpoint(self.out_dir / "checkpoint.pt")
+        self._last = time.monotonic()
+        return False
+
+
+RESUME_FILE = "resume.pt"
+
+
 def train_run(
     spec: Spec,
     modules: Sequence[ModuleInfo],
@@ -43,21 +91,41 @@ def train_run(
     progress: Any = None,
     threads: int | None = None,
     callbacks: Sequence[Any] = (),
+    resume: bool = False,
 ) -> dict[str, Any]:
-    """Train ``structure`` for ``steps`` env steps with ``seed``; write the run's files."""
-    from .agent.trainer import Trainer
-    from .runs import atomic_write_csv, atomic_write_json
+    """Train ``structure`` for ``steps`` env steps with ``seed``; write the run's files.
 
+    With ``resume``, a finished run (``summary.json``) is returned as it is and an unfinished
+    one continues from its ``resume.pt``: same curve, same final weights as without the crash.
+    """
+    import json
+
+    from .agent.trainer import Trainer
+    from .runs import atomic_write_csv, atomic_write_json, load_checkpoint
+
+    out_dir = Path(out_dir)
+    if resume and (out_dir / "summary.json").exists():
+        return json.loads((out_dir / "summary.json").read_text(encoding="utf-8"))
     started = time.perf_counter()
     trainer = Trainer(spec, modules, structure, seed=seed, threads=threads or spec.train.threads)
     recorder = CurveRecorder()
+    prior: dict[str, Any] = {"train_seconds": 0.0, "eval_seconds": 0.0, "evaluations": []}
+    resumed_from = None
+    if resume and (out_dir / RESUME_FILE).exists():
+        state, _notes = load_checkpoint(out_dir / RESUME_FILE)
+        trainer.restore(state)
+        recorder.rows = [tuple(row) for row in state["train"]["rows"]]
+        prior = {k: state["train"][k] for k in prior}
+        resumed_from = trainer.step
+    saver = TrainCheckpointer(
+        out_dir, recorder, spec.train.eval_every, spec.train.checkpoint_minutes, prior
+    )
     stats = trainer.run(
-        steps,
-        [recorder, *callbacks],
+        max(0, steps - trainer.step),
+        [recorder, saver, *callbacks],
         eval_every=spec.train.eval_every,
         eval_games=spec.train.eval_games,
         progress=progress,
-        checkpoint=out_dir / "checkpoint.pt",
     )
     t_eval = time.perf_counter()
     final = trainer.evaluate(spec.train.eval_games)
@@ -65,17 +133,19 @@ def train_run(
     stats.evaluations.append((trainer.episode, trainer.step, final))
     trainer.save_checkpoint(out_dir / "checkpoint.pt")
     atomic_write_csv(out_dir / "curve.csv", CURVE_HEADER, recorder.rows)
-    evals = [e[2] for e in stats.evaluations]
+    evaluations = [tuple(e) for e in prior["evaluations"]] + stats.evaluations
+    evals = [e[2] for e in evaluations]
+    train_seconds = prior["train_seconds"] + stats.train_seconds
     summary = {
         "steps": stats.steps,
         "episodes": stats.episodes,
         "wall_seconds": round(time.perf_counter() - started, 3),
-        "train_seconds": round(stats.train_seconds, 3),
-        "eval_seconds": round(stats.eval_seconds, 3),
-        "steps_per_second": round(stats.steps_per_second, 2),
+        "train_seconds": round(train_seconds, 3),
+        "eval_seconds": round(prior["eval_seconds"] + stats.eval_seconds, 3),
+        "steps_per_second": round(stats.steps / train_seconds, 2) if train_seconds else 0.0,
         "final_eval_return": final,
         "best_eval_return": max(evals),
-        "evaluations": [{"episode": e, "step": s, "return": r} for e, s, r in stats.evaluations],
+        "evaluations": [{"episode": e, "step": s, "return": r} for e, s, r in evaluations],
         "structure": {
             "description": structure.describe(),
             "label": structure.label,
@@ -84,7 +154,11 @@ def train_run(
         },
         "seed": seed,
         "device": str(trainer.device),
+        "resumed_from_step": resumed_from,
         "spec": spec.model_dump(mode="json"),
     }
     atomic_write_json(out_dir / "summary.json", summary)
+    # a finished run is never resumed: its replay copy only costs disk
+    for leftover in out_dir.glob(RESUME_FILE + "*"):
+        leftover.unlink(missing_ok=True)
     return summary

@@ -134,3 +134,82 @@ def test_diverging_loss_stops_with_the_step_named(tmp_path, capsys):
     )
     code, out, err = run_cli(["train", spec, "--out", tmp_path / "o", "-q"], capsys)
     assert code == 2 and "diverged" in err and "at step" in err and "Traceback" not in err
+
+
+TRAIN_RESUMABLE = """
+name: train-resumable
+env: {id: Hopper-v5}
+network: {trunk: [32], module_hidden: [16]}
+agent: {learning_starts: 100, buffer_size: 5000, target_update: 200}
+train: {steps: 3000, eval_every: 5, eval_games: 1, threads: 1}
+"""
+
+
+def test_train_resumes_after_kill_with_the_same_curve_and_weights(tmp_path, capsys):
+    spec = write_spec(tmp_path, TRAIN_RESUMABLE)
+    ref = tmp_path / "ref"
+    code, _, err = run_cli(["train", spec, "--out", ref, "-s", "sequential", "-q"], capsys)
+    assert code == 0, err
+    assert not (ref / "resume.pt").exists()  # a finished run keeps no replay copy
+
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "posetsearch", "train", str(spec), "--out", str(out)]
+    proc = subprocess.Popen(
+        [*cmd, "-s", "sequential", "-q"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    resume_file = out / "resume.pt.prev"  # the second resumable state: well into the run
+    deadline = time.monotonic() + 120
+    while not resume_file.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (out / "summary.json").exists()
+
+    code, _, err = run_cli(["train", spec, "--out", out, "-s", "sequential", "-q"], capsys)
+    assert code == 2 and "--resume" in err  # never overwritten by accident
+    code, _, err = run_cli(
+        ["train", spec, "--out", out, "-s", "sequential", "--resume", "-q"], capsys
+    )
+    assert code == 0, err
+    assert (ref / "curve.csv").read_text() == (out / "curve.csv").read_text()
+    a, b = (json.loads((d / "summary.json").read_text()) for d in (ref, out))
+    assert 0 < b["resumed_from_step"] < b["steps"] == a["steps"]
+    assert a["evaluations"] == b["evaluations"]
+    wa = load_checkpoint(ref / "checkpoint.pt")[0]["learner"]["online"]
+    wb = load_checkpoint(out / "checkpoint.pt")[0]["learner"]["online"]
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    # resuming a finished run repeats nothing
+    code, _, err = run_cli(
+        ["train", spec, "--out", out, "-s", "sequential", "--resume", "-q"], capsys
+    )
+    assert code == 0 and json.loads((out / "summary.json").read_text()) == b
+
+
+def test_compare_continues_an_interrupted_run_where_it_stopped(tmp_path, capsys):
+    spec = write_spec(tmp_path, TRAIN_RESUMABLE)
+    args = ["--structures", "parallel", "--seeds", "1", "--workers", "1", "-q"]
+    ref = tmp_path / "ref"
+    assert run_cli(["compare", spec, "--out", ref, *args], capsys)[0] == 0
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "posetsearch", "compare", str(spec), "--out", str(out), *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if list(out.glob("runs/parallel/seed_*/resume.pt.prev")):
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, "the comparison ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    code, _, err = run_cli(["compare", spec, "--out", out, *args], capsys)
+    assert code == 0, err
+    (run_ref,) = ref.glob("runs/parallel/seed_*")
+    (run_out,) = out.glob("runs/parallel/seed_*")
+    assert json.loads((run_out / "summary.json").read_text())["resumed_from_step"] > 0
+    assert (run_ref / "curve.csv").read_text() == (run_out / "curve.csv").read_text()
+    code, _, err = run_cli(["compare", spec, "--out", out, "--set", "seed=5", *args], capsys)
+    assert code == 2 and "seed" in err  # a re-run with another spec is refused

@@ -155,6 +155,8 @@ class Trainer:
         self._obs: np.ndarray | None = None
         self._started = False
         self._check_every_update = self.device.type == "cpu"
+        self.current_stats = TrainStats()
+        self._t0 = time.perf_counter()
         mask = self.net.valid_mask()
         self.valid_MK = None if mask is None else mask.to(self.device)
 
@@ -183,11 +185,15 @@ class Trainer:
             greedy = np.where(explore, self.rng.integers(0, self.bins), greedy)
         return greedy, q_MK
 
-    def evaluate(self, games: int) -> float:
-        """Mean return of ``games`` greedy games (noisy layers at their mean weights)."""
+    def _ensure_eval_env(self) -> DiscretiseActions:
         if self._eval_env is None:
             self._eval_env = DiscretiseActions(make_env(self.spec.env), self.modules)
             self._eval_env.reset(seed=self.seed + 1_000_003)
+        return self._eval_env
+
+    def evaluate(self, games: int) -> float:
+        """Mean return of ``games`` greedy games (noisy layers at their mean weights)."""
+        self._ensure_eval_env()
         self.net.eval()
         try:
             returns = []
@@ -232,6 +238,7 @@ class Trainer:
         checkpoint: Path | None,
     ) -> TrainStats:
         stats = TrainStats()
+        self.current_stats = stats  # for callbacks that save progress (train's resume state)
         agent = self.agent
         if self._obs is None:
             # The first episode is seeded; later ones (also after a restore) continue the
@@ -241,7 +248,7 @@ class Trainer:
         obs = self._obs
         ep_return, ep_len = 0.0, 0
         end = self.step + int(steps)
-        t0 = time.perf_counter()
+        t0 = self._t0 = time.perf_counter()
         while self.step < end:
             action, q_MK = self.act(obs)
             next_obs, reward, terminated, truncated, _ = self.env.step(action)
@@ -274,7 +281,7 @@ class Trainer:
                     if checkpoint is not None:
                         self.save_checkpoint(checkpoint)
                     stats.eval_seconds += time.perf_counter() - t_eval
-                    t0 = time.perf_counter()
+                    t0 = self._t0 = time.perf_counter()
                 stop = False
                 for cb in callbacks:
                     stop = bool(cb.on_episode_end(self, episode)) or stop
@@ -295,6 +302,10 @@ class Trainer:
         stats.episodes = self.episode
         return stats
 
+    def train_seconds_so_far(self) -> float:
+        """Training time (evaluation excluded) of the current ``run``, up to now."""
+        return self.current_stats.train_seconds + time.perf_counter() - self._t0
+
     # -- checkpoints --------------------------------------------------------------------------
 
     def checkpoint_state(self, replay: bool = False) -> dict:
@@ -302,6 +313,9 @@ class Trainer:
         (numpy, replay, torch, the env's), and with ``replay`` the replay buffer. Take it at
         an episode boundary (in ``on_episode_end``), before the env resets."""
         env_rng = getattr(self.env.unwrapped, "np_random", None)
+        eval_rng = None
+        if self._eval_env is not None:
+            eval_rng = self._eval_env.unwrapped.np_random.bit_generator.state
         state = {
             "format": "posetsearch.checkpoint",
             "version": 1,
@@ -313,6 +327,7 @@ class Trainer:
                 "buffer": self.buffer.rng.bit_generator.state,
                 "torch": torch.get_rng_state(),
                 "env": env_rng.bit_generator.state if env_rng is not None else None,
+                "eval_env": eval_rng,
             },
             "structure": [list(level) for level in self.structure.levels],
             "independent": self.structure.independent,
@@ -332,6 +347,10 @@ class Trainer:
         torch.set_rng_state(state["rng"]["torch"])
         if state["rng"]["env"] is not None:
             self.env.unwrapped.np_random.bit_generator.state = state["rng"]["env"]
+        if state["rng"].get("eval_env") is not None:
+            self._ensure_eval_env().unwrapped.np_random.bit_generator.state = state["rng"][
+                "eval_env"
+            ]
         if "replay" in state:
             self.buffer.load_state_dict(state["replay"])
         self._obs = None
