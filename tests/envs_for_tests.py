@@ -22,3 +22,27 @@ class ImageActionEnv(UnboundedEnv):
 class Broken(gym.Env):
     def __init__(self):
         raise RuntimeError("this env always fails to start")
+
+
+class NaNAfterEnv(gym.Env):
+    """Ten-step episodes whose observations turn NaN from global step ``after`` on."""
+
+    observation_space = gym.spaces.Box(-1, 1, shape=(2,))
+    action_space = gym.spaces.Box(-1, 1, shape=(2,))
+
+    def __init__(self, after: int = 55):
+        self.after, self.t, self.total = after, 0, 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._obs(), {}
+
+    def _obs(self):
+        value = np.nan if self.total >= self.after else 0.1
+        return np.full(2, value, np.float32)
+
+    def step(self, action):
+        self.t += 1
+        self.total += 1
+        return self._obs(), float(-np.sum(np.square(action))), False, self.t >= 10, {}

@@ -213,3 +213,26 @@ def test_compare_continues_an_interrupted_run_where_it_stopped(tmp_path, capsys)
     assert (run_ref / "curve.csv").read_text() == (run_out / "curve.csv").read_text()
     code, _, err = run_cli(["compare", spec, "--out", out, "--set", "seed=5", *args], capsys)
     assert code == 2 and "seed" in err  # a re-run with another spec is refused
+
+
+def test_nan_q_values_stop_stage1_with_the_step_named_and_keep_series_and_checkpoint(
+    tmp_path, capsys
+):
+    spec = write_spec(
+        tmp_path,
+        """
+        env: {id: "envs_for_tests:NaNAfterEnv"}
+        network: {trunk: [16], module_hidden: [8]}
+        agent: {learning_starts: 1000, buffer_size: 2000}
+        probe: {runs: 1, warmup_episodes: 50, max_steps: 2000, checkpoint_every: 2}
+        """,
+    )
+    out = tmp_path / "o"
+    code, _, err = run_cli(["infer", spec, "--out", out, "--workers", "1", "-q"], capsys)
+    assert code == 2 and "Traceback" not in err
+    assert "Q-values became nan at step 60" in err and "non-finite observation" in err
+    run = out / "traces" / "run_0"
+    rows = (run / "series.csv").read_text().splitlines()[1:]
+    assert len(rows) == 5  # the five episodes before the one that broke
+    state, warnings = load_checkpoint(run / "checkpoint.pt")
+    assert state["episode"] == 4 and not warnings

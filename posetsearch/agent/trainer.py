@@ -171,6 +171,7 @@ class Trainer:
     def act(self, obs: np.ndarray) -> tuple[np.ndarray, torch.Tensor]:
         """Bins to play and the Q-values they came from, with the spec's exploration."""
         q_MK = self.q_values(obs)
+        self._last_obs = obs
         greedy = q_MK.argmax(dim=-1).cpu().numpy()
         if self.step < self.agent.learning_starts:
             return self.rng.integers(0, self.bins), q_MK
@@ -270,6 +271,7 @@ class Trainer:
                     cb.on_step(self, info)
             obs = next_obs
             if done:
+                self._check_finite_q(q_MK)
                 self.episode += 1
                 episode = EpisodeInfo(self.episode, self.step, ep_return, ep_len)
                 ep_return, ep_len = 0.0, 0
@@ -301,6 +303,27 @@ class Trainer:
         stats.steps = self.step
         stats.episodes = self.episode
         return stats
+
+    def _check_finite_q(self, q_MK: torch.Tensor) -> None:
+        """Stop with a clear error if the acting Q-values are NaN or infinite (checked once
+        per episode, on the episode's last step: a diverged network stays diverged)."""
+        values = q_MK if self.valid_MK is None else q_MK[self.valid_MK]
+        if bool(torch.isfinite(values).all()):
+            return
+        from ..errors import TrainingError
+
+        kind = "nan" if bool(torch.isnan(values).any()) else "infinite"
+        obs_ok = bool(np.isfinite(self._last_obs).all())
+        raise TrainingError(
+            f"the Q-values became {kind} at step {self.step}"
+            + (
+                ": training diverged (try a smaller agent.lr, agent.loss: huber, or "
+                "agent.grad_clip)"
+                if obs_ok
+                else ": the environment returned a non-finite observation"
+            ),
+            where="training",
+        )
 
     def train_seconds_so_far(self) -> float:
         """Training time (evaluation excluded) of the current ``run``, up to now."""
