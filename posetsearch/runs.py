@@ -60,7 +60,12 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         os.replace(tmp, path)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
-        raise RunFolderError(f"cannot write {path.name}: {exc.strerror}", where=str(path)) from None
+        raise RunFolderError(
+            f"cannot write {path.name}: {exc.strerror}. Nothing written before is lost (files "
+            "are replaced only once complete; a checkpoint keeps its previous copy): free space "
+            "and run the command again, with --resume where it has one",
+            where=str(path),
+        ) from None
 
 
 def atomic_write_text(path: Path, text: str) -> None:

@@ -236,3 +236,35 @@ def test_nan_q_values_stop_stage1_with_the_step_named_and_keep_series_and_checkp
     assert len(rows) == 5  # the five episodes before the one that broke
     state, warnings = load_checkpoint(run / "checkpoint.pt")
     assert state["episode"] == 4 and not warnings
+
+
+def test_a_full_disk_is_a_clear_error_and_the_run_resumes_from_what_was_saved(tmp_path, capsys):
+    # RLIMIT_FSIZE stands in for a full disk: a write past it fails (EFBIG) the way a write to
+    # a full disk fails (ENOSPC), without filling this machine's disk
+    import resource
+
+    spec = write_spec(tmp_path, TRAIN_RESUMABLE)
+    ref = tmp_path / "ref"
+    assert run_cli(["train", spec, "--out", ref, "-q"], capsys)[0] == 0
+    out = tmp_path / "full"
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (150_000, 150_000))
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "posetsearch", "train", str(spec), "--out", str(out), "-q"],
+        preexec_fn=limit,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "cannot write resume.pt: File too large" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not list(out.glob(".*.tmp")) and not (out / "summary.json").exists()
+    assert json.loads((out / "provenance.json").read_text())["seed"] == 0  # still intact
+    state, warnings = load_checkpoint(out / "resume.pt")  # falls back to the previous copy
+    assert state["step"] > 0 and warnings == []
+    code, _, err = run_cli(["train", spec, "--out", out, "--resume", "-q"], capsys)
+    assert code == 0, err
+    assert (ref / "curve.csv").read_text() == (out / "curve.csv").read_text()
