@@ -560,6 +560,41 @@ def _apply_override(raw: dict[str, Any], text: str) -> None:
             node = child
 
 
+# the short names a search space may use for the fields people tune most
+SHORTHANDS = {"bins": "actions.bins", "k": "probe.k", "runs": "probe.runs"}
+
+
+def spec_path(name: str) -> str:
+    return SHORTHANDS.get(name, name)
+
+
+def check_search_space(spec: Spec) -> None:
+    """Every parameter of ``search.space`` must name a spec field (checked at load time, so
+    ``validate`` catches a misspelt parameter before a study starts)."""
+    if spec.search is None:
+        return
+    for name, domain in spec.search.space.items():
+        probe_value = domain[0] if isinstance(domain, list) and domain else 1
+        if isinstance(domain, list) and not domain:
+            raise SpecError(
+                "an empty list has nothing to try", where=spec.where(f"search.space.{name}")
+            )
+        try:
+            _apply_override({}, f"{spec_path(name)}={probe_value!r}")
+        except SpecError as exc:
+            raise SpecError(
+                exc.message.removeprefix(f"{spec_path(name)}: "),
+                where=spec.where(f"search.space.{name}"),
+            ) from None
+    if spec.search.grid:
+        ranges = [n for n, d in spec.search.space.items() if isinstance(d, RangeSpec)]
+        if ranges:
+            raise SpecError(
+                "grid mode needs a list of values for every parameter",
+                where=spec.where(f"search.space.{ranges[0]}"),
+            )
+
+
 def load_spec(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Spec:
     """Read, override and validate a spec file; every problem raises a :class:`SpecError`."""
     path = Path(path)
@@ -587,7 +622,9 @@ def load_spec(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> 
     for override in overrides:
         _apply_override(raw, override)
     raw.setdefault("name", path.stem)
-    return validate_spec_data(raw, source=source, root=root)
+    spec = validate_spec_data(raw, source=source, root=root)
+    check_search_space(spec)
+    return spec
 
 
 def validate_spec_data(raw: Any, source: str = "<spec>", root: yaml.Node | None = None) -> Spec:

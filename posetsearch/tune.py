@@ -37,36 +37,17 @@ from typing import Any
 import numpy as np
 
 from .errors import PosetsearchError, SpecError
-from .spec import RangeSpec, SearchSpec, Spec, _apply_override, validate_spec_data
+from .spec import (
+    SearchSpec,
+    Spec,
+    _apply_override,
+    check_search_space,
+    spec_path,
+    validate_spec_data,
+)
 
-SHORTHANDS = {"bins": "actions.bins", "k": "probe.k", "runs": "probe.runs"}
 # trials need the structure, not the confidence report or the settling curve
 QUIET_INFERENCE = {"cluster.bootstrap": 0, "cluster.settling": 0}
-
-
-def spec_path(name: str) -> str:
-    return SHORTHANDS.get(name, name)
-
-
-def check_space(spec: Spec) -> None:
-    """Every parameter of the space must name a spec field."""
-    for name, domain in spec.search.space.items():
-        probe_value = domain[0] if isinstance(domain, list) and domain else 1
-        if isinstance(domain, list) and not domain:
-            raise SpecError("an empty list has nothing to try", where=f"search.space.{name}")
-        try:
-            _apply_override({}, f"{spec_path(name)}={probe_value!r}")
-        except SpecError as exc:
-            raise SpecError(
-                exc.message.removeprefix(f"{spec_path(name)}: "), where=f"search.space.{name}"
-            ) from None
-    if spec.search.grid:
-        ranges = [n for n, d in spec.search.space.items() if isinstance(d, RangeSpec)]
-        if ranges:
-            raise SpecError(
-                "grid mode needs a list of values for every parameter",
-                where=f"search.space.{ranges[0]}",
-            )
 
 
 def sample(trial: Any, space: dict[str, Any]) -> dict[str, Any]:
@@ -356,7 +337,7 @@ def run_tune(
     }
     spec = spec.model_copy(update={"search": spec.search.model_copy(update=updates)})
     search = spec.search
-    check_space(spec)
+    check_search_space(spec)
     if not search.space:
         raise SpecError("nothing to search: the space is empty", where="search.space")
     plan = make_plan(spec, out_dir=out, command="tune")

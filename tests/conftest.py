@@ -68,3 +68,30 @@ def toy_spec(tmp_path: Path) -> Path:
 @pytest.fixture
 def tiny_hopper(tmp_path: Path) -> Path:
     return write_spec(tmp_path, TINY_HOPPER, "tiny.yaml")
+
+
+# --- structure files (shared by test_structure and the bad-input catalogue) ----------------
+NAMES = ["thigh_joint", "leg_joint", "foot_joint"]
+
+
+def hopper_modules(bins: int = 17):
+    from posetsearch.envs import make_env, resolve_modules
+    from posetsearch.spec import ActionsSpec, EnvSpec
+
+    return resolve_modules(make_env(EnvSpec(id="Hopper-v5")), ActionsSpec(bins=bins))
+
+
+def good_file() -> dict:
+    """A valid Hopper-v5 structure file: {foot} > {thigh, leg}."""
+    from posetsearch.structure import build_file, from_levels
+
+    s = from_levels([["foot_joint"], ["thigh_joint", "leg_joint"]])
+    return build_file(s, "Hopper-v5", hopper_modules()).model_dump(mode="json")
+
+
+def write(tmp_path: Path, data, name: str = "s.json") -> Path:
+    import json
+
+    path = tmp_path / name
+    path.write_text(json.dumps(data) if not isinstance(data, str) else data)
+    return path

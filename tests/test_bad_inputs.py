@@ -1,132 +1,408 @@
-"""Every bad input answers with exit code 2, a message naming the problem, and no traceback."""
+"""The bad-input catalogue: every bad input the tool can meet, one case per line.
+
+Each case answers with exit code 2, a message that names the problem and where it is, and
+no traceback. Case ids are ``kind/name``; ``python -m pytest tests/test_bad_inputs.py
+--collect-only -q`` lists them, and ``test_catalogue_covers_every_kind`` keeps every kind
+present. Kinds: spec (YAML, keys, types, ranges), env (ids, entry points, action spaces),
+set (``--set`` paths and values), structure (files: every malformation, and files that do
+not fit the env), storage (Optuna URLs), out (out folders and resuming), flag (other
+command-line arguments), checkpoint (nothing intact to resume from).
+"""
 
 from __future__ import annotations
 
+import collections
+import copy
+import os
+import sys
+
 import pytest
-from conftest import SPECS, run_cli, write_spec
+from conftest import good_file, run_cli, write, write_spec
+
+from posetsearch.runs import FolderLock, save_checkpoint
 
 HOPPER = "env: {id: Hopper-v5}\n"
+SEARCH = HOPPER + "search:\n  space:\n"
 
-# (id, spec text, extra CLI args, words the message must contain)
+# (kind/id, spec text, extra CLI args for `validate`, words the message must contain)
 SPEC_CASES = [
-    ("malformed-yaml", "env: {id: Hopper-v5}\nagent: lr: 3\n", [], ["malformed YAML", ":2"]),
-    ("unknown-key", HOPPER + "agent:\n  lrr: 0.1\n", [], ["agent.lrr", "did you mean 'lr'", ":3"]),
-    ("unknown-section", HOPPER + "agnet: {}\n", [], ["agnet", "did you mean 'agent'"]),
-    ("wrong-type", HOPPER + "network: {trunk: big}\n", [], ["network.trunk", "list"]),
-    ("bins-below-2", HOPPER + "actions: {bins: 1}\n", [], ["actions.bins", "between 2 and 255"]),
-    ("bins-not-int", HOPPER + "actions: {bins: 2.5}\n", [], ["actions.bins"]),
-    ("k-below-1", HOPPER + "probe: {k: 0.5}\n", [], ["probe.k", "greater than or equal to 1"]),
-    ("runs-below-1", HOPPER + "probe: {runs: 0}\n", [], ["probe.runs"]),
-    ("gamma-1", HOPPER + "agent: {gamma: 1.0}\n", [], ["agent.gamma"]),
-    ("negative-lr", HOPPER + "agent: {lr: -1e-3}\n", [], ["agent.lr"]),
-    ("bad-algorithm", HOPPER + "agent: {algorithm: ppo}\n", [], ["agent.algorithm", "ddqn"]),
+    ("spec/malformed-yaml", "env: {id: Hopper-v5}\nagent: lr: 3\n", [], ["malformed YAML", ":2"]),
     (
-        "eps-end-above-start",
+        "spec/unknown-key",
+        HOPPER + "agent:\n  lrr: 0.1\n",
+        [],
+        ["agent.lrr", "did you mean 'lr'", ":3"],
+    ),
+    ("spec/unknown-section", HOPPER + "agnet: {}\n", [], ["agnet", "did you mean 'agent'"]),
+    ("spec/wrong-type", HOPPER + "network: {trunk: big}\n", [], ["network.trunk", "list"]),
+    (
+        "spec/bins-below-2",
+        HOPPER + "actions: {bins: 1}\n",
+        [],
+        ["actions.bins", "between 2 and 255"],
+    ),
+    ("spec/bins-not-int", HOPPER + "actions: {bins: 2.5}\n", [], ["actions.bins"]),
+    ("spec/k-below-1", HOPPER + "probe: {k: 0.5}\n", [], ["probe.k", "greater than or equal to 1"]),
+    ("spec/runs-below-1", HOPPER + "probe: {runs: 0}\n", [], ["probe.runs"]),
+    ("spec/gamma-1", HOPPER + "agent: {gamma: 1.0}\n", [], ["agent.gamma"]),
+    ("spec/negative-lr", HOPPER + "agent: {lr: -1e-3}\n", [], ["agent.lr"]),
+    ("spec/bad-algorithm", HOPPER + "agent: {algorithm: ppo}\n", [], ["agent.algorithm", "ddqn"]),
+    (
+        "spec/eps-end-above-start",
         HOPPER + "agent: {epsilon: {start: 0.1, end: 0.5}}\n",
         [],
         ["epsilon.end"],
     ),
     (
-        "sigma-needs-noisy",
+        "spec/sigma-needs-noisy",
         HOPPER + "agent: {algorithm: ddqn}\nprobe: {estimator: sigma}\n",
         [],
         ["noisy-ddqn"],
     ),
-    ("missing-env", "seed: 1\n", [], ["env", "required"]),
-    ("empty-file", "", [], ["empty"]),
-    ("top-level-list", "- a\n- b\n", [], ["mapping"]),
-    ("unknown-env-id", "env: {id: Nope-v9}\n", [], ["env.id", "Nope-v9", ":1"]),
-    ("discrete-actions", "env: {id: CartPole-v1}\n", [], ["env.id", "Discrete"]),
+    ("spec/missing-env", "seed: 1\n", [], ["env", "required"]),
+    ("spec/empty-file", "", [], ["empty"]),
+    ("spec/top-level-list", "- a\n- b\n", [], ["mapping"]),
+    ("env/unknown-env-id", "env: {id: Nope-v9}\n", [], ["env.id", "Nope-v9", ":1"]),
+    ("env/discrete-actions", "env: {id: CartPole-v1}\n", [], ["env.id", "Discrete"]),
     (
-        "entry-point-import-fails",
+        "env/entry-point-import-fails",
         "env: {id: 'no_such_pkg.envs:Env'}\n",
         [],
         ["env.id", "cannot import", "no_such_pkg"],
     ),
     (
-        "entry-point-no-attribute",
+        "env/entry-point-no-attribute",
         "env: {id: 'envs_for_tests:Missing'}\n",
         [],
         ["env.id", "no attribute"],
     ),
     (
-        "entry-point-not-an-env",
+        "env/entry-point-not-an-env",
         "env: {id: 'collections:OrderedDict'}\n",
         [],
         ["env.id", "not a gymnasium.Env"],
     ),
-    ("entry-point-raises", "env: {id: 'envs_for_tests:Broken'}\n", [], ["env.id", "always fails"]),
     (
-        "unbounded-actions",
+        "env/entry-point-raises",
+        "env: {id: 'envs_for_tests:Broken'}\n",
+        [],
+        ["env.id", "always fails"],
+    ),
+    (
+        "env/unbounded-actions",
         "env: {id: 'envs_for_tests:UnboundedEnv'}\n",
         [],
         ["env.id", "unbounded"],
     ),
-    ("matrix-actions", "env: {id: 'envs_for_tests:ImageActionEnv'}\n", [], ["env.id", "shape"]),
-    ("bad-env-kwargs", "env: {id: Hopper-v5, kwargs: {no_such_kwarg: 1}}\n", [], ["env.kwargs"]),
+    ("env/matrix-actions", "env: {id: 'envs_for_tests:ImageActionEnv'}\n", [], ["env.id", "shape"]),
     (
-        "wrong-name-count",
+        "env/bad-env-kwargs",
+        "env: {id: Hopper-v5, kwargs: {no_such_kwarg: 1}}\n",
+        [],
+        ["env.kwargs"],
+    ),
+    (
+        "spec/wrong-name-count",
         HOPPER + "actions: {names: [a, b]}\n",
         [],
         ["actions.names", "2 names", "3 dimensions"],
     ),
-    ("duplicate-names", HOPPER + "actions: {names: [a, a, b]}\n", [], ["actions.names", "unique"]),
-    ("bins-unknown-module", HOPPER + "actions: {bins: {knee: 5}}\n", [], ["actions.bins", "knee"]),
     (
-        "reference-not-partition",
+        "spec/duplicate-names",
+        HOPPER + "actions: {names: [a, a, b]}\n",
+        [],
+        ["actions.names", "unique"],
+    ),
+    (
+        "spec/bins-unknown-module",
+        HOPPER + "actions: {bins: {knee: 5}}\n",
+        [],
+        ["actions.bins", "knee"],
+    ),
+    (
+        "spec/reference-not-partition",
         HOPPER + "reference_structures: {s: [[thigh_joint]]}\n",
         [],
         ["reference_structures.s", "missing"],
     ),
-    ("set-unknown-path", HOPPER, ["--set", "agent.foo=1"], ["--set", "agent.foo", "not a field"]),
-    ("set-misspelt-path", HOPPER, ["--set", "probe.kk=2"], ["--set", "did you mean 'k'"]),
-    ("set-no-equals", HOPPER, ["--set", "agent.lr"], ["--set", "path=value"]),
-    ("set-into-a-value", HOPPER, ["--set", "seed.x=1"], ["--set", "seed", "is a value"]),
-    ("set-bad-value", HOPPER, ["--set", "probe.k=0"], ["probe.k"]),
+    (
+        "spec/search-misspelt-field",
+        SEARCH + "    agent.lrr: {low: 1.0e-4, high: 1.0e-2}\n",
+        [],
+        ["search.space.agent.lrr", "did you mean 'lr'"],
+    ),
+    (
+        "spec/search-low-above-high",
+        SEARCH + "    agent.lr: {low: 1.0, high: 0.5}\n",
+        [],
+        ["search.space", "below high"],
+    ),
+    (
+        "set/set-unknown-path",
+        HOPPER,
+        ["--set", "agent.foo=1"],
+        ["--set", "agent.foo", "not a field"],
+    ),
+    ("set/set-misspelt-path", HOPPER, ["--set", "probe.kk=2"], ["--set", "did you mean 'k'"]),
+    ("set/set-no-equals", HOPPER, ["--set", "agent.lr"], ["--set", "path=value"]),
+    ("set/set-into-a-value", HOPPER, ["--set", "seed.x=1"], ["--set", "seed", "is a value"]),
+    ("set/set-bad-value", HOPPER, ["--set", "probe.k=0"], ["probe.k"]),
 ]
 
 
-@pytest.mark.parametrize("case", SPEC_CASES, ids=[c[0] for c in SPEC_CASES])
-def test_bad_spec_is_refused_cleanly(case, tmp_path, capsys):
-    _, text, extra, words = case
-    path = write_spec(tmp_path, text)
-    code, out, err = run_cli(["validate", path, *extra], capsys)
+def _assert_clean(code: int, out: str, err: str, words: list[str]) -> None:
     assert code == 2, (out, err)
     assert "Traceback" not in err + out
-    assert err.startswith("error: ")
+    assert err.startswith("error: "), err
     for word in words:
         assert word in err, f"{word!r} not in {err!r}"
 
 
-def test_missing_spec_file(tmp_path, capsys):
-    code, _, err = run_cli(["plan", tmp_path / "nope.yaml"], capsys)
-    assert code == 2 and "spec file not found" in err and "nope.yaml" in err
+@pytest.mark.parametrize("case", SPEC_CASES, ids=[c[0] for c in SPEC_CASES])
+def test_bad_spec(case, tmp_path, capsys):
+    _, text, extra, words = case
+    path = write_spec(tmp_path, text)
+    _assert_clean(*run_cli(["validate", path, *extra], capsys), words)
 
 
-def test_unknown_schema(capsys):
-    code, _, err = run_cli(["schema", "widgets"], capsys)
-    assert code == 2 and "widgets" in err
+# --- structure files: through `show` (the file alone) and `train` (against the env) --------
+def _mutated(fn) -> dict:
+    d = good_file()
+    fn(d)
+    return d
 
 
-def test_unknown_structure_argument(tmp_path, capsys, tiny_hopper):
-    code, _, err = run_cli(["train", tiny_hopper, "--structure", "zigzag", "-q"], capsys)
-    assert code == 2 and "--structure" in err and "zigzag" in err
+def _rename_thigh(d: dict) -> None:
+    d["modules"][0].update(name="hip")
+    d["levels"][1][0] = "hip"
+    for e in d["edges"]:
+        if e["target"] == "thigh_joint":
+            e["target"] = "hip"
 
 
-def test_out_folder_that_is_a_file(tmp_path, capsys, tiny_hopper):
-    blocker = tmp_path / "file"
-    blocker.write_text("x")
-    code, _, err = run_cli(["train", tiny_hopper, "--out", blocker, "-q"], capsys)
-    assert code == 2 and "--out" in err and "not a folder" in err
+STRUCTURE_CASES = [
+    ("structure/bad-format", lambda d: d.update(format="other"), ["format"]),
+    ("structure/bad-version", lambda d: d.update(version=2), ["version 2"]),
+    ("structure/unknown-module-in-levels", lambda d: d["levels"][1].append("knee"), ["unknown"]),
+    (
+        "structure/duplicate-module",
+        lambda d: d["modules"].append(copy.deepcopy(d["modules"][0])),
+        ["duplicate"],
+    ),
+    (
+        "structure/module-twice-in-levels",
+        lambda d: d["levels"][0].append("leg_joint"),
+        ["more than one"],
+    ),
+    ("structure/not-a-partition", lambda d: d["levels"][1].remove("leg_joint"), ["partition"]),
+    ("structure/empty-level", lambda d: d["levels"].append([]), ["empty"]),
+    (
+        "structure/edge-goes-up",
+        lambda d: d["edges"].append({"source": "thigh_joint", "target": "foot_joint"}),
+        ["cycle"],
+    ),
+    (
+        "structure/edge-within-a-level",
+        lambda d: d["edges"].append({"source": "thigh_joint", "target": "leg_joint"}),
+        ["must go down"],
+    ),
+    (
+        "structure/edge-to-unknown",
+        lambda d: d["edges"].append({"source": "foot_joint", "target": "nose"}),
+        ["unknown module 'nose'"],
+    ),
+    ("structure/missing-edge", lambda d: d["edges"].pop(), ["every (higher level"]),
+    ("structure/missing-key", lambda d: d.pop("levels"), ["levels"]),
+    ("structure/bins-wrong-type", lambda d: d["modules"][0].update(bins="many"), ["bins"]),
+    ("structure/bad-indices", lambda d: d["modules"][0].update(index=7), ["indices"]),
+    ("structure/low-above-high", lambda d: d["modules"][0].update(low=2.0), ["low"]),
+    ("structure/top-level-list", lambda d: None, ["top level"]),
+]
 
 
-def test_zero_steps(tmp_path, capsys, tiny_hopper):
-    code, _, err = run_cli(
-        ["train", tiny_hopper, "--steps", "0", "--out", tmp_path / "o", "-q"], capsys
+@pytest.mark.parametrize("case", STRUCTURE_CASES, ids=[c[0] for c in STRUCTURE_CASES])
+def test_bad_structure_file(case, tmp_path, capsys):
+    cid, mutate, words = case
+    data = [1, 2] if cid.endswith("top-level-list") else _mutated(mutate)
+    path = write(tmp_path, data)
+    _assert_clean(*run_cli(["show", path], capsys), words)
+
+
+FIT_CASES = [
+    ("structure/other-bins-than-the-env", lambda d: d["modules"][2].update(bins=5), ["bins"]),
+    ("structure/other-bounds", lambda d: d["modules"][0].update(low=-0.5), ["bounds"]),
+    ("structure/other-names", _rename_thigh, ["names"]),
+]
+
+
+@pytest.mark.parametrize("case", FIT_CASES, ids=[c[0] for c in FIT_CASES])
+def test_structure_file_that_does_not_fit_the_env(case, tmp_path, capsys, tiny_hopper):
+    _, mutate, words = case
+    path = write(tmp_path, _mutated(mutate))
+    run_cli(["show", path], capsys)  # valid on its own ...
+    args = ["train", tiny_hopper, "--structure", path, "--out", tmp_path / "o", "-q"]
+    _assert_clean(*run_cli(args, capsys), [str(path), *words])  # ... but not for Hopper
+    assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_structure_file_not_json_or_missing(tmp_path, capsys):
+    _assert_clean(
+        *run_cli(["show", write(tmp_path, "{nope")], capsys), ["not valid JSON", "line 1"]
     )
-    assert code == 2 and "--steps" in err
+    _assert_clean(*run_cli(["show", tmp_path / "absent.json"], capsys), ["not found"])
 
 
-def test_tune_without_a_search_section(capsys, tmp_path):
-    code, _, err = run_cli(["tune", SPECS / "hopper.yaml", "--out", tmp_path / "t"], capsys)
-    assert code == 2 and "search" in err and "hopper.yaml" in err
+# --- Optuna storage URLs ------------------------------------------------------------------
+TUNE = (
+    "name: tunetoy\nenv: {id: 'posetsearch.envs.toy:ToyOrderEnv'}\n"
+    "search: {trials: 1, space: {k: [1.2, 1.5]}}\n"
+)
+STORAGE_CASES = [
+    ("storage/unsupported-scheme", "redis://x", ["--storage", "unsupported storage URL"]),
+    ("storage/not-a-url", "not a url", ["--storage", "unsupported"]),
+    ("storage/sqlite-folder-missing", "sqlite:////nonexistent/dir/x.db", ["--storage", "open"]),
+    ("storage/server-unreachable", "postgresql://u:p@127.0.0.1:1/db", ["--storage", "refused"]),
+    ("storage/driver-missing", "mysql://u@127.0.0.1:1/db", ["--storage", "driver for mysql"]),
+]
+
+
+@pytest.mark.parametrize("case", STORAGE_CASES, ids=[c[0] for c in STORAGE_CASES])
+def test_bad_storage_url(case, tmp_path, capsys):
+    _, url, words = case
+    spec = write_spec(tmp_path, TUNE)
+    args = ["tune", spec, "--storage", url, "--out", tmp_path / "t"]
+    _assert_clean(*run_cli(args, capsys), words)
+
+
+# --- out folders and resuming -------------------------------------------------------------
+def _out_is_a_file(tmp_path):
+    (tmp_path / "file").write_text("x")
+    return ["train", "{spec}", "--out", tmp_path / "file"], ["--out", "not a folder"]
+
+
+def _out_below_a_file(tmp_path):
+    (tmp_path / "file").write_text("x")
+    return ["train", "{spec}", "--out", tmp_path / "file" / "sub"], ["--out", "Not a directory"]
+
+
+def _out_unwritable(tmp_path):
+    # /proc refuses new folders even to root (chmod does not stop root)
+    return ["infer", "{spec}", "--out", "/proc/1/posetsearch"], ["--out", "cannot write there"]
+
+
+def _out_locked(tmp_path):
+    (tmp_path / "busy").mkdir()
+    lock = FolderLock(tmp_path / "busy").__enter__()
+    _out_locked.held = lock  # released by the test
+    return ["train", "{spec}", "--out", tmp_path / "busy"], ["another posetsearch process"]
+
+
+def _earlier_training(tmp_path):
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "summary.json").write_text("{}")
+    return ["train", "{spec}", "--out", tmp_path / "o"], ["earlier training run", "--resume"]
+
+
+def _earlier_inference(tmp_path):
+    (tmp_path / "o" / "traces").mkdir(parents=True)
+    return ["infer", "{spec}", "--out", tmp_path / "o"], ["earlier inference", "--resume"]
+
+
+def _resume_without_out(tmp_path):
+    return ["train", "{spec}", "--resume"], ["--resume", "--out"]
+
+
+def _resume_nothing_there(tmp_path):
+    return ["infer", "{spec}", "--out", tmp_path / "new", "--resume"], ["nothing to resume"]
+
+
+def _resume_other_spec(tmp_path):
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "spec.resolved.yaml").write_text(HOPPER + "seed: 3\n")
+    (tmp_path / "o" / "resume.pt").write_bytes(b"")
+    return ["train", "{spec}", "--out", tmp_path / "o", "--resume"], ["spec differs", "seed"]
+
+
+OUT_CASES = [
+    ("out/is-a-file", _out_is_a_file),
+    ("out/below-a-file", _out_below_a_file),
+    ("out/unwritable", _out_unwritable),
+    ("out/locked-by-another-process", _out_locked),
+    ("out/holds-an-earlier-training", _earlier_training),
+    ("out/holds-an-earlier-inference", _earlier_inference),
+    ("out/resume-without-out", _resume_without_out),
+    ("out/resume-with-nothing-there", _resume_nothing_there),
+    ("out/resume-with-another-spec", _resume_other_spec),
+]
+
+
+@pytest.mark.parametrize("case", OUT_CASES, ids=[c[0] for c in OUT_CASES])
+def test_bad_out_folder(case, tmp_path, capsys, tiny_hopper):
+    args, words = case[1](tmp_path)
+    args = [str(tiny_hopper) if a == "{spec}" else a for a in args]
+    try:
+        _assert_clean(*run_cli([*args, "-q"], capsys), words)
+    finally:
+        held = getattr(_out_locked, "held", None)
+        if held is not None:
+            held.__exit__()
+            _out_locked.held = None
+
+
+# --- other command-line arguments ---------------------------------------------------------
+FLAG_CASES = [
+    ("flag/missing-spec-file", ["plan", "{tmp}/nope.yaml"], ["spec file not found", "nope.yaml"]),
+    ("flag/unknown-schema", ["schema", "widgets"], ["widgets"]),
+    ("flag/unknown-structure", ["train", "{spec}", "--structure", "zigzag"], ["zigzag"]),
+    ("flag/zero-steps", ["train", "{spec}", "--steps", "0", "--out", "{tmp}/o"], ["--steps"]),
+    ("flag/zero-seeds", ["compare", "{spec}", "--seeds", "0", "--out", "{tmp}/o"], ["--seeds"]),
+    ("flag/zero-workers", ["infer", "{spec}", "--workers", "0", "--out", "{tmp}/o"], ["--workers"]),
+    (
+        "flag/unknown-compare-structure",
+        ["compare", "{spec}", "--structures", "parallel,zigzag", "--out", "{tmp}/o"],
+        ["--structures", "zigzag"],
+    ),
+    (
+        "flag/structure-named-twice",
+        ["compare", "{spec}", "--structures", "parallel,parallel", "--out", "{tmp}/o"],
+        ["--structures", "twice"],
+    ),
+    ("flag/tune-without-search", ["tune", "{spec}", "--out", "{tmp}/t"], ["search"]),
+    ("flag/unknown-show-format", ["show", "{structure}", "--format", "svg"], ["--format"]),
+]
+
+
+@pytest.mark.parametrize("case", FLAG_CASES, ids=[c[0] for c in FLAG_CASES])
+def test_bad_flag(case, tmp_path, capsys, tiny_hopper):
+    _, args, words = case
+    structure = write(tmp_path, good_file())
+    fill = {"{spec}": str(tiny_hopper), "{structure}": str(structure)}
+    args = [fill.get(a, a).replace("{tmp}", str(tmp_path)) for a in args]
+    quiet = ["-q"] if args[0] in ("train", "infer", "compare", "tune") else []
+    _assert_clean(*run_cli([*args, *quiet], capsys), words)
+
+
+# --- checkpoints --------------------------------------------------------------------------
+def test_no_intact_checkpoint_to_resume_from(tmp_path, capsys, tiny_hopper):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "spec.resolved.yaml").write_text(tiny_hopper.read_text())
+    save_checkpoint({"step": 1}, out / "resume.pt")
+    (out / "resume.pt").write_bytes(b"corrupted")  # the checksum no longer matches
+    args = ["train", tiny_hopper, "--out", out, "--resume", "-q"]
+    _assert_clean(*run_cli(args, capsys), ["no intact checkpoint", "corrupt"])
+
+
+CHECKPOINT_CASES = ["checkpoint/corrupt-with-no-previous-copy"]
+
+
+def test_catalogue_covers_every_kind():
+    ids = [c[0] for c in SPEC_CASES + STRUCTURE_CASES + FIT_CASES + STORAGE_CASES + OUT_CASES]
+    ids += [c[0] for c in FLAG_CASES] + CHECKPOINT_CASES
+    ids += ["structure/not-json", "structure/missing-file"]
+    counts = collections.Counter(i.split("/")[0] for i in ids)
+    assert len(ids) == len(set(ids))
+    kinds = {"spec", "env", "set", "structure", "storage", "out", "flag", "checkpoint"}
+    assert set(counts) == kinds, counts
+    if os.environ.get("POSETSEARCH_CATALOGUE_COUNTS"):
+        sys.stderr.write(f"catalogue: {sum(counts.values())} cases {dict(counts)}\n")

@@ -2,19 +2,18 @@
 
 from __future__ import annotations
 
-import copy
 import json
 
 import jsonschema
 import pytest
-from conftest import run_cli
+from conftest import NAMES, good_file, run_cli, write
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from posetsearch import load_structure
-from posetsearch.envs import make_env, resolve_modules
+from posetsearch.envs import make_env
 from posetsearch.errors import StructureError
-from posetsearch.spec import ActionsSpec, EnvSpec
+from posetsearch.spec import EnvSpec
 from posetsearch.structure import (
     build_file,
     from_levels,
@@ -24,23 +23,6 @@ from posetsearch.structure import (
     sequential,
     structure_json_schema,
 )
-
-NAMES = ["thigh_joint", "leg_joint", "foot_joint"]
-
-
-def hopper_modules(bins=17):
-    return resolve_modules(make_env(EnvSpec(id="Hopper-v5")), ActionsSpec(bins=bins))
-
-
-def good_file() -> dict:
-    s = from_levels([["foot_joint"], ["thigh_joint", "leg_joint"]])
-    return build_file(s, "Hopper-v5", hopper_modules()).model_dump(mode="json")
-
-
-def write(tmp_path, data, name="s.json"):
-    path = tmp_path / name
-    path.write_text(json.dumps(data) if not isinstance(data, str) else data)
-    return path
 
 
 def test_builders_and_dag():
@@ -86,88 +68,6 @@ def test_file_has_the_contract_keys_and_validates_against_the_shipped_schema(tmp
 def test_schema_structure_command(capsys):
     code, out, _ = run_cli(["schema", "structure"], capsys)
     assert code == 0 and json.loads(out) == structure_json_schema()
-
-
-def _mutations():
-    def m(fn):
-        d = good_file()
-        fn(d)
-        return d
-
-    return {
-        "bad format": (m(lambda d: d.update(format="other")), "format"),
-        "bad version": (m(lambda d: d.update(version=2)), "version 2"),
-        "unknown module in levels": (m(lambda d: d["levels"][1].append("knee")), "unknown"),
-        "duplicate module": (
-            m(lambda d: d["modules"].append(copy.deepcopy(d["modules"][0]))),
-            "duplicate",
-        ),
-        "module twice in levels": (
-            m(lambda d: d["levels"][0].append("leg_joint")),
-            "more than one",
-        ),
-        "not a partition": (m(lambda d: d["levels"][1].remove("leg_joint")), "partition"),
-        "empty level": (m(lambda d: d["levels"].append([])), "empty"),
-        "edge goes up": (
-            m(lambda d: d["edges"].append({"source": "thigh_joint", "target": "foot_joint"})),
-            "cycle",
-        ),
-        "edge within a level": (
-            m(lambda d: d["edges"].append({"source": "thigh_joint", "target": "leg_joint"})),
-            "must go down",
-        ),
-        "edge to unknown": (
-            m(lambda d: d["edges"].append({"source": "foot_joint", "target": "nose"})),
-            "unknown module 'nose'",
-        ),
-        "missing edge": (m(lambda d: d["edges"].pop()), "every (higher level"),
-        "missing key": (m(lambda d: d.pop("levels")), "levels"),
-        "bins wrong type": (m(lambda d: d["modules"][0].update(bins="many")), "bins"),
-        "bad indices": (m(lambda d: d["modules"][0].update(index=7)), "indices"),
-        "low above high": (m(lambda d: d["modules"][0].update(low=2.0)), "low"),
-    }
-
-
-@pytest.mark.parametrize("case", sorted(_mutations()))
-def test_malformed_files_are_refused(case, tmp_path, capsys):
-    data, words = _mutations()[case]
-    path = write(tmp_path, data)
-    with pytest.raises(StructureError, match=None) as info:
-        load_structure(path)
-    assert words in str(info.value)
-    code, out, err = run_cli(["show", path], capsys)
-    assert code == 2 and words in err and "Traceback" not in err + out
-
-
-def test_not_json_and_missing_file(tmp_path, capsys):
-    code, _, err = run_cli(["show", write(tmp_path, "{nope")], capsys)
-    assert code == 2 and "not valid JSON" in err and "line 1" in err
-    code, _, err = run_cli(["show", tmp_path / "absent.json"], capsys)
-    assert code == 2 and "not found" in err
-
-
-@pytest.mark.parametrize(
-    "mutate, words",
-    [
-        (lambda d: d["modules"][2].update(bins=5), "bins"),
-        (lambda d: d["modules"][0].update(low=-0.5), "bounds"),
-        (
-            lambda d: (
-                d["modules"][0].update(name="hip")
-                or d["levels"][1].__setitem__(0, "hip")
-                or [e.update(target="hip") for e in d["edges"] if e["target"] == "thigh_joint"]
-            ),
-            "names",
-        ),
-    ],
-)
-def test_files_that_do_not_fit_the_environment_are_refused(tmp_path, mutate, words):
-    data = good_file()
-    mutate(data)
-    path = write(tmp_path, data)
-    load_structure(path)  # a valid file on its own
-    with pytest.raises(StructureError, match=words):
-        load_structure(path, env=hopper_modules())
 
 
 def test_module_count_mismatch(tmp_path):

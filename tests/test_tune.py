@@ -151,24 +151,3 @@ def test_postgresql_storage(tmp_path, capsys):
     )
     assert code == 0, err
     assert len(finished(url, name)) == 2
-
-
-def test_tune_bad_inputs(tmp_path, capsys):
-    no_search = write_spec(tmp_path, "env: {id: Hopper-v5}\n", "a.yaml")
-    code, _, err = run_cli(["tune", no_search, "--out", tmp_path / "a"], capsys)
-    assert code == 2 and "search" in err
-    spec = write_spec(tmp_path, TUNE_SPEC.replace("agent.lr:", "agent.lrr:"), "b.yaml")
-    code, _, err = run_cli(["tune", spec, "--out", tmp_path / "b"], capsys)
-    assert code == 2 and "search.space.agent.lrr" in err and "did you mean 'lr'" in err
-    spec = write_spec(tmp_path, TUNE_SPEC, "c.yaml")
-    code, _, err = run_cli(
-        ["tune", spec, "--storage", "redis://x", "--out", tmp_path / "c"], capsys
-    )
-    assert code == 2 and "--storage" in err
-    spec = write_spec(
-        tmp_path,
-        TUNE_SPEC.replace("{low: 1.0e-4, high: 1.0e-2, log: true}", "{low: 1.0, high: 0.5}"),
-        "d.yaml",
-    )
-    code, _, err = run_cli(["validate", spec], capsys)
-    assert code == 2 and "search.space" in err and "below high" in err
