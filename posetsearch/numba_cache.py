@@ -4,9 +4,9 @@ tslearn's DTW functions are numba ``@njit`` without ``cache=True``, so every new
 compiles them again on first use: 7-30 s on this project's 2-core CPU, paid by every
 ``infer``, every tune trial and every worker. numba can cache a dispatcher after the fact
 (``Dispatcher.enable_caching``); we do that for tslearn's dispatchers before their first
-call. numba then stores the machine code beside tslearn's sources, or in the user-wide cache
-(``NUMBA_CACHE_DIR`` or ``~/.cache``) when those are read-only, and skips caching where
-neither is writable. The cache is keyed by the source file's timestamp, so a tslearn upgrade
+call. numba then stores the machine code in ``NUMBA_CACHE_DIR`` when it is set, else beside
+tslearn's sources, else in the user's cache folder, and skips caching where none is
+writable. The cache is keyed by the source file's timestamp, so a tslearn upgrade
 recompiles.
 """
 

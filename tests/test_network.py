@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 import torch.nn.functional as F
 
@@ -34,10 +35,11 @@ def module_by_module(net: BranchingQNetwork, obs: torch.Tensor) -> torch.Tensor:
     return q
 
 
-def test_level_batched_equals_module_by_module():
+@pytest.mark.parametrize("module_hidden", [[8, 6], [8], []])
+def test_level_batched_equals_module_by_module(module_hidden):
     torch.manual_seed(0)
     net = BranchingQNetwork(
-        7, [5, 5, 3, 4], [[2], [0, 3], [1]], trunk=[16, 12], module_hidden=[8, 6]
+        7, [5, 5, 3, 4], [[2], [0, 3], [1]], trunk=[16, 12], module_hidden=module_hidden
     )
     obs = torch.randn(9, 7)
     q_BMK = net(obs)
