@@ -92,8 +92,17 @@ class UncertaintyProbe:
         self.rows.append((info.episode, info.step, float(info.ret), values))
         if self._file is not None:
             cells = [str(info.episode), str(info.step), repr(float(info.ret))]
-            self._file.write(",".join(cells + [repr(v) for v in values]) + "\n")
-            self._file.flush()
+            try:
+                self._file.write(",".join(cells + [repr(v) for v in values]) + "\n")
+                self._file.flush()
+            except OSError as exc:  # a full disk: name the file; resume drops a partial line
+                from .errors import RunFolderError
+
+                raise RunFolderError(
+                    f"cannot append to the series: {exc.strerror}. Rows before this episode "
+                    "and the last checkpoint are intact; free space and resume with --resume",
+                    where=self._file.name,
+                ) from None
         return False
 
     def series_ME(self) -> np.ndarray:
