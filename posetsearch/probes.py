@@ -13,6 +13,8 @@ from typing import Any, TextIO
 import numpy as np
 import torch
 
+from .agent.trainer import PeriodicCheckpoint
+
 
 def q_spread_MK(q_MK: torch.Tensor, valid_MK: torch.Tensor | None) -> torch.Tensor:
     """Within-vector variance of each module's Q-values over its real bins, shape (M,)."""
@@ -228,36 +230,24 @@ class SettledStopRule:
         return False
 
 
-class StageCheckpointer:
-    """Saves a resumable stage-1 checkpoint every ``every`` episodes or ``minutes``.
+class StageCheckpointer(PeriodicCheckpoint):
+    """Saves a resumable stage-1 checkpoint every ``every`` episodes or ``minutes``: the
+    trainer's state plus the series count and the stop rules' state.
 
     It must come after the probe and stop rules in the callback list, so that what it saves
-    includes this episode's values; the trainer calls it before the env resets.
+    includes this episode's values.
     """
 
     def __init__(
         self, path: Path, probe: UncertaintyProbe, rules: dict[str, Any], every: int, minutes: float
     ) -> None:
-        import time
+        super().__init__(path, every, minutes)
+        self.probe, self.rules = probe, rules
 
-        self.path, self.probe, self.rules = path, probe, rules
-        self.every, self.seconds = every, 60.0 * minutes
-        self._clock = time.monotonic
-        self._last = self._clock()
-
-    def on_step(self, trainer: Any, info: Any) -> None:
-        pass
-
-    def on_episode_end(self, trainer: Any, info: Any) -> bool:
-        if info.episode % self.every and self._clock() - self._last < self.seconds:
-            return False
-        from .runs import save_checkpoint
-
-        state = trainer.checkpoint_state(replay=True)
-        state["stage1"] = {
-            "episodes": len(self.probe.rows),
-            **{name: rule.state_dict() for name, rule in self.rules.items()},
+    def extra(self, trainer: Any) -> dict:
+        return {
+            "stage1": {
+                "episodes": len(self.probe.rows),
+                **{name: rule.state_dict() for name, rule in self.rules.items()},
+            }
         }
-        save_checkpoint(state, self.path)
-        self._last = self._clock()
-        return False

@@ -96,8 +96,10 @@ def save_checkpoint(state: Any, path: Path) -> None:
     if path.exists() and side.exists():
         os.replace(path, path.with_name(path.name + ".prev"))
         os.replace(side, path.with_name(path.name + ".prev.sha256"))
-    atomic_write_bytes(path, data)
+    # the sidecar first: a kill at any point leaves either no ``path`` (the previous copy is
+    # used) or ``path`` with its sidecar, never a checkpoint without one
     atomic_write_text(side, hashlib.sha256(data).hexdigest() + "\n")
+    atomic_write_bytes(path, data)
 
 
 def load_checkpoint(path: Path) -> tuple[Any, list[str]]:

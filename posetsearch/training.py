@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from .agent.trainer import PeriodicCheckpoint
 from .envs.make import ModuleInfo
 from .spec import Spec
 from .structure import Structure
@@ -33,14 +34,13 @@ class CurveRecorder:
         return False
 
 
-class TrainCheckpointer:
+class TrainCheckpointer(PeriodicCheckpoint):
     """Saves ``checkpoint.pt`` and a resumable ``resume.pt`` at every evaluation and at least
     every ``minutes``.
 
     ``resume.pt`` adds the replay buffer, the curve so far and the time spent, so that
     ``train --resume`` after a crash continues exactly where this left off. It must come after
-    the :class:`CurveRecorder` in the callback list (so this episode's row is saved); the
-    trainer calls it before the env resets.
+    the :class:`CurveRecorder` in the callback list (so this episode's row is saved).
     """
 
     def __init__(
@@ -51,31 +51,23 @@ class TrainCheckpointer:
         minutes: float,
         prior: dict[str, Any],
     ) -> None:
-        self.out_dir, self.recorder, self.every = out_dir, recorder, every
-        self.seconds = 60.0 * minutes
+        super().__init__(Path(out_dir) / RESUME_FILE, every, minutes)
+        self.out_dir, self.recorder = Path(out_dir), recorder
         self.prior = prior  # what earlier (resumed-from) parts of this run spent
-        self._last = time.monotonic()
 
-    def on_step(self, trainer: Any, info: Any) -> None:
-        pass
-
-    def on_episode_end(self, trainer: Any, info: Any) -> bool:
-        if info.episode % self.every and time.monotonic() - self._last < self.seconds:
-            return False
-        from .runs import save_checkpoint
-
-        state = trainer.checkpoint_state(replay=True)
+    def extra(self, trainer: Any) -> dict:
         stats = trainer.current_stats
-        state["train"] = {
-            "rows": [list(row) for row in self.recorder.rows],
-            "train_seconds": self.prior["train_seconds"] + trainer.train_seconds_so_far(),
-            "eval_seconds": self.prior["eval_seconds"] + stats.eval_seconds,
-            "evaluations": self.prior["evaluations"] + [list(e) for e in stats.evaluations],
+        return {
+            "train": {
+                "rows": [list(row) for row in self.recorder.rows],
+                "train_seconds": self.prior["train_seconds"] + trainer.train_seconds_so_far(),
+                "eval_seconds": self.prior["eval_seconds"] + stats.eval_seconds,
+                "evaluations": self.prior["evaluations"] + [list(e) for e in stats.evaluations],
+            }
         }
-        save_checkpoint(state, self.out_dir / RESUME_FILE)
+
+    def after_save(self, trainer: Any) -> None:
         trainer.save_checkpoint(self.out_dir / "checkpoint.pt")
-        self._last = time.monotonic()
-        return False
 
 
 RESUME_FILE = "resume.pt"

@@ -70,6 +70,40 @@ class Callback(Protocol):
         ...
 
 
+class PeriodicCheckpoint:
+    """A callback that saves a resumable state (``checkpoint_state(replay=True)`` plus
+    :meth:`extra`) to ``path`` every ``every`` episodes and at least every ``minutes``.
+
+    Stage 1 and stage 2 subclass it with what each needs to continue. Put it after the
+    callbacks whose state it saves; the trainer calls it before the env resets.
+    """
+
+    def __init__(self, path: Path, every: int, minutes: float) -> None:
+        self.path, self.every, self.seconds = Path(path), int(every), 60.0 * minutes
+        self._last = time.monotonic()
+
+    def extra(self, trainer: Trainer) -> dict:
+        return {}
+
+    def after_save(self, trainer: Trainer) -> None:
+        pass
+
+    def on_step(self, trainer: Trainer, info: StepInfo) -> None:
+        pass
+
+    def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
+        if info.episode % self.every and time.monotonic() - self._last < self.seconds:
+            return False
+        from ..runs import save_checkpoint
+
+        state = trainer.checkpoint_state(replay=True)
+        state.update(self.extra(trainer))
+        save_checkpoint(state, self.path)
+        self.after_save(trainer)
+        self._last = time.monotonic()
+        return False
+
+
 @dataclass
 class TrainStats:
     steps: int = 0
