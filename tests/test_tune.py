@@ -66,10 +66,9 @@ GRID_SPEC = TUNE_SPEC.replace("trials: 3", "trials: 2\n  grid: true").replace(
 )
 
 
-@pytest.mark.slow
-def test_a_killed_study_resumes_to_completion(tmp_path, capsys):
-    spec = write_spec(tmp_path, GRID_SPEC)
-    out = tmp_path / "killed"
+def _kill_mid_trial(spec, out) -> bool:
+    """Start `tune`, kill it (coordinator and worker) while a trial runs; True if the kill
+    landed mid-trial (the trial is still RUNNING in the storage afterwards)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "posetsearch", "tune", str(spec), "--out", str(out), "-q"],
         stdout=subprocess.DEVNULL,
@@ -80,7 +79,7 @@ def test_a_killed_study_resumes_to_completion(tmp_path, capsys):
     deadline = time.monotonic() + 180
     running = []
     while time.monotonic() < deadline and proc.poll() is None:
-        time.sleep(0.5)
+        time.sleep(0.2)
         if (out / "study.db").exists():
             try:
                 study = optuna.load_study(study_name="tunetoy", storage=url)
@@ -92,13 +91,28 @@ def test_a_killed_study_resumes_to_completion(tmp_path, capsys):
     assert running, "no trial started before the deadline"
     os.killpg(proc.pid, signal.SIGKILL)  # the coordinator and its worker, mid-trial
     proc.wait()
+    study = optuna.load_study(study_name="tunetoy", storage=url)
+    return study.trials[running[0].number].state == optuna.trial.TrialState.RUNNING
+
+
+@pytest.mark.slow
+def test_a_killed_study_resumes_to_completion(tmp_path, capsys):
+    spec = write_spec(tmp_path, GRID_SPEC)
+    # a loaded machine can finish the trial between seeing it run and the kill: try again
+    for attempt in range(3):
+        out = tmp_path / f"killed_{attempt}"
+        if _kill_mid_trial(spec, out):
+            break
+    else:
+        pytest.fail("three kills in a row landed between trials")
+    url = f"sqlite:///{out / 'study.db'}"
     time.sleep(3)  # past the heartbeat grace period (2 x 1 s)
     code, _, err = run_cli(["tune", spec, "--out", out, "-q"], capsys)
     assert code == 0, err
     study = optuna.load_study(study_name="tunetoy", storage=url)
     states = [t.state for t in study.get_trials()]
-    assert states.count(optuna.trial.TrialState.COMPLETE) == 2
-    assert optuna.trial.TrialState.FAIL in states  # the killed trial, failed by its heartbeat
+    assert states.count(optuna.trial.TrialState.COMPLETE) == 2, states
+    assert optuna.trial.TrialState.FAIL in states, states  # the killed trial, by heartbeat
     assert optuna.trial.TrialState.RUNNING not in states
     # grid mode: each k once, and the paper-style table
     done = [t for t in study.get_trials() if t.state == optuna.trial.TrialState.COMPLETE]
