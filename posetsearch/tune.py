@@ -7,9 +7,11 @@ trial can be replayed with ``posetsearch infer SPEC --set ...``.
 Storage. The default is a SQLite file (``study.db`` in the out folder) opened with a 60 s
 lock timeout, with heartbeats: Optuna's journal file has no heartbeat in Optuna 5, so a killed
 worker's trial would stay RUNNING forever; with SQLite it is failed after two silent
-heartbeats and retried (``RetryFailedTrialCallback``). Optuna's FAQ warns against SQLite under
-heavy parallel writes: a few local workers writing once per trial (minutes apart) are far from
-that. For many machines, give a PostgreSQL or MySQL URL.
+heartbeats and retried (``RetryHeartbeatStaleTrialCallback``); a trial killed before its
+first heartbeat, which Optuna never fails, is failed and retried by
+:func:`_fail_silent_trials`. Optuna's FAQ warns against SQLite under heavy parallel writes: a
+few local workers writing once per trial (minutes apart) are far from that. For many
+machines, give a PostgreSQL or MySQL URL.
 
 Exactly ``--trials`` trials finish: a trial runs only if fewer than that many trials with a
 smaller number are finished or running; any other is recorded as FAIL with the user attribute
@@ -172,6 +174,52 @@ class _Pruning:
         return False
 
 
+STARTED = "heartbeat_started"
+
+
+def _mark_started(trial: Any) -> None:
+    """Record a first heartbeat now, then say so on the trial.
+
+    Optuna fails a silent trial only once it has a heartbeat, and its heartbeat thread records
+    the first one a moment after the trial is created: a process killed in between leaves a
+    trial RUNNING for ever (Optuna's tests pin this behaviour), and our trial-number admission
+    would then never let the study finish. With this mark, a RUNNING trial without it that is
+    older than the grace period is known dead: :func:`_fail_silent_trials` fails and retries it.
+    """
+    record = getattr(trial.storage, "record_heartbeat", None)
+    if record is not None:
+        record(trial._trial_id)
+    trial.set_user_attr(STARTED, True)
+
+
+def _fail_silent_trials(study: Any, grace_seconds: float) -> int:
+    """Fail (and enqueue a retry of) RUNNING trials killed before their first heartbeat."""
+    import datetime
+
+    import optuna
+    from optuna.trial import TrialState
+
+    now = datetime.datetime.now()
+    failed = 0
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        if STARTED in t.user_attrs or t.datetime_start is None:
+            continue
+        if (now - t.datetime_start).total_seconds() < grace_seconds:
+            continue
+        try:  # another worker may get there first: only the one that fails it retries it
+            study._storage.set_trial_user_attr(
+                t._trial_id, "fail_reason", "killed before its first heartbeat"
+            )
+            study._storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
+        except (optuna.exceptions.UpdateFinishedTrialError, RuntimeError):
+            continue
+        with warnings.catch_warnings():  # the retry callback is "experimental" in Optuna 5
+            warnings.simplefilter("ignore")
+            optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=3)(study, t)
+        failed += 1
+    return failed
+
+
 def _admitted(trial: Any, n_trials: int) -> bool:
     from optuna.trial import TrialState
 
@@ -189,6 +237,8 @@ def objective(trial: Any, ctx: dict[str, Any]) -> Any:
 
     spec: Spec = ctx["spec"]
     search = spec.search
+    _mark_started(trial)
+    _fail_silent_trials(trial.study, 2 * search.heartbeat)
     if not _admitted(trial, search.trials):
         trial.set_user_attr("skipped", "the study already has its trials")
         trial.study.stop()

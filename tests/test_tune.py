@@ -165,3 +165,32 @@ def test_postgresql_storage(tmp_path, capsys):
     )
     assert code == 0, err
     assert len(finished(url, name)) == 2
+
+
+@pytest.mark.slow
+def test_a_trial_killed_before_its_first_heartbeat_is_failed_and_retried(tmp_path, capsys):
+    # Optuna never fails a RUNNING trial that has no heartbeat; one killed between its
+    # creation and its first heartbeat would block the study's total for ever
+    from posetsearch.spec import load_spec
+    from posetsearch.tune import _directions, open_storage
+
+    spec_path = write_spec(tmp_path, GRID_SPEC)
+    spec = load_spec(spec_path)
+    out = tmp_path / "t"
+    out.mkdir()
+    store, url = open_storage(spec.search, out)
+    study = optuna.create_study(
+        study_name="tunetoy", storage=store, directions=_directions(spec.search)
+    )
+    with pytest.warns(UserWarning, match="Heartbeat"):  # Optuna: heartbeats want optimize()
+        silent = study.ask()  # RUNNING, and no heartbeat will ever come
+    time.sleep(2.5)  # past the grace period (2 x 1 s)
+    code, _, err = run_cli(["tune", spec_path, "--out", out, "-q"], capsys)
+    assert code == 0, err
+    trials = optuna.load_study(study_name="tunetoy", storage=url).get_trials()
+    states = [t.state for t in trials]
+    assert states.count(optuna.trial.TrialState.COMPLETE) == 2, states
+    assert optuna.trial.TrialState.RUNNING not in states, states
+    killed = trials[silent.number]
+    assert killed.state == optuna.trial.TrialState.FAIL
+    assert killed.user_attrs["fail_reason"] == "killed before its first heartbeat"
