@@ -87,7 +87,7 @@ def train(
     ``resume`` continues the run in ``out`` from its last resumable state (or returns it when
     it is finished); without it an earlier run in ``out`` is never overwritten.
     """
-    from .runs import check_resumable, run_folder
+    from .runs import check_resumable, has_checkpoint, run_folder
     from .training import RESUME_FILE
 
     if resume and out is None:
@@ -96,8 +96,8 @@ def train(
     chosen = resolve_structure(structure, plan)
     folder = out if out is not None else plan.out_dir.parent / f"train-{_slug(chosen.label)}"
     with run_folder(folder, fresh=out is None) as out_dir:
-        started = (out_dir / "summary.json").exists() or (out_dir / RESUME_FILE).exists()
-        check_resumable(spec, out_dir, resume, started, "training run")
+        started = (out_dir / "summary.json").exists() or has_checkpoint(out_dir / RESUME_FILE)
+        check_resumable(spec, out_dir, resume, started=started, what="training run")
         plan = dataclasses.replace(plan, out_dir=out_dir)
         return _train_locked(spec, plan, chosen, out_dir, steps, quiet, argv, resume)
 

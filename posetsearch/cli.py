@@ -170,8 +170,6 @@ def infer(
     """Stage 1 and inference: probe uncertainty, cluster, write structure.json."""
     from .api import infer as run_infer
 
-    if resume and out is None:
-        raise PosetsearchError("--resume needs the --out folder of the inference", "--resume")
     result = run_infer(
         _load(spec, set_, seed),
         out=out,

@@ -385,7 +385,7 @@ def run_compare(
         raise PosetsearchError("a structure is named twice", where="--structures")
     with run_folder(plan.out_dir, fresh=False) as out_dir:
         if (out_dir / "spec.resolved.yaml").exists():  # a re-run resumes: same spec only
-            check_resumable(spec, out_dir, True, True, "comparison")
+            check_resumable(spec, out_dir, resume=True, started=True, what="comparison")
         write_run_header(out_dir, spec, argv, structures=labels, seeds=seeds, steps=n_steps)
         inferred = structure_file
         if inferred is None and {"inferred", "inverse"} & set(labels):

@@ -67,7 +67,7 @@ def probe_run(
     """
     from .agent.trainer import Trainer
     from .probes import ScoreStopRule, SettledStopRule, StageCheckpointer, UncertaintyProbe
-    from .runs import atomic_write_json, load_checkpoint
+    from .runs import atomic_write_json, has_checkpoint, load_checkpoint
 
     names = [m.name for m in modules]
     run_dir = Path(out_dir) / "traces" / f"run_{job.run}"
@@ -82,7 +82,7 @@ def probe_run(
     )
     state = None
     notes: list[str] = []
-    if resume and ckpt_path.exists():
+    if resume and has_checkpoint(ckpt_path):
         state, notes = load_checkpoint(ckpt_path)
         trainer.restore(state)
     probe = UncertaintyProbe(
@@ -286,13 +286,6 @@ def _drain(q: Any, bars: dict[int, Any], timeout: float) -> None:
             bars[run].update(step, None if ret is None else _Ep(ret))
 
 
-def _check_resumable(spec: Spec, out_dir: Path, resume: bool) -> None:
-    """Refuse to overwrite an earlier inference, or to resume one made from another spec."""
-    from .runs import check_resumable
-
-    check_resumable(spec, out_dir, resume, (out_dir / "traces").exists(), "inference")
-
-
 def run_inference(
     spec: Spec,
     out: Path | None = None,
@@ -307,6 +300,9 @@ def run_inference(
     others continue from their last checkpoint. The out folder is locked while this runs.
     """
     from .runs import run_folder
+
+    if resume and out is None:
+        raise PosetsearchError("--resume needs the --out folder of the inference", "--resume")
 
     plan = make_plan(spec, out_dir=out, command="infer")
     with run_folder(plan.out_dir, fresh=out is None and not resume) as out_dir:
@@ -324,10 +320,11 @@ def _infer_locked(
     resume: bool,
 ) -> InferResult:
     from .cluster import infer_from_runs
-    from .runs import atomic_write_csv, atomic_write_json, write_run_header
+    from .runs import atomic_write_csv, atomic_write_json, check_resumable, write_run_header
 
     started = time.perf_counter()
-    _check_resumable(spec, out_dir, resume)
+    has_runs = (out_dir / "traces").exists()
+    check_resumable(spec, out_dir, resume, started=has_runs, what="inference")
     n = len(plan.probe_jobs)
     cores = os.cpu_count() or 1
     if workers is not None and workers < 1:

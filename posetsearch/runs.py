@@ -102,6 +102,13 @@ def save_checkpoint(state: Any, path: Path) -> None:
     atomic_write_bytes(path, data)
 
 
+def has_checkpoint(path: Path) -> bool:
+    """Whether :func:`load_checkpoint` has anything to try: ``path`` or its ``.prev`` (a kill
+    while a new checkpoint is written leaves only the previous copy)."""
+    path = Path(path)
+    return path.exists() or path.with_name(path.name + ".prev").exists()
+
+
 def load_checkpoint(path: Path) -> tuple[Any, list[str]]:
     """The newest intact checkpoint at ``path`` (else its ``.prev``), and warnings.
 

@@ -16,6 +16,7 @@ from .spec import Spec
 from .structure import Structure
 
 CURVE_HEADER = ["episode", "step", "return", "length", "eval_return"]
+RESUME_FILE = "resume.pt"  # the resumable state of an unfinished run
 
 
 class CurveRecorder:
@@ -70,9 +71,6 @@ class TrainCheckpointer(PeriodicCheckpoint):
         trainer.save_checkpoint(self.out_dir / "checkpoint.pt")
 
 
-RESUME_FILE = "resume.pt"
-
-
 def train_run(
     spec: Spec,
     modules: Sequence[ModuleInfo],
@@ -93,7 +91,7 @@ def train_run(
     import json
 
     from .agent.trainer import Trainer
-    from .runs import atomic_write_csv, atomic_write_json, load_checkpoint
+    from .runs import atomic_write_csv, atomic_write_json, has_checkpoint, load_checkpoint
 
     out_dir = Path(out_dir)
     if resume and (out_dir / "summary.json").exists():
@@ -103,7 +101,7 @@ def train_run(
     recorder = CurveRecorder()
     prior: dict[str, Any] = {"train_seconds": 0.0, "eval_seconds": 0.0, "evaluations": []}
     resumed_from = None
-    if resume and (out_dir / RESUME_FILE).exists():
+    if resume and has_checkpoint(out_dir / RESUME_FILE):
         state, _notes = load_checkpoint(out_dir / RESUME_FILE)
         trainer.restore(state)
         recorder.rows = [tuple(row) for row in state["train"]["rows"]]

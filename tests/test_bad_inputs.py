@@ -292,9 +292,9 @@ def _out_unwritable(tmp_path):
 
 def _out_locked(tmp_path):
     (tmp_path / "busy").mkdir()
-    lock = FolderLock(tmp_path / "busy").__enter__()
-    _out_locked.held = lock  # released by the test
-    return ["train", "{spec}", "--out", tmp_path / "busy"], ["another posetsearch process"]
+    lock = FolderLock(tmp_path / "busy").__enter__()  # released by the test's cleanup
+    args = ["train", "{spec}", "--out", tmp_path / "busy"]
+    return args, ["another posetsearch process"], lock.__exit__
 
 
 def _earlier_training(tmp_path):
@@ -338,15 +338,13 @@ OUT_CASES = [
 
 @pytest.mark.parametrize("case", OUT_CASES, ids=[c[0] for c in OUT_CASES])
 def test_bad_out_folder(case, tmp_path, capsys, tiny_hopper):
-    args, words = case[1](tmp_path)
+    args, words, *cleanup = case[1](tmp_path)
     args = [str(tiny_hopper) if a == "{spec}" else a for a in args]
     try:
         _assert_clean(*run_cli([*args, "-q"], capsys), words)
     finally:
-        held = getattr(_out_locked, "held", None)
-        if held is not None:
-            held.__exit__()
-            _out_locked.held = None
+        for release in cleanup:
+            release()
 
 
 # --- other command-line arguments ---------------------------------------------------------

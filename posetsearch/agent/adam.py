@@ -20,7 +20,6 @@ class FastAdam:
 
     def __init__(self, params: Sequence[torch.nn.Parameter], lr: float) -> None:
         self.params = list(params)
-        self.lr = float(lr)
         try:
             self.optimizer = torch.optim.Adam(self.params, lr=lr, fused=True)
             self._fused = hasattr(torch, "_fused_adam_")

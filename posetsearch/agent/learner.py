@@ -56,7 +56,6 @@ class DoubleDQNLearner:
         # The fused kernel does Adam in one pass over memory: about 8x faster than the
         # per-tensor loop on CPU at the paper's sizes, where Adam is memory-bound.
         self.adam = FastAdam(self._params, agent.lr)
-        self.optimizer = self.adam.optimizer
         self._on_cpu = device.type == "cpu"
         self.updates = 0
         self.last_loss = float("nan")

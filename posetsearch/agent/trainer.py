@@ -205,7 +205,6 @@ class Trainer:
     def act(self, obs: np.ndarray) -> tuple[np.ndarray, torch.Tensor]:
         """Bins to play and the Q-values they came from, with the spec's exploration."""
         q_MK = self.q_values(obs)
-        self._last_obs = obs
         greedy = q_MK.argmax(dim=-1).cpu().numpy()
         if self.step < self.agent.learning_starts:
             return self.rng.integers(0, self.bins), q_MK
@@ -254,14 +253,13 @@ class Trainer:
         eval_every: int | None = None,
         eval_games: int = 1,
         progress: object | None = None,
-        checkpoint: Path | None = None,
     ) -> TrainStats:
         """Train for ``steps`` environment steps (or until a callback stops it).
 
         ``progress`` is anything with ``update(step, info)`` (see :mod:`posetsearch.progress`).
         """
         torch.set_flush_denormal(True)  # this thread; see _flush_denormals_everywhere
-        return self._run(steps, callbacks, eval_every, eval_games, progress, checkpoint)
+        return self._run(steps, callbacks, eval_every, eval_games, progress)
 
     def _run(
         self,
@@ -270,7 +268,6 @@ class Trainer:
         eval_every: int | None,
         eval_games: int,
         progress: object | None,
-        checkpoint: Path | None,
     ) -> TrainStats:
         stats = TrainStats()
         self.current_stats = stats  # for callbacks that save progress (train's resume state)
@@ -292,6 +289,8 @@ class Trainer:
             self.step += 1
             ep_return += float(reward)
             ep_len += 1
+            if done:
+                self._check_finite_q(q_MK, obs)
             if self.step >= agent.learning_starts and self.step % agent.train_every == 0:
                 loss = self.learner.update(self.buffer.sample(agent.batch_size), self.step)
                 # a host sync: free on CPU, so every update; on accelerators every 100th
@@ -305,7 +304,6 @@ class Trainer:
                     cb.on_step(self, info)
             obs = next_obs
             if done:
-                self._check_finite_q(q_MK)
                 self.episode += 1
                 episode = EpisodeInfo(self.episode, self.step, ep_return, ep_len)
                 ep_return, ep_len = 0.0, 0
@@ -314,8 +312,6 @@ class Trainer:
                     t_eval = time.perf_counter()
                     episode.eval_return = self.evaluate(eval_games)
                     stats.evaluations.append((self.episode, self.step, episode.eval_return))
-                    if checkpoint is not None:
-                        self.save_checkpoint(checkpoint)
                     stats.eval_seconds += time.perf_counter() - t_eval
                     t0 = self._t0 = time.perf_counter()
                 stop = False
@@ -338,7 +334,7 @@ class Trainer:
         stats.episodes = self.episode
         return stats
 
-    def _check_finite_q(self, q_MK: torch.Tensor) -> None:
+    def _check_finite_q(self, q_MK: torch.Tensor, obs: np.ndarray) -> None:
         """Stop with a clear error if the acting Q-values are NaN or infinite (checked once
         per episode, on the episode's last step: a diverged network stays diverged)."""
         values = q_MK if self.valid_MK is None else q_MK[self.valid_MK]
@@ -347,7 +343,7 @@ class Trainer:
         from ..errors import TrainingError
 
         kind = "nan" if bool(torch.isnan(values).any()) else "infinite"
-        obs_ok = bool(np.isfinite(self._last_obs).all())
+        obs_ok = bool(np.isfinite(obs).all())
         raise TrainingError(
             f"the Q-values became {kind} at step {self.step}"
             + (
