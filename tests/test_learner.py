@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from posetsearch.agent.learner import double_dqn_targets
 from posetsearch.agent.replay import ReplayBuffer
+from posetsearch.agent.targets import double_dqn_targets
 from posetsearch.agent.trainer import epsilon_at
 from posetsearch.envs import DiscretiseActions, make_env, resolve_modules
 from posetsearch.spec import ActionsSpec, AgentSpec, EnvSpec
@@ -29,6 +29,19 @@ def test_double_dqn_target_by_hand_terminal_and_truncated():
     assert y.tolist() == [[1.0 + 0.5 * 20.0, 1.0 + 0.5 * 6.0], [2.0, 2.0]]
     y_mean = double_dqn_targets(q_online, q_target, rewards, terminated, 0.5, reduction="mean")
     assert y_mean.tolist() == [[1.0 + 0.5 * 13.0, 1.0 + 0.5 * 13.0], [2.0, 2.0]]
+    # the update's own module-major layout (M, B, K) gives the same targets, transposed
+    for reduction in ("module", "mean"):
+        y_mb = double_dqn_targets(
+            q_online.transpose(0, 1),
+            q_target.transpose(0, 1),
+            rewards,
+            terminated,
+            0.5,
+            reduction=reduction,
+            module_dim=0,
+        )
+        expected = double_dqn_targets(q_online, q_target, rewards, terminated, 0.5, reduction)
+        assert y_mb.t().tolist() == expected.tolist()
 
 
 def test_replay_finds_next_observation_by_index_and_respects_episode_ends():

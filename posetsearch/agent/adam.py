@@ -33,6 +33,10 @@ class FastAdam:
             self._step_through_optimizer(grads)
             if self._fused:
                 state = [self.optimizer.state[p] for p in self.params]
+                # every parameter's step count as a view of one tensor: one add per step
+                self._steps = torch.stack([s["step"] for s in state])
+                for i, s in enumerate(state):
+                    s["step"] = self._steps[i]
                 self._lists = tuple(
                     [s[key] for s in state] for key in ("exp_avg", "exp_avg_sq", "step")
                 )
@@ -40,7 +44,7 @@ class FastAdam:
         exp_avgs, exp_avg_sqs, steps = self._lists
         group = self.optimizer.param_groups[0]
         beta1, beta2 = group["betas"]
-        torch._foreach_add_(steps, 1)
+        self._steps.add_(1)
         torch._fused_adam_(
             self.params,
             list(grads),

@@ -12,32 +12,13 @@ import copy
 import math
 
 import torch
-import torch.nn.functional as F
 
 from ..errors import TrainingError
 from ..spec import AgentSpec
 from .adam import FastAdam
+from .grads import HandWrittenUpdate
 from .network import BranchingQNetwork
 from .replay import ReplaySamples
-
-
-def double_dqn_targets(
-    q_next_online_BMK: torch.Tensor,
-    q_next_target_BMK: torch.Tensor,
-    rewards_B: torch.Tensor,
-    terminated_B: torch.Tensor,
-    gamma: float,
-    reduction: str = "module",
-) -> torch.Tensor:
-    """Per-module Double DQN targets ``y_BM`` (``reduction='mean'``: Tianshou's BDQ mean)."""
-    best_BM1 = q_next_online_BMK.argmax(dim=-1, keepdim=True)
-    value_BM = q_next_target_BMK.gather(-1, best_BM1).squeeze(-1)
-    if reduction == "mean":
-        value_BM = value_BM.mean(dim=1, keepdim=True).expand_as(value_BM)
-    # r + gamma (1 - terminated) value, as one fused op
-    return torch.addcmul(
-        rewards_B.unsqueeze(1), (1.0 - terminated_B).unsqueeze(1), value_BM, value=gamma
-    )
 
 
 class DoubleDQNLearner:
@@ -57,6 +38,9 @@ class DoubleDQNLearner:
         # per-tensor loop on CPU at the paper's sizes, where Adam is memory-bound.
         self.adam = FastAdam(self._params, agent.lr)
         self._on_cpu = device.type == "cpu"
+        self._hand = HandWrittenUpdate(
+            online, self.target, agent.gamma, agent.loss, agent.target_reduction
+        )
         self.updates = 0
         self.last_loss = float("nan")
         if self.noisy:
@@ -72,38 +56,26 @@ class DoubleDQNLearner:
         if self.noisy:
             self.online.reset_noise(self.generator)
             self.target.reset_noise(self.generator)
-        with torch.no_grad():
-            y_BM = double_dqn_targets(
-                self.online(batch.next_obs_BI),
-                self.target(batch.next_obs_BI),
-                batch.rewards_B,
-                batch.terminated_B,
-                agent.gamma,
-                agent.target_reduction,
-            )
-        q_BMK = self.online(batch.obs_BI)
-        q_BM = q_BMK.gather(-1, batch.actions_BM.unsqueeze(-1)).squeeze(-1)
-        if agent.loss == "huber":
-            loss = F.smooth_l1_loss(q_BM, y_BM)
-        else:
-            loss = F.mse_loss(q_BM, y_BM)
-        # Gradients as a list, never stored in .grad: no zeroing, no accumulation.
-        grads = list(torch.autograd.grad(loss, self._params))
+        loss, grads = self._hand.loss_and_grads(*batch)
         if agent.grad_clip is not None:
-            self._clip_gradients(grads, agent.grad_clip)
+            self._clip_gradients(self._hand.flat, agent.grad_clip)
         self.adam.step(grads)
         self.updates += 1
         return loss.detach()
 
-    def _clip_gradients(self, grads: list[torch.Tensor], max_norm: float) -> None:
-        """Global-norm clipping that skips the rescale when the norm is within bounds
-        (``clip_grad_norm_`` always rescales; the branch is free on CPU)."""
-        total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    def _clip_gradients(self, flat: torch.Tensor, max_norm: float) -> None:
+        """Global-norm clipping over the flat gradient buffer, skipping the rescale when
+        the norm is within bounds (``clip_grad_norm_`` always rescales; the branch is free
+        on CPU). The norm comes from one BLAS dot product: half the time of
+        ``vector_norm`` at these sizes."""
         if self._on_cpu:
-            if float(total) > max_norm:
-                torch._foreach_mul_(grads, max_norm / (float(total) + 1e-6))
+            squared = float(torch.dot(flat, flat))
+            norm = math.sqrt(squared) if math.isfinite(squared) else float(flat.norm())
+            if norm > max_norm:
+                flat.mul_(max_norm / (norm + 1e-6))
         else:  # no host sync on accelerators
-            torch._foreach_mul_(grads, torch.clamp(max_norm / (total + 1e-6), max=1.0))
+            total = torch.linalg.vector_norm(flat)
+            flat.mul_(torch.clamp(max_norm / (total + 1e-6), max=1.0))
 
     def check_finite(self, loss: torch.Tensor, step: int) -> None:
         """Stop with a clear error naming the step if the loss is NaN or infinite."""

@@ -91,6 +91,13 @@ class Dense(nn.Module):
             return torch.baddbmm(b, x, w)
         return torch.addmm(b, x, w) if x.dim() == 2 else x @ w + b
 
+    def forward_split(self, x: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
+        """``cat([x, extra], 1) @ W + b`` without the cat: two products over row blocks of W
+        (the cat costs a copy, and MKL is slower on an odd fan-in such as 256 + 17)."""
+        w, b = self.effective()
+        n = x.shape[1]
+        return torch.addmm(b, x, w[:n]).addmm_(extra, w[n:])
+
     def sigma_block(self, block: int) -> list[torch.Tensor]:
         """The sigma entries that belong to module ``block`` of this layer."""
         if self.groups:
@@ -131,11 +138,13 @@ class Level(nn.Module):
         self.register_buffer("pad_mask", mask, persistent=False)
         self.padded = bool(mask.any())
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, feats: torch.Tensor | None = None) -> torch.Tensor:
+        """``x``: the trunk's output; ``feats``: the softmax inputs from the levels above."""
         # Layers are called through .forward and ReLUs run in place (on matmul outputs, which
         # autograd does not keep): ~10% less per-call overhead at these small sizes.
         first, *rest = self.layers
-        h = first.forward(x)  # (M, B, H) with per-module input, else (B, M*H): one matmul
+        # (M, B, H) with per-module input, else (B, M*H): one matmul
+        h = first.forward(x) if feats is None else first.forward_split(x, feats)
         if rest:
             h = F.relu(h, inplace=True)
         if not self.per_module_input:
@@ -208,16 +217,18 @@ class BranchingQNetwork(nn.Module):
         for layer in self.trunk:
             h = F.relu(layer.forward(h), inplace=True)
         outs = []
-        x = h
+        feats: list[torch.Tensor] = []
         for j, level in enumerate(self.levels):
-            q = level.forward(x)  # (M_j, B, K_j)
+            above = None if not feats else feats[0] if len(feats) == 1 else torch.cat(feats, 1)
+            q = level.forward(h, above)  # (M_j, B, K_j)
             if q.shape[-1] < self.k:
                 q = F.pad(q, (0, self.k - q.shape[-1]), value=float("-inf"))
             outs.append(q)
             if j < len(self.levels) - 1:
                 # Lower levels read the detached softmax of this level's Q-vectors.
-                feats = torch.softmax(q.detach(), dim=-1).transpose(0, 1).reshape(x.shape[0], -1)
-                x = torch.cat([x, feats], dim=1)
+                feats.append(
+                    torch.softmax(q.detach(), dim=-1).transpose(0, 1).reshape(h.shape[-2], -1)
+                )
         q_mbk = outs[0] if len(outs) == 1 else torch.cat(outs, dim=0)
         if not self.identity_order:
             q_mbk = q_mbk.index_select(0, self.to_index)

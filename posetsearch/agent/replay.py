@@ -75,23 +75,27 @@ class ReplayBuffer:
         self._open_slot = None if episode_over else nxt
 
     def sample(self, batch_size: int) -> ReplaySamples:
-        """Uniform over stored transitions (rejection of slots that start none: rare)."""
+        """Uniform over stored transitions: uniform slots, with the rare slot that starts no
+        transition (an episode's last observation, the newest one) drawn again."""
         if not self.starts.any():
             raise ValueError("the buffer holds no transition yet")
-        picked = np.empty(0, dtype=np.int64)
-        while picked.size < batch_size:
-            idx = self.rng.integers(0, self.filled, size=2 * batch_size)
-            picked = np.concatenate([picked, idx[self.starts[idx]]])
-        idx = picked[:batch_size]
-        nxt = (idx + 1) % self.capacity
-        dev = self.device
-        return ReplaySamples(
-            torch.from_numpy(self.obs[idx]).to(dev),
-            torch.from_numpy(self.actions[idx].astype(np.int64)).to(dev),
-            torch.from_numpy(self.rewards[idx]).to(dev),
-            torch.from_numpy(self.obs[nxt]).to(dev),
-            torch.from_numpy(self.terminated[idx].astype(np.float32)).to(dev),
+        idx = self.rng.integers(0, self.filled, size=batch_size)
+        bad = ~self.starts[idx]
+        while bad.any():
+            idx[bad] = self.rng.integers(0, self.filled, size=int(bad.sum()))
+            bad = ~self.starts[idx]
+        nxt = idx + 1
+        nxt[nxt == self.capacity] = 0
+        samples = ReplaySamples(
+            torch.from_numpy(self.obs[idx]),
+            torch.from_numpy(self.actions[idx].astype(np.int64)),
+            torch.from_numpy(self.rewards[idx]),
+            torch.from_numpy(self.obs[nxt]),
+            torch.from_numpy(self.terminated[idx].astype(np.float32)),
         )
+        if self.device == "cpu":
+            return samples
+        return ReplaySamples(*(t.to(self.device, non_blocking=True) for t in samples))
 
     def state_dict(self) -> dict:
         """The filled part of the ring as tensors (loadable with ``weights_only=True``)."""

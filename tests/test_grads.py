@@ -1,0 +1,86 @@
+"""The hand-written update's loss and gradients equal autograd's on the same network."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from posetsearch.agent.grads import HandWrittenUpdate
+from posetsearch.agent.network import BranchingQNetwork
+from posetsearch.agent.targets import double_dqn_targets
+
+# levels, bins, independent, noisy, module hidden, trunk
+NETWORKS = {
+    "parallel": ([[0, 1, 2]], [17, 17, 17], False, False, (32,), (48, 24)),
+    "two-levels-unequal-bins": ([[2, 0], [1]], [5, 7, 3], False, False, (16,), (32, 16)),
+    "three-levels-noisy-two-hidden": (
+        [[1], [2, 0], [3]],
+        [5, 7, 3, 4],
+        False,
+        True,
+        (16, 8),
+        (32,),
+    ),
+    "independent": ([[0, 1, 2]], [5, 7, 3], True, False, (16,), (32, 16)),
+    "independent-noisy-no-hidden": ([[0, 1, 2]], [5, 5, 5], True, True, (), (32,)),
+    "no-trunk-no-hidden-two-levels": ([[1], [0, 2]], [4, 6, 5], False, False, (), ()),
+    "independent-no-trunk": ([[0, 1, 2]], [4, 4, 4], True, False, (8,), ()),
+    "sequential-noisy": ([[1], [0]], [4, 4], False, True, (8,), (16,)),
+}
+
+
+def autograd_loss_and_grads(online, target, batch, gamma, loss, reduction):
+    """The update as a user would write it with autograd (the reference)."""
+    obs, actions, rewards, next_obs, terminated = batch
+    with torch.no_grad():
+        y = double_dqn_targets(
+            online(next_obs), target(next_obs), rewards, terminated, gamma, reduction
+        )
+    q = online(obs).gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    value = F.smooth_l1_loss(q, y) if loss == "huber" else F.mse_loss(q, y)
+    return value, torch.autograd.grad(value, list(online.parameters()))
+
+
+@pytest.mark.parametrize("loss, reduction", [("mse", "module"), ("huber", "mean")])
+@pytest.mark.parametrize("name", list(NETWORKS))
+def test_hand_written_gradients_equal_autograd(name, loss, reduction):
+    levels, bins, independent, noisy, hidden, trunk = NETWORKS[name]
+    torch.manual_seed(0)
+    online = BranchingQNetwork(7, bins, levels, trunk, hidden, noisy=noisy, independent=independent)
+    target = copy.deepcopy(online)
+    with torch.no_grad():
+        for p in target.parameters():
+            p.add_(0.1 * torch.randn_like(p))  # a target that differs from the online net
+    if noisy:
+        online.reset_noise()
+        target.reset_noise()
+    b = 10
+    batch = (
+        torch.randn(b, 7),
+        torch.stack([torch.randint(0, k, (b,)) for k in bins], 1),
+        3 * torch.randn(b),
+        torch.randn(b, 7),
+        (torch.rand(b) < 0.3).float(),
+    )
+    expected_loss, expected = autograd_loss_and_grads(online, target, batch, 0.9, loss, reduction)
+    update = HandWrittenUpdate(online, target, 0.9, loss, reduction)
+    got_loss, got = update.loss_and_grads(*batch)
+    assert len(got) == len(expected)
+    assert torch.allclose(got_loss, expected_loss, rtol=1e-5, atol=1e-6)
+    for g, e, p in zip(got, expected, online.parameters(), strict=True):
+        assert g.shape == p.shape
+        assert torch.allclose(g, e, rtol=1e-4, atol=1e-6), (name, p.shape)
+    # every gradient is a view of the one flat buffer that clipping reads
+    assert sum(g.numel() for g in got) == update.flat.numel()
+    assert torch.equal(torch.cat([g.reshape(-1) for g in got]), update.flat)
+    assert any(g.abs().sum() > 0 for g in got)
+
+
+def test_a_network_whose_parameters_are_in_another_order_is_refused():
+    online = BranchingQNetwork(3, [3, 3], [[0, 1]], (8,), (4,))
+    online.extra = torch.nn.Linear(2, 2)  # parameters the update does not know
+    with pytest.raises(ValueError, match="order"):
+        HandWrittenUpdate(online, copy.deepcopy(online), 0.9, "mse", "module")
