@@ -65,14 +65,24 @@ def test_hand_written_gradients_equal_autograd(name, loss, reduction):
         torch.randn(b, 7),
         (torch.rand(b) < 0.3).float(),
     )
-    expected_loss, expected = autograd_loss_and_grads(online, target, batch, 0.9, loss, reduction)
     update = HandWrittenUpdate(online, target, 0.9, loss, reduction)
+    assert_equal_to_autograd(update, online, target, batch, loss, reduction)
+    # the update keeps reading the live weights after a target sync and an optimiser step
+    target.load_state_dict(online.state_dict())
+    with torch.no_grad():
+        for p in online.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    assert_equal_to_autograd(update, online, target, batch, loss, reduction)
+
+
+def assert_equal_to_autograd(update, online, target, batch, loss, reduction):
+    expected_loss, expected = autograd_loss_and_grads(online, target, batch, 0.9, loss, reduction)
     got_loss, got = update.loss_and_grads(*batch)
     assert len(got) == len(expected)
     assert torch.allclose(got_loss, expected_loss, rtol=1e-5, atol=1e-6)
     for g, e, p in zip(got, expected, online.parameters(), strict=True):
         assert g.shape == p.shape
-        assert torch.allclose(g, e, rtol=1e-4, atol=1e-6), (name, p.shape)
+        assert torch.allclose(g, e, rtol=1e-4, atol=1e-6), p.shape
     # every gradient is a view of the one flat buffer that clipping reads
     assert sum(g.numel() for g in got) == update.flat.numel()
     assert torch.equal(torch.cat([g.reshape(-1) for g in got]), update.flat)

@@ -8,9 +8,10 @@ trunk's. Doing it by hand also lets the online network's passes over ``s`` and `
 each matmul (one product over ``2B`` rows; only the ``s`` rows are carried back) and lets
 every gradient be written in place into one flat buffer, so that global-norm clipping is one
 reduction instead of one per tensor. A lower level's first layer multiplies the trunk's output
-and the softmax inputs by their own row blocks of its weight instead of concatenating them. ``tests/test_grads.py`` checks loss and gradients
-against autograd on the same networks: every structure kind, noisy layers, unequal bins, no
-trunk or no module hidden layer, both losses and both target reductions.
+and the softmax inputs by their own row blocks of its weight instead of concatenating them.
+``tests/test_grads.py`` checks loss and gradients against autograd on the same networks: every
+structure kind, noisy layers, unequal bins, no trunk or no module hidden layer, both losses
+and both target reductions.
 
 Shape letters: B batch, N rows (2B for the online pass), M modules, K bins.
 """
@@ -44,9 +45,11 @@ class _Pass:
 
 
 def _effective(layer: Dense) -> Pair:
+    """The layer's weight and bias as plain tensors (noise applied): no autograd records."""
     if layer.noisy and layer.training:
-        return layer.effective()
-    return layer.weight, layer.bias
+        with torch.no_grad():
+            return layer.effective()
+    return layer.weight.detach(), layer.bias.detach()
 
 
 def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -95,6 +98,7 @@ class HandWrittenUpdate:
         self.has_trunk = len(online.trunk) > 0
         self.trunk_out = online.levels[0].layers[0].fan_in
         self.layers: list[Dense] = [*online.trunk, *(x for lv in online.levels for x in lv.layers)]
+        self.noisy = any(layer.noisy for layer in self.layers)
         params = [
             p
             for layer in self.layers
@@ -124,11 +128,19 @@ class HandWrittenUpdate:
             level_slots.append(self._slots[i : i + len(level.layers)])
             i += len(level.layers)
         self._level_slots = level_slots
+        self._fixed: dict[int, tuple[list[Pair], list[list[Pair]]]] = {}
+        if not self.noisy:
+            self._fixed = {id(net): self._weights(net) for net in (online, target)}
 
     # -- forward --------------------------------------------------------------------------
 
     def _weights(self, net: BranchingQNetwork) -> tuple[list[Pair], list[list[Pair]]]:
-        """``net``'s effective weights (noise applied): the trunk's, then per level."""
+        """``net``'s effective weights (noise applied): the trunk's, then per level. Without
+        noise they are detached views of the parameters, made once (optimiser steps and
+        ``load_state_dict`` write the parameters in place)."""
+        cached = self._fixed.get(id(net))
+        if cached is not None:
+            return cached
         trunk = [_effective(layer) for layer in net.trunk]
         return trunk, [[_effective(layer) for layer in lv.layers] for lv in net.levels]
 
@@ -181,7 +193,6 @@ class HandWrittenUpdate:
 
     # -- the update -----------------------------------------------------------------------
 
-    @torch.no_grad()
     def loss_and_grads(
         self,
         obs_BI: torch.Tensor,
