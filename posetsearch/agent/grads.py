@@ -79,7 +79,8 @@ def _input_grad(dz: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 
 class HandWrittenUpdate:
     """``loss_and_grads(batch)`` gives the loss and every gradient of ``online``'s
-    parameters, as views into :attr:`flat` in ``online.parameters()`` order."""
+    parameters, as views into :attr:`flat` in ``online.parameters()`` order; ``forward`` and
+    ``backward`` are its two phases, so that the agent can act between them."""
 
     def __init__(
         self,
@@ -201,16 +202,46 @@ class HandWrittenUpdate:
         next_obs_BI: torch.Tensor,
         terminated_B: torch.Tensor,
     ) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        online, b = self.online, obs_BI.shape[0]
-        w_on = self._weights(online)
-        on = self._forward(online, w_on, torch.cat([obs_BI, next_obs_BI]))
-        q_on, q_tg = on.qs, self._forward(self.target, self._weights(self.target), next_obs_BI).qs
+        """Both phases in one call."""
+        self.forward(obs_BI, next_obs_BI)
+        return self.backward(actions_BM, rewards_B, terminated_B)
+
+    def forward(
+        self,
+        obs_BI: torch.Tensor,
+        next_obs_BI: torch.Tensor,
+        act_obs_1I: torch.Tensor | None = None,
+    ) -> torch.Tensor | None:
+        """Phase 1: the online pass over ``s``, ``s'`` (and ``act_obs_1I``, the observation the
+        agent is about to act on) and the target pass over ``s'``. Returns the online Q
+        ``(M, K)`` at ``act_obs_1I`` in module order: acting rides along as one more row of
+        the update's matmuls instead of a forward pass of its own."""
+        rows = [obs_BI, next_obs_BI] if act_obs_1I is None else [obs_BI, next_obs_BI, act_obs_1I]
+        self._w_on = self._weights(self.online)
+        self._b = obs_BI.shape[0]
+        self._on = self._forward(self.online, self._w_on, torch.cat(rows))
+        self._q_tg = self._forward(self.target, self._weights(self.target), next_obs_BI).qs
+        if act_obs_1I is None:
+            return None
+        row = 2 * self._b
+        if len(self._on.qs) == 1:
+            q_MK = self._on.qs[0][:, row]
+        else:
+            q_MK = torch.cat([_pad(q[:, row], self.online.k) for q in self._on.qs])
+        return q_MK if self.identity_order else q_MK.index_select(0, self.online.to_index)
+
+    def backward(
+        self, actions_BM: torch.Tensor, rewards_B: torch.Tensor, terminated_B: torch.Tensor
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """Phase 2, after :meth:`forward`: the loss and every gradient (views of ``flat``)."""
+        online, b, on, q_tg = self.online, self._b, self._on, self._q_tg
+        q_on = on.qs
         # Double DQN value at s' per module, in level order (levels padded to K for the cat)
         if len(q_on) > 1:
-            q_next = torch.cat([_pad(q[:, b:], online.k) for q in q_on])
+            q_next = torch.cat([_pad(q[:, b : 2 * b], online.k) for q in q_on])
             q_next_tg = torch.cat([_pad(q, online.k) for q in q_tg])
         else:
-            q_next, q_next_tg = q_on[0][:, b:], q_tg[0]
+            q_next, q_next_tg = q_on[0][:, b : 2 * b], q_tg[0]
         y_MB = double_dqn_targets(
             q_next, q_next_tg, rewards_B, terminated_B, self.gamma, self.reduction, module_dim=0
         )
@@ -230,9 +261,11 @@ class HandWrittenUpdate:
             loss = F.mse_loss(q_sa, y_MB1)
             d_qsa = diff.mul_(2.0 / diff.numel())
         d_levels = d_qsa.split(self.splits) if len(q_on) > 1 else (d_qsa,)
+        w_on = self._w_on
         d_trunk = self._backward_levels(b, w_on[1], on, a_levels, d_levels)
         self._backward_trunk(b, w_on[0], on.trunk_inputs, on.level_inputs[0][0], d_trunk)
         self._sigma_grads()
+        self._on = self._q_tg = None  # the activations are not kept between updates
         return loss, self.grads
 
     def _backward_levels(

@@ -33,16 +33,18 @@ class DoubleDQNLearner:
         device = next(online.parameters()).device
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed)
-        self._params = [p for p in online.parameters() if p.requires_grad]
+        self._params = list(online.parameters())
         # The fused kernel does Adam in one pass over memory: about 8x faster than the
         # per-tensor loop on CPU at the paper's sizes, where Adam is memory-bound.
         self.adam = FastAdam(self._params, agent.lr)
         self._on_cpu = device.type == "cpu"
+        # the loss's gradients by hand, into one flat buffer (see grads.py for why)
         self._hand = HandWrittenUpdate(
             online, self.target, agent.gamma, agent.loss, agent.target_reduction
         )
         self.updates = 0
         self.last_loss = float("nan")
+        self._batch: ReplaySamples | None = None
         if self.noisy:
             self.online.reset_noise(self.generator)
             self.target.reset_noise(self.generator)
@@ -52,16 +54,30 @@ class DoubleDQNLearner:
 
     def update(self, batch: ReplaySamples, step: int) -> torch.Tensor:
         """One gradient step on ``batch``; returns the loss (a 0-dim tensor, not synced)."""
-        agent = self.agent
+        self.begin_update(batch)
+        return self.finish_update()
+
+    def begin_update(
+        self, batch: ReplaySamples, act_obs_1I: torch.Tensor | None = None
+    ) -> torch.Tensor | None:
+        """The update's forward passes; with ``act_obs_1I`` also the online Q ``(M, K)`` at
+        that observation, with the weights the update starts from (what acting would use)."""
         if self.noisy:
             self.online.reset_noise(self.generator)
             self.target.reset_noise(self.generator)
-        loss, grads = self._hand.loss_and_grads(*batch)
+        self._batch = batch
+        return self._hand.forward(batch.obs_BI, batch.next_obs_BI, act_obs_1I)
+
+    def finish_update(self) -> torch.Tensor:
+        """The backward pass, clipping and Adam for the batch of :meth:`begin_update`."""
+        batch, agent = self._batch, self.agent
+        self._batch = None
+        loss, grads = self._hand.backward(batch.actions_BM, batch.rewards_B, batch.terminated_B)
         if agent.grad_clip is not None:
             self._clip_gradients(self._hand.flat, agent.grad_clip)
         self.adam.step(grads)
         self.updates += 1
-        return loss.detach()
+        return loss
 
     def _clip_gradients(self, flat: torch.Tensor, max_norm: float) -> None:
         """Global-norm clipping over the flat gradient buffer, skipping the rescale when

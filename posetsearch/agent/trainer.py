@@ -205,19 +205,26 @@ class Trainer:
     def act(self, obs: np.ndarray) -> tuple[np.ndarray, torch.Tensor]:
         """Bins to play and the Q-values they came from, with the spec's exploration."""
         q_MK = self.q_values(obs)
+        return self.choose(q_MK), q_MK
+
+    def choose(self, q_MK: torch.Tensor) -> np.ndarray:
+        """Bins to play given the online Q-values, with the spec's exploration."""
         greedy = q_MK.argmax(dim=-1).cpu().numpy()
         if self.step < self.agent.learning_starts:
-            return self.rng.integers(0, self.bins), q_MK
+            return self.rng.integers(0, self.bins)
         if self.agent.algorithm == "noisy-ddqn":
-            return greedy, q_MK  # the noise explores
+            return greedy  # the noise explores
         if self.agent.exploration == "gaussian":
             cont = self.env.table_MK[np.arange(len(self.modules)), greedy]
             cont = cont + self.rng.normal(0.0, self.agent.gaussian_std, size=cont.shape)
-            return self.env.to_bins(cont), q_MK
+            return self.env.to_bins(cont)
         explore = self.rng.random(len(self.modules)) < epsilon_at(self.agent, self.step)
         if explore.any():
             greedy = np.where(explore, self.rng.integers(0, self.bins), greedy)
-        return greedy, q_MK
+        return greedy
+
+    def _obs_row(self, obs: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
 
     def _ensure_eval_env(self) -> DiscretiseActions:
         if self._eval_env is None:
@@ -282,7 +289,19 @@ class Trainer:
         end = self.step + int(steps)
         t0 = self._t0 = time.perf_counter()
         while self.step < end:
-            action, q_MK = self.act(obs)
+            # The update that follows this env step (step + 1) starts first: its batch is
+            # drawn before this transition is stored, and acting rides along in its forward
+            # pass, with the same weights a separate acting pass would use.
+            upcoming = self.step + 1
+            updating = upcoming >= agent.learning_starts and upcoming % agent.train_every == 0
+            fused = updating and self.buffer.filled >= 2  # the buffer holds a transition
+            if fused:
+                q_MK = self.learner.begin_update(
+                    self.buffer.sample(agent.batch_size), self._obs_row(obs)
+                )
+                action = self.choose(q_MK)
+            else:
+                action, q_MK = self.act(obs)
             next_obs, reward, terminated, truncated, _ = self.env.step(action)
             done = terminated or truncated
             self.buffer.add(obs, action, reward, next_obs, terminated, done)
@@ -291,8 +310,11 @@ class Trainer:
             ep_len += 1
             if done:
                 self._check_finite_q(q_MK, obs)
-            if self.step >= agent.learning_starts and self.step % agent.train_every == 0:
-                loss = self.learner.update(self.buffer.sample(agent.batch_size), self.step)
+            if updating:
+                if fused:
+                    loss = self.learner.finish_update()
+                else:  # the very first update: the buffer was empty before this step
+                    loss = self.learner.update(self.buffer.sample(agent.batch_size), self.step)
                 # a host sync: free on CPU, so every update; on accelerators every 100th
                 if self._check_every_update or self.learner.updates % 100 == 0:
                     self.learner.check_finite(loss, self.step)
