@@ -7,41 +7,32 @@ levels above are detached (METHOD.md 2): the only gradient that crosses levels i
 trunk's. Doing it by hand also lets the online network's passes over ``s`` and ``s'`` share
 each matmul (one product over ``2B`` rows; only the ``s`` rows are carried back) and lets
 every gradient be written in place into one flat buffer, so that global-norm clipping is one
-reduction instead of one per tensor. A lower level's first layer multiplies the trunk's output
-and the softmax inputs by their own row blocks of its weight instead of concatenating them.
-``tests/test_grads.py`` checks loss and gradients against autograd on the same networks: every
-structure kind, noisy layers, unequal bins, no trunk or no module hidden layer, both losses
-and both target reductions.
+reduction instead of one per tensor. The forward pass is the network's own
+(:func:`~posetsearch.agent.network.forward_pass`, given detached weights), so the two cannot
+drift apart. ``tests/test_grads.py`` checks loss and gradients against autograd through the
+network: every structure kind, noisy layers, unequal bins, no trunk or no module hidden
+layer, both losses and both target reductions.
 
 Shape letters: B batch, N rows (2B for the online pass), M modules, K bins.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 import torch.nn.functional as F
 
-from .network import BranchingQNetwork, Dense
+from .network import (
+    BranchingQNetwork,
+    Dense,
+    ForwardPass,
+    LayerWeights,
+    Pair,
+    forward_pass,
+    pad_bins,
+)
 from .targets import double_dqn_targets
 
 _threshold_backward = torch.ops.aten.threshold_backward  # ReLU's backward, as autograd's
-
-Pair = tuple[torch.Tensor, torch.Tensor]
-
-
-@dataclass
-class _Pass:
-    """One forward pass: per-level Q ``(M_j, N, K_j)`` and what the backward pass reads."""
-
-    qs: list[torch.Tensor]
-    trunk_inputs: list[torch.Tensor]
-    # per level, its layers' inputs: the trunk's output, the first layer's output kept wide
-    # (N, M*H) when the level's modules share their input, then the later layers' inputs
-    level_inputs: list[list[torch.Tensor]]
-    # per level, the softmax of the levels above that it read (None for the top level)
-    level_feats: list[torch.Tensor | None]
 
 
 def _effective(layer: Dense) -> Pair:
@@ -50,16 +41,6 @@ def _effective(layer: Dense) -> Pair:
         with torch.no_grad():
             return layer.effective()
     return layer.weight.detach(), layer.bias.detach()
-
-
-def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    return torch.baddbmm(b, x, w) if w.dim() == 3 else torch.addmm(b, x, w)
-
-
-def _pad(q: torch.Tensor, k: int) -> torch.Tensor:
-    if q.shape[-1] == k:
-        return q
-    return F.pad(q, (0, k - q.shape[-1]), value=float("-inf"))
 
 
 def _layer_grads(x: torch.Tensor, dz: torch.Tensor, out: Pair) -> None:
@@ -129,13 +110,13 @@ class HandWrittenUpdate:
             level_slots.append(self._slots[i : i + len(level.layers)])
             i += len(level.layers)
         self._level_slots = level_slots
-        self._fixed: dict[int, tuple[list[Pair], list[list[Pair]]]] = {}
+        self._fixed: dict[int, LayerWeights] = {}
         if not self.noisy:
             self._fixed = {id(net): self._weights(net) for net in (online, target)}
 
     # -- forward --------------------------------------------------------------------------
 
-    def _weights(self, net: BranchingQNetwork) -> tuple[list[Pair], list[list[Pair]]]:
+    def _weights(self, net: BranchingQNetwork) -> LayerWeights:
         """``net``'s effective weights (noise applied): the trunk's, then per level. Without
         noise they are detached views of the parameters, made once (optimiser steps and
         ``load_state_dict`` write the parameters in place)."""
@@ -144,53 +125,6 @@ class HandWrittenUpdate:
             return cached
         trunk = [_effective(layer) for layer in net.trunk]
         return trunk, [[_effective(layer) for layer in lv.layers] for lv in net.levels]
-
-    def _forward(
-        self,
-        net: BranchingQNetwork,
-        weights: tuple[list[Pair], list[list[Pair]]],
-        obs: torch.Tensor,
-    ) -> _Pass:
-        """Per-level Q ``(M_j, N, K_j)`` (padding bins -inf) and every layer's input."""
-        n = obs.shape[0]
-        h = obs.unsqueeze(0).expand(net.m, *obs.shape) if net.independent else obs
-        trunk_inputs: list[torch.Tensor] = []
-        for w, bias in weights[0]:
-            trunk_inputs.append(h)
-            h = _linear(h, w, bias).relu_()
-        x = h
-        out = _Pass([], trunk_inputs, [], [None])
-        feats: list[torch.Tensor] = []  # per level above: softmax of its Q-vectors (N, M_i*K)
-        last = len(net.levels) - 1
-        t = self.trunk_out
-        for j, (level, level_weights) in enumerate(zip(net.levels, weights[1], strict=True)):
-            (w0, b0), *rest = level_weights
-            inputs = [x]
-            if j:  # x @ W[:T] + feats @ W[T:]: no cat of x, and no matmul over an odd fan-in
-                z = torch.addmm(b0, x, w0[:t])
-                f = feats[0] if j == 1 else torch.cat(feats, dim=1)
-                z.addmm_(f, w0[t:])
-                out.level_feats.append(f)
-            else:
-                z = _linear(x, w0, b0)
-            if rest:
-                z.relu_()
-            if not level.per_module_input:
-                inputs.append(z)  # kept wide (N, M*H): the backward works in this layout
-                z = z.view(n, level.m, -1).transpose(0, 1)
-            for i, (w, bias) in enumerate(rest):
-                if i or level.per_module_input:
-                    inputs.append(z)
-                z = torch.baddbmm(bias, z, w)
-                if i < len(rest) - 1:
-                    z.relu_()
-            if level.padded:
-                z = z.masked_fill(level.pad_mask, float("-inf"))
-            out.qs.append(z)
-            out.level_inputs.append(inputs)
-            if j < last:
-                feats.append(torch.softmax(_pad(z, net.k), dim=-1).transpose(0, 1).reshape(n, -1))
-        return out
 
     # -- the update -----------------------------------------------------------------------
 
@@ -219,15 +153,15 @@ class HandWrittenUpdate:
         rows = [obs_BI, next_obs_BI] if act_obs_1I is None else [obs_BI, next_obs_BI, act_obs_1I]
         self._w_on = self._weights(self.online)
         self._b = obs_BI.shape[0]
-        self._on = self._forward(self.online, self._w_on, torch.cat(rows))
-        self._q_tg = self._forward(self.target, self._weights(self.target), next_obs_BI).qs
+        self._on = forward_pass(self.online, self._w_on, torch.cat(rows))
+        self._q_tg = forward_pass(self.target, self._weights(self.target), next_obs_BI).qs
         if act_obs_1I is None:
             return None
         row = 2 * self._b
         if len(self._on.qs) == 1:
             q_MK = self._on.qs[0][:, row]
         else:
-            q_MK = torch.cat([_pad(q[:, row], self.online.k) for q in self._on.qs])
+            q_MK = torch.cat([pad_bins(q[:, row], self.online.k) for q in self._on.qs])
         return q_MK if self.identity_order else q_MK.index_select(0, self.online.to_index)
 
     def backward(
@@ -238,8 +172,8 @@ class HandWrittenUpdate:
         q_on = on.qs
         # Double DQN value at s' per module, in level order (levels padded to K for the cat)
         if len(q_on) > 1:
-            q_next = torch.cat([_pad(q[:, b : 2 * b], online.k) for q in q_on])
-            q_next_tg = torch.cat([_pad(q, online.k) for q in q_tg])
+            q_next = torch.cat([pad_bins(q[:, b : 2 * b], online.k) for q in q_on])
+            q_next_tg = torch.cat([pad_bins(q, online.k) for q in q_tg])
         else:
             q_next, q_next_tg = q_on[0][:, b : 2 * b], q_tg[0]
         y_MB = double_dqn_targets(
@@ -272,7 +206,7 @@ class HandWrittenUpdate:
         self,
         b: int,
         weights: list[list[Pair]],
-        on: _Pass,
+        on: ForwardPass,
         a_levels: tuple[torch.Tensor, ...],
         d_levels: tuple[torch.Tensor, ...],
     ) -> torch.Tensor | None:

@@ -12,10 +12,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+Pair = tuple[torch.Tensor, torch.Tensor]
+LayerWeights = tuple[list[Pair], list[list[Pair]]]  # the trunk's layers, then per level
 
 
 def _scaled_noise(shape: Sequence[int], generator: torch.Generator | None, device) -> torch.Tensor:
@@ -75,7 +79,7 @@ class Dense(nn.Module):
             self.eps_in.copy_(_scaled_noise(self.eps_in.shape, generator, dev))
             self.eps_out.copy_(_scaled_noise(self.eps_out.shape, generator, dev))
 
-    def effective(self) -> tuple[torch.Tensor, torch.Tensor]:
+    def effective(self) -> Pair:
         if not (self.noisy and self.training):
             return self.weight, self.bias
         eps_w = (self.eps_in * self.eps_out).reshape(self.weight.shape)
@@ -91,13 +95,6 @@ class Dense(nn.Module):
             return torch.baddbmm(b, x, w)
         return torch.addmm(b, x, w) if x.dim() == 2 else x @ w + b
 
-    def forward_split(self, x: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
-        """``cat([x, extra], 1) @ W + b`` without the cat: two products over row blocks of W
-        (the cat costs a copy, and MKL is slower on an odd fan-in such as 256 + 17)."""
-        w, b = self.effective()
-        n = x.shape[1]
-        return torch.addmm(b, x, w[:n]).addmm_(extra, w[n:])
-
     def sigma_block(self, block: int) -> list[torch.Tensor]:
         """The sigma entries that belong to module ``block`` of this layer."""
         if self.groups:
@@ -109,7 +106,7 @@ class Dense(nn.Module):
 
 
 class Level(nn.Module):
-    """The modules of one level: shared input -> (M, B, K) Q-values."""
+    """The layers and padding mask of one level's modules (the pass is :func:`forward_pass`)."""
 
     def __init__(
         self,
@@ -137,28 +134,6 @@ class Level(nn.Module):
             mask[i, 0, b:] = True
         self.register_buffer("pad_mask", mask, persistent=False)
         self.padded = bool(mask.any())
-
-    def forward(self, x: torch.Tensor, feats: torch.Tensor | None = None) -> torch.Tensor:
-        """``x``: the trunk's output; ``feats``: the softmax inputs from the levels above."""
-        # Layers are called through .forward and ReLUs run in place (on matmul outputs, which
-        # autograd does not keep): ~10% less per-call overhead at these small sizes.
-        first, *rest = self.layers
-        # (M, B, H) with per-module input, else (B, M*H): one matmul
-        h = first.forward(x) if feats is None else first.forward_split(x, feats)
-        if rest:
-            h = F.relu(h, inplace=True)
-        if not self.per_module_input:
-            h = h.view(x.shape[0], self.m, -1).transpose(0, 1)
-        for i, layer in enumerate(rest):
-            h = layer.forward(h)
-            if i < len(rest) - 1:
-                h = F.relu(h, inplace=True)
-        return self._mask(h)
-
-    def _mask(self, h: torch.Tensor) -> torch.Tensor:
-        if self.padded:
-            h = h.masked_fill(self.pad_mask, float("-inf"))
-        return h  # (M, B, K)
 
 
 class BranchingQNetwork(nn.Module):
@@ -193,6 +168,7 @@ class BranchingQNetwork(nn.Module):
         self.m, self.k = len(bins), max(bins)
         groups = self.m if independent else 0
         sizes = [obs_dim, *trunk]
+        self.trunk_out = sizes[-1]
         self.trunk = nn.ModuleList(
             Dense(a, b, groups=groups, noisy=noisy, sigma0=sigma0)
             for a, b in zip(sizes[:-1], sizes[1:], strict=True)
@@ -210,26 +186,17 @@ class BranchingQNetwork(nn.Module):
             "to_index", torch.tensor([order.index(i) for i in range(self.m)]), persistent=False
         )
 
+    def layer_weights(self) -> LayerWeights:
+        """Every layer's (weight, bias), noise applied in training mode: the trunk's, then
+        per level its layers'."""
+        return (
+            [layer.effective() for layer in self.trunk],
+            [[layer.effective() for layer in level.layers] for level in self.levels],
+        )
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        h = obs
-        if self.independent:
-            h = h.unsqueeze(0).expand(self.m, *h.shape)
-        for layer in self.trunk:
-            h = F.relu(layer.forward(h), inplace=True)
-        outs = []
-        feats: list[torch.Tensor] = []
-        for j, level in enumerate(self.levels):
-            above = None if not feats else feats[0] if len(feats) == 1 else torch.cat(feats, 1)
-            q = level.forward(h, above)  # (M_j, B, K_j)
-            if q.shape[-1] < self.k:
-                q = F.pad(q, (0, self.k - q.shape[-1]), value=float("-inf"))
-            outs.append(q)
-            if j < len(self.levels) - 1:
-                # Lower levels read the detached softmax of this level's Q-vectors.
-                feats.append(
-                    torch.softmax(q.detach(), dim=-1).transpose(0, 1).reshape(h.shape[-2], -1)
-                )
-        q_mbk = outs[0] if len(outs) == 1 else torch.cat(outs, dim=0)
+        qs = forward_pass(self, self.layer_weights(), obs).qs
+        q_mbk = qs[0] if len(qs) == 1 else torch.cat([pad_bins(q, self.k) for q in qs])
         if not self.identity_order:
             q_mbk = q_mbk.index_select(0, self.to_index)
         return q_mbk.transpose(0, 1)  # (B, M, K)
@@ -255,3 +222,74 @@ class BranchingQNetwork(nn.Module):
         for i, b in enumerate(self.bins):
             mask[i, :b] = True
         return mask
+
+
+@dataclass
+class ForwardPass:
+    """One pass of the network: per-level Q and what a backward pass reads."""
+
+    qs: list[torch.Tensor]  # per level (M_j, N, K_j), padding bins -inf, in level order
+    trunk_inputs: list[torch.Tensor]
+    # per level, its layers' inputs: the trunk's output, the first layer's output kept wide
+    # (N, M*H) when the level's modules share their input, then the later layers' inputs
+    level_inputs: list[list[torch.Tensor]] = field(default_factory=list)
+    # per level, the softmax of the levels above that it read (None for the top level)
+    level_feats: list[torch.Tensor | None] = field(default_factory=lambda: [None])
+
+
+def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return torch.baddbmm(b, x, w) if w.dim() == 3 else torch.addmm(b, x, w)
+
+
+def pad_bins(q: torch.Tensor, k: int) -> torch.Tensor:
+    """Pad a level's Q-vectors with -inf to ``k`` bins."""
+    if q.shape[-1] == k:
+        return q
+    return F.pad(q, (0, k - q.shape[-1]), value=float("-inf"))
+
+
+def forward_pass(net: BranchingQNetwork, weights: LayerWeights, obs: torch.Tensor) -> ForwardPass:
+    """``net``'s pass over ``obs`` (N rows) with the given weights (the parameters, or detached
+    views for the hand-written update). Each level is one matmul for its first layer and one
+    ``baddbmm`` per further layer; a lower level's first layer multiplies the trunk's output
+    and the softmax inputs by their own row blocks of its weight, with no concatenation (the
+    concatenation costs a copy, and MKL is slower on an odd fan-in such as 256 + 17). ReLUs
+    run in place on matmul outputs, which autograd does not keep."""
+    n = obs.shape[0]
+    h = obs.unsqueeze(0).expand(net.m, *obs.shape) if net.independent else obs
+    out = ForwardPass([], [])
+    for w, bias in weights[0]:
+        out.trunk_inputs.append(h)
+        h = _linear(h, w, bias).relu_()
+    t = net.trunk_out
+    feats: list[torch.Tensor] = []  # per level above: softmax of its Q-vectors (N, M_i*K)
+    last = len(net.levels) - 1
+    for j, (level, level_weights) in enumerate(zip(net.levels, weights[1], strict=True)):
+        (w0, b0), *rest = level_weights
+        inputs = [h]
+        if j:
+            f = feats[0] if j == 1 else torch.cat(feats, dim=1)
+            z = torch.addmm(b0, h, w0[:t]).addmm_(f, w0[t:])
+            out.level_feats.append(f)
+        else:
+            z = _linear(h, w0, b0)
+        if rest:
+            z = z.relu_()
+        if not level.per_module_input:
+            inputs.append(z)
+            z = z.view(n, level.m, -1).transpose(0, 1)
+        for i, (w, bias) in enumerate(rest):
+            if i or level.per_module_input:
+                inputs.append(z)
+            z = torch.baddbmm(bias, z, w)
+            if i < len(rest) - 1:
+                z = z.relu_()
+        if level.padded:
+            z = z.masked_fill(level.pad_mask, float("-inf"))
+        out.qs.append(z)
+        out.level_inputs.append(inputs)
+        if j < last:
+            # lower levels read the detached softmax of this level's Q-vectors
+            soft = torch.softmax(pad_bins(z.detach(), net.k), dim=-1)
+            feats.append(soft.transpose(0, 1).reshape(n, -1))
+    return out
