@@ -3,9 +3,10 @@
 Shape letters: B batch, M modules, K bins (padded to the largest), I input, H hidden, G groups.
 
 Every module of one level has the same input (the trunk output and the detached softmax of
-every module above), so a level runs as one wide matmul for its first layer and one batched
-matmul (``baddbmm``) per further layer: the cost in Python operations grows with the number of
-levels, not of modules.
+every module above), so a level runs as one wide matmul for its first layer (two for a lower
+level: the trunk's output and the softmax inputs times their row blocks of the weight) and one
+batched matmul (``baddbmm``) per further layer: the cost in Python operations grows with the
+number of levels, not of modules.
 """
 
 from __future__ import annotations
