@@ -87,6 +87,38 @@ def test_epsilon_schedules():
     assert epsilon_at(paper, 200000) == pytest.approx(0.01)
 
 
+@pytest.mark.parametrize("eps", [0.0, 0.3, 1.0])
+def test_epsilon_greedy_explores_each_module_uniformly_with_probability_eps(eps):
+    from posetsearch.agent.trainer import Trainer
+    from posetsearch.spec import Spec
+    from posetsearch.structure import parallel
+
+    spec = Spec.model_validate(
+        {
+            "name": "t",
+            "env": {"id": "Hopper-v5"},
+            "network": {"trunk": [8], "module_hidden": [8]},
+            "actions": {"bins": {"foot_joint": 5}},
+            "agent": {"learning_starts": 0, "epsilon": {"start": eps, "end": eps}},
+        }
+    )
+    env = make_env(spec.env)
+    modules = resolve_modules(env, spec.actions)
+    trainer = Trainer(spec, modules, parallel([m.name for m in modules]), seed=0)
+    q = torch.full((3, 17), -1.0)
+    q[:, 2] = 1.0  # greedy bin 2 for every module
+    picks = np.stack([trainer.choose(q) for _ in range(4000)])
+    assert picks.shape == (4000, 3) and picks.dtype == np.int64
+    assert picks.min() >= 0 and (picks.max(axis=0) < [17, 17, 5]).all()
+    # a module explores with probability eps and then draws any of its bins uniformly
+    # (the greedy bin among them), so it leaves the greedy bin with eps * (bins - 1) / bins
+    left = (picks != 2).mean(axis=0)
+    np.testing.assert_allclose(left, eps * np.array([16 / 17, 16 / 17, 4 / 5]), atol=0.03)
+    if eps == 1.0:
+        counts = np.bincount(picks[:, 2], minlength=5)
+        assert counts.min() > 0.8 * 4000 / 5  # foot_joint's 5 bins about equally often
+
+
 def test_discretiser_maps_bins_to_the_box_and_back():
     env = make_env(EnvSpec(id="Hopper-v5"))
     modules = resolve_modules(env, ActionsSpec(bins={"foot_joint": 5}))
