@@ -306,10 +306,26 @@ def _worker(payload: dict[str, Any]) -> None:
         study_name=payload["study"], storage=storage, sampler=_sampler(spec, payload["worker"])
     )
     ctx = {"spec": spec, "out": payload["out"], "reference": payload["reference"]}
-    study.optimize(
-        lambda t: objective(t, ctx),
-        catch=(_Skip, _NotFinite, PosetsearchError),
-        callbacks=[_stop_when_done(spec.search.trials)],
+    # Optuna's GridSampler stops the study once every grid point has a finished trial, and
+    # FAIL counts as finished: after a killed trial it stops before that point's retry (a
+    # WAITING trial) has run, short of the total. Go on while such a retry is queued.
+    while True:
+        study.optimize(
+            lambda t: objective(t, ctx),
+            catch=(_Skip, _NotFinite, PosetsearchError),
+            callbacks=[_stop_when_done(spec.search.trials)],
+        )
+        if not _retry_pending(study, spec.search.trials):
+            break
+
+
+def _retry_pending(study: Any, n_trials: int) -> bool:
+    """True when the study is short of its total and a queued (WAITING) trial remains."""
+    from optuna.trial import TrialState
+
+    done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED))
+    return len(done) < n_trials and bool(
+        study.get_trials(deepcopy=False, states=(TrialState.WAITING,))
     )
 
 

@@ -172,15 +172,19 @@ def test_a_trial_killed_before_its_first_heartbeat_is_failed_and_retried(tmp_pat
     # Optuna never fails a RUNNING trial that has no heartbeat; one killed between its
     # creation and its first heartbeat would block the study's total for ever
     from posetsearch.spec import load_spec
-    from posetsearch.tune import _directions, open_storage
+    from posetsearch.tune import _directions, _sampler, open_storage
 
     spec_path = write_spec(tmp_path, GRID_SPEC)
     spec = load_spec(spec_path)
     out = tmp_path / "t"
     out.mkdir()
     store, url = open_storage(spec.search, out)
+    # tune's own grid sampler, so the silent trial holds a grid point as a killed one does
     study = optuna.create_study(
-        study_name="tunetoy", storage=store, directions=_directions(spec.search)
+        study_name="tunetoy",
+        storage=store,
+        directions=_directions(spec.search),
+        sampler=_sampler(spec, 0),
     )
     with pytest.warns(UserWarning, match="Heartbeat"):  # Optuna: heartbeats want optimize()
         silent = study.ask()  # RUNNING, and no heartbeat will ever come
