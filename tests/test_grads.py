@@ -77,7 +77,9 @@ def test_hand_written_gradients_equal_autograd(name, loss, reduction):
 
 def assert_equal_to_autograd(update, online, target, batch, loss, reduction):
     expected_loss, expected = autograd_loss_and_grads(online, target, batch, 0.9, loss, reduction)
-    got_loss, got = update.loss_and_grads(*batch)
+    obs, actions, rewards, next_obs, terminated = batch
+    update.forward(obs, next_obs)
+    got_loss, got = update.backward(actions, rewards, terminated)
     assert len(got) == len(expected)
     assert torch.allclose(got_loss, expected_loss, rtol=1e-5, atol=1e-6)
     for g, e, p in zip(got, expected, online.parameters(), strict=True):

@@ -35,12 +35,8 @@ from .targets import double_dqn_targets
 _threshold_backward = torch.ops.aten.threshold_backward  # ReLU's backward, as autograd's
 
 
-def _effective(layer: Dense) -> Pair:
-    """The layer's weight and bias as plain tensors (noise applied): no autograd records."""
-    if layer.noisy and layer.training:
-        with torch.no_grad():
-            return layer.effective()
-    return layer.weight.detach(), layer.bias.detach()
+def _detached(pair: Pair) -> Pair:
+    return pair[0].detach(), pair[1].detach()
 
 
 def _layer_grads(x: torch.Tensor, dz: torch.Tensor, out: Pair) -> None:
@@ -59,9 +55,9 @@ def _input_grad(dz: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 
 
 class HandWrittenUpdate:
-    """``loss_and_grads(batch)`` gives the loss and every gradient of ``online``'s
-    parameters, as views into :attr:`flat` in ``online.parameters()`` order; ``forward`` and
-    ``backward`` are its two phases, so that the agent can act between them."""
+    """``forward`` then ``backward`` give the loss and every gradient of ``online``'s
+    parameters, as views into :attr:`flat` in ``online.parameters()`` order; the agent can
+    act between the two phases."""
 
     def __init__(
         self,
@@ -78,7 +74,6 @@ class HandWrittenUpdate:
         self.identity_order = order == list(range(online.m))
         self.splits = [len(level) for level in online.levels_idx]
         self.has_trunk = len(online.trunk) > 0
-        self.trunk_out = online.levels[0].layers[0].fan_in
         self.layers: list[Dense] = [*online.trunk, *(x for lv in online.levels for x in lv.layers)]
         self.noisy = any(layer.noisy for layer in self.layers)
         params = [
@@ -123,22 +118,13 @@ class HandWrittenUpdate:
         cached = self._fixed.get(id(net))
         if cached is not None:
             return cached
-        trunk = [_effective(layer) for layer in net.trunk]
-        return trunk, [[_effective(layer) for layer in lv.layers] for lv in net.levels]
+        with torch.no_grad():  # the noisy weights, as plain tensors: no autograd records
+            trunk, levels = net.layer_weights()
+        if self.noisy:
+            return trunk, levels
+        return [_detached(p) for p in trunk], [[_detached(p) for p in lv] for lv in levels]
 
     # -- the update -----------------------------------------------------------------------
-
-    def loss_and_grads(
-        self,
-        obs_BI: torch.Tensor,
-        actions_BM: torch.Tensor,
-        rewards_B: torch.Tensor,
-        next_obs_BI: torch.Tensor,
-        terminated_B: torch.Tensor,
-    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """Both phases in one call."""
-        self.forward(obs_BI, next_obs_BI)
-        return self.backward(actions_BM, rewards_B, terminated_B)
 
     def forward(
         self,
@@ -212,7 +198,7 @@ class HandWrittenUpdate:
     ) -> torch.Tensor | None:
         """Each level's gradients; returns the gradient at the trunk's output (summed over
         levels: the part of each level's input that is the trunk)."""
-        d_trunk = None
+        d_trunk, t = None, self.online.trunk_out
         levels = zip(
             self.online.levels,
             weights,
@@ -244,13 +230,13 @@ class HandWrittenUpdate:
             if wide:
                 if len(level_weights) == 1:
                     dz = dz.transpose(0, 1).reshape(b, -1)
-                x, w0 = x[:b], w0[: self.trunk_out]
+                x, w0 = x[:b], w0[:t]
             else:
                 x = x[:, :b]
             (gw, gb), _ = slots[0]
             if feats is not None:  # the first layer's rows for the trunk, then the softmaxes
-                _layer_grads(x, dz, (gw[: self.trunk_out], gb))
-                torch.mm(feats[:b].t(), dz, out=gw[self.trunk_out :])
+                _layer_grads(x, dz, (gw[:t], gb))
+                torch.mm(feats[:b].t(), dz, out=gw[t:])
             else:
                 _layer_grads(x, dz, (gw, gb))
             if self.has_trunk:
@@ -280,6 +266,6 @@ class HandWrittenUpdate:
         """Noisy layers: d(mu + sigma eps)/d sigma = eps."""
         for layer, ((gw, gb), sigma) in zip(self.layers, self._slots, strict=True):
             if sigma is not None:
-                eps_w = (layer.eps_in * layer.eps_out).reshape(layer.weight.shape)
+                eps_w, eps_b = layer.noise()
                 torch.mul(gw, eps_w, out=sigma[0])
-                torch.mul(gb, layer.eps_out.reshape(layer.bias.shape), out=sigma[1])
+                torch.mul(gb, eps_b, out=sigma[1])

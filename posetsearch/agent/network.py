@@ -80,11 +80,15 @@ class Dense(nn.Module):
             self.eps_in.copy_(_scaled_noise(self.eps_in.shape, generator, dev))
             self.eps_out.copy_(_scaled_noise(self.eps_out.shape, generator, dev))
 
+    def noise(self) -> Pair:
+        """The current factorised noise of the weight and the bias, in their shapes."""
+        eps_w = (self.eps_in * self.eps_out).reshape(self.weight.shape)
+        return eps_w, self.eps_out.reshape(self.bias.shape)
+
     def effective(self) -> Pair:
         if not (self.noisy and self.training):
             return self.weight, self.bias
-        eps_w = (self.eps_in * self.eps_out).reshape(self.weight.shape)
-        eps_b = self.eps_out.reshape(self.bias.shape)
+        eps_w, eps_b = self.noise()
         return self.weight + self.sigma_weight * eps_w, self.bias + self.sigma_bias * eps_b
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -44,6 +44,12 @@ class ReplayBuffer:
         self.rng = np.random.default_rng(seed)
         self.device = device
 
+    @property
+    def holds_transition(self) -> bool:
+        """Whether ``sample`` can draw: from the first ``add`` on (it writes two slots, and
+        every later ``add`` leaves its own slot starting a transition)."""
+        return self.filled >= 2
+
     def __len__(self) -> int:
         return int(self.starts.sum())
 
@@ -77,7 +83,7 @@ class ReplayBuffer:
     def sample(self, batch_size: int) -> ReplaySamples:
         """Uniform over stored transitions: uniform slots, with the rare slot that starts no
         transition (an episode's last observation, the newest one) drawn again."""
-        if not self.starts.any():
+        if not self.holds_transition:
             raise ValueError("the buffer holds no transition yet")
         idx = self.rng.integers(0, self.filled, size=batch_size)
         bad = ~self.starts[idx]

@@ -296,7 +296,7 @@ class Trainer:
             # pass, with the same weights a separate acting pass would use.
             upcoming = self.step + 1
             updating = upcoming >= agent.learning_starts and upcoming % agent.train_every == 0
-            fused = updating and self.buffer.filled >= 2  # the buffer holds a transition
+            fused = updating and self.buffer.holds_transition
             if fused:
                 q_MK = self.learner.begin_update(
                     self.buffer.sample(agent.batch_size), self._obs_row(obs)
