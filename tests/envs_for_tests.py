@@ -1,7 +1,15 @@
-"""Small environments with deliberately unusable spaces, for the bad-input catalogue."""
+"""Small environments for tests: deliberately unusable spaces for the bad-input catalogue,
+and a toy environment that can be told to hang mid-run."""
+
+import multiprocessing
+import os
+import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+
+from posetsearch.envs.toy import ToyOrderEnv
 
 
 class UnboundedEnv(gym.Env):
@@ -46,3 +54,25 @@ class NaNAfterEnv(gym.Env):
         self.t += 1
         self.total += 1
         return self._obs(), float(-np.sum(np.square(action))), False, self.t >= 10, {}
+
+
+class HangingToyEnv(ToyOrderEnv):
+    """``ToyOrderEnv`` that, when ``HANG_MARKER`` names a file, creates it after ``after`` steps
+    in a `tune` worker process and then sleeps: a run a test can kill while it is certainly
+    mid-trial, however fast the machine (polling for a RUNNING trial raced trials that take
+    under a second). The coordinator's own reference run never hangs."""
+
+    steps_in_process = 0
+
+    def __init__(self, after: int = 300):
+        super().__init__()
+        self.after = after
+
+    def step(self, action):
+        marker = os.environ.get("HANG_MARKER")
+        HangingToyEnv.steps_in_process += 1
+        worker = multiprocessing.parent_process() is not None
+        if marker and worker and HangingToyEnv.steps_in_process >= self.after:
+            Path(marker).touch()
+            time.sleep(600)
+        return super().step(action)

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import optuna
 import pytest
@@ -64,55 +65,53 @@ def test_two_workers_on_one_sqlite_storage_finish_every_trial_once(tmp_path, cap
 GRID_SPEC = TUNE_SPEC.replace("trials: 3", "trials: 2\n  grid: true").replace(
     "    agent.lr: {low: 1.0e-4, high: 1.0e-2, log: true}\n", ""
 )
+TESTS = Path(__file__).parent
 
 
-def _kill_mid_trial(spec, out) -> bool:
-    """Start `tune`, kill it (coordinator and worker) while a trial runs; True if the kill
-    landed mid-trial (the trial is still RUNNING in the storage afterwards)."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "posetsearch", "tune", str(spec), "--out", str(out), "-q"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    url = f"sqlite:///{out / 'study.db'}"
+def _kill_mid_trial(spec, out) -> optuna.trial.FrozenTrial:
+    """Start `tune` on an env that hangs mid-trial once ``HANG_MARKER`` is set, kill it
+    (coordinator and worker) there, and return the trial left RUNNING in the storage."""
+    marker, log = out.parent / f"{out.name}.hanging", out.parent / f"{out.name}.stderr"
+    path = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH")) if p)
+    with log.open("w") as stderr:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "posetsearch", "tune", str(spec), "--out", str(out), "-q"],
+            stdout=subprocess.DEVNULL,
+            stderr=stderr,
+            start_new_session=True,
+            env={**os.environ, "HANG_MARKER": str(marker), "PYTHONPATH": path},
+        )
     deadline = time.monotonic() + 180
-    running = []
-    while time.monotonic() < deadline and proc.poll() is None:
-        time.sleep(0.2)
-        if (out / "study.db").exists():
-            try:
-                study = optuna.load_study(study_name="tunetoy", storage=url)
-            except Exception:
-                continue
-            running = study.get_trials(states=(optuna.trial.TrialState.RUNNING,))
-            if running:
-                break
-    assert running, "no trial started before the deadline"
+    while time.monotonic() < deadline and proc.poll() is None and not marker.exists():
+        time.sleep(0.1)
+    if not marker.exists():
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        pytest.fail(f"no trial reached its hanging step; stderr: {log.read_text()[-2000:]}")
     os.killpg(proc.pid, signal.SIGKILL)  # the coordinator and its worker, mid-trial
     proc.wait()
-    study = optuna.load_study(study_name="tunetoy", storage=url)
-    return study.trials[running[0].number].state == optuna.trial.TrialState.RUNNING
+    study = optuna.load_study(study_name="tunetoy", storage=f"sqlite:///{out / 'study.db'}")
+    running = study.get_trials(states=(optuna.trial.TrialState.RUNNING,))
+    assert len(running) == 1, [t.state for t in study.get_trials()]
+    return running[0]
 
 
 @pytest.mark.slow
 def test_a_killed_study_resumes_to_completion(tmp_path, capsys):
-    spec = write_spec(tmp_path, GRID_SPEC)
-    # a loaded machine can finish the trial between seeing it run and the kill: try again
-    for attempt in range(3):
-        out = tmp_path / f"killed_{attempt}"
-        if _kill_mid_trial(spec, out):
-            break
-    else:
-        pytest.fail("three kills in a row landed between trials")
+    spec = write_spec(
+        tmp_path,
+        GRID_SPEC.replace("posetsearch.envs.toy:ToyOrderEnv", "envs_for_tests:HangingToyEnv"),
+    )
+    out = tmp_path / "killed"
+    killed = _kill_mid_trial(spec, out)
     url = f"sqlite:///{out / 'study.db'}"
     time.sleep(3)  # past the heartbeat grace period (2 x 1 s)
-    code, _, err = run_cli(["tune", spec, "--out", out, "-q"], capsys)
+    code, _, err = run_cli(["tune", spec, "--out", out, "-q"], capsys)  # HANG_MARKER unset
     assert code == 0, err
     study = optuna.load_study(study_name="tunetoy", storage=url)
     states = [t.state for t in study.get_trials()]
     assert states.count(optuna.trial.TrialState.COMPLETE) == 2, states
-    assert optuna.trial.TrialState.FAIL in states, states  # the killed trial, by heartbeat
+    assert study.trials[killed.number].state == optuna.trial.TrialState.FAIL, states  # heartbeat
     assert optuna.trial.TrialState.RUNNING not in states
     # grid mode: each k once, and the paper-style table
     done = [t for t in study.get_trials() if t.state == optuna.trial.TrialState.COMPLETE]
