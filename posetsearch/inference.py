@@ -84,7 +84,7 @@ def probe_run(
     notes: list[str] = []
     if resume and has_checkpoint(ckpt_path):
         state, notes = load_checkpoint(ckpt_path)
-        trainer.restore(state)
+        trainer.restore(state, str(ckpt_path))
     probe = UncertaintyProbe(
         spec.probe.estimator,
         names,

@@ -103,7 +103,7 @@ def train_run(
     resumed_from = None
     if resume and has_checkpoint(out_dir / RESUME_FILE):
         state, _notes = load_checkpoint(out_dir / RESUME_FILE)
-        trainer.restore(state)
+        trainer.restore(state, str(out_dir / RESUME_FILE))
         recorder.rows = [tuple(row) for row in state["train"]["rows"]]
         prior = {k: state["train"][k] for k in prior}
         resumed_from = trainer.step

@@ -391,7 +391,16 @@ def test_no_intact_checkpoint_to_resume_from(tmp_path, capsys, tiny_hopper):
     _assert_clean(*run_cli(args, capsys), ["no intact checkpoint", "corrupt"])
 
 
-CHECKPOINT_CASES = ["checkpoint/corrupt-with-no-previous-copy"]
+def test_a_checkpoint_of_an_older_format_is_refused(tmp_path, capsys, tiny_hopper):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "spec.resolved.yaml").write_text(tiny_hopper.read_text())
+    save_checkpoint({"format": "posetsearch.checkpoint", "version": 1}, out / "resume.pt")
+    args = ["train", tiny_hopper, "--out", out, "--resume", "-q"]
+    _assert_clean(*run_cli(args, capsys), ["format version 1", "without --resume", "resume.pt"])
+
+
+CHECKPOINT_CASES = ["checkpoint/corrupt-with-no-previous-copy", "checkpoint/older-format"]
 
 
 def test_catalogue_covers_every_kind():

@@ -9,26 +9,28 @@ import torch.nn.functional as F
 from posetsearch.agent.network import BranchingQNetwork
 
 
-def module_by_module(net: BranchingQNetwork, obs: torch.Tensor) -> torch.Tensor:
-    """The same weights, computed one module at a time as Eq. 3-4 read."""
+def module_by_module(net: BranchingQNetwork, obs: torch.Tensor) -> dict[int, torch.Tensor]:
+    """The same weights, computed one module at a time as Eq. 3-4 read: each module's first
+    layer over the concatenation of the trunk's output and the softmaxes above."""
+    w = net.layer_weights()
     h = obs
-    for layer in net.trunk:
-        w, b = layer.effective()
-        h = F.relu(h @ w + b)
-    q = {}
-    feats = []
-    for level_idx, level in zip(net.levels_idx, net.levels, strict=True):
+    for wt, bt in w.trunk:
+        h = F.relu(h @ wt + bt)
+    w_first, b_first = w.first
+    width = net.first_width
+    q, feats = {}, []
+    for j, level_idx in enumerate(net.levels_idx):
         x = torch.cat([h, *feats], dim=1)
-        first, *rest = level.layers
-        w1, b1 = first.effective()
-        hidden = w1.shape[1] // len(level_idx)
         for pos, i in enumerate(level_idx):
-            z = x @ w1[:, pos * hidden : (pos + 1) * hidden] + b1[pos * hidden : (pos + 1) * hidden]
-            for layer in rest:
-                w, b = layer.effective()
-                z = F.relu(z) @ w[pos] + b[pos]
-            z = z[:, : net.bins[i]]
-            q[i] = z
+            p = net.order.index(i)  # the module's place in the stacked parameters
+            cols = slice(p * width, (p + 1) * width)
+            rows = [w_first[:, cols]]
+            if j:
+                rows.append(w.feats[j - 1][:, pos * width : (pos + 1) * width])
+            z = x @ torch.cat(rows) + b_first[cols]
+            for wl, bl in w.layers:
+                z = F.relu(z) @ wl[p] + bl[p]
+            q[i] = z[:, : net.bins[i]]
         for i in level_idx:
             soft = torch.softmax(q[i] - q[i].min(dim=1, keepdim=True).values, dim=1)
             feats.append(F.pad(soft, (0, net.k - net.bins[i])).detach())
@@ -64,12 +66,17 @@ def test_no_gradient_reaches_a_module_from_the_modules_that_read_it():
     torch.manual_seed(0)
     net = BranchingQNetwork(4, [3, 3, 3], [[0], [1], [2]], trunk=[8], module_hidden=[5])
     q = net(torch.randn(6, 4))
+    for p in net.parameters():
+        p.grad = torch.zeros_like(p)
     q[:, 2].sum().backward()  # only the bottom module's output
-    top, middle, bottom = net.levels
-    for level in (top, middle):
-        for p in level.parameters():
-            assert p.grad is None or torch.count_nonzero(p.grad) == 0
-    assert any(p.grad is not None and torch.count_nonzero(p.grad) > 0 for p in bottom.parameters())
+
+    def grads(layer):
+        return layer.weight.grad, getattr(getattr(layer, "bias", None), "grad", None)
+
+    for upper in (0, 1):  # their entries of every stacked parameter
+        for g in net.module_views(upper, grads):
+            assert torch.count_nonzero(g) == 0
+    assert all(torch.count_nonzero(g) > 0 for g in net.module_views(2, grads))
     assert all(torch.count_nonzero(p.grad) > 0 for p in net.trunk.parameters())
 
 
@@ -79,7 +86,7 @@ def test_lower_levels_do_read_the_upper_modules():
     obs = torch.randn(2, 4)
     before = net(obs)[:, 1].clone()
     with torch.no_grad():
-        net.levels[0].layers[-1].bias += 5 * torch.tensor([1.0, -1.0, 0.0])
+        net.layers[-1].bias[net.order.index(0)] += 5 * torch.tensor([1.0, -1.0, 0.0])
     after = net(obs)
     assert not torch.allclose(before, after[:, 1])
 

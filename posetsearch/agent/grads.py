@@ -3,17 +3,19 @@
 Why by hand: at the paper's sizes (batch 64, trunk 512-256) autograd's graph building and
 engine work cost about as much per operation as the small matmuls themselves. Written out, the
 backward pass is the few products the network needs, because the modules' inputs from the
-levels above are detached (METHOD.md 2): the only gradient that crosses levels is the
-trunk's. Doing it by hand also lets the online network's passes over ``s`` and ``s'`` share
-each matmul (one product over ``2B`` rows; only the ``s`` rows are carried back) and lets
-every gradient be written in place into one flat buffer, so that global-norm clipping is one
-reduction instead of one per tensor. The forward pass is the network's own
-(:func:`~posetsearch.agent.network.forward_pass`, given detached weights), so the two cannot
-drift apart. ``tests/test_grads.py`` checks loss and gradients against autograd through the
-network: every structure kind, noisy layers, unequal bins, no trunk or no module hidden
-layer, both losses and both target reductions.
+levels above are detached (METHOD.md 2): no gradient crosses levels except the trunk's, so
+with the network's parameters stacked over all modules (network.py) every layer's backward
+runs for the modules of all levels at once, and the number of levels costs the backward pass
+only one product per lower level (its softmax rows). Doing it by hand also lets the online
+network's passes over ``s`` and ``s'`` share each matmul (one product over ``2B`` rows; only
+the ``s`` rows are carried back) and lets every gradient be written in place into one flat
+buffer, so that global-norm clipping is one reduction instead of one per tensor. The forward
+pass is the network's own (:func:`~posetsearch.agent.network.forward_pass`, given detached
+weights), so the two cannot drift apart. ``tests/test_grads.py`` checks loss and gradients
+against autograd through the network: every structure kind, noisy layers, unequal bins, no
+trunk or no module hidden layer, both losses and both target reductions.
 
-Shape letters: B batch, N rows (2B for the online pass), M modules, K bins.
+Shape letters: B batch, N rows (2B for the online pass), M modules, K bins, H hidden.
 """
 
 from __future__ import annotations
@@ -21,15 +23,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .network import (
-    BranchingQNetwork,
-    Dense,
-    ForwardPass,
-    LayerWeights,
-    Pair,
-    forward_pass,
-    pad_bins,
-)
+from .network import BranchingQNetwork, Dense, ForwardPass, Pair, Weights, forward_pass
 from .targets import double_dqn_targets
 
 _threshold_backward = torch.ops.aten.threshold_backward  # ReLU's backward, as autograd's
@@ -69,19 +63,21 @@ class HandWrittenUpdate:
     ) -> None:
         self.online, self.target = online, target
         self.gamma, self.huber, self.reduction = gamma, loss == "huber", reduction
-        order = [i for level in online.levels_idx for i in level]
-        self.level_order = torch.tensor(order, device=online.to_index.device)
-        self.identity_order = order == list(range(online.m))
-        self.splits = [len(level) for level in online.levels_idx]
+        self.level_order = torch.tensor(online.order, device=online.to_index.device)
         self.has_trunk = len(online.trunk) > 0
-        self.layers: list[Dense] = [*online.trunk, *(x for lv in online.levels for x in lv.layers)]
-        self.noisy = any(layer.noisy for layer in self.layers)
+        self.noisy = online.noisy
+        dense: list[Dense] = [*online.trunk, online.first, *online.layers]
         params = [
             p
-            for layer in self.layers
+            for layer in dense[: len(online.trunk) + 1]
             for p in (layer.weight, layer.bias)
             + ((layer.sigma_weight, layer.sigma_bias) if layer.noisy else ())
         ]
+        for f in online.feats:
+            params += [f.weight, f.sigma_weight] if f.noisy else [f.weight]
+        for layer in online.layers:
+            params += [layer.weight, layer.bias]
+            params += [layer.sigma_weight, layer.sigma_bias] if layer.noisy else []
         if [id(p) for p in params] != [id(p) for p in online.parameters()]:
             raise ValueError("the network's parameters are not in the order this update expects")
         p0 = params[0]
@@ -91,38 +87,44 @@ class HandWrittenUpdate:
         for p in params:
             self.grads.append(self.flat[offset : offset + p.numel()].view(p.shape))
             offset += p.numel()
+        grads = iter(self.grads)
+
+        def dense_slots(layer: Dense) -> tuple[Pair, Pair | None]:
+            mu = (next(grads), next(grads))
+            return mu, ((next(grads), next(grads)) if layer.noisy else None)
+
         # per layer: (weight grad, bias grad) and, for noisy layers, the sigmas' grads
-        self._slots: list[tuple[Pair, Pair | None]] = []
-        i = 0
-        for layer in self.layers:
-            mu = (self.grads[i], self.grads[i + 1])
-            sigma = (self.grads[i + 2], self.grads[i + 3]) if layer.noisy else None
-            self._slots.append((mu, sigma))
-            i += 4 if layer.noisy else 2
-        self._trunk_slots = self._slots[: len(online.trunk)]
-        level_slots, i = [], len(online.trunk)
-        for level in online.levels:
-            level_slots.append(self._slots[i : i + len(level.layers)])
-            i += len(level.layers)
-        self._level_slots = level_slots
-        self._fixed: dict[int, LayerWeights] = {}
+        self._trunk_slots = [dense_slots(layer) for layer in online.trunk]
+        self._first_slots = dense_slots(online.first)
+        self._feats_slots = [(next(grads), next(grads) if f.noisy else None) for f in online.feats]
+        self._layer_slots = [dense_slots(layer) for layer in online.layers]
+        slots = [*self._trunk_slots, self._first_slots, *self._layer_slots]
+        self._dense = list(zip(dense, slots, strict=True))
+        self._fixed: dict[int, Weights] = {}
         if not self.noisy:
             self._fixed = {id(net): self._weights(net) for net in (online, target)}
 
     # -- forward --------------------------------------------------------------------------
 
-    def _weights(self, net: BranchingQNetwork) -> LayerWeights:
-        """``net``'s effective weights (noise applied): the trunk's, then per level. Without
-        noise they are detached views of the parameters, made once (optimiser steps and
-        ``load_state_dict`` write the parameters in place)."""
+    def _weights(self, net: BranchingQNetwork) -> Weights:
+        """``net``'s effective weights (noise applied). Without noise they are detached views
+        of the parameters, made once (optimiser steps and ``load_state_dict`` write the
+        parameters in place)."""
         cached = self._fixed.get(id(net))
         if cached is not None:
             return cached
         with torch.no_grad():  # the noisy weights, as plain tensors: no autograd records
-            trunk, levels = net.layer_weights()
+            w = net.layer_weights()
         if self.noisy:
-            return trunk, levels
-        return [_detached(p) for p in trunk], [[_detached(p) for p in lv] for lv in levels]
+            return w
+        layers = [_detached(p) for p in w.layers]
+        return Weights(
+            [_detached(p) for p in w.trunk],
+            _detached(w.first),
+            [f.detach() for f in w.feats],
+            layers,
+            net.by_level(layers),
+        )
 
     # -- the update -----------------------------------------------------------------------
 
@@ -140,38 +142,30 @@ class HandWrittenUpdate:
         self._w_on = self._weights(self.online)
         self._b = obs_BI.shape[0]
         self._on = forward_pass(self.online, self._w_on, torch.cat(rows))
-        self._q_tg = forward_pass(self.target, self._weights(self.target), next_obs_BI).qs
+        self._q_on = self._on.q()
+        self._q_tg = forward_pass(self.target, self._weights(self.target), next_obs_BI).q()
         if act_obs_1I is None:
             return None
-        row = 2 * self._b
-        if len(self._on.qs) == 1:
-            q_MK = self._on.qs[0][:, row]
-        else:
-            q_MK = torch.cat([pad_bins(q[:, row], self.online.k) for q in self._on.qs])
-        return q_MK if self.identity_order else q_MK.index_select(0, self.online.to_index)
+        q_MK = self._q_on[:, 2 * self._b]
+        return q_MK if self.online.identity_order else q_MK.index_select(0, self.online.to_index)
 
     def backward(
         self, actions_BM: torch.Tensor, rewards_B: torch.Tensor, terminated_B: torch.Tensor
     ) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """Phase 2, after :meth:`forward`: the loss and every gradient (views of ``flat``)."""
-        online, b, on, q_tg = self.online, self._b, self._on, self._q_tg
-        q_on = on.qs
-        # Double DQN value at s' per module, in level order (levels padded to K for the cat)
-        if len(q_on) > 1:
-            q_next = torch.cat([pad_bins(q[:, b : 2 * b], online.k) for q in q_on])
-            q_next_tg = torch.cat([pad_bins(q, online.k) for q in q_tg])
-        else:
-            q_next, q_next_tg = q_on[0][:, b : 2 * b], q_tg[0]
+        online, b, on, q_on = self.online, self._b, self._on, self._q_on
         y_MB = double_dqn_targets(
-            q_next, q_next_tg, rewards_B, terminated_B, self.gamma, self.reduction, module_dim=0
+            q_on[:, b : 2 * b],
+            self._q_tg,
+            rewards_B,
+            terminated_B,
+            self.gamma,
+            self.reduction,
+            module_dim=0,
         )
-        a_MB1 = actions_BM.t() if self.identity_order else actions_BM.t()[self.level_order]
+        a_MB1 = actions_BM.t() if online.identity_order else actions_BM.t()[self.level_order]
         a_MB1 = a_MB1.unsqueeze(-1)
-        if len(q_on) > 1:
-            a_levels = a_MB1.split(self.splits)
-            q_sa = torch.cat([q[:, :b].gather(-1, a) for q, a in zip(q_on, a_levels, strict=True)])
-        else:
-            a_levels, q_sa = (a_MB1,), q_on[0][:, :b].gather(-1, a_MB1)
+        q_sa = q_on[:, :b].gather(-1, a_MB1)
         y_MB1 = y_MB.unsqueeze(-1)
         diff = q_sa - y_MB1
         if self.huber:
@@ -180,69 +174,45 @@ class HandWrittenUpdate:
         else:
             loss = F.mse_loss(q_sa, y_MB1)
             d_qsa = diff.mul_(2.0 / diff.numel())
-        d_levels = d_qsa.split(self.splits) if len(q_on) > 1 else (d_qsa,)
-        w_on = self._w_on
-        d_trunk = self._backward_levels(b, w_on[1], on, a_levels, d_levels)
-        self._backward_trunk(b, w_on[0], on.trunk_inputs, on.level_inputs[0][0], d_trunk)
+        dz = torch.zeros((online.m, b, online.k), device=q_on.device).scatter_(-1, a_MB1, d_qsa)
+        d_trunk = self._backward_head(b, self._w_on, on, dz)
+        self._backward_trunk(b, self._w_on.trunk, on.trunk_inputs, on.trunk_out, d_trunk)
         self._sigma_grads()
-        self._on = self._q_tg = None  # the activations are not kept between updates
+        self._on = self._q_on = self._q_tg = None  # the activations are not kept between updates
         return loss, self.grads
 
-    def _backward_levels(
-        self,
-        b: int,
-        weights: list[list[Pair]],
-        on: ForwardPass,
-        a_levels: tuple[torch.Tensor, ...],
-        d_levels: tuple[torch.Tensor, ...],
+    def _backward_head(
+        self, b: int, weights: Weights, on: ForwardPass, dz: torch.Tensor
     ) -> torch.Tensor | None:
-        """Each level's gradients; returns the gradient at the trunk's output (summed over
-        levels: the part of each level's input that is the trunk)."""
-        d_trunk, t = None, self.online.trunk_out
-        levels = zip(
-            self.online.levels,
-            weights,
-            self._level_slots,
-            on.level_inputs,
-            on.level_feats,
-            on.qs,
-            a_levels,
-            d_levels,
-            strict=True,
-        )
-        for level, level_weights, slots, inputs, feats, q, a, d in levels:
-            dz = torch.zeros((q.shape[0], b, q.shape[2]), device=q.device).scatter_(-1, a, d)
-            wide = not level.per_module_input
-            for i in range(len(level_weights) - 1, 0, -1):
-                h = inputs[i]
-                if i == 1 and wide:  # the wide first layer's output (N, M*H)
-                    h_wide = h[:b]
-                    h = h_wide.view(b, level.m, -1).transpose(0, 1)
-                else:
-                    h = h[:, :b]
-                _layer_grads(h, dz, slots[i][0])
-                dh = _input_grad(dz, level_weights[i][0])
-                if i == 1 and wide:  # ReLU's backward in the contiguous wide layout
-                    dz = _threshold_backward(dh.transpose(0, 1).reshape(b, -1), h_wide, 0)
-                else:
-                    dz = _threshold_backward(dh, h, 0)
-            w0, x = level_weights[0][0], inputs[0]
-            if wide:
-                if len(level_weights) == 1:
-                    dz = dz.transpose(0, 1).reshape(b, -1)
-                x, w0 = x[:b], w0[:t]
+        """Every module's gradients from ``dz`` at its Q-vectors ``(M, B, K)``, all levels at
+        once; returns the gradient at the trunk's output."""
+        online = self.online
+        wide = not online.independent
+        first = on.first_out()  # wide (N, M*H) or grouped (M, N, H)
+        n_layers = len(weights.layers)
+        for i in range(n_layers - 1, -1, -1):
+            if i:
+                h = on.mid(i - 1)[:, :b]
+            elif wide:
+                h_wide = first[:b]
+                h = h_wide.view(b, online.m, -1).transpose(0, 1)
             else:
-                x = x[:, :b]
-            (gw, gb), _ = slots[0]
-            if feats is not None:  # the first layer's rows for the trunk, then the softmaxes
-                _layer_grads(x, dz, (gw[:t], gb))
-                torch.mm(feats[:b].t(), dz, out=gw[t:])
+                h = first[:, :b]
+            _layer_grads(h, dz, self._layer_slots[i][0])
+            dh = _input_grad(dz, weights.layers[i][0])
+            if i == 0 and wide:  # ReLU's backward in the contiguous wide layout (B, M*H)
+                dz = _threshold_backward(dh.transpose(0, 1).reshape(b, -1), h_wide, 0)
             else:
-                _layer_grads(x, dz, (gw, gb))
-            if self.has_trunk:
-                dx = _input_grad(dz, w0)
-                d_trunk = dx if d_trunk is None else d_trunk.add_(dx)
-        return d_trunk
+                dz = _threshold_backward(dh, h, 0)
+        if wide and not n_layers:  # no hidden layer: the Q-vectors are the wide first layer
+            dz = dz.transpose(0, 1).reshape(b, -1)
+        x = on.trunk_out[:b] if wide else on.trunk_out[:, :b]
+        _layer_grads(x, dz, self._first_slots[0])
+        width = online.first_width
+        levels = zip(online.level_offsets[1:], online.level_sizes[1:], on.feats, strict=True)
+        for (off, m_j, feats), (gw, _) in zip(levels, self._feats_slots, strict=True):
+            torch.mm(feats[:b].t(), dz[:, off * width : (off + m_j) * width], out=gw)
+        return _input_grad(dz, weights.first[0]) if self.has_trunk else None
 
     def _backward_trunk(
         self,
@@ -264,8 +234,11 @@ class HandWrittenUpdate:
 
     def _sigma_grads(self) -> None:
         """Noisy layers: d(mu + sigma eps)/d sigma = eps."""
-        for layer, ((gw, gb), sigma) in zip(self.layers, self._slots, strict=True):
-            if sigma is not None:
-                eps_w, eps_b = layer.noise()
-                torch.mul(gw, eps_w, out=sigma[0])
-                torch.mul(gb, eps_b, out=sigma[1])
+        if not self.noisy:
+            return
+        for layer, ((gw, gb), sigma) in self._dense:
+            eps_w, eps_b = layer.noise()
+            torch.mul(gw, eps_w, out=sigma[0])
+            torch.mul(gb, eps_b, out=sigma[1])
+        for j, (gw, sigma_w) in enumerate(self._feats_slots, start=1):
+            torch.mul(gw, self.online.feats_noise(j), out=sigma_w)

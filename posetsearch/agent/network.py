@@ -1,26 +1,32 @@
 """The branching Q-network: a trunk and action modules grouped by level (METHOD.md section 2).
 
-Shape letters: B batch, M modules, K bins (padded to the largest), I input, H hidden, G groups.
+Shape letters: N rows, M modules, K bins (padded to the largest), I input, H hidden, F softmax
+inputs.
 
-Every module of one level has the same input (the trunk output and the detached softmax of
-every module above), so a level runs as one wide matmul for its first layer (two for a lower
-level: the trunk's output and the softmax inputs times their row blocks of the weight) and one
-batched matmul (``baddbmm``) per further layer: the cost in Python operations grows with the
-number of levels, not of modules.
+A module of a lower level reads the trunk's output and the detached softmax of every module
+above. The modules' parameters are stacked over all modules in level order (top first)
+rather than kept per level, because most of a module's work does not depend on its level:
+- ``first``: every module's first-layer rows for the trunk's output, side by side
+  ``(t, M*H)``: one product serves the modules of every level (grouped ``(M, t, H)`` when each
+  module has its own trunk);
+- ``feats``: per lower level, its modules' first-layer rows for the softmax inputs
+  ``(F_j, M_j*H)``; the first layer's bias is in ``first``;
+- ``layers``: each further layer of every module, grouped ``(M, H_in, H_out)``.
+A pass is then one product for the trunk's part of every first layer, and per level one
+product for its softmax inputs and one ``baddbmm`` per further layer on its rows (views). The
+hand-written backward pass (grads.py) runs every further layer for all modules at once.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 Pair = tuple[torch.Tensor, torch.Tensor]
-LayerWeights = tuple[list[Pair], list[list[Pair]]]  # the trunk's layers, then per level
 
 
 def _scaled_noise(shape: Sequence[int], generator: torch.Generator | None, device) -> torch.Tensor:
@@ -110,35 +116,50 @@ class Dense(nn.Module):
         return [sw, sb]
 
 
-class Level(nn.Module):
-    """The layers and padding mask of one level's modules (the pass is :func:`forward_pass`)."""
+class SoftmaxRows(nn.Module):
+    """A lower level's first-layer rows for the softmax of the modules above: a weight only
+    (the bias is the ``first`` layer's). Noisy, it draws its own input noise and shares its
+    modules' output noise with ``first``, so each module's first layer is one factorised
+    noisy layer over its whole input, as if its rows were one matrix."""
 
     def __init__(
-        self,
-        fan_in: int,
-        bins: Sequence[int],
-        hidden: Sequence[int],
-        per_module_input: bool,
-        noisy: bool,
-        sigma0: float,
+        self, rows: int, m: int, hidden: int, fan_in: int, noisy: bool, sigma0: float
     ) -> None:
         super().__init__()
-        m, k = len(bins), max(bins)
-        self.m, self.k, self.per_module_input = m, k, per_module_input
-        sizes = [*hidden, k]
-        layers = []
-        if per_module_input:
-            layers.append(Dense(fan_in, sizes[0], groups=m, noisy=noisy, sigma0=sigma0))
-        else:
-            layers.append(Dense(fan_in, m * sizes[0], noisy=noisy, sigma0=sigma0, blocks=m))
-        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
-            layers.append(Dense(a, b, groups=m, noisy=noisy, sigma0=sigma0))
-        self.layers = nn.ModuleList(layers)
-        mask = torch.zeros(m, 1, k, dtype=torch.bool)
-        for i, b in enumerate(bins):
-            mask[i, 0, b:] = True
-        self.register_buffer("pad_mask", mask, persistent=False)
-        self.padded = bool(mask.any())
+        self.noisy, self.m = noisy, m
+        bound = 1.0 / math.sqrt(fan_in)
+        self.weight = nn.Parameter(torch.empty(rows, m * hidden).uniform_(-bound, bound))
+        if noisy:
+            self.sigma_weight = nn.Parameter(
+                torch.full((rows, m * hidden), sigma0 / math.sqrt(fan_in))
+            )
+            self.register_buffer("eps_in", torch.zeros(rows, m, 1), persistent=False)
+
+    def reset_noise(self, generator: torch.Generator | None = None) -> None:
+        if self.noisy:
+            dev = self.weight.device
+            self.eps_in.copy_(_scaled_noise(self.eps_in.shape, generator, dev))
+
+    def noise(self, eps_out: torch.Tensor) -> torch.Tensor:
+        """The weight's noise given its modules' output noise ``(1, M_j, H)``."""
+        return (self.eps_in * eps_out).reshape(self.weight.shape)
+
+    def effective(self, eps_out: torch.Tensor, training: bool) -> torch.Tensor:
+        if not (self.noisy and training):
+            return self.weight
+        return self.weight + self.sigma_weight * self.noise(eps_out)
+
+
+@dataclass
+class Weights:
+    """Every layer's effective weights (noise applied), and each level's rows of the further
+    layers as views."""
+
+    trunk: list[Pair]
+    first: Pair
+    feats: list[torch.Tensor]  # per lower level
+    layers: list[Pair]  # stacked over every module, level order
+    level_layers: list[list[Pair]]  # per level, its rows of each further layer
 
 
 class BranchingQNetwork(nn.Module):
@@ -169,55 +190,132 @@ class BranchingQNetwork(nn.Module):
             raise ValueError("an independent structure has one level")
         self.bins = list(bins)
         self.levels_idx = [list(level) for level in levels]
-        self.independent = independent
+        self.independent, self.noisy = independent, noisy
         self.m, self.k = len(bins), max(bins)
+        self.order = flat  # module indices in level order: the stacking order
+        self.level_sizes = [len(level) for level in levels]
+        self.level_offsets = [sum(self.level_sizes[:j]) for j in range(len(levels))]
         groups = self.m if independent else 0
         sizes = [obs_dim, *trunk]
-        self.trunk_out = sizes[-1]
+        t = self.trunk_out = sizes[-1]
         self.trunk = nn.ModuleList(
             Dense(a, b, groups=groups, noisy=noisy, sigma0=sigma0)
             for a, b in zip(sizes[:-1], sizes[1:], strict=True)
         )
-        self.levels = nn.ModuleList()
-        fan_in = sizes[-1]
-        for level in self.levels_idx:
-            level_bins = [bins[i] for i in level]
-            self.levels.append(Level(fan_in, level_bins, module_hidden, independent, noisy, sigma0))
-            fan_in += len(level) * self.k  # the padded softmax of every module above
-        order = [i for level in self.levels_idx for i in level]
-        self.identity_order = order == list(range(self.m))
+        head = [*module_hidden, self.k]
+        self.first_width = h = head[0]
+        if independent:
+            self.first = Dense(t, h, groups=self.m, noisy=noisy, sigma0=sigma0)
+        else:
+            self.first = Dense(t, self.m * h, noisy=noisy, sigma0=sigma0, blocks=self.m)
+        self.feats = nn.ModuleList()
+        for j, (off, m_j) in enumerate(zip(self.level_offsets, self.level_sizes, strict=True)):
+            if j == 0:
+                continue
+            rows = off * self.k  # the padded softmax of every module above
+            self.feats.append(SoftmaxRows(rows, m_j, h, t + rows, noisy, sigma0))
+            # the level's columns of `first` are initialised for the module's whole fan-in
+            bound = 1.0 / math.sqrt(t + rows)
+            with torch.no_grad():
+                cols = slice(off * h, (off + m_j) * h)
+                self.first.weight[:, cols].uniform_(-bound, bound)
+                self.first.bias[cols].uniform_(-bound, bound)
+                if noisy:
+                    self.first.sigma_weight[:, cols].fill_(sigma0 / math.sqrt(t + rows))
+                    self.first.sigma_bias[cols].fill_(sigma0 / math.sqrt(t + rows))
+        self.layers = nn.ModuleList(
+            Dense(a, b, groups=self.m, noisy=noisy, sigma0=sigma0)
+            for a, b in zip(head[:-1], head[1:], strict=True)
+        )
+        mask = torch.zeros(self.m, 1, self.k, dtype=torch.bool)
+        for p, i in enumerate(flat):
+            mask[p, 0, bins[i] :] = True
+        self.register_buffer("pad_mask", mask, persistent=False)  # level order
+        self.level_padded = [
+            bool(mask[off : off + m_j].any())
+            for off, m_j in zip(self.level_offsets, self.level_sizes, strict=True)
+        ]
+        self.identity_order = flat == list(range(self.m))
         # position in level order of each module index, to restore index order in one gather
         self.register_buffer(
-            "to_index", torch.tensor([order.index(i) for i in range(self.m)]), persistent=False
+            "to_index", torch.tensor([flat.index(i) for i in range(self.m)]), persistent=False
         )
 
-    def layer_weights(self) -> LayerWeights:
-        """Every layer's (weight, bias), noise applied in training mode: the trunk's, then
-        per level its layers'."""
-        return (
-            [layer.effective() for layer in self.trunk],
-            [[layer.effective() for layer in level.layers] for level in self.levels],
+    def layer_weights(self) -> Weights:
+        """Every layer's (weight, bias), noise applied in training mode."""
+        first = self.first.effective()
+        training = self.training
+        eps_out = self.first.eps_out if self.noisy and training else None
+        feats = [
+            f.effective(self._level_eps_out(eps_out, j + 1), training)
+            for j, f in enumerate(self.feats)
+        ]
+        layers = [layer.effective() for layer in self.layers]
+        return Weights(
+            [layer.effective() for layer in self.trunk], first, feats, layers, self.by_level(layers)
         )
+
+    def by_level(self, layers: list[Pair]) -> list[list[Pair]]:
+        """Each level's rows of the stacked further layers (views)."""
+        if len(self.level_sizes) == 1:
+            return [layers]
+        return [
+            [(w[off : off + m_j], b[off : off + m_j]) for w, b in layers]
+            for off, m_j in zip(self.level_offsets, self.level_sizes, strict=True)
+        ]
+
+    def _level_eps_out(self, eps_out: torch.Tensor | None, j: int) -> torch.Tensor | None:
+        if eps_out is None:
+            return None
+        off = self.level_offsets[j]
+        return eps_out[:, off : off + self.level_sizes[j]]
+
+    def feats_noise(self, j: int) -> torch.Tensor:
+        """The current noise of lower level ``j``'s softmax rows (``feats[j - 1]``)."""
+        return self.feats[j - 1].noise(self._level_eps_out(self.first.eps_out, j))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        qs = forward_pass(self, self.layer_weights(), obs).qs
-        q_mbk = qs[0] if len(qs) == 1 else torch.cat([pad_bins(q, self.k) for q in qs])
+        q_mbk = forward_pass(self, self.layer_weights(), obs).q()
         if not self.identity_order:
             q_mbk = q_mbk.index_select(0, self.to_index)
         return q_mbk.transpose(0, 1)  # (B, M, K)
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
         for module in self.modules():
-            if isinstance(module, Dense):
+            if isinstance(module, (Dense, SoftmaxRows)):
                 module.reset_noise(generator)
+
+    def module_views(
+        self, index: int, of: Callable[[nn.Module], Sequence[torch.Tensor | None]] | None = None
+    ) -> list[torch.Tensor]:
+        """Module ``index``'s own entries of every head tensor, as views: its columns of the
+        first layer's weight and bias, of its level's softmax rows, its rows of the further
+        layers. ``of(layer)`` picks the tensors of a layer, weight first then bias (default:
+        the parameters; e.g. their sigmas or their ``.grad``)."""
+        of = of or (lambda layer: (layer.weight, getattr(layer, "bias", None)))
+        p = self.order.index(index)
+        j = max(j for j, off in enumerate(self.level_offsets) if off <= p)
+        h = self.first_width
+        views: list[torch.Tensor] = []
+        w, b = of(self.first)
+        if self.independent:
+            views += [w[p], b[p]]
+        else:
+            views += [w.view(w.shape[0], self.m, h)[:, p], b.view(self.m, h)[p]]
+        if j:
+            (wf, _) = of(self.feats[j - 1])
+            q = p - self.level_offsets[j]
+            views.append(wf.view(wf.shape[0], self.level_sizes[j], h)[:, q])
+        for layer in self.layers:
+            w, b = of(layer)
+            views += [w[p], b[p]]
+        return views
 
     def module_sigmas(self, index: int) -> list[torch.Tensor]:
         """Every sigma entry of module ``index``'s own noisy layers (for u_sigma)."""
-        for j, level_idx in enumerate(self.levels_idx):
-            if index in level_idx:
-                pos = level_idx.index(index)
-                return [t for layer in self.levels[j].layers for t in layer.sigma_block(pos)]
-        raise IndexError(index)
+        return self.module_views(
+            index, lambda layer: (layer.sigma_weight, getattr(layer, "sigma_bias", None))
+        )
 
     def valid_mask(self) -> torch.Tensor | None:
         """(M, K) True where a bin exists; None when every module has K bins."""
@@ -231,70 +329,77 @@ class BranchingQNetwork(nn.Module):
 
 @dataclass
 class ForwardPass:
-    """One pass of the network: per-level Q and what a backward pass reads."""
+    """One pass of the network: per level its Q and what a backward pass reads. Stacked
+    tensors (over all modules, level order) are joined only when asked for."""
 
-    qs: list[torch.Tensor]  # per level (M_j, N, K_j), padding bins -inf, in level order
-    trunk_inputs: list[torch.Tensor]
-    # per level, its layers' inputs: the trunk's output, the first layer's output kept wide
-    # (N, M*H) when the level's modules share their input, then the later layers' inputs
-    level_inputs: list[list[torch.Tensor]] = field(default_factory=list)
-    # per level, the softmax of the levels above that it read (None for the top level)
-    level_feats: list[torch.Tensor | None] = field(default_factory=lambda: [None])
+    level_qs: list[torch.Tensor] = field(default_factory=list)  # per level (M_j, N, K)
+    trunk_inputs: list[torch.Tensor] = field(default_factory=list)
+    trunk_out: torch.Tensor | None = None  # the first layer's input
+    # per level, its first layer's output: wide (N, M_j*H) or grouped (M, N, H)
+    firsts: list[torch.Tensor] = field(default_factory=list)
+    # per further layer after the next one, per level its input (M_j, N, H)
+    mids: list[list[torch.Tensor]] = field(default_factory=list)
+    feats: list[torch.Tensor] = field(default_factory=list)  # per lower level (N, F_j)
+
+    def q(self) -> torch.Tensor:
+        """Every module's Q-vectors ``(M, N, K)``, level order; padding bins -inf."""
+        return self.level_qs[0] if len(self.level_qs) == 1 else torch.cat(self.level_qs)
+
+    def first_out(self) -> torch.Tensor:
+        return self.firsts[0] if len(self.firsts) == 1 else torch.cat(self.firsts, dim=-1)
+
+    def mid(self, i: int) -> torch.Tensor:
+        parts = self.mids[i]
+        return parts[0] if len(parts) == 1 else torch.cat(parts)
 
 
 def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.baddbmm(b, x, w) if w.dim() == 3 else torch.addmm(b, x, w)
 
 
-def pad_bins(q: torch.Tensor, k: int) -> torch.Tensor:
-    """Pad a level's Q-vectors with -inf to ``k`` bins."""
-    if q.shape[-1] == k:
-        return q
-    return F.pad(q, (0, k - q.shape[-1]), value=float("-inf"))
-
-
-def forward_pass(net: BranchingQNetwork, weights: LayerWeights, obs: torch.Tensor) -> ForwardPass:
+def forward_pass(net: BranchingQNetwork, weights: Weights, obs: torch.Tensor) -> ForwardPass:
     """``net``'s pass over ``obs`` (N rows) with the given weights (the parameters, or detached
-    views for the hand-written update). Each level is one matmul for its first layer and one
-    ``baddbmm`` per further layer; a lower level's first layer multiplies the trunk's output
-    and the softmax inputs by their own row blocks of its weight, with no concatenation (the
-    concatenation costs a copy, and MKL is slower on an odd fan-in such as 256 + 17). ReLUs
-    run in place on matmul outputs, which autograd does not keep."""
+    views for the hand-written update). The trunk's part of every module's first layer is one
+    product; a lower level adds its softmax inputs' product to its columns (no concatenation
+    of the trunk's output and the softmaxes: a copy, and MKL is slower on an odd fan-in such
+    as 256 + 17). ReLUs run in place on matmul outputs, which autograd does not keep."""
     n = obs.shape[0]
     h = obs.unsqueeze(0).expand(net.m, *obs.shape) if net.independent else obs
-    out = ForwardPass([], [])
-    for w, bias in weights[0]:
+    out = ForwardPass(mids=[[] for _ in weights.layers[1:]])
+    for w, bias in weights.trunk:
         out.trunk_inputs.append(h)
         h = _linear(h, w, bias).relu_()
-    t = net.trunk_out
-    feats: list[torch.Tensor] = []  # per level above: softmax of its Q-vectors (N, M_i*K)
-    last = len(net.levels) - 1
-    for j, (level, level_weights) in enumerate(zip(net.levels, weights[1], strict=True)):
-        (w0, b0), *rest = level_weights
-        inputs = [h]
-        if j:
-            f = feats[0] if j == 1 else torch.cat(feats, dim=1)
-            z = torch.addmm(b0, h, w0[:t]).addmm_(f, w0[t:])
-            out.level_feats.append(f)
+    out.trunk_out = h
+    first = _linear(h, *weights.first)
+    hidden = bool(weights.layers)
+    one_level = len(net.level_sizes) == 1
+    width = net.first_width
+    softs: list[torch.Tensor] = []  # per level above: the softmax of its Q-vectors (N, M_j*K)
+    levels = zip(net.level_offsets, net.level_sizes, weights.level_layers, strict=True)
+    for j, (off, m_j, level_layers) in enumerate(levels):
+        if one_level:
+            z = first
+        elif j == 0:
+            z = first[:, : m_j * width]
         else:
-            z = _linear(h, w0, b0)
-        if rest:
+            f = softs[0] if j == 1 else torch.cat(softs, dim=1)
+            out.feats.append(f)
+            z = torch.addmm(first[:, off * width : (off + m_j) * width], f, weights.feats[j - 1])
+        if hidden:
             z = z.relu_()
-        if not level.per_module_input:
-            inputs.append(z)
-            z = z.view(n, level.m, -1).transpose(0, 1)
-        for i, (w, bias) in enumerate(rest):
-            if i or level.per_module_input:
-                inputs.append(z)
-            z = torch.baddbmm(bias, z, w)
-            if i < len(rest) - 1:
-                z = z.relu_()
-        if level.padded:
-            z = z.masked_fill(level.pad_mask, float("-inf"))
-        out.qs.append(z)
-        out.level_inputs.append(inputs)
-        if j < last:
+        out.firsts.append(z)
+        x = z if net.independent else z.view(n, m_j, -1).transpose(0, 1)
+        for i, (w, bias) in enumerate(level_layers):
+            if i:
+                out.mids[i - 1].append(x)
+            x = torch.baddbmm(bias, x, w)
+            if i < len(level_layers) - 1:
+                x = x.relu_()
+        if net.level_padded[j]:
+            x = x.masked_fill(net.pad_mask[off : off + m_j], float("-inf"))
+        out.level_qs.append(x)
+        if j < len(net.level_sizes) - 1:
             # lower levels read the detached softmax of this level's Q-vectors
-            soft = torch.softmax(pad_bins(z.detach(), net.k), dim=-1)
-            feats.append(soft.transpose(0, 1).reshape(n, -1))
+            soft = torch.softmax(x.detach(), dim=-1)
+            softs.append(soft.transpose(0, 1).reshape(n, -1))
     return out

@@ -25,6 +25,9 @@ from .learner import DoubleDQNLearner
 from .network import BranchingQNetwork
 from .replay import ReplayBuffer
 
+# 2: the network's action-module parameters are stacked over all modules (0.1.0 dev)
+CHECKPOINT_VERSION = 2
+
 
 def _flush_denormals_everywhere() -> None:
     """Flush denormal floats to zero in this process, before torch starts its threads.
@@ -395,7 +398,7 @@ class Trainer:
             eval_rng = self._eval_env.unwrapped.np_random.bit_generator.state
         state = {
             "format": "posetsearch.checkpoint",
-            "version": 1,
+            "version": CHECKPOINT_VERSION,
             "learner": self.learner.state_dict(),
             "step": self.step,
             "episode": self.episode,
@@ -414,8 +417,19 @@ class Trainer:
             state["replay"] = self.buffer.state_dict()
         return state
 
-    def restore(self, state: dict) -> None:
-        """Continue from :meth:`checkpoint_state`; the next ``run`` resets the env."""
+    def restore(self, state: dict, source: str = "checkpoint") -> None:
+        """Continue from :meth:`checkpoint_state` (read from ``source``, named in errors);
+        the next ``run`` resets the env."""
+        version = state.get("version")
+        if state.get("format") != "posetsearch.checkpoint" or version != CHECKPOINT_VERSION:
+            from ..errors import RunFolderError
+
+            raise RunFolderError(
+                f"this checkpoint has format version {version}, and this posetsearch reads "
+                f"version {CHECKPOINT_VERSION} (the network stores its parameters differently): "
+                "start the run again without --resume, into a new --out folder",
+                where=source,
+            )
         self.learner.load_state_dict(state["learner"])
         self.step = int(state["step"])
         self.episode = int(state["episode"])
