@@ -21,12 +21,13 @@ def module_by_module(net: BranchingQNetwork, obs: torch.Tensor) -> dict[int, tor
     q, feats = {}, []
     for j, level_idx in enumerate(net.levels_idx):
         x = torch.cat([h, *feats], dim=1)
-        for pos, i in enumerate(level_idx):
+        for i in level_idx:
             p = net.order.index(i)  # the module's place in the stacked parameters
             cols = slice(p * width, (p + 1) * width)
             rows = [w_first[:, cols]]
-            if j:
-                rows.append(w.feats[j - 1][:, pos * width : (pos + 1) * width])
+            for u in range(j):  # the rows that read each level above
+                below = p - sum(net.level_sizes[: u + 1])
+                rows.append(w.reads[u][:, below * width : (below + 1) * width])
             z = x @ torch.cat(rows) + b_first[cols]
             for wl, bl in w.layers:
                 z = F.relu(z) @ wl[p] + bl[p]
@@ -45,6 +46,8 @@ def test_level_batched_equals_module_by_module(module_hidden):
     )
     obs = torch.randn(9, 7)
     q_BMK = net(obs)
+    with torch.no_grad():  # the pass that writes in place, for acting and evaluation
+        torch.testing.assert_close(net(obs), q_BMK, rtol=0, atol=0)
     ref = module_by_module(net, obs)
     for i, b in enumerate(net.bins):
         torch.testing.assert_close(q_BMK[:, i, :b], ref[i], rtol=1e-5, atol=1e-5)
@@ -58,8 +61,11 @@ def test_noisy_network_equals_module_by_module_with_its_noise():
     net.reset_noise()
     obs = torch.randn(3, 5)
     ref = module_by_module(net, obs)
+    with torch.no_grad():
+        in_place = net(obs)
     for i in range(3):
         torch.testing.assert_close(net(obs)[:, i], ref[i], rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(in_place[:, i], ref[i], rtol=1e-5, atol=1e-5)
 
 
 def test_no_gradient_reaches_a_module_from_the_modules_that_read_it():

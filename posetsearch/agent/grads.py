@@ -6,7 +6,8 @@ backward pass is the few products the network needs, because the modules' inputs
 levels above are detached (METHOD.md 2): no gradient crosses levels except the trunk's, so
 with the network's parameters stacked over all modules (network.py) every layer's backward
 runs for the modules of all levels at once, and the number of levels costs the backward pass
-only one product per lower level (its softmax rows). Doing it by hand also lets the online
+only one product per level above the last (the rows through which the modules below read its
+softmax). Doing it by hand also lets the online
 network's passes over ``s`` and ``s'`` share each matmul (one product over ``2B`` rows; only
 the ``s`` rows are carried back) and lets every gradient be written in place into one flat
 buffer, so that global-norm clipping is one reduction instead of one per tensor. The forward
@@ -73,8 +74,8 @@ class HandWrittenUpdate:
             for p in (layer.weight, layer.bias)
             + ((layer.sigma_weight, layer.sigma_bias) if layer.noisy else ())
         ]
-        for f in online.feats:
-            params += [f.weight, f.sigma_weight] if f.noisy else [f.weight]
+        for r in online.reads:
+            params += [r.weight, r.sigma_weight] if r.noisy else [r.weight]
         for layer in online.layers:
             params += [layer.weight, layer.bias]
             params += [layer.sigma_weight, layer.sigma_bias] if layer.noisy else []
@@ -96,7 +97,7 @@ class HandWrittenUpdate:
         # per layer: (weight grad, bias grad) and, for noisy layers, the sigmas' grads
         self._trunk_slots = [dense_slots(layer) for layer in online.trunk]
         self._first_slots = dense_slots(online.first)
-        self._feats_slots = [(next(grads), next(grads) if f.noisy else None) for f in online.feats]
+        self._reads_slots = [(next(grads), next(grads) if r.noisy else None) for r in online.reads]
         self._layer_slots = [dense_slots(layer) for layer in online.layers]
         slots = [*self._trunk_slots, self._first_slots, *self._layer_slots]
         self._dense = list(zip(dense, slots, strict=True))
@@ -121,7 +122,7 @@ class HandWrittenUpdate:
         return Weights(
             [_detached(p) for p in w.trunk],
             _detached(w.first),
-            [f.detach() for f in w.feats],
+            [r.detach() for r in w.reads],
             layers,
             net.by_level(layers),
         )
@@ -141,9 +142,10 @@ class HandWrittenUpdate:
         rows = [obs_BI, next_obs_BI] if act_obs_1I is None else [obs_BI, next_obs_BI, act_obs_1I]
         self._w_on = self._weights(self.online)
         self._b = obs_BI.shape[0]
-        self._on = forward_pass(self.online, self._w_on, torch.cat(rows))
+        self._on = forward_pass(self.online, self._w_on, torch.cat(rows), inplace=True)
         self._q_on = self._on.q()
-        self._q_tg = forward_pass(self.target, self._weights(self.target), next_obs_BI).q()
+        tg = forward_pass(self.target, self._weights(self.target), next_obs_BI, inplace=True)
+        self._q_tg = tg.q()
         if act_obs_1I is None:
             return None
         q_MK = self._q_on[:, 2 * self._b]
@@ -209,9 +211,9 @@ class HandWrittenUpdate:
         x = on.trunk_out[:b] if wide else on.trunk_out[:, :b]
         _layer_grads(x, dz, self._first_slots[0])
         width = online.first_width
-        levels = zip(online.level_offsets[1:], online.level_sizes[1:], on.feats, strict=True)
-        for (off, m_j, feats), (gw, _) in zip(levels, self._feats_slots, strict=True):
-            torch.mm(feats[:b].t(), dz[:, off * width : (off + m_j) * width], out=gw)
+        below = zip(online.level_offsets[1:], on.softs, self._reads_slots, strict=True)
+        for off, soft, (gw, _) in below:  # the rows through which the modules below read
+            torch.mm(soft[:b].t(), dz[:, off * width :], out=gw)
         return _input_grad(dz, weights.first[0]) if self.has_trunk else None
 
     def _backward_trunk(
@@ -240,5 +242,5 @@ class HandWrittenUpdate:
             eps_w, eps_b = layer.noise()
             torch.mul(gw, eps_w, out=sigma[0])
             torch.mul(gb, eps_b, out=sigma[1])
-        for j, (gw, sigma_w) in enumerate(self._feats_slots, start=1):
-            torch.mul(gw, self.online.feats_noise(j), out=sigma_w)
+        for j, (gw, sigma_w) in enumerate(self._reads_slots):
+            torch.mul(gw, self.online.reads_noise(j), out=sigma_w)

@@ -9,12 +9,13 @@ rather than kept per level, because most of a module's work does not depend on i
 - ``first``: every module's first-layer rows for the trunk's output, side by side
   ``(t, M*H)``: one product serves the modules of every level (grouped ``(M, t, H)`` when each
   module has its own trunk);
-- ``feats``: per lower level, its modules' first-layer rows for the softmax inputs
-  ``(F_j, M_j*H)``; the first layer's bias is in ``first``;
+- ``reads``: per level above the last, the first-layer rows through which every module
+  below reads that level's softmax, ``(M_j*K, M_below*H)``; the bias is in ``first``;
 - ``layers``: each further layer of every module, grouped ``(M, H_in, H_out)``.
 A pass is then one product for the trunk's part of every first layer, and per level one
-product for its softmax inputs and one ``baddbmm`` per further layer on its rows (views). The
-hand-written backward pass (grads.py) runs every further layer for all modules at once.
+``baddbmm`` per further layer on its rows (views) and, above the last, one product that adds
+its softmax to the first layers of every module below. The hand-written backward pass
+(grads.py) runs every layer for all modules at once.
 """
 
 from __future__ import annotations
@@ -117,22 +118,23 @@ class Dense(nn.Module):
 
 
 class SoftmaxRows(nn.Module):
-    """A lower level's first-layer rows for the softmax of the modules above: a weight only
-    (the bias is the ``first`` layer's). Noisy, it draws its own input noise and shares its
-    modules' output noise with ``first``, so each module's first layer is one factorised
-    noisy layer over its whole input, as if its rows were one matrix."""
+    """The first-layer rows through which every module below a level reads its softmax: a
+    weight only (the bias is the ``first`` layer's). ``fan_ins`` gives each reading module's
+    whole fan-in, for its initialisation. Noisy, it draws its own input noise and shares the
+    reading modules' output noise with ``first``, so each module's first layer is one
+    factorised noisy layer over its whole input, as if its rows were one matrix."""
 
     def __init__(
-        self, rows: int, m: int, hidden: int, fan_in: int, noisy: bool, sigma0: float
+        self, rows: int, fan_ins: Sequence[int], hidden: int, noisy: bool, sigma0: float
     ) -> None:
         super().__init__()
+        m = len(fan_ins)
         self.noisy, self.m = noisy, m
-        bound = 1.0 / math.sqrt(fan_in)
-        self.weight = nn.Parameter(torch.empty(rows, m * hidden).uniform_(-bound, bound))
+        bounds = torch.tensor([1.0 / math.sqrt(f) for f in fan_ins]).repeat_interleave(hidden)
+        weight = (2 * torch.rand(rows, m * hidden) - 1) * bounds
+        self.weight = nn.Parameter(weight)
         if noisy:
-            self.sigma_weight = nn.Parameter(
-                torch.full((rows, m * hidden), sigma0 / math.sqrt(fan_in))
-            )
+            self.sigma_weight = nn.Parameter((sigma0 * bounds).expand(rows, -1).clone())
             self.register_buffer("eps_in", torch.zeros(rows, m, 1), persistent=False)
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
@@ -141,7 +143,7 @@ class SoftmaxRows(nn.Module):
             self.eps_in.copy_(_scaled_noise(self.eps_in.shape, generator, dev))
 
     def noise(self, eps_out: torch.Tensor) -> torch.Tensor:
-        """The weight's noise given its modules' output noise ``(1, M_j, H)``."""
+        """The weight's noise given the reading modules' output noise ``(1, M_below, H)``."""
         return (self.eps_in * eps_out).reshape(self.weight.shape)
 
     def effective(self, eps_out: torch.Tensor, training: bool) -> torch.Tensor:
@@ -157,7 +159,7 @@ class Weights:
 
     trunk: list[Pair]
     first: Pair
-    feats: list[torch.Tensor]  # per lower level
+    reads: list[torch.Tensor]  # per level above the last
     layers: list[Pair]  # stacked over every module, level order
     level_layers: list[list[Pair]]  # per level, its rows of each further layer
 
@@ -208,13 +210,18 @@ class BranchingQNetwork(nn.Module):
             self.first = Dense(t, h, groups=self.m, noisy=noisy, sigma0=sigma0)
         else:
             self.first = Dense(t, self.m * h, noisy=noisy, sigma0=sigma0, blocks=self.m)
-        self.feats = nn.ModuleList()
-        for j, (off, m_j) in enumerate(zip(self.level_offsets, self.level_sizes, strict=True)):
+        # each module's whole fan-in: the trunk's output and the padded softmax of every
+        # module above
+        fan_ins = [t + self.k * off for off, m_j in self._levels() for _ in range(m_j)]
+        self.reads = nn.ModuleList(
+            SoftmaxRows(m_j * self.k, fan_ins[off + m_j :], h, noisy, sigma0)
+            for off, m_j in list(self._levels())[:-1]
+        )
+        for j, (off, m_j) in enumerate(self._levels()):
             if j == 0:
                 continue
-            rows = off * self.k  # the padded softmax of every module above
-            self.feats.append(SoftmaxRows(rows, m_j, h, t + rows, noisy, sigma0))
-            # the level's columns of `first` are initialised for the module's whole fan-in
+            rows = off * self.k
+            # the level's columns of `first` are initialised for its modules' whole fan-in
             bound = 1.0 / math.sqrt(t + rows)
             with torch.no_grad():
                 cols = slice(off * h, (off + m_j) * h)
@@ -241,18 +248,21 @@ class BranchingQNetwork(nn.Module):
             "to_index", torch.tensor([flat.index(i) for i in range(self.m)]), persistent=False
         )
 
+    def _levels(self) -> zip:
+        """(offset, size) of each level in the stacking order."""
+        return zip(self.level_offsets, self.level_sizes, strict=True)
+
     def layer_weights(self) -> Weights:
         """Every layer's (weight, bias), noise applied in training mode."""
         first = self.first.effective()
         training = self.training
-        eps_out = self.first.eps_out if self.noisy and training else None
-        feats = [
-            f.effective(self._level_eps_out(eps_out, j + 1), training)
-            for j, f in enumerate(self.feats)
+        reads = [
+            r.effective(self._below_eps_out(j) if self.noisy else None, training)
+            for j, r in enumerate(self.reads)
         ]
         layers = [layer.effective() for layer in self.layers]
         return Weights(
-            [layer.effective() for layer in self.trunk], first, feats, layers, self.by_level(layers)
+            [layer.effective() for layer in self.trunk], first, reads, layers, self.by_level(layers)
         )
 
     def by_level(self, layers: list[Pair]) -> list[list[Pair]]:
@@ -264,25 +274,24 @@ class BranchingQNetwork(nn.Module):
             for off, m_j in zip(self.level_offsets, self.level_sizes, strict=True)
         ]
 
-    def _level_eps_out(self, eps_out: torch.Tensor | None, j: int) -> torch.Tensor | None:
-        if eps_out is None:
-            return None
-        off = self.level_offsets[j]
-        return eps_out[:, off : off + self.level_sizes[j]]
+    def _below_eps_out(self, j: int) -> torch.Tensor:
+        """The first layer's output noise of every module below level ``j``."""
+        return self.first.eps_out[:, self.level_offsets[j + 1] :]
 
-    def feats_noise(self, j: int) -> torch.Tensor:
-        """The current noise of lower level ``j``'s softmax rows (``feats[j - 1]``)."""
-        return self.feats[j - 1].noise(self._level_eps_out(self.first.eps_out, j))
+    def reads_noise(self, j: int) -> torch.Tensor:
+        """The current noise of ``reads[j]``, the rows that read level ``j``'s softmax."""
+        return self.reads[j].noise(self._below_eps_out(j))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        q_mbk = forward_pass(self, self.layer_weights(), obs).q()
+        inplace = not torch.is_grad_enabled()  # acting and evaluation: no autograd to keep
+        q_mbk = forward_pass(self, self.layer_weights(), obs, inplace).q()
         if not self.identity_order:
             q_mbk = q_mbk.index_select(0, self.to_index)
         return q_mbk.transpose(0, 1)  # (B, M, K)
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
         for module in self.modules():
-            if isinstance(module, (Dense, SoftmaxRows)):
+            if isinstance(module, Dense | SoftmaxRows):
                 module.reset_noise(generator)
 
     def module_views(
@@ -302,10 +311,10 @@ class BranchingQNetwork(nn.Module):
             views += [w[p], b[p]]
         else:
             views += [w.view(w.shape[0], self.m, h)[:, p], b.view(self.m, h)[p]]
-        if j:
-            (wf, _) = of(self.feats[j - 1])
-            q = p - self.level_offsets[j]
-            views.append(wf.view(wf.shape[0], self.level_sizes[j], h)[:, q])
+        for u in range(j):  # its rows for the softmax of each level above
+            (wr, _) = of(self.reads[u])
+            q = p - self.level_offsets[u + 1]
+            views.append(wr.view(wr.shape[0], -1, h)[:, q])
         for layer in self.layers:
             w, b = of(layer)
             views += [w[p], b[p]]
@@ -330,7 +339,8 @@ class BranchingQNetwork(nn.Module):
 @dataclass
 class ForwardPass:
     """One pass of the network: per level its Q and what a backward pass reads. Stacked
-    tensors (over all modules, level order) are joined only when asked for."""
+    tensors (over all modules, level order) are joined only when asked for, unless the pass
+    wrote them in place."""
 
     level_qs: list[torch.Tensor] = field(default_factory=list)  # per level (M_j, N, K)
     trunk_inputs: list[torch.Tensor] = field(default_factory=list)
@@ -339,13 +349,19 @@ class ForwardPass:
     firsts: list[torch.Tensor] = field(default_factory=list)
     # per further layer after the next one, per level its input (M_j, N, H)
     mids: list[list[torch.Tensor]] = field(default_factory=list)
-    feats: list[torch.Tensor] = field(default_factory=list)  # per lower level (N, F_j)
+    softs: list[torch.Tensor] = field(default_factory=list)  # per level above the last
+    q_all: torch.Tensor | None = None  # (M, N, K), when written in place
+    first_all: torch.Tensor | None = None  # the first layer's output, when written in place
 
     def q(self) -> torch.Tensor:
         """Every module's Q-vectors ``(M, N, K)``, level order; padding bins -inf."""
+        if self.q_all is not None:
+            return self.q_all
         return self.level_qs[0] if len(self.level_qs) == 1 else torch.cat(self.level_qs)
 
     def first_out(self) -> torch.Tensor:
+        if self.first_all is not None:
+            return self.first_all
         return self.firsts[0] if len(self.firsts) == 1 else torch.cat(self.firsts, dim=-1)
 
     def mid(self, i: int) -> torch.Tensor:
@@ -357,12 +373,16 @@ def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.baddbmm(b, x, w) if w.dim() == 3 else torch.addmm(b, x, w)
 
 
-def forward_pass(net: BranchingQNetwork, weights: Weights, obs: torch.Tensor) -> ForwardPass:
+def forward_pass(
+    net: BranchingQNetwork, weights: Weights, obs: torch.Tensor, inplace: bool = False
+) -> ForwardPass:
     """``net``'s pass over ``obs`` (N rows) with the given weights (the parameters, or detached
     views for the hand-written update). The trunk's part of every module's first layer is one
-    product; a lower level adds its softmax inputs' product to its columns (no concatenation
-    of the trunk's output and the softmaxes: a copy, and MKL is slower on an odd fan-in such
-    as 256 + 17). ReLUs run in place on matmul outputs, which autograd does not keep."""
+    product; each level above the last adds its softmax's product to the first layers of
+    every module below (no concatenation of the trunk's output and the softmaxes: a copy,
+    and MKL is slower on an odd fan-in such as 256 + 17). ``inplace`` (no autograd) writes
+    those products and the Q-vectors into shared tensors instead of joining them at the end.
+    ReLUs run in place on matmul outputs, which autograd does not keep."""
     n = obs.shape[0]
     h = obs.unsqueeze(0).expand(net.m, *obs.shape) if net.independent else obs
     out = ForwardPass(mids=[[] for _ in weights.layers[1:]])
@@ -372,19 +392,16 @@ def forward_pass(net: BranchingQNetwork, weights: Weights, obs: torch.Tensor) ->
     out.trunk_out = h
     first = _linear(h, *weights.first)
     hidden = bool(weights.layers)
-    one_level = len(net.level_sizes) == 1
+    n_levels = len(net.level_sizes)
+    stacked = inplace and n_levels > 1
+    if stacked:
+        out.first_all = first
+        out.q_all = q_all = torch.empty((net.m, n, net.k), device=obs.device, dtype=obs.dtype)
     width = net.first_width
-    softs: list[torch.Tensor] = []  # per level above: the softmax of its Q-vectors (N, M_j*K)
+    rest = first  # the first layers of this level and every level below, so far
     levels = zip(net.level_offsets, net.level_sizes, weights.level_layers, strict=True)
     for j, (off, m_j, level_layers) in enumerate(levels):
-        if one_level:
-            z = first
-        elif j == 0:
-            z = first[:, : m_j * width]
-        else:
-            f = softs[0] if j == 1 else torch.cat(softs, dim=1)
-            out.feats.append(f)
-            z = torch.addmm(first[:, off * width : (off + m_j) * width], f, weights.feats[j - 1])
+        z = rest if n_levels == 1 else rest[:, : m_j * width]
         if hidden:
             z = z.relu_()
         out.firsts.append(z)
@@ -392,14 +409,24 @@ def forward_pass(net: BranchingQNetwork, weights: Weights, obs: torch.Tensor) ->
         for i, (w, bias) in enumerate(level_layers):
             if i:
                 out.mids[i - 1].append(x)
-            x = torch.baddbmm(bias, x, w)
+            if stacked and i == len(level_layers) - 1:
+                x = torch.baddbmm(bias, x, w, out=q_all[off : off + m_j])
+            else:
+                x = torch.baddbmm(bias, x, w)
             if i < len(level_layers) - 1:
                 x = x.relu_()
+        if stacked and not level_layers:  # no hidden layer: the Q-vectors are `first`'s
+            x = q_all[off : off + m_j].copy_(x)
         if net.level_padded[j]:
-            x = x.masked_fill(net.pad_mask[off : off + m_j], float("-inf"))
+            x = x.masked_fill_(net.pad_mask[off : off + m_j], float("-inf"))
         out.level_qs.append(x)
-        if j < len(net.level_sizes) - 1:
-            # lower levels read the detached softmax of this level's Q-vectors
-            soft = torch.softmax(x.detach(), dim=-1)
-            softs.append(soft.transpose(0, 1).reshape(n, -1))
+        if j < n_levels - 1:
+            # every level below reads the detached softmax of this level's Q-vectors
+            soft = torch.softmax(x.detach(), dim=-1).transpose(0, 1).reshape(n, -1)
+            out.softs.append(soft)
+            below = rest[:, m_j * width :]
+            if stacked:
+                rest = below.addmm_(soft, weights.reads[j])
+            else:
+                rest = torch.addmm(below, soft, weights.reads[j])
     return out
