@@ -130,20 +130,24 @@ def test_discretiser_maps_bins_to_the_box_and_back():
     assert wrapped.to_bins(np.array([5.0, -5.0, 0.0])).tolist() == [16, 0, 2]
 
 
-def test_fast_adam_matches_torch_adam_bit_for_bit_and_after_a_reload():
+@pytest.mark.parametrize("flat", [False, True])
+def test_fast_adam_matches_torch_adam_bit_for_bit_and_after_a_reload(flat):
     from posetsearch.agent.adam import FastAdam
 
     torch.manual_seed(0)
-    shapes = [(5, 7), (7,), (3, 7, 4)]
+    shapes = [(5, 7), (7,), (3, 7, 4), (300,)]
     ours = [torch.nn.Parameter(torch.randn(s)) for s in shapes]
     ref = [torch.nn.Parameter(p.detach().clone()) for p in ours]
     fast = FastAdam(ours, lr=1e-2)
     adam = torch.optim.Adam(ref, lr=1e-2, fused=True)
+    sizes = [torch.Size(s).numel() for s in shapes]
+    assert len({p.untyped_storage().data_ptr() for p in ours}) == 1  # one tensor underneath
     for i in range(6):
-        grads = [torch.randn(s) for s in shapes]
+        flat_grad = torch.randn(sum(sizes))  # the gradients end to end, as the update has them
+        grads = [g.view(s) for g, s in zip(flat_grad.split(sizes), shapes, strict=True)]
         if i == 3:  # a checkpoint round trip in the middle rebuilds the cached state lists
             fast.load_state_dict(fast.state_dict())
-        fast.step(grads)
+        fast.step(grads, flat_grad if flat else None)
         for p, g in zip(ref, grads, strict=True):
             p.grad = g.clone()
         adam.step()

@@ -4,8 +4,11 @@
 regrouping tensors by device, building state lists) than in its kernel at the paper's sizes:
 about 160 us of which the kernel is 80-100 us on this project's 2-core CPU. This class keeps a
 real ``torch.optim.Adam`` for its state and ``state_dict`` (so checkpoints stay standard) and
-calls the same fused kernel with lists built once. A test checks it matches ``Adam.step``
-bit for bit; where the kernel is missing it falls back to ``Adam.step``.
+calls the same fused kernel with lists built once. Given the gradients as one flat tensor
+too, it runs the kernel once over every parameter (each is made a view of one flat tensor,
+and so are Adam's moments): the kernel's per-tensor work is about a fifth of its time over
+the paper network's 13 tensors. A test checks both match ``Adam.step`` bit for bit; where the
+kernel is missing it falls back to ``Adam.step``.
 """
 
 from __future__ import annotations
@@ -27,8 +30,13 @@ class FastAdam:
             self.optimizer = torch.optim.Adam(self.params, lr=lr)
             self._fused = False
         self._lists: tuple[list[torch.Tensor], ...] | None = None
+        self._flat: list[torch.Tensor] | None = None  # the parameters as one tensor
+        if self._fused and len({(p.device, p.dtype) for p in self.params}) == 1:
+            # done here, before anyone takes views of the parameters (the update caches some)
+            self._flat = [_as_views_of_one_tensor(self.params)]
 
-    def step(self, grads: Sequence[torch.Tensor]) -> None:
+    def step(self, grads: Sequence[torch.Tensor], flat_grad: torch.Tensor | None = None) -> None:
+        """One Adam step; ``flat_grad``, when given, holds ``grads`` end to end in order."""
         if self._lists is None:
             self._step_through_optimizer(grads)
             if self._fused:
@@ -37,17 +45,27 @@ class FastAdam:
                 self._steps = torch.stack([s["step"] for s in state])
                 for i, s in enumerate(state):
                     s["step"] = self._steps[i]
+                if self._flat is not None:  # the moments as views of one tensor each
+                    self._flat_moments = [
+                        [_as_views_of_one_tensor([s[key] for s in state])]
+                        for key in ("exp_avg", "exp_avg_sq")
+                    ]
                 self._lists = tuple(
                     [s[key] for s in state] for key in ("exp_avg", "exp_avg_sq", "step")
                 )
             return
         exp_avgs, exp_avg_sqs, steps = self._lists
+        params, grads = self.params, list(grads)
+        if flat_grad is not None and self._flat is not None:
+            params, grads = self._flat, [flat_grad]
+            exp_avgs, exp_avg_sqs = self._flat_moments
+            steps = steps[:1]  # every parameter's count is the same
         group = self.optimizer.param_groups[0]
         beta1, beta2 = group["betas"]
         self._steps.add_(1)
         torch._fused_adam_(
-            self.params,
-            list(grads),
+            params,
+            grads,
             exp_avgs,
             exp_avg_sqs,
             [],
@@ -76,3 +94,15 @@ class FastAdam:
     def load_state_dict(self, state: dict) -> None:
         self.optimizer.load_state_dict(state)
         self._lists = None  # the optimiser replaced its state tensors: rebuild on next step
+
+
+def _as_views_of_one_tensor(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
+    """Move ``tensors`` (same device and dtype) into one flat tensor, each becoming a view of
+    it in order (``.data`` is replaced, so parameters keep their identity); returns it."""
+    with torch.no_grad():
+        flat = torch.cat([t.detach().reshape(-1) for t in tensors])
+        offset = 0
+        for t in tensors:
+            t.data = flat[offset : offset + t.numel()].view_as(t)
+            offset += t.numel()
+    return flat

@@ -75,7 +75,7 @@ class DoubleDQNLearner:
         loss, grads = self._hand.backward(batch.actions_BM, batch.rewards_B, batch.terminated_B)
         if agent.grad_clip is not None:
             self._clip_gradients(self._hand.flat, agent.grad_clip)
-        self.adam.step(grads)
+        self.adam.step(grads, self._hand.flat)
         self.updates += 1
         return loss
 
