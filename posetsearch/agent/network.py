@@ -266,12 +266,15 @@ class BranchingQNetwork(nn.Module):
         )
 
     def by_level(self, layers: list[Pair]) -> list[list[Pair]]:
-        """Each level's rows of the stacked further layers (views)."""
+        """Each level's rows of the stacked further layers (views); a level of one module
+        with one further layer gets it as a 2-D product, ``(H, K)`` and ``(1, K)``."""
         if len(self.level_sizes) == 1:
             return [layers]
         return [
-            [(w[off : off + m_j], b[off : off + m_j]) for w, b in layers]
-            for off, m_j in zip(self.level_offsets, self.level_sizes, strict=True)
+            [(layers[0][0][off], layers[0][1][off])]
+            if m_j == 1 and len(layers) == 1
+            else [(w[off : off + m_j], b[off : off + m_j]) for w, b in layers]
+            for off, m_j in self._levels()
         ]
 
     def _below_eps_out(self, j: int) -> torch.Tensor:
@@ -405,6 +408,22 @@ def forward_pass(
         if hidden:
             z = z.relu_()
         out.firsts.append(z)
+        if level_layers and level_layers[0][0].dim() == 2:  # one module, one further layer
+            (w, bias), target = level_layers[0], q_all[off] if stacked else None
+            x = torch.addmm(bias, z, w, out=target) if stacked else torch.addmm(bias, z, w)
+            if net.level_padded[j]:
+                x = x.masked_fill_(net.pad_mask[off], float("-inf"))
+            out.level_qs.append(x if stacked else x.unsqueeze(0))
+            if j < n_levels - 1:  # its softmax has the (N, K) layout the levels below read
+                soft = torch.softmax(x if stacked else x.detach(), dim=-1)
+                out.softs.append(soft)
+                below = rest[:, width:]
+                rest = (
+                    below.addmm_(soft, weights.reads[j])
+                    if stacked
+                    else torch.addmm(below, soft, weights.reads[j])
+                )
+            continue
         x = z if net.independent else z.view(n, m_j, -1).transpose(0, 1)
         for i, (w, bias) in enumerate(level_layers):
             if i:
