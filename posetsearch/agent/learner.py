@@ -66,13 +66,16 @@ class DoubleDQNLearner:
             self.online.reset_noise(self.generator)
             self.target.reset_noise(self.generator)
         self._batch = batch
-        return self._hand.forward(batch.obs_BI, batch.next_obs_BI, act_obs_1I)
+        # the hand-written passes need no autograd: inference mode skips its dispatch work
+        with torch.inference_mode():
+            return self._hand.forward(batch.obs_BI, batch.next_obs_BI, act_obs_1I)
 
     def finish_update(self) -> torch.Tensor:
         """The backward pass, clipping and Adam for the batch of :meth:`begin_update`."""
         batch, agent = self._batch, self.agent
         self._batch = None
-        loss, grads = self._hand.backward(batch.actions_BM, batch.rewards_B, batch.terminated_B)
+        with torch.inference_mode():
+            loss, grads = self._hand.backward(batch.actions_BM, batch.rewards_B, batch.terminated_B)
         if agent.grad_clip is not None:
             self._clip_gradients(self._hand.flat, agent.grad_clip)
         self.adam.step(grads, self._hand.flat)
