@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from posetsearch.agent.replay import ReplayBuffer
+from posetsearch.agent.replay import ReplayBuffer, ReplaySamples
 from posetsearch.agent.targets import double_dqn_targets
 from posetsearch.agent.trainer import epsilon_at
 from posetsearch.envs import DiscretiseActions, make_env, resolve_modules
@@ -155,3 +155,36 @@ def test_fast_adam_matches_torch_adam_bit_for_bit_and_after_a_reload(flat):
             assert torch.equal(a, b), f"step {i}"
     assert all(p.grad is None for p in ours)  # gradients stay outside .grad
     assert float(fast.state_dict()["state"][0]["step"]) == 6
+
+
+def test_every_update_sees_the_weights_adam_wrote():
+    """The update caches views of the parameters and FastAdam moves the parameters into one
+    flat tensor: done in the wrong order, later updates would read the initial weights."""
+    import torch.nn.functional as F
+
+    from posetsearch.agent.learner import DoubleDQNLearner
+    from posetsearch.agent.network import BranchingQNetwork
+
+    torch.manual_seed(0)
+    net = BranchingQNetwork(4, [3, 3, 3], [[0], [1, 2]], trunk=[8], module_hidden=[5])
+    agent = AgentSpec(lr=1e-2)
+    learner = DoubleDQNLearner(net, agent, seed=0)
+    obs, next_obs = torch.randn(16, 4), torch.randn(16, 4)
+    actions, rewards, terminated = torch.randint(0, 3, (16, 3)), torch.randn(16), torch.zeros(16)
+    batch = ReplaySamples(obs, actions, rewards, next_obs, terminated)
+    losses = []
+    for _ in range(3):
+        with torch.no_grad():  # the loss as autograd's path computes it, with today's weights
+            y = double_dqn_targets(
+                net(next_obs),
+                learner.target(next_obs),
+                rewards,
+                terminated,
+                agent.gamma,
+                agent.target_reduction,
+            )
+            q = net(obs).gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+            expected = F.mse_loss(q, y) if agent.loss == "mse" else F.smooth_l1_loss(q, y)
+        losses.append(float(learner.update(batch, 0)))
+        torch.testing.assert_close(losses[-1], float(expected), rtol=1e-5, atol=1e-6)
+    assert losses[0] != losses[-1]  # the weights did change

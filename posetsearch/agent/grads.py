@@ -45,6 +45,12 @@ def _layer_grads(x: torch.Tensor, dz: torch.Tensor, out: Pair) -> None:
         torch.sum(dz, 0, out=gb)
 
 
+def _own_parameters(layer: torch.nn.Module) -> list[torch.nn.Parameter]:
+    """A layer's parameters in registration order (weight, bias, then the sigmas)."""
+    names = ("weight", "bias", "sigma_weight", "sigma_bias")
+    return [p for n in names if isinstance(p := getattr(layer, n, None), torch.nn.Parameter)]
+
+
 def _input_grad(dz: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return torch.bmm(dz, w.transpose(1, 2)) if w.dim() == 3 else dz @ w.t()
 
@@ -68,17 +74,8 @@ class HandWrittenUpdate:
         self.has_trunk = len(online.trunk) > 0
         self.noisy = online.noisy
         dense: list[Dense] = [*online.trunk, online.first, *online.layers]
-        params = [
-            p
-            for layer in dense[: len(online.trunk) + 1]
-            for p in (layer.weight, layer.bias)
-            + ((layer.sigma_weight, layer.sigma_bias) if layer.noisy else ())
-        ]
-        for r in online.reads:
-            params += [r.weight, r.sigma_weight] if r.noisy else [r.weight]
-        for layer in online.layers:
-            params += [layer.weight, layer.bias]
-            params += [layer.sigma_weight, layer.sigma_bias] if layer.noisy else []
+        layers = [*online.trunk, online.first, *online.reads, *online.layers]
+        params = [p for layer in layers for p in _own_parameters(layer)]
         if [id(p) for p in params] != [id(p) for p in online.parameters()]:
             raise ValueError("the network's parameters are not in the order this update expects")
         p0 = params[0]

@@ -21,7 +21,7 @@ its softmax to the first layers of every module below. The hand-written backward
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import torch
@@ -106,15 +106,6 @@ class Dense(nn.Module):
         if self.groups:
             return torch.baddbmm(b, x, w)
         return torch.addmm(b, x, w) if x.dim() == 2 else x @ w + b
-
-    def sigma_block(self, block: int) -> list[torch.Tensor]:
-        """The sigma entries that belong to module ``block`` of this layer."""
-        if self.groups:
-            return [self.sigma_weight[block], self.sigma_bias[block]]
-        h = self.fan_out // self.blocks
-        sw = self.sigma_weight.view(self.fan_in, self.blocks, h)[:, block]
-        sb = self.sigma_bias.view(self.blocks, h)[block]
-        return [sw, sb]
 
 
 class SoftmaxRows(nn.Module):
@@ -238,17 +229,14 @@ class BranchingQNetwork(nn.Module):
         for p, i in enumerate(flat):
             mask[p, 0, bins[i] :] = True
         self.register_buffer("pad_mask", mask, persistent=False)  # level order
-        self.level_padded = [
-            bool(mask[off : off + m_j].any())
-            for off, m_j in zip(self.level_offsets, self.level_sizes, strict=True)
-        ]
+        self.level_padded = [bool(mask[off : off + m_j].any()) for off, m_j in self._levels()]
         self.identity_order = flat == list(range(self.m))
         # position in level order of each module index, to restore index order in one gather
         self.register_buffer(
             "to_index", torch.tensor([flat.index(i) for i in range(self.m)]), persistent=False
         )
 
-    def _levels(self) -> zip:
+    def _levels(self) -> Iterator[tuple[int, int]]:
         """(offset, size) of each level in the stacking order."""
         return zip(self.level_offsets, self.level_sizes, strict=True)
 
@@ -301,8 +289,8 @@ class BranchingQNetwork(nn.Module):
         self, index: int, of: Callable[[nn.Module], Sequence[torch.Tensor | None]] | None = None
     ) -> list[torch.Tensor]:
         """Module ``index``'s own entries of every head tensor, as views: its columns of the
-        first layer's weight and bias, of its level's softmax rows, its rows of the further
-        layers. ``of(layer)`` picks the tensors of a layer, weight first then bias (default:
+        first layer's weight and bias and of every upper level's ``reads``, its rows of the
+        further layers. ``of(layer)`` picks the tensors of a layer, weight first then bias (default:
         the parameters; e.g. their sigmas or their ``.grad``)."""
         of = of or (lambda layer: (layer.weight, getattr(layer, "bias", None)))
         p = self.order.index(index)
