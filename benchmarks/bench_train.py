@@ -10,7 +10,8 @@ env step, 2 threads) it prints the median steps/s over repeats of:
    Python, a replay that stores next observations too, separate forward passes;
 3. the update-only rate of both against this CPU's compute limit (FLOPs per update over
    measured matmul FLOP/s).
-Runs alternate between implementations so that machine noise hits both alike.
+Runs alternate between implementations so that machine noise hits both alike; the range
+column gives the lowest and highest ratio of one repeat's back-to-back runs.
 """
 
 from __future__ import annotations
@@ -217,7 +218,8 @@ def main() -> None:
         f"{args.steps} measured steps after {args.warm} warm-up steps, median of {args.repeats}\n"
     )
     header = (
-        f"{'env':<13}{'implementation':<28}{'steps/s':>9}{'x plain':>9}{'upd/s':>8}{'% peak':>8}"
+        f"{'env':<13}{'implementation':<28}{'steps/s':>9}{'x plain':>9}{'range':>12}"
+        f"{'upd/s':>8}{'% peak':>8}"
     )
     print(header)
     print("-" * len(header))
@@ -244,11 +246,16 @@ def main() -> None:
         ):
             r = statistics.median(rates[label])
             u = statistics.median(upd[label])
+            # each repeat runs the plain reference and posetsearch back to back: the range of
+            # those paired ratios shows how much the machine's noise moves the ratio
+            paired = [a / p for a, p in zip(rates[label], rates["plain"], strict=True)]
+            spread = "" if label == "plain" else f"{min(paired):.2f}-{max(paired):.2f}"
             print(
-                f"{env_id:<13}{name:<28}{r:>9.0f}{r / base:>9.2f}{u:>8.0f}"
+                f"{env_id:<13}{name:<28}{r:>9.0f}{r / base:>9.2f}{spread:>12}{u:>8.0f}"
                 f"{100 * u * fl / peak:>7.1f}%"
             )
-    print("\n% peak: update-only rate x matmul FLOPs per update / measured matmul FLOP/s")
+    print("\nx plain: ratio of the medians; range: the lowest and highest ratio of one repeat")
+    print("% peak: update-only rate x matmul FLOPs per update / measured matmul FLOP/s")
 
 
 if __name__ == "__main__":
