@@ -1,4 +1,5 @@
-"""Shared test helpers: run the real CLI in-process, write small specs."""
+"""Shared test helpers: run the real CLI in-process, write small specs, the autograd
+reference of the update."""
 
 from __future__ import annotations
 
@@ -7,7 +8,10 @@ import textwrap
 from pathlib import Path
 
 import pytest
+import torch
+import torch.nn.functional as F
 
+from posetsearch.agent.targets import double_dqn_targets
 from posetsearch.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -95,3 +99,15 @@ def write(tmp_path: Path, data, name: str = "s.json") -> Path:
     path = tmp_path / name
     path.write_text(json.dumps(data) if not isinstance(data, str) else data)
     return path
+
+
+def autograd_loss_and_grads(online, target, batch, gamma, loss, reduction):
+    """The update as a user would write it with autograd (the reference)."""
+    obs, actions, rewards, next_obs, terminated = batch
+    with torch.no_grad():
+        y = double_dqn_targets(
+            online(next_obs), target(next_obs), rewards, terminated, gamma, reduction
+        )
+    q = online(obs).gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    value = F.smooth_l1_loss(q, y) if loss == "huber" else F.mse_loss(q, y)
+    return value, torch.autograd.grad(value, list(online.parameters()))

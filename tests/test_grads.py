@@ -6,11 +6,10 @@ import copy
 
 import pytest
 import torch
-import torch.nn.functional as F
+from conftest import autograd_loss_and_grads
 
 from posetsearch.agent.grads import HandWrittenUpdate
 from posetsearch.agent.network import BranchingQNetwork
-from posetsearch.agent.targets import double_dqn_targets
 
 # levels, bins, independent, noisy, module hidden, trunk
 NETWORKS = {
@@ -30,18 +29,6 @@ NETWORKS = {
     "independent-no-trunk": ([[0, 1, 2]], [4, 4, 4], True, False, (8,), ()),
     "sequential-noisy": ([[1], [0]], [4, 4], False, True, (8,), (16,)),
 }
-
-
-def autograd_loss_and_grads(online, target, batch, gamma, loss, reduction):
-    """The update as a user would write it with autograd (the reference)."""
-    obs, actions, rewards, next_obs, terminated = batch
-    with torch.no_grad():
-        y = double_dqn_targets(
-            online(next_obs), target(next_obs), rewards, terminated, gamma, reduction
-        )
-    q = online(obs).gather(-1, actions.unsqueeze(-1)).squeeze(-1)
-    value = F.smooth_l1_loss(q, y) if loss == "huber" else F.mse_loss(q, y)
-    return value, torch.autograd.grad(value, list(online.parameters()))
 
 
 @pytest.mark.parametrize("loss, reduction", [("mse", "module"), ("huber", "mean")])

@@ -160,7 +160,7 @@ def test_fast_adam_matches_torch_adam_bit_for_bit_and_after_a_reload(flat):
 def test_every_update_sees_the_weights_adam_wrote():
     """The update caches views of the parameters and FastAdam moves the parameters into one
     flat tensor: done in the wrong order, later updates would read the initial weights."""
-    import torch.nn.functional as F
+    from conftest import autograd_loss_and_grads
 
     from posetsearch.agent.learner import DoubleDQNLearner
     from posetsearch.agent.network import BranchingQNetwork
@@ -174,17 +174,14 @@ def test_every_update_sees_the_weights_adam_wrote():
     batch = ReplaySamples(obs, actions, rewards, next_obs, terminated)
     losses = []
     for _ in range(3):
-        with torch.no_grad():  # the loss as autograd's path computes it, with today's weights
-            y = double_dqn_targets(
-                net(next_obs),
-                learner.target(next_obs),
-                rewards,
-                terminated,
-                agent.gamma,
-                agent.target_reduction,
-            )
-            q = net(obs).gather(-1, actions.unsqueeze(-1)).squeeze(-1)
-            expected = F.mse_loss(q, y) if agent.loss == "mse" else F.smooth_l1_loss(q, y)
+        expected, _ = autograd_loss_and_grads(  # with the weights as they are now
+            net,
+            learner.target,
+            (obs, actions, rewards, next_obs, terminated),
+            agent.gamma,
+            agent.loss,
+            agent.target_reduction,
+        )
         losses.append(float(learner.update(batch, 0)))
-        torch.testing.assert_close(losses[-1], float(expected), rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(losses[-1], expected.item(), rtol=1e-5, atol=1e-6)
     assert losses[0] != losses[-1]  # the weights did change

@@ -46,20 +46,20 @@ class FastAdam:
                 for i, s in enumerate(state):
                     s["step"] = self._steps[i]
                 if self._flat is not None:  # the moments as views of one tensor each
-                    self._flat_moments = [
+                    self._flat_lists = tuple(
                         [_as_views_of_one_tensor([s[key] for s in state])]
                         for key in ("exp_avg", "exp_avg_sq")
-                    ]
+                    ) + ([self._steps[0]],)  # every parameter's count is the same
                 self._lists = tuple(
                     [s[key] for s in state] for key in ("exp_avg", "exp_avg_sq", "step")
                 )
             return
-        exp_avgs, exp_avg_sqs, steps = self._lists
-        params, grads = self.params, list(grads)
         if flat_grad is not None and self._flat is not None:
             params, grads = self._flat, [flat_grad]
-            exp_avgs, exp_avg_sqs = self._flat_moments
-            steps = steps[:1]  # every parameter's count is the same
+            exp_avgs, exp_avg_sqs, steps = self._flat_lists
+        else:
+            params, grads = self.params, list(grads)
+            exp_avgs, exp_avg_sqs, steps = self._lists
         group = self.optimizer.param_groups[0]
         beta1, beta2 = group["betas"]
         self._steps.add_(1)

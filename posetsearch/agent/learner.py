@@ -35,9 +35,9 @@ class DoubleDQNLearner:
         self.generator.manual_seed(seed)
         self._params = list(online.parameters())
         # The fused kernel does Adam in one pass over memory: about 8x faster than the
-        # per-tensor loop on CPU at the paper's sizes, where Adam is memory-bound.
+        # per-tensor loop on CPU at the paper's sizes, where Adam is memory-bound. Made
         # before the update below caches views of the parameters: FastAdam moves them into
-        # one flat tensor
+        # one flat tensor.
         self.adam = FastAdam(self._params, agent.lr)
         self._on_cpu = device.type == "cpu"
         # the loss's gradients by hand, into one flat buffer (see grads.py for why)
