@@ -24,7 +24,7 @@ cap, obs, m = {cap}, {obs}, {m}
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 if kind == "posetsearch":
     buf = ReplayBuffer(cap, obs, m, seed=0)
-    arrays = [buf.obs, buf.actions, buf.rewards, buf.terminated, buf.starts]
+    arrays = [buf.obs, buf.actions, buf.outcomes, buf.starts]
 else:
     arrays = [np.zeros((cap, obs), np.float32), np.zeros((cap, obs), np.float32),
               np.zeros((cap, m), np.int64), np.zeros(cap, np.float32), np.zeros(cap, np.float32)]

@@ -72,6 +72,71 @@ def test_replay_overwrites_the_oldest_and_stays_consistent():
     assert torch.all(b.next_obs_BI == b.obs_BI + 1) and b.obs_BI.min() >= 16
 
 
+def test_replay_gathers_both_observations_and_the_acting_one_as_one_block_across_the_wrap():
+    """A batch's s, s' and the observation to act on are views of one block of rows (the
+    update's online pass reads it as it is); the successor of the ring's last slot is slot 0,
+    also after a reload."""
+    buf = ReplayBuffer(capacity=5, obs_dim=2, modules=1, seed=3)
+    for o in range(22):  # the ring wraps four times; slot 4's successor is slot 0
+        buf.add(
+            np.array([o, -o]),
+            np.array([o % 3]),
+            float(o),
+            np.array([o + 1, -o - 1]),
+            o == 20,
+            o == 20,
+        )
+    other = ReplayBuffer(capacity=5, obs_dim=2, modules=1, seed=3)
+    other.load_state_dict(buf.state_dict())
+    for ring in (buf, other):
+        b = ring.sample(64, act_obs=np.array([0.25, 7.0]))
+        assert b.rows.shape == (129, 2) and b.rows.is_contiguous()
+        base = b.rows.untyped_storage().data_ptr()
+        for view in (b.obs_BI, b.next_obs_BI, b.act_obs_1I):
+            assert view.untyped_storage().data_ptr() == base
+        assert b.act_obs_1I.tolist() == [[0.25, 7.0]]
+        assert torch.equal(b.next_obs_BI, b.obs_BI + torch.tensor([1.0, -1.0]))
+        assert torch.equal(b.rewards_B, b.obs_BI[:, 0])
+        assert torch.equal(b.terminated_B, (b.obs_BI[:, 0] == 20).float())
+        assert b.actions_BM.dtype == torch.int64
+        assert torch.equal(b.actions_BM[:, 0], b.obs_BI[:, 0].long() % 3)
+        # the ring holds 19 (slot 4), 20 (slot 0), 21 (the episode's last), 21 (the next
+        # episode's first), 22: three transitions, one of them across the wrap
+        assert set(b.obs_BI[:, 0].tolist()) == {19.0, 20.0, 21.0}
+        assert ring.sample(8).rows.shape == (16, 2)  # no acting row unless asked for
+
+
+def test_acting_rides_along_the_update_with_the_weights_it_starts_from():
+    """The Q-values (and their argmax) the fused update returns for the acting row are what
+    a separate acting pass gives, in module order, before the update changes the weights."""
+    from posetsearch.agent.trainer import Trainer
+    from posetsearch.spec import Spec
+    from posetsearch.structure import from_levels
+
+    spec = Spec.model_validate(
+        {
+            "name": "t",
+            "env": {"id": "Hopper-v5"},
+            "network": {"trunk": [16], "module_hidden": [8]},
+            "agent": {"learning_starts": 0},
+        }
+    )
+    env = make_env(spec.env)
+    modules = resolve_modules(env, spec.actions)
+    names = [m.name for m in modules]
+    levels = [[names[2]], [names[0], names[1]]]  # not the index order
+    trainer = Trainer(spec, modules, from_levels(levels), seed=0)
+    trainer.run(40)
+    obs = trainer._obs
+    for _ in range(3):
+        expected = trainer.q_values(obs)
+        q_MK, greedy = trainer.learner.begin_update(trainer.buffer.sample(32, act_obs=obs))
+        torch.testing.assert_close(q_MK, expected, rtol=1e-5, atol=1e-6)
+        assert greedy == expected.argmax(dim=-1).tolist()
+        trainer.learner.finish_update()
+    assert not torch.allclose(trainer.q_values(obs), expected)  # the updates changed them
+
+
 def test_replay_memory_for_humanoid_at_one_million_fits_the_goal():
     buf = ReplayBuffer(capacity=1_000_000, obs_dim=348, modules=17, seed=0)
     assert buf.nbytes() <= 1.6e9

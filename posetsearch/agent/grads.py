@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from .network import BranchingQNetwork, Dense, ForwardPass, Pair, Weights, forward_pass
-from .targets import double_dqn_targets
+from .targets import targets_at_argmax
 
 _threshold_backward = torch.ops.aten.threshold_backward  # ReLU's backward, as autograd's
 
@@ -131,30 +131,41 @@ class HandWrittenUpdate:
         obs_BI: torch.Tensor,
         next_obs_BI: torch.Tensor,
         act_obs_1I: torch.Tensor | None = None,
-    ) -> torch.Tensor | None:
+        rows: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, list[int]] | None:
         """Phase 1: the online pass over ``s``, ``s'`` (and ``act_obs_1I``, the observation the
         agent is about to act on) and the target pass over ``s'``. Returns the online Q
-        ``(M, K)`` at ``act_obs_1I`` in module order: acting rides along as one more row of
-        the update's matmuls instead of a forward pass of its own."""
-        rows = [obs_BI, next_obs_BI] if act_obs_1I is None else [obs_BI, next_obs_BI, act_obs_1I]
+        ``(M, K)`` at ``act_obs_1I`` and its argmax per module, in module order: acting rides
+        along as one more row of the update's matmuls (and of the argmax the target takes at
+        ``s'``) instead of a forward pass of its own. ``rows``, when given, holds those
+        observations already stacked (the replay buffer gathers them so)."""
+        if rows is None:
+            parts = (
+                [obs_BI, next_obs_BI] if act_obs_1I is None else [obs_BI, next_obs_BI, act_obs_1I]
+            )
+            rows = torch.cat(parts)
         self._w_on = self._weights(self.online)
-        self._b = obs_BI.shape[0]
-        self._on = forward_pass(self.online, self._w_on, torch.cat(rows), inplace=True)
-        self._q_on = self._on.q()
+        b = self._b = obs_BI.shape[0]
+        self._on = forward_pass(self.online, self._w_on, rows, inplace=True)
+        q_on = self._q_on = self._on.q()
+        best = q_on[:, b:].argmax(dim=-1, keepdim=True)  # online argmax at s' (and acting's)
+        self._best_next = best[:, :b]
         tg = forward_pass(self.target, self._weights(self.target), next_obs_BI, inplace=True)
         self._q_tg = tg.q()
         if act_obs_1I is None:
             return None
-        q_MK = self._q_on[:, 2 * self._b]
-        return q_MK if self.online.identity_order else q_MK.index_select(0, self.online.to_index)
+        q_MK, greedy = q_on[:, 2 * b], best[:, b, 0]
+        if not self.online.identity_order:
+            q_MK, greedy = q_MK[self.online.to_index], greedy[self.online.to_index]
+        return q_MK, greedy.tolist()
 
     def backward(
         self, actions_BM: torch.Tensor, rewards_B: torch.Tensor, terminated_B: torch.Tensor
     ) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """Phase 2, after :meth:`forward`: the loss and every gradient (views of ``flat``)."""
         online, b, on, q_on = self.online, self._b, self._on, self._q_on
-        y_MB = double_dqn_targets(
-            q_on[:, b : 2 * b],
+        y_MB = targets_at_argmax(
+            self._best_next,
             self._q_tg,
             rewards_B,
             terminated_B,

@@ -59,18 +59,17 @@ class DoubleDQNLearner:
         self.begin_update(batch)
         return self.finish_update()
 
-    def begin_update(
-        self, batch: ReplaySamples, act_obs_1I: torch.Tensor | None = None
-    ) -> torch.Tensor | None:
-        """The update's forward passes; with ``act_obs_1I`` also the online Q ``(M, K)`` at
-        that observation, with the weights the update starts from (what acting would use)."""
+    def begin_update(self, batch: ReplaySamples) -> tuple[torch.Tensor, list[int]] | None:
+        """The update's forward passes; when the batch carries the observation to act on
+        (``act_obs_1I``), also the online Q ``(M, K)`` there, with the weights the update
+        starts from (what acting would use), and its argmax per module."""
         if self.noisy:
             self.online.reset_noise(self.generator)
             self.target.reset_noise(self.generator)
         self._batch = batch
         # the hand-written passes need no autograd: inference mode skips its dispatch work
         with torch.inference_mode():
-            return self._hand.forward(batch.obs_BI, batch.next_obs_BI, act_obs_1I)
+            return self._hand.forward(batch.obs_BI, batch.next_obs_BI, batch.act_obs_1I, batch.rows)
 
     def finish_update(self) -> torch.Tensor:
         """The backward pass, clipping and Adam for the batch of :meth:`begin_update`."""

@@ -3,7 +3,12 @@
 Slot ``i`` holds an observation; if a transition starts there, it also holds the action,
 reward and termination, and its next observation is slot ``i + 1``. An episode's final
 observation takes one extra slot that starts no transition, so ``next_obs`` is never stored
-twice. Memory: capacity x (obs_dim x 4 + modules + 6) bytes (Humanoid-v5 at 1e6: ~1.42 GB).
+twice. Memory: capacity x (obs_dim x 4 + modules + 9) bytes (Humanoid-v5 at 1e6: ~1.42 GB).
+
+A batch is drawn with as few numpy calls as possible (each costs several microseconds right
+after an update has run through the caches): the observations at ``s`` and ``s'`` (and the one
+the agent is about to act on) come from one gather into one block of rows, which the update's
+online pass reads as it is, and reward and termination share one array.
 """
 
 from __future__ import annotations
@@ -22,6 +27,9 @@ class ReplaySamples(NamedTuple):
     rewards_B: torch.Tensor
     next_obs_BI: torch.Tensor
     terminated_B: torch.Tensor
+    act_obs_1I: torch.Tensor | None = None  # the observation to act on, when asked for
+    # obs, next obs (and the acting observation) as one block whose views the fields above are
+    rows: torch.Tensor | None = None
 
 
 class ReplayBuffer:
@@ -33,16 +41,18 @@ class ReplayBuffer:
         if capacity < 2:
             raise ValueError("capacity must be at least 2")
         self.capacity = int(capacity)
-        self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        # two rows past the ring: a copy of slot 0 (so slot i's next observation is always
+        # row i + 1, with no wrap-around to compute) and the observation to act on
+        self.obs = np.zeros((capacity + 2, obs_dim), dtype=np.float32)
         self.actions = np.zeros((capacity, modules), dtype=np.uint8)
-        self.rewards = np.zeros(capacity, dtype=np.float32)
-        self.terminated = np.zeros(capacity, dtype=np.bool_)
+        self.outcomes = np.zeros((capacity, 2), dtype=np.float32)  # reward, terminated
         self.starts = np.zeros(capacity, dtype=np.bool_)  # a transition starts in this slot
         self.head = 0  # the slot the next observation goes to
         self.filled = 0
         self._open_slot: int | None = None  # slot of the current episode's latest observation
         self.rng = np.random.default_rng(seed)
         self.device = device
+        self._rows: dict[int, np.ndarray] = {}  # per batch size: the gather's row indices
 
     @property
     def holds_transition(self) -> bool:
@@ -56,6 +66,8 @@ class ReplayBuffer:
     def _write_obs(self, obs: np.ndarray) -> int:
         slot = self.head
         self.obs[slot] = obs
+        if slot == 0:
+            self.obs[self.capacity] = obs
         self.starts[slot] = False  # overwrites whatever transition started here
         self.head = (slot + 1) % self.capacity
         self.filled = min(self.filled + 1, self.capacity)
@@ -74,34 +86,47 @@ class ReplayBuffer:
         the chain so the next ``add`` starts a new episode's observation."""
         slot = self._open_slot if self._open_slot is not None else self._write_obs(obs)
         self.actions[slot] = action
-        self.rewards[slot] = reward
-        self.terminated[slot] = terminated
+        self.outcomes[slot] = reward, terminated
         nxt = self._write_obs(next_obs)
         self.starts[slot] = True
         self._open_slot = None if episode_over else nxt
 
-    def sample(self, batch_size: int) -> ReplaySamples:
+    def sample(self, batch_size: int, act_obs: np.ndarray | None = None) -> ReplaySamples:
         """Uniform over stored transitions: uniform slots, with the rare slot that starts no
-        transition (an episode's last observation, the newest one) drawn again."""
+        transition (an episode's last observation, the newest one) drawn again. With
+        ``act_obs`` the batch also carries that observation (one more row of ``rows``)."""
         if not self.holds_transition:
             raise ValueError("the buffer holds no transition yet")
-        idx = self.rng.integers(0, self.filled, size=batch_size)
-        bad = ~self.starts[idx]
-        while bad.any():
-            idx[bad] = self.rng.integers(0, self.filled, size=int(bad.sum()))
+        b = batch_size
+        idx = self.rng.integers(0, self.filled, size=b)
+        if not self.starts[idx].all():
             bad = ~self.starts[idx]
-        nxt = idx + 1
-        nxt[nxt == self.capacity] = 0
-        samples = ReplaySamples(
-            torch.from_numpy(self.obs[idx]),
-            torch.from_numpy(self.actions[idx].astype(np.int64)),
-            torch.from_numpy(self.rewards[idx]),
-            torch.from_numpy(self.obs[nxt]),
-            torch.from_numpy(self.terminated[idx].astype(np.float32)),
+            while bad.any():
+                idx[bad] = self.rng.integers(0, self.filled, size=int(bad.sum()))
+                bad = ~self.starts[idx]
+        rows_idx = self._rows.get(b)
+        if rows_idx is None:
+            rows_idx = self._rows[b] = np.full(2 * b + 1, self.capacity + 1)
+        rows_idx[:b] = idx
+        np.add(idx, 1, out=rows_idx[b : 2 * b])
+        if act_obs is not None:
+            self.obs[self.capacity + 1] = act_obs
+        rows = torch.from_numpy(self.obs[rows_idx if act_obs is not None else rows_idx[: 2 * b]])
+        outcomes = torch.from_numpy(self.outcomes[idx])
+        actions = torch.from_numpy(self.actions[idx].astype(np.int64))
+        if self.device != "cpu":
+            rows = rows.to(self.device, non_blocking=True)
+            outcomes = outcomes.to(self.device, non_blocking=True)
+            actions = actions.to(self.device, non_blocking=True)
+        return ReplaySamples(
+            rows[:b],
+            actions,
+            outcomes[:, 0],
+            rows[b : 2 * b],
+            outcomes[:, 1],
+            None if act_obs is None else rows[2 * b :],
+            rows,
         )
-        if self.device == "cpu":
-            return samples
-        return ReplaySamples(*(t.to(self.device, non_blocking=True) for t in samples))
 
     def state_dict(self) -> dict:
         """The filled part of the ring as tensors (loadable with ``weights_only=True``)."""
@@ -109,8 +134,8 @@ class ReplayBuffer:
         return {
             "obs": torch.from_numpy(self.obs[:n].copy()),
             "actions": torch.from_numpy(self.actions[:n].copy()),
-            "rewards": torch.from_numpy(self.rewards[:n].copy()),
-            "terminated": torch.from_numpy(self.terminated[:n].copy()),
+            "rewards": torch.from_numpy(self.outcomes[:n, 0].copy()),
+            "terminated": torch.from_numpy(self.outcomes[:n, 1] != 0),
             "starts": torch.from_numpy(self.starts[:n].copy()),
             "head": self.head,
             "filled": self.filled,
@@ -121,13 +146,14 @@ class ReplayBuffer:
         n = int(state["filled"])
         if n > self.capacity:
             raise ValueError("checkpointed replay is larger than this buffer")
-        for name in ("obs", "actions", "rewards", "terminated", "starts"):
+        for name in ("obs", "actions", "starts"):
             getattr(self, name)[:n] = state[name].numpy()
+        self.outcomes[:n, 0] = state["rewards"].numpy()
+        self.outcomes[:n, 1] = state["terminated"].numpy()
+        self.obs[self.capacity] = self.obs[0]
         self.head = int(state["head"])
         self.filled = n
         self._open_slot = None if int(state["open_slot"]) < 0 else int(state["open_slot"])
 
     def nbytes(self) -> int:
-        return sum(
-            a.nbytes for a in (self.obs, self.actions, self.rewards, self.terminated, self.starts)
-        )
+        return sum(a.nbytes for a in (self.obs, self.actions, self.outcomes, self.starts))

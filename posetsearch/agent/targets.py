@@ -20,6 +20,23 @@ def double_dqn_targets(
     ``(M, B, K)`` with ``module_dim=0`` (the update's own layout); ``y`` drops the K.
     """
     best = q_next_online.argmax(dim=-1, keepdim=True)
+    return targets_at_argmax(
+        best, q_next_target, rewards_B, terminated_B, gamma, reduction, module_dim
+    )
+
+
+def targets_at_argmax(
+    best: torch.Tensor,
+    q_next_target: torch.Tensor,
+    rewards_B: torch.Tensor,
+    terminated_B: torch.Tensor,
+    gamma: float,
+    reduction: str = "module",
+    module_dim: int = 1,
+) -> torch.Tensor:
+    """:func:`double_dqn_targets` given the online argmax at ``s'`` already taken (``best``,
+    the Q-values' shape with K = 1): the update takes it in its forward pass, where the
+    acting row shares it."""
     value = q_next_target.gather(-1, best).squeeze(-1)
     if reduction == "mean":
         value = value.mean(dim=module_dim, keepdim=True).expand_as(value)

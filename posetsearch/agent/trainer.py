@@ -131,17 +131,30 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+class EpsilonSchedule:
+    """Per-module exploration probability by step (linear or piecewise-linear), with the
+    spec's points read once: it is asked at every env step."""
+
+    def __init__(self, agent: AgentSpec) -> None:
+        eps = agent.epsilon
+        points = eps.points or [(0, eps.start), (eps.decay_steps, eps.end)]
+        self.steps = [int(p[0]) for p in points]
+        self.values = [float(p[1]) for p in points]
+
+    def __call__(self, step: int) -> float:
+        steps, values = self.steps, self.values
+        if step >= steps[-1]:
+            return values[-1]
+        i = bisect.bisect_right(steps, step)
+        if i == 0:
+            return values[0]
+        x0, x1, y0, y1 = steps[i - 1], steps[i], values[i - 1], values[i]
+        return y0 + (y1 - y0) * (step - x0) / (x1 - x0)
+
+
 def epsilon_at(agent: AgentSpec, step: int) -> float:
     """Per-module exploration probability at ``step`` (linear or piecewise-linear)."""
-    eps = agent.epsilon
-    points = eps.points or [(0, eps.start), (eps.decay_steps, eps.end)]
-    if step >= points[-1][0]:
-        return float(points[-1][1])
-    i = bisect.bisect_right([p[0] for p in points], step)
-    if i == 0:
-        return float(points[0][1])
-    (x0, y0), (x1, y1) = points[i - 1], points[i]
-    return float(y0 + (y1 - y0) * (step - x0) / (x1 - x0))
+    return EpsilonSchedule(agent)(step)
 
 
 class Trainer:
@@ -173,6 +186,8 @@ class Trainer:
         index = {m.name: m.index for m in self.modules}
         levels = [[index[n] for n in level] for level in structure.levels]
         self.bins = np.array([m.bins for m in self.modules])
+        self._bins_list = self.bins.tolist()
+        self._epsilon = EpsilonSchedule(self.agent)
         self.net = BranchingQNetwork(
             obs_dim,
             self.bins.tolist(),
@@ -210,26 +225,30 @@ class Trainer:
         q_MK = self.q_values(obs)
         return self.choose(q_MK), q_MK
 
-    def choose(self, q_MK: torch.Tensor) -> np.ndarray:
-        """Bins to play given the online Q-values, with the spec's exploration."""
-        greedy = q_MK.argmax(dim=-1).cpu().numpy()
+    def choose(self, q_MK: torch.Tensor, greedy: list[int] | None = None) -> np.ndarray:
+        """Bins to play given the online Q-values (or their argmax ``greedy``, when known),
+        with the spec's exploration."""
         if self.step < self.agent.learning_starts:
             return self.rng.integers(0, self.bins)
+        if greedy is None:
+            greedy = q_MK.argmax(dim=-1).tolist()
         if self.agent.algorithm == "noisy-ddqn":
-            return greedy  # the noise explores
+            return np.array(greedy)  # the noise explores
         if self.agent.exploration == "gaussian":
             cont = self.env.table_MK[np.arange(len(self.modules)), greedy]
             cont = cont + self.rng.normal(0.0, self.agent.gaussian_std, size=cont.shape)
             return self.env.to_bins(cont)
-        # one draw for both: whether each module explores, and its uniform bin if it does
-        # (about 3x faster than two draws and a branch, at one decision per env step)
-        m = len(self.modules)
-        u = self.rng.random(2 * m)
-        explore = u[:m] < epsilon_at(self.agent, self.step)
-        return np.where(explore, (u[m:] * self.bins).astype(np.int64), greedy)
-
-    def _obs_row(self, obs: np.ndarray) -> torch.Tensor:
-        return torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
+        # one draw for both: whether each module explores, and its uniform bin if it does;
+        # the choice per module in plain Python, which at one decision of a few modules per
+        # env step costs less than numpy's per-call overhead
+        m, eps = len(greedy), self._epsilon(self.step)
+        u = self.rng.random(2 * m).tolist()
+        return np.array(
+            [
+                int(u[m + i] * b) if u[i] < eps else g
+                for i, (b, g) in enumerate(zip(self._bins_list, greedy, strict=True))
+            ]
+        )
 
     def _ensure_eval_env(self) -> DiscretiseActions:
         if self._eval_env is None:
@@ -301,10 +320,10 @@ class Trainer:
             updating = upcoming >= agent.learning_starts and upcoming % agent.train_every == 0
             fused = updating and self.buffer.holds_transition
             if fused:
-                q_MK = self.learner.begin_update(
-                    self.buffer.sample(agent.batch_size), self._obs_row(obs)
+                q_MK, greedy = self.learner.begin_update(
+                    self.buffer.sample(agent.batch_size, act_obs=obs)
                 )
-                action = self.choose(q_MK)
+                action = self.choose(q_MK, greedy)
             else:
                 action, q_MK = self.act(obs)
             next_obs, reward, terminated, truncated, _ = self.env.step(action)
