@@ -8,6 +8,7 @@ import pytest
 import torch
 from conftest import autograd_loss_and_grads
 
+from posetsearch.agent.adam import as_views_of_one_tensor
 from posetsearch.agent.grads import HandWrittenUpdate
 from posetsearch.agent.network import BranchingQNetwork
 
@@ -31,9 +32,12 @@ NETWORKS = {
 }
 
 
+@pytest.mark.parametrize("flat", [False, True], ids=["own-tensors", "one-tensor"])
 @pytest.mark.parametrize("loss, reduction", [("mse", "module"), ("huber", "mean")])
 @pytest.mark.parametrize("name", list(NETWORKS))
-def test_hand_written_gradients_equal_autograd(name, loss, reduction):
+def test_hand_written_gradients_equal_autograd(name, loss, reduction, flat):
+    """``one-tensor``: the parameters as views of one tensor, as the learner lays them out,
+    where the update folds the first trunk layer's bias into its weight."""
     levels, bins, independent, noisy, hidden, trunk = NETWORKS[name]
     torch.manual_seed(0)
     online = BranchingQNetwork(7, bins, levels, trunk, hidden, noisy=noisy, independent=independent)
@@ -52,7 +56,11 @@ def test_hand_written_gradients_equal_autograd(name, loss, reduction):
         torch.randn(b, 7),
         (torch.rand(b) < 0.3).float(),
     )
+    if flat:
+        as_views_of_one_tensor(list(online.parameters()))
+        as_views_of_one_tensor(list(target.parameters()))
     update = HandWrittenUpdate(online, target, 0.9, loss, reduction)
+    assert update._fold == (flat and not noisy and bool(trunk) and not independent)
     assert_equal_to_autograd(update, online, target, batch, loss, reduction)
     # the update keeps reading the live weights after a target sync and an optimiser step
     target.load_state_dict(online.state_dict())

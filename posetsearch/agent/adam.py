@@ -33,7 +33,7 @@ class FastAdam:
         self._flat: list[torch.Tensor] | None = None  # the parameters as one tensor
         if self._fused and len({(p.device, p.dtype) for p in self.params}) == 1:
             # done here, before anyone takes views of the parameters (the update caches some)
-            self._flat = [_as_views_of_one_tensor(self.params)]
+            self._flat = [as_views_of_one_tensor(self.params)]
 
     def step(self, grads: Sequence[torch.Tensor], flat_grad: torch.Tensor | None = None) -> None:
         """One Adam step; ``flat_grad``, when given, holds ``grads`` end to end in order."""
@@ -47,7 +47,7 @@ class FastAdam:
                     s["step"] = self._steps[i]
                 if self._flat is not None:  # the moments as views of one tensor each
                     self._flat_lists = tuple(
-                        [_as_views_of_one_tensor([s[key] for s in state])]
+                        [as_views_of_one_tensor([s[key] for s in state])]
                         for key in ("exp_avg", "exp_avg_sq")
                     ) + ([self._steps[0]],)  # every parameter's count is the same
                 self._lists = tuple(
@@ -96,7 +96,7 @@ class FastAdam:
         self._lists = None  # the optimiser replaced its state tensors: rebuild on next step
 
 
-def _as_views_of_one_tensor(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
+def as_views_of_one_tensor(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
     """Move ``tensors`` (same device and dtype) into one flat tensor, each becoming a view of
     it in order (``.data`` is replaced, so parameters keep their identity); returns it."""
     with torch.no_grad():

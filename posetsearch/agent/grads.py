@@ -35,9 +35,12 @@ def _detached(pair: Pair) -> Pair:
 
 
 def _layer_grads(x: torch.Tensor, dz: torch.Tensor, out: Pair) -> None:
-    """Weight and bias gradients of ``x @ W + b`` (or its grouped form) into ``out``."""
+    """Weight and bias gradients of ``x @ W + b`` (or its grouped form) into ``out``; a bias
+    folded into the weight's last row (``gb`` None) comes with the weight's."""
     gw, gb = out
-    if gw.dim() == 3:
+    if gb is None:
+        torch.mm(x.t(), dz, out=gw)
+    elif gw.dim() == 3:
         torch.bmm(x.transpose(1, 2), dz, out=gw)
         torch.sum(dz, 1, keepdim=True, out=gb)
     else:
@@ -49,6 +52,18 @@ def _own_parameters(layer: torch.nn.Module) -> list[torch.nn.Parameter]:
     """A layer's parameters in registration order (weight, bias, then the sigmas)."""
     names = ("weight", "bias", "sigma_weight", "sigma_bias")
     return [p for n in names if isinstance(p := getattr(layer, n, None), torch.nn.Parameter)]
+
+
+def _folded(w: torch.Tensor, b: torch.Tensor) -> torch.Tensor | None:
+    """``w`` ``(I, O)`` with ``b`` as one more row, ``(I + 1, O)``, as a view: possible when ``b``
+    follows ``w`` in memory (the flat gradient buffer; parameters FastAdam made views of one
+    tensor). None otherwise."""
+    if w.dim() != 2 or not (w.is_contiguous() and b.is_contiguous()):
+        return None
+    same = w.untyped_storage().data_ptr() == b.untyped_storage().data_ptr()
+    if not same or b.storage_offset() != w.storage_offset() + w.numel():
+        return None
+    return w.as_strided((w.shape[0] + 1, w.shape[1]), (w.shape[1], 1))
 
 
 def _input_grad(dz: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -98,6 +113,20 @@ class HandWrittenUpdate:
         self._layer_slots = [dense_slots(layer) for layer in online.layers]
         slots = [*self._trunk_slots, self._first_slots, *self._layer_slots]
         self._dense = list(zip(dense, slots, strict=True))
+        # The first trunk layer's bias as its weight's last row, with a column of ones after
+        # the observations: at 11 inputs, addmm spends twice the product's time putting the
+        # bias into its output (measured: 27 us for addmm, 9 us for the folded product, at
+        # 129 x 11 x 512), and the bias gradient comes with the weight's.
+        self._fold = (
+            not self.noisy
+            and self.has_trunk
+            and not online.independent
+            and all(_folded(*net.trunk[0].effective()) is not None for net in (online, target))
+        )
+        self._inputs: dict[int, torch.Tensor] = {}  # per row count: observations, then ones
+        if self._fold:
+            (gw, gb), sigma = self._trunk_slots[0]
+            self._trunk_slots[0] = ((_folded(gw, gb), None), sigma)
         self._fixed: dict[int, Weights] = {}
         if not self.noisy:
             self._fixed = {id(net): self._weights(net) for net in (online, target)}
@@ -116,8 +145,11 @@ class HandWrittenUpdate:
         if self.noisy:
             return w
         layers = [_detached(p) for p in w.layers]
+        trunk = [_detached(p) for p in w.trunk]
+        if self._fold:
+            trunk[0] = (_folded(*trunk[0]), None)
         return Weights(
-            [_detached(p) for p in w.trunk],
+            trunk,
             _detached(w.first),
             [r.detach() for r in w.reads],
             layers,
@@ -146,6 +178,9 @@ class HandWrittenUpdate:
             rows = torch.cat(parts)
         self._w_on = self._weights(self.online)
         b = self._b = obs_BI.shape[0]
+        if self._fold:
+            rows = self._with_ones(rows)
+            next_obs_BI = rows[b : 2 * b]
         self._on = forward_pass(self.online, self._w_on, rows, inplace=True)
         q_on = self._q_on = self._on.q()
         best = q_on[:, b:].argmax(dim=-1, keepdim=True)  # online argmax at s' (and acting's)
@@ -158,6 +193,15 @@ class HandWrittenUpdate:
         if not self.online.identity_order:
             q_MK, greedy = q_MK[self.online.to_index], greedy[self.online.to_index]
         return q_MK, greedy.tolist()
+
+    def _with_ones(self, rows: torch.Tensor) -> torch.Tensor:
+        """``rows`` followed by a column of ones, in a buffer kept per row count."""
+        n, i = rows.shape
+        buf = self._inputs.get(n)
+        if buf is None:
+            buf = self._inputs[n] = torch.ones((n, i + 1), device=rows.device, dtype=rows.dtype)
+        buf[:, :i].copy_(rows)
+        return buf
 
     def backward(
         self, actions_BM: torch.Tensor, rewards_B: torch.Tensor, terminated_B: torch.Tensor

@@ -15,7 +15,7 @@ import torch
 
 from ..errors import TrainingError
 from ..spec import AgentSpec
-from .adam import FastAdam
+from .adam import FastAdam, as_views_of_one_tensor
 from .grads import HandWrittenUpdate
 from .network import BranchingQNetwork
 from .replay import ReplaySamples
@@ -39,6 +39,9 @@ class DoubleDQNLearner:
         # before the update below caches views of the parameters: FastAdam moves them into
         # one flat tensor.
         self.adam = FastAdam(self._params, agent.lr)
+        # the target's parameters laid out the same way, so the update can read a layer's
+        # weight and bias as one matrix in both networks (grads.py)
+        as_views_of_one_tensor(list(self.target.parameters()))
         self._on_cpu = device.type == "cpu"
         # the loss's gradients by hand, into one flat buffer (see grads.py for why)
         self._hand = HandWrittenUpdate(

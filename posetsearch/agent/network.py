@@ -360,7 +360,9 @@ class ForwardPass:
         return parts[0] if len(parts) == 1 else torch.cat(parts)
 
 
-def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None) -> torch.Tensor:
+    if b is None:  # the bias is w's last row and x ends in a column of ones (grads.py)
+        return torch.bmm(x, w) if w.dim() == 3 else torch.mm(x, w)
     return torch.baddbmm(b, x, w) if w.dim() == 3 else torch.addmm(b, x, w)
 
 
