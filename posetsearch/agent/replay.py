@@ -118,14 +118,11 @@ class ReplayBuffer:
             rows = rows.to(self.device, non_blocking=True)
             outcomes = outcomes.to(self.device, non_blocking=True)
             actions = actions.to(self.device, non_blocking=True)
+        # the views in one call each (split, unbind)
+        obs_BI, next_obs_BI, *act = rows.split(b)
+        rewards_B, terminated_B = outcomes.unbind(1)
         return ReplaySamples(
-            rows[:b],
-            actions,
-            outcomes[:, 0],
-            rows[b : 2 * b],
-            outcomes[:, 1],
-            None if act_obs is None else rows[2 * b :],
-            rows,
+            obs_BI, actions, rewards_B, next_obs_BI, terminated_B, act[0] if act else None, rows
         )
 
     def state_dict(self) -> dict:
