@@ -30,11 +30,13 @@ def make_progress(console: Console | None = None) -> Progress:
 
 
 class TaskProgress:
-    """Adapter the training loop calls: ``update(step, episode_info_or_None)``."""
+    """Adapter the training loop calls: ``update(step, episode_info_or_None)``. The bar's
+    clock starts at its first update, so a run that waits for a free worker does not count
+    the wait as its own time."""
 
     def __init__(self, progress: Progress, description: str, total: int, start: int = 0) -> None:
         self.progress = progress
-        self.task = progress.add_task(description, total=total, rate="", status="")
+        self.task = progress.add_task(description, total=total, rate="", status="", start=False)
         self.start = start
         self.last_return: float | None = None
         self.extra = ""
@@ -43,6 +45,8 @@ class TaskProgress:
         if episode is not None:
             self.last_return = episode.ret
         task = self.progress.tasks[self.task]
+        if not task.started:
+            self.progress.start_task(self.task)
         speed = task.speed
         status = f"ep return {self.last_return:9.1f}" if self.last_return is not None else ""
         if self.extra:
