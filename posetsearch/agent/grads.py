@@ -113,20 +113,28 @@ class HandWrittenUpdate:
         self._layer_slots = [dense_slots(layer) for layer in online.layers]
         slots = [*self._trunk_slots, self._first_slots, *self._layer_slots]
         self._dense = list(zip(dense, slots, strict=True))
-        # The first trunk layer's bias as its weight's last row, with a column of ones after
-        # the observations: at 11 inputs, addmm spends twice the product's time putting the
-        # bias into its output (measured: 27 us for addmm, 9 us for the folded product, at
-        # 129 x 11 x 512), and the bias gradient comes with the weight's.
+        # Every 2-D layer's bias as its weight's last row, and a column of ones after each
+        # layer's input (the observations, each trunk layer's output, in buffers kept per row
+        # count): addmm spends a pass over its output putting the bias there first, which at
+        # 11 inputs is twice the product's time (27 us for addmm, 9 us folded, 129 x 11 x 512),
+        # and the bias gradients come with the weights'.
         self._fold = (
             not self.noisy
             and self.has_trunk
             and not online.independent
-            and all(_folded(*net.trunk[0].effective()) is not None for net in (online, target))
+            and all(
+                _folded(*layer.effective()) is not None
+                for net in (online, target)
+                for layer in (*net.trunk, net.first)
+            )
         )
         self._inputs: dict[int, torch.Tensor] = {}  # per row count: observations, then ones
+        self._buffers: dict[int, list[torch.Tensor]] = {}  # per row count: trunk outputs
+        self._widths = [layer.fan_out for layer in online.trunk]
         if self._fold:
-            (gw, gb), sigma = self._trunk_slots[0]
-            self._trunk_slots[0] = ((_folded(gw, gb), None), sigma)
+            self._trunk_slots = [((_folded(*mu), None), sg) for mu, sg in self._trunk_slots]
+            (gw, gb), sigma = self._first_slots
+            self._first_slots = ((_folded(gw, gb), None), sigma)
         self._fixed: dict[int, Weights] = {}
         if not self.noisy:
             self._fixed = {id(net): self._weights(net) for net in (online, target)}
@@ -145,12 +153,13 @@ class HandWrittenUpdate:
         if self.noisy:
             return w
         layers = [_detached(p) for p in w.layers]
-        trunk = [_detached(p) for p in w.trunk]
+        trunk, first = [_detached(p) for p in w.trunk], _detached(w.first)
         if self._fold:
-            trunk[0] = (_folded(*trunk[0]), None)
+            trunk = [(_folded(*p), None) for p in trunk]
+            first = (_folded(*first), None)
         return Weights(
             trunk,
-            _detached(w.first),
+            first,
             [r.detach() for r in w.reads],
             layers,
             net.by_level(layers),
@@ -181,11 +190,19 @@ class HandWrittenUpdate:
         if self._fold:
             rows = self._with_ones(rows)
             next_obs_BI = rows[b : 2 * b]
-        self._on = forward_pass(self.online, self._w_on, rows, inplace=True)
+        self._on = forward_pass(
+            self.online, self._w_on, rows, inplace=True, trunk_buffers=self._trunk_buffers(rows)
+        )
         q_on = self._q_on = self._on.q()
         best = q_on[:, b:].argmax(dim=-1, keepdim=True)  # online argmax at s' (and acting's)
         self._best_next = best[:, :b]
-        tg = forward_pass(self.target, self._weights(self.target), next_obs_BI, inplace=True)
+        tg = forward_pass(
+            self.target,
+            self._weights(self.target),
+            next_obs_BI,
+            inplace=True,
+            trunk_buffers=self._trunk_buffers(next_obs_BI),
+        )
         self._q_tg = tg.q()
         if act_obs_1I is None:
             return None
@@ -202,6 +219,19 @@ class HandWrittenUpdate:
             buf = self._inputs[n] = torch.ones((n, i + 1), device=rows.device, dtype=rows.dtype)
         buf[:, :i].copy_(rows)
         return buf
+
+    def _trunk_buffers(self, x: torch.Tensor) -> list[torch.Tensor] | None:
+        """Folded: each trunk layer's output buffer for ``x``'s row count (the online and the
+        target pass differ in rows, so neither overwrites what the other's backward reads)."""
+        if not self._fold:
+            return None
+        n = x.shape[0]
+        bufs = self._buffers.get(n)
+        if bufs is None:
+            bufs = self._buffers[n] = [
+                torch.ones((n, w + 1), device=x.device, dtype=x.dtype) for w in self._widths
+            ]
+        return bufs
 
     def backward(
         self, actions_BM: torch.Tensor, rewards_B: torch.Tensor, terminated_B: torch.Tensor
@@ -266,7 +296,11 @@ class HandWrittenUpdate:
         below = zip(online.level_offsets[1:], on.softs, self._reads_slots, strict=True)
         for off, soft, (gw, _) in below:  # the rows through which the modules below read
             torch.mm(soft[:b].t(), dz[:, off * width :], out=gw)
-        return _input_grad(dz, weights.first[0]) if self.has_trunk else None
+        return _input_grad(dz, self._weight_rows(weights.first[0])) if self.has_trunk else None
+
+    def _weight_rows(self, w: torch.Tensor) -> torch.Tensor:
+        """The weight without its bias row, when folded: what the input gradient needs."""
+        return w[:-1] if self._fold else w
 
     def _backward_trunk(
         self,
@@ -281,10 +315,12 @@ class HandWrittenUpdate:
         for i in range(len(trunk_inputs) - 1, -1, -1):
             out, x = outputs[i], trunk_inputs[i]
             out, x = (out[:, :b], x[:, :b]) if grouped else (out[:b], x[:b])
+            if self._fold:  # the output's column of ones is no unit's: no gradient
+                out = out[:, :-1]
             dz = _threshold_backward(dh, out, 0)
             _layer_grads(x, dz, self._trunk_slots[i][0])
             if i:
-                dh = _input_grad(dz, weights[i][0])
+                dh = _input_grad(dz, self._weight_rows(weights[i][0]))
 
     def _sigma_grads(self) -> None:
         """Noisy layers: d(mu + sigma eps)/d sigma = eps."""

@@ -367,7 +367,11 @@ def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None) -> torch.T
 
 
 def forward_pass(
-    net: BranchingQNetwork, weights: Weights, obs: torch.Tensor, inplace: bool = False
+    net: BranchingQNetwork,
+    weights: Weights,
+    obs: torch.Tensor,
+    inplace: bool = False,
+    trunk_buffers: Sequence[torch.Tensor] | None = None,
 ) -> ForwardPass:
     """``net``'s pass over ``obs`` (N rows) with the given weights (the parameters, or detached
     views for the hand-written update). The trunk's part of every module's first layer is one
@@ -375,13 +379,20 @@ def forward_pass(
     every module below (no concatenation of the trunk's output and the softmaxes: a copy,
     and MKL is slower on an odd fan-in such as 256 + 17). ``inplace`` (no autograd) writes
     those products and the Q-vectors into shared tensors instead of joining them at the end.
-    ReLUs run in place on matmul outputs, which autograd does not keep."""
+    ReLUs run in place on matmul outputs, which autograd does not keep. ``trunk_buffers``
+    (no autograd): per trunk layer an ``(N, O + 1)`` tensor ending in a column of ones, which
+    the layer's output fills, for weights whose bias is their last row (grads.py)."""
     n = obs.shape[0]
     h = obs.unsqueeze(0).expand(net.m, *obs.shape) if net.independent else obs
     out = ForwardPass(mids=[[] for _ in weights.layers[1:]])
-    for w, bias in weights.trunk:
+    for i, (w, bias) in enumerate(weights.trunk):
         out.trunk_inputs.append(h)
-        h = _linear(h, w, bias).relu_()
+        if trunk_buffers is not None:  # the output keeps the buffer's ones (relu(1) = 1)
+            buf = trunk_buffers[i]
+            torch.mm(h, w, out=buf[:, :-1])
+            h = buf.relu_()
+        else:
+            h = _linear(h, w, bias).relu_()
     out.trunk_out = h
     first = _linear(h, *weights.first)
     hidden = bool(weights.layers)
