@@ -256,8 +256,10 @@ class HandWrittenUpdate:
             loss = F.smooth_l1_loss(q_sa, y_MB1)
             d_qsa = diff.clamp_(-1.0, 1.0).mul_(1.0 / diff.numel())
         else:
-            loss = F.mse_loss(q_sa, y_MB1)
-            d_qsa = diff.mul_(2.0 / diff.numel())
+            n = diff.numel()
+            d_qsa = diff.mul_(2.0 / n)
+            flat_d = d_qsa.view(-1)  # mean squared error from it: one dot product
+            loss = torch.dot(flat_d, flat_d).mul_(n / 4.0)
         dz = torch.zeros((online.m, b, online.k), device=q_on.device).scatter_(-1, a_MB1, d_qsa)
         d_trunk = self._backward_head(b, self._w_on, on, dz)
         self._backward_trunk(b, self._w_on.trunk, on.trunk_inputs, on.trunk_out, d_trunk)
@@ -284,8 +286,10 @@ class HandWrittenUpdate:
                 h = first[:, :b]
             _layer_grads(h, dz, self._layer_slots[i][0])
             dh = _input_grad(dz, weights.layers[i][0])
-            if i == 0 and wide:  # ReLU's backward in the contiguous wide layout (B, M*H)
-                dz = _threshold_backward(dh.transpose(0, 1).reshape(b, -1), h_wide, 0)
+            if i == 0 and wide:  # ReLU's backward into the contiguous wide layout (B, M*H):
+                # its output takes h_wide's layout, so the transpose costs no copy
+                h_bmh = h_wide.view(b, online.m, -1)
+                dz = _threshold_backward(dh.transpose(0, 1), h_bmh, 0).reshape(b, -1)
             else:
                 dz = _threshold_backward(dh, h, 0)
         if wide and not n_layers:  # no hidden layer: the Q-vectors are the wide first layer
