@@ -43,6 +43,7 @@ class FastAdam:
                 state = [self.optimizer.state[p] for p in self.params]
                 # every parameter's step count as a view of one tensor: one add per step
                 self._steps = torch.stack([s["step"] for s in state])
+                self._one = torch.ones((), dtype=self._steps.dtype, device=self._steps.device)
                 for i, s in enumerate(state):
                     s["step"] = self._steps[i]
                 if self._flat is not None:  # the moments as views of one tensor each
@@ -62,7 +63,7 @@ class FastAdam:
             exp_avgs, exp_avg_sqs, steps = self._lists
         group = self.optimizer.param_groups[0]
         beta1, beta2 = group["betas"]
-        self._steps.add_(1)
+        self._steps.add_(self._one)  # a tensor: a Python 1 is wrapped and converted each call
         torch._fused_adam_(
             params,
             grads,

@@ -130,6 +130,7 @@ class HandWrittenUpdate:
         )
         self._inputs: dict[int, torch.Tensor] = {}  # per row count: observations, then ones
         self._buffers: dict[int, list[torch.Tensor]] = {}  # per row count: trunk outputs
+        self._scales: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
         self._widths = [layer.fan_out for layer in online.trunk]
         if self._fold:
             self._trunk_slots = [((_folded(*mu), None), sg) for mu, sg in self._trunk_slots]
@@ -220,6 +221,17 @@ class HandWrittenUpdate:
         buf[:, :i].copy_(rows)
         return buf
 
+    def _mse_scales(self, diff: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``2 / n`` and ``n / 4`` as 0-dim tensors, kept per ``n``: a Python number is
+        wrapped into a tensor and converted at every call."""
+        n = diff.numel()
+        scales = self._scales.get(n)
+        if scales is None:
+            scales = self._scales[n] = tuple(
+                torch.tensor(v, device=diff.device, dtype=diff.dtype) for v in (2.0 / n, n / 4.0)
+            )
+        return scales
+
     def _trunk_buffers(self, x: torch.Tensor) -> list[torch.Tensor] | None:
         """Folded: each trunk layer's output buffer for ``x``'s row count (the online and the
         target pass differ in rows, so neither overwrites what the other's backward reads)."""
@@ -256,10 +268,10 @@ class HandWrittenUpdate:
             loss = F.smooth_l1_loss(q_sa, y_MB1)
             d_qsa = diff.clamp_(-1.0, 1.0).mul_(1.0 / diff.numel())
         else:
-            n = diff.numel()
-            d_qsa = diff.mul_(2.0 / n)
+            to_grad, to_loss = self._mse_scales(diff)
+            d_qsa = diff.mul_(to_grad)
             flat_d = d_qsa.view(-1)  # mean squared error from it: one dot product
-            loss = torch.dot(flat_d, flat_d).mul_(n / 4.0)
+            loss = torch.dot(flat_d, flat_d).mul_(to_loss)
         dz = torch.zeros((online.m, b, online.k), device=q_on.device).scatter_(-1, a_MB1, d_qsa)
         d_trunk = self._backward_head(b, self._w_on, on, dz)
         self._backward_trunk(b, self._w_on.trunk, on.trunk_inputs, on.trunk_out, d_trunk)
