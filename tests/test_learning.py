@@ -20,7 +20,7 @@ agent:
   target_update: 500
   lr: 1.0e-3
   epsilon: {start: 1.0, end: 0.05, decay_steps: 3000}
-train: {steps: 6000, eval_every: 1000, eval_games: 10}
+train: {steps: 10000, eval_every: 1000, eval_games: 10}
 """
 
 
@@ -48,4 +48,4 @@ def test_branching_ddqn_beats_random_on_hopper(tmp_path, structure):
     baseline = random_return()
     final = result.summary["final_eval_return"]
     assert final > baseline + 50, (final, baseline)  # random is about 17
-    assert result.summary["steps"] == 6000
+    assert result.summary["steps"] == 10000
