@@ -7,14 +7,18 @@ levels above are detached (METHOD.md 2): no gradient crosses levels except the t
 with the network's parameters stacked over all modules (network.py) every layer's backward
 runs for the modules of all levels at once, and the number of levels costs the backward pass
 only one product per level above the last (the rows through which the modules below read its
-softmax). Doing it by hand also lets the online
-network's passes over ``s`` and ``s'`` share each matmul (one product over ``2B`` rows; only
-the ``s`` rows are carried back) and lets every gradient be written in place into one flat
-buffer, so that global-norm clipping is one reduction instead of one per tensor. The forward
+softmax). Doing it by hand also lets the online network's passes over ``s`` and ``s'`` share
+each matmul (one product over ``2B`` rows; only the ``s`` rows are carried back) and lets every
+gradient be written in place into one flat buffer, so that global-norm clipping is one
+reduction instead of one per tensor. With the parameters end to end in one tensor (FastAdam
+lays them out so) each 2-D layer's bias (trunk and first layer, plain DDQN) rides in its
+weight as one more row, against a column of ones after the layer's input: no product spends a
+pass over its output adding the bias, and no bias gradient needs a sum of its own. The forward
 pass is the network's own (:func:`~posetsearch.agent.network.forward_pass`, given detached
 weights), so the two cannot drift apart. ``tests/test_grads.py`` checks loss and gradients
 against autograd through the network: every structure kind, noisy layers, unequal bins, no
-trunk or no module hidden layer, both losses and both target reductions.
+trunk or no module hidden layer, both losses and both target reductions, in both parameter
+layouts.
 
 Shape letters: B batch, N rows (2B for the online pass), M modules, K bins, H hidden.
 """

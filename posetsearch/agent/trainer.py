@@ -233,7 +233,7 @@ class Trainer:
         if greedy is None:
             greedy = q_MK.argmax(dim=-1).tolist()
         if self.agent.algorithm == "noisy-ddqn":
-            return np.array(greedy)  # the noise explores
+            return np.array(greedy, dtype=np.int64)  # the noise explores
         if self.agent.exploration == "gaussian":
             cont = self.env.table_MK[np.arange(len(self.modules)), greedy]
             cont = cont + self.rng.normal(0.0, self.agent.gaussian_std, size=cont.shape)
@@ -247,7 +247,8 @@ class Trainer:
             [
                 int(u[m + i] * b) if u[i] < eps else g
                 for i, (b, g) in enumerate(zip(self._bins_list, greedy, strict=True))
-            ]
+            ],
+            dtype=np.int64,
         )
 
     def _ensure_eval_env(self) -> DiscretiseActions:
