@@ -5,10 +5,9 @@ reward and termination, and its next observation is slot ``i + 1``. An episode's
 observation takes one extra slot that starts no transition, so ``next_obs`` is never stored
 twice. Memory: capacity x (obs_dim x 4 + modules + 9) bytes (Humanoid-v5 at 1e6: ~1.42 GB).
 
-A batch is drawn with as few numpy calls as possible (each costs several microseconds right
-after an update has run through the caches): the observations at ``s`` and ``s'`` (and the one
-the agent is about to act on) come from one gather into one block of rows, which the update's
-online pass reads as it is, and reward and termination share one array.
+A batch's observations at ``s`` and ``s'`` (and the one the agent is about to act on) come
+from one gather into one block of rows, which the update's online pass reads as it is (no
+concatenation); reward and termination share one array, so one gather serves both.
 """
 
 from __future__ import annotations
