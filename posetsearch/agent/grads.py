@@ -115,8 +115,6 @@ class HandWrittenUpdate:
         self._first_slots = dense_slots(online.first)
         self._reads_slots = [(next(grads), next(grads) if r.noisy else None) for r in online.reads]
         self._layer_slots = [dense_slots(layer) for layer in online.layers]
-        slots = [*self._trunk_slots, self._first_slots, *self._layer_slots]
-        self._dense = list(zip(dense, slots, strict=True))
         # Every 2-D layer's bias as its weight's last row, and a column of ones after each
         # layer's input (the observations, each trunk layer's output, in buffers kept per row
         # count): addmm spends a pass over its output putting the bias there first, which at
@@ -136,10 +134,15 @@ class HandWrittenUpdate:
         self._buffers: dict[int, list[torch.Tensor]] = {}  # per row count: trunk outputs
         self._scales: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
         self._widths = [layer.fan_out for layer in online.trunk]
-        if self._fold:
-            self._trunk_slots = [((_folded(*mu), None), sg) for mu, sg in self._trunk_slots]
-            (gw, gb), sigma = self._first_slots
-            self._first_slots = ((_folded(gw, gb), None), sigma)
+        if self._fold:  # the weight gradient's view then holds the bias gradient too
+
+            def folded_slot(slot: tuple[Pair, Pair | None]) -> tuple[Pair, Pair | None]:
+                return (_folded(*slot[0]), None), slot[1]
+
+            self._trunk_slots = [folded_slot(slot) for slot in self._trunk_slots]
+            self._first_slots = folded_slot(self._first_slots)
+        slots = [*self._trunk_slots, self._first_slots, *self._layer_slots]
+        self._dense = list(zip(dense, slots, strict=True))  # the slots as the update uses them
         self._fixed: dict[int, Weights] = {}
         if not self.noisy:
             self._fixed = {id(net): self._weights(net) for net in (online, target)}
