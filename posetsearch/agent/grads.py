@@ -28,6 +28,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from .fixed_pass import FixedPass
 from .network import BranchingQNetwork, Dense, ForwardPass, Pair, Weights, forward_pass
 from .targets import targets_at_argmax
 
@@ -130,10 +131,8 @@ class HandWrittenUpdate:
                 for layer in (*net.trunk, net.first)
             )
         )
-        self._inputs: dict[int, torch.Tensor] = {}  # per row count: observations, then ones
-        self._buffers: dict[int, list[torch.Tensor]] = {}  # per row count: trunk outputs
+        self._passes: dict[int, tuple[FixedPass, FixedPass]] = {}  # per online row count
         self._scales: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
-        self._widths = [layer.fan_out for layer in online.trunk]
         if self._fold:  # the weight gradient's view then holds the bias gradient too
 
             def folded_slot(slot: tuple[Pair, Pair | None]) -> tuple[Pair, Pair | None]:
@@ -195,38 +194,27 @@ class HandWrittenUpdate:
             rows = torch.cat(parts)
         self._w_on = self._weights(self.online)
         b = self._b = obs_BI.shape[0]
-        if self._fold:
-            rows = self._with_ones(rows)
-            next_obs_BI = rows[b : 2 * b]
-        self._on = forward_pass(
-            self.online, self._w_on, rows, inplace=True, trunk_buffers=self._trunk_buffers(rows)
-        )
+        if self._fold:  # the passes made once per row count (fixed_pass.py)
+            on_pass, tg_pass = self._fixed_passes(rows.shape[0], b)
+            self._on = on_pass.run(rows)
+        else:
+            self._on = forward_pass(self.online, self._w_on, rows, inplace=True)
         q_on = self._q_on = self._on.q()
         best = q_on[:, b:].argmax(dim=-1, keepdim=True)  # online argmax at s' (and acting's)
         self._best_next = best[:, :b]
-        tg = forward_pass(
-            self.target,
-            self._weights(self.target),
-            next_obs_BI,
-            inplace=True,
-            trunk_buffers=self._trunk_buffers(next_obs_BI),
-        )
+        if self._fold:
+            tg = tg_pass.run()  # its inputs: the online pass's s' rows
+        else:
+            tg = forward_pass(self.target, self._weights(self.target), next_obs_BI, inplace=True)
         self._q_tg = tg.q()
         if act_obs_1I is None:
             return None
         q_MK, greedy = q_on[:, 2 * b], best[:, b, 0]
-        if not self.online.identity_order:
+        if self.online.identity_order:  # a copy: the pass's buffer is refilled next update
+            q_MK = q_MK.clone()
+        else:
             q_MK, greedy = q_MK[self.online.to_index], greedy[self.online.to_index]
         return q_MK, greedy.tolist()
-
-    def _with_ones(self, rows: torch.Tensor) -> torch.Tensor:
-        """``rows`` followed by a column of ones, in a buffer kept per row count."""
-        n, i = rows.shape
-        buf = self._inputs.get(n)
-        if buf is None:
-            buf = self._inputs[n] = torch.ones((n, i + 1), device=rows.device, dtype=rows.dtype)
-        buf[:, :i].copy_(rows)
-        return buf
 
     def _mse_scales(self, diff: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``2 / n`` and ``n / 4`` as 0-dim tensors, kept per ``n``: a Python number is
@@ -239,18 +227,20 @@ class HandWrittenUpdate:
             )
         return scales
 
-    def _trunk_buffers(self, x: torch.Tensor) -> list[torch.Tensor] | None:
-        """Folded: each trunk layer's output buffer for ``x``'s row count (the online and the
-        target pass differ in rows, so neither overwrites what the other's backward reads)."""
-        if not self._fold:
-            return None
-        n = x.shape[0]
-        bufs = self._buffers.get(n)
-        if bufs is None:
-            bufs = self._buffers[n] = [
-                torch.ones((n, w + 1), device=x.device, dtype=x.dtype) for w in self._widths
-            ]
-        return bufs
+    def _fixed_passes(self, n: int, b: int) -> tuple[FixedPass, FixedPass]:
+        """The online pass over ``n`` rows and the target pass over its ``s'`` rows (``b`` to
+        ``2b``, a view of the online pass's inputs), made on first use. The two own their
+        buffers, so neither overwrites what the other's backward reads."""
+        passes = self._passes.get(n)
+        if passes is None:
+            online, target = self.online, self.target
+            dev, obs_dim = self.flat.device, online.trunk[0].fan_in
+            on = FixedPass(online, self._w_on, n, obs_dim, dev)
+            tg = FixedPass(
+                target, self._weights(target), b, obs_dim, dev, inputs=on.inputs[b : 2 * b]
+            )
+            passes = self._passes[n] = (on, tg)
+        return passes
 
     def backward(
         self, actions_BM: torch.Tensor, rewards_B: torch.Tensor, terminated_B: torch.Tensor

@@ -360,9 +360,7 @@ class ForwardPass:
         return parts[0] if len(parts) == 1 else torch.cat(parts)
 
 
-def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None) -> torch.Tensor:
-    if b is None:  # the bias is w's last row and x ends in a column of ones (grads.py)
-        return torch.bmm(x, w) if w.dim() == 3 else torch.mm(x, w)
+def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.baddbmm(b, x, w) if w.dim() == 3 else torch.addmm(b, x, w)
 
 
@@ -371,7 +369,6 @@ def forward_pass(
     weights: Weights,
     obs: torch.Tensor,
     inplace: bool = False,
-    trunk_buffers: Sequence[torch.Tensor] | None = None,
 ) -> ForwardPass:
     """``net``'s pass over ``obs`` (N rows) with the given weights (the parameters, or detached
     views for the hand-written update). The trunk's part of every module's first layer is one
@@ -379,20 +376,14 @@ def forward_pass(
     every module below (no concatenation of the trunk's output and the softmaxes: a copy,
     and MKL is slower on an odd fan-in such as 256 + 17). ``inplace`` (no autograd) writes
     those products and the Q-vectors into shared tensors instead of joining them at the end.
-    ReLUs run in place on matmul outputs, which autograd does not keep. ``trunk_buffers``
-    (no autograd): per trunk layer an ``(N, O + 1)`` tensor ending in a column of ones, which
-    the layer's output fills, for weights whose bias is their last row (grads.py)."""
+    ReLUs run in place on matmul outputs, which autograd does not keep. The update's passes
+    run the same products from buffers made once (fixed_pass.py)."""
     n = obs.shape[0]
     h = obs.unsqueeze(0).expand(net.m, *obs.shape) if net.independent else obs
     out = ForwardPass(mids=[[] for _ in weights.layers[1:]])
-    for i, (w, bias) in enumerate(weights.trunk):
+    for w, bias in weights.trunk:
         out.trunk_inputs.append(h)
-        if trunk_buffers is not None:  # the output keeps the buffer's ones (relu(1) = 1)
-            buf = trunk_buffers[i]
-            torch.mm(h, w, out=buf[:, :-1])
-            h = buf.relu_()
-        else:
-            h = _linear(h, w, bias).relu_()
+        h = _linear(h, w, bias).relu_()
     out.trunk_out = h
     first = _linear(h, *weights.first)
     hidden = bool(weights.layers)

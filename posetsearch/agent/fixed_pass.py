@@ -1,0 +1,114 @@
+"""The network's forward pass over a fixed number of rows, every buffer and view made once.
+
+Why: the update runs the same two passes every step (online over ``2B + 1`` rows, target over
+``B``), and at the paper's sizes the per-step Python work of a pass (slicing, allocating its
+outputs, choosing a branch per level, collecting what the backward pass reads) costs about a
+tenth of the pass: ~50 us of ~450 us for the online pass of a 3-level Hopper network,
+measured. Made once, a pass is a list of calls on tensors that already exist: the same
+products, in the same order, into buffers that stay. What the backward pass reads lives in
+those buffers until the next pass overwrites them, so one pass per row count must finish its
+backward before it runs again (the update's order).
+
+For weights whose biases ride in their last row (grads.py's fold): the input and every trunk
+layer's output end in a column of ones. :func:`~posetsearch.agent.network.forward_pass` is
+the reference; ``tests/test_fixed_pass.py`` checks every output equals its, bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import partial as _call  # a step: the call with its arguments bound
+
+import torch
+
+from .network import BranchingQNetwork, ForwardPass, Weights
+
+
+class FixedPass:
+    """``net``'s pass with ``weights`` over the rows of :attr:`inputs` ``(N, I + 1)`` (the
+    observations, then a column of ones; give ``inputs`` to share another pass's buffer).
+    :meth:`run` returns the same :class:`ForwardPass` every time, its tensors refilled."""
+
+    def __init__(
+        self,
+        net: BranchingQNetwork,
+        weights: Weights,
+        n: int,
+        obs_dim: int,
+        device: torch.device,
+        dtype: torch.dtype = torch.float32,
+        inputs: torch.Tensor | None = None,
+    ) -> None:
+        if net.independent or net.noisy or not weights.trunk:
+            raise ValueError("a fixed pass needs a plain network with a trunk")
+        if any(bias is not None for _, bias in [*weights.trunk, weights.first]):
+            raise ValueError("a fixed pass needs the biases folded into the weights")
+
+        def ones(rows: int, cols: int) -> torch.Tensor:
+            return torch.ones((rows, cols), device=device, dtype=dtype)
+
+        def empty(*shape: int) -> torch.Tensor:
+            return torch.empty(shape, device=device, dtype=dtype)
+
+        self.inputs = ones(n, obs_dim + 1) if inputs is None else inputs
+        self._obs = self.inputs[:, :-1]
+        steps: list[Callable[[], object]] = []
+        out = ForwardPass(mids=[[] for _ in weights.layers[1:]])
+        h = self.inputs
+        for w, _ in weights.trunk:  # the output keeps its column of ones (relu(1) = 1)
+            out.trunk_inputs.append(h)
+            buf = ones(n, w.shape[1] + 1)
+            steps += [_call(torch.mm, h, w, out=buf[:, :-1]), buf.relu_]
+            h = buf
+        out.trunk_out = h
+        first = out.first_all = empty(n, weights.first[0].shape[1])
+        steps.append(_call(torch.mm, h, weights.first[0], out=first))
+        q_all = out.q_all = empty(net.m, n, net.k)
+        mids = [empty(net.m, n, w.shape[-1]) for w, _ in weights.layers[:-1]]
+        out.mids = [[mid] for mid in mids]
+        hidden, width = bool(weights.layers), net.first_width
+        n_levels = len(net.level_sizes)
+        levels = zip(net.level_offsets, net.level_sizes, weights.level_layers, strict=True)
+        for j, (off, m_j, level_layers) in enumerate(levels):
+            z = first[:, off * width : (off + m_j) * width]
+            if hidden:
+                steps.append(z.relu_)
+            q = q_all[off : off + m_j]
+            if level_layers and level_layers[0][0].dim() == 2:  # one module, one further layer
+                (w, bias) = level_layers[0]
+                steps.append(_call(torch.addmm, bias, z, w, out=q[0]))
+            else:
+                x = z.view(n, m_j, -1).transpose(0, 1)
+                for i, (w, bias) in enumerate(level_layers):
+                    last = i == len(level_layers) - 1
+                    y = q if last else mids[i][off : off + m_j]
+                    steps.append(_call(torch.baddbmm, bias, x, w, out=y))
+                    if not last:
+                        steps.append(y.relu_)
+                    x = y
+                if not level_layers:  # no hidden layer: the Q-vectors are `first`'s
+                    steps.append(_call(q.copy_, x))
+            if net.level_padded[j]:
+                steps.append(_call(q.masked_fill_, net.pad_mask[off : off + m_j], float("-inf")))
+            if j < n_levels - 1:  # every level below reads this level's softmax (n, M_j * K)
+                soft = empty(n, m_j * net.k)
+                if m_j == 1:
+                    steps.append(_call(torch.softmax, q[0], -1, out=soft))
+                else:
+                    probs = empty(m_j, n, net.k)
+                    steps.append(_call(torch.softmax, q, -1, out=probs))
+                    steps.append(_call(soft.view(n, m_j, net.k).copy_, probs.transpose(0, 1)))
+                out.softs.append(soft)
+                below = first[:, (off + m_j) * width :]
+                steps.append(_call(below.addmm_, soft, weights.reads[j]))
+        self.result = out
+        self._steps = steps
+
+    def run(self, obs: torch.Tensor | None = None) -> ForwardPass:
+        """The pass over ``obs`` ``(N, I)``, copied into :attr:`inputs`; with None, over what
+        :attr:`inputs` already holds (a buffer shared with another pass)."""
+        if obs is not None:
+            self._obs.copy_(obs)
+        for step in self._steps:
+            step()
+        return self.result

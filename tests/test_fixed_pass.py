@@ -1,0 +1,74 @@
+"""The update's fixed pass (buffers made once) equals the network's own forward pass."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from posetsearch.agent.fixed_pass import FixedPass
+from posetsearch.agent.network import BranchingQNetwork, Weights, forward_pass
+
+# levels, bins, module hidden, trunk
+NETWORKS = {
+    "parallel": ([[0, 1, 2]], [5, 5, 5], (8,), (16, 12)),
+    "three-levels-of-one": ([[2], [0], [1]], [5, 5, 5], (8,), (16, 12)),
+    "levels-of-two-unequal-bins": ([[1, 3], [0], [2, 4]], [4, 6, 5, 3, 6], (8,), (12,)),
+    "two-hidden-layers": ([[1], [2, 0]], [4, 4, 4], (8, 6), (16,)),
+    "no-hidden-layer": ([[0], [1, 2]], [3, 5, 4], (), (10, 6)),
+}
+
+
+def folded(weights: Weights) -> Weights:
+    """The same weights with each trunk and first layer's bias as its weight's last row."""
+    trunk = [(torch.cat([w, b[None]]), None) for w, b in weights.trunk]
+    first = (torch.cat([weights.first[0], weights.first[1][None]]), None)
+    return Weights(trunk, first, weights.reads, weights.layers, weights.level_layers)
+
+
+@pytest.mark.parametrize("name", list(NETWORKS))
+def test_fixed_pass_equals_forward_pass_and_refills_its_buffers(name):
+    levels, bins, hidden, trunk = NETWORKS[name]
+    torch.manual_seed(0)
+    net = BranchingQNetwork(7, bins, levels, trunk, hidden)
+    with torch.no_grad():
+        weights = net.layer_weights()
+        fixed = FixedPass(net, folded(weights), 9, 7, torch.device("cpu"))
+        for _ in range(2):  # a second pass over other rows must not see the first's values
+            obs = torch.randn(9, 7)
+            got, ref = fixed.run(obs), forward_pass(net, weights, obs, inplace=True)
+            close = {"rtol": 1e-5, "atol": 1e-6}
+            torch.testing.assert_close(got.q(), ref.q(), **close)
+            assert torch.isinf(got.q()).sum() == sum(net.k - k for k in bins) * 9
+            torch.testing.assert_close(got.first_out(), ref.first_out(), **close)
+            torch.testing.assert_close(got.trunk_out[:, :-1], ref.trunk_out, **close)
+            assert (got.trunk_out[:, -1] == 1).all()  # the column of ones survives the ReLU
+            for a, b in zip(got.softs, ref.softs, strict=True):
+                torch.testing.assert_close(a, b, **close)
+            for i in range(len(hidden) - 1):
+                torch.testing.assert_close(got.mid(i), ref.mid(i), **close)
+
+
+def test_a_pass_on_another_pass_inputs_reads_them_in_place():
+    """The target pass reads the online pass's ``s'`` rows: a view, refilled by the online
+    pass's run."""
+    torch.manual_seed(1)
+    net = BranchingQNetwork(7, [5, 5], [[0], [1]], (12,), (8,))
+    with torch.no_grad():
+        weights = net.layer_weights()
+        online = FixedPass(net, folded(weights), 6, 7, torch.device("cpu"))
+        target = FixedPass(
+            net, folded(weights), 3, 7, torch.device("cpu"), inputs=online.inputs[3:]
+        )
+        obs = torch.randn(6, 7)
+        online.run(obs)
+        ref = forward_pass(net, weights, obs[3:], inplace=True).q()
+        torch.testing.assert_close(target.run().q(), ref, rtol=1e-5, atol=1e-6)
+
+
+def test_a_fixed_pass_refuses_unfolded_or_noisy_weights():
+    net = BranchingQNetwork(7, [5, 5], [[0, 1]], (12,), (8,))
+    with pytest.raises(ValueError, match="folded"):
+        FixedPass(net, net.layer_weights(), 4, 7, torch.device("cpu"))
+    noisy = BranchingQNetwork(7, [5, 5], [[0, 1]], (12,), (8,), noisy=True)
+    with pytest.raises(ValueError, match="plain network"):
+        FixedPass(noisy, folded(noisy.layer_weights()), 4, 7, torch.device("cpu"))
