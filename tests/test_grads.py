@@ -29,6 +29,8 @@ NETWORKS = {
     "no-trunk-no-hidden-two-levels": ([[1], [0, 2]], [4, 6, 5], False, False, (), ()),
     "independent-no-trunk": ([[0, 1, 2]], [4, 4, 4], True, False, (8,), ()),
     "sequential-noisy": ([[1], [0]], [4, 4], False, True, (8,), (16,)),
+    "three-levels-two-hidden": ([[1], [2, 0], [3]], [5, 7, 3, 4], False, False, (16, 8), (32,)),
+    "two-levels-no-hidden": ([[1], [0, 2]], [4, 6, 5], False, False, (), (16, 12)),
 }
 
 

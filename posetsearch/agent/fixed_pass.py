@@ -112,3 +112,85 @@ class FixedPass:
         for step in self._steps:
             step()
         return self.result
+
+
+_relu_grad_into = torch.ops.aten.threshold_backward.grad_input  # ReLU's backward, out= form
+
+
+class FixedBackward:
+    """The backward pass of a :class:`FixedPass` over its first ``b`` rows (the batch's
+    ``s``), made once like the pass: from the gradient at the Q-vectors, which
+    :meth:`run` scatters into a buffer, every layer's gradient into the given views of the
+    flat gradient buffer, in grads.py's order (its ``_backward_head`` and
+    ``_backward_trunk`` are the reference, for every other kind of network).
+
+    ``slots``: per trunk layer and for the first layer the folded weight's gradient, per
+    level above the last its ``reads`` gradient, per further layer its (weight, bias)
+    gradients."""
+
+    def __init__(
+        self,
+        net: BranchingQNetwork,
+        weights: Weights,
+        fwd: ForwardPass,
+        b: int,
+        trunk_slots: list[torch.Tensor],
+        first_slot: torch.Tensor,
+        reads_slots: list[torch.Tensor],
+        layer_slots: list[tuple[torch.Tensor, torch.Tensor]],
+    ) -> None:
+        device, dtype = first_slot.device, first_slot.dtype
+
+        def empty(*shape: int) -> torch.Tensor:
+            return torch.empty(shape, device=device, dtype=dtype)
+
+        m, k, width = net.m, net.k, net.first_width
+        self.dz = dz = empty(m, b, k)  # the gradient at every module's Q-vectors
+        steps: list[Callable[[], object]] = []
+        first = fwd.first_all[:b]
+        first_bmh = first.view(b, m, -1)
+        for i in range(len(weights.layers) - 1, -1, -1):
+            w = weights.layers[i][0]
+            h = fwd.mid(i - 1)[:, :b] if i else first_bmh.transpose(0, 1)
+            gw, gb = layer_slots[i]
+            steps.append(_call(torch.bmm, h.transpose(1, 2), dz, out=gw))
+            steps.append(_call(torch.sum, dz, 1, keepdim=True, out=gb))
+            dh = empty(m, b, w.shape[1])
+            steps.append(_call(torch.bmm, dz, w.transpose(1, 2), out=dh))
+            if i:
+                dz = empty(m, b, w.shape[1])
+                steps.append(_call(_relu_grad_into, dh, h, 0, grad_input=dz))
+            else:  # into the wide layout (B, M*H) the first layer's product takes
+                wide = empty(b, m, w.shape[1])
+                steps.append(
+                    _call(_relu_grad_into, dh.transpose(0, 1), first_bmh, 0, grad_input=wide)
+                )
+                dz = wide.view(b, -1)
+        if not weights.layers:  # no hidden layer: the Q-vectors are the wide first layer
+            wide = empty(b, m * k)
+            steps.append(_call(wide.view(b, m, k).copy_, dz.transpose(0, 1)))
+            dz = wide
+        steps.append(_call(torch.mm, fwd.trunk_out[:b].t(), dz, out=first_slot))
+        offsets = zip(net.level_offsets[1:], fwd.softs, reads_slots, strict=True)
+        for off, soft, gw in offsets:  # the rows through which the modules below read
+            steps.append(_call(torch.mm, soft[:b].t(), dz[:, off * width :], out=gw))
+        w_first = weights.first[0]
+        dh = empty(b, w_first.shape[0] - 1)
+        steps.append(_call(torch.mm, dz, w_first[:-1].t(), out=dh))
+        outputs = [*fwd.trunk_inputs[1:], fwd.trunk_out]
+        for i in range(len(weights.trunk) - 1, -1, -1):
+            out = outputs[i][:b, :-1]  # its column of ones is no unit's: no gradient
+            dz = empty(*out.shape)
+            steps.append(_call(_relu_grad_into, dh, out, 0, grad_input=dz))
+            steps.append(_call(torch.mm, fwd.trunk_inputs[i][:b].t(), dz, out=trunk_slots[i]))
+            if i:
+                w = weights.trunk[i][0]
+                dh = empty(b, w.shape[0] - 1)
+                steps.append(_call(torch.mm, dz, w[:-1].t(), out=dh))
+        self._steps = steps
+
+    def run(self, a_MB1: torch.Tensor, d_qsa: torch.Tensor) -> None:
+        """Every gradient, from ``d_qsa`` ``(M, B, 1)`` at the played bins ``a_MB1``."""
+        self.dz.zero_().scatter_(-1, a_MB1, d_qsa)
+        for step in self._steps:
+            step()

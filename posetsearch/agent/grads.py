@@ -28,7 +28,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .fixed_pass import FixedPass
+from .fixed_pass import FixedBackward, FixedPass
 from .network import BranchingQNetwork, Dense, ForwardPass, Pair, Weights, forward_pass
 from .targets import targets_at_argmax
 
@@ -131,7 +131,7 @@ class HandWrittenUpdate:
                 for layer in (*net.trunk, net.first)
             )
         )
-        self._passes: dict[int, tuple[FixedPass, FixedPass]] = {}  # per online row count
+        self._passes: dict[int, tuple[FixedPass, FixedPass, FixedBackward]] = {}  # per row count
         self._scales: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
         if self._fold:  # the weight gradient's view then holds the bias gradient too
 
@@ -195,7 +195,7 @@ class HandWrittenUpdate:
         self._w_on = self._weights(self.online)
         b = self._b = obs_BI.shape[0]
         if self._fold:  # the passes made once per row count (fixed_pass.py)
-            on_pass, tg_pass = self._fixed_passes(rows.shape[0], b)
+            on_pass, tg_pass, _ = self._fixed_passes(rows.shape[0], b)
             self._on = on_pass.run(rows)
         else:
             self._on = forward_pass(self.online, self._w_on, rows, inplace=True)
@@ -227,10 +227,11 @@ class HandWrittenUpdate:
             )
         return scales
 
-    def _fixed_passes(self, n: int, b: int) -> tuple[FixedPass, FixedPass]:
-        """The online pass over ``n`` rows and the target pass over its ``s'`` rows (``b`` to
-        ``2b``, a view of the online pass's inputs), made on first use. The two own their
-        buffers, so neither overwrites what the other's backward reads."""
+    def _fixed_passes(self, n: int, b: int) -> tuple[FixedPass, FixedPass, FixedBackward]:
+        """The online pass over ``n`` rows, the target pass over its ``s'`` rows (``b`` to
+        ``2b``, a view of the online pass's inputs) and the online pass's backward, made on
+        first use. The passes own their buffers, so neither overwrites what the backward
+        reads."""
         passes = self._passes.get(n)
         if passes is None:
             online, target = self.online, self.target
@@ -239,7 +240,17 @@ class HandWrittenUpdate:
             tg = FixedPass(
                 target, self._weights(target), b, obs_dim, dev, inputs=on.inputs[b : 2 * b]
             )
-            passes = self._passes[n] = (on, tg)
+            bwd = FixedBackward(
+                online,
+                self._w_on,
+                on.result,
+                b,
+                [slot[0][0] for slot in self._trunk_slots],
+                self._first_slots[0][0],
+                [gw for gw, _ in self._reads_slots],
+                [slot[0] for slot in self._layer_slots],
+            )
+            passes = self._passes[n] = (on, tg, bwd)
         return passes
 
     def backward(
@@ -269,10 +280,14 @@ class HandWrittenUpdate:
             d_qsa = diff.mul_(to_grad)
             flat_d = d_qsa.view(-1)  # mean squared error from it: one dot product
             loss = torch.dot(flat_d, flat_d).mul_(to_loss)
-        dz = torch.zeros((online.m, b, online.k), device=q_on.device).scatter_(-1, a_MB1, d_qsa)
-        d_trunk = self._backward_head(b, self._w_on, on, dz)
-        self._backward_trunk(b, self._w_on.trunk, on.trunk_inputs, on.trunk_out, d_trunk)
-        self._sigma_grads()
+        if self._fold:  # made once per row count, like the passes (fixed_pass.py)
+            self._passes[q_on.shape[1]][2].run(a_MB1, d_qsa)
+        else:
+            dz = torch.zeros((online.m, b, online.k), device=q_on.device)
+            dz.scatter_(-1, a_MB1, d_qsa)
+            d_trunk = self._backward_head(b, self._w_on, on, dz)
+            self._backward_trunk(b, self._w_on.trunk, on.trunk_inputs, on.trunk_out, d_trunk)
+            self._sigma_grads()
         self._on = self._q_on = self._q_tg = None  # the activations are not kept between updates
         return loss, self.grads
 
