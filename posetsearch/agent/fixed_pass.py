@@ -1,17 +1,21 @@
-"""The network's forward pass over a fixed number of rows, every buffer and view made once.
+"""The update's passes over a fixed number of rows, every buffer and view made once.
 
-Why: the update runs the same two passes every step (online over ``2B + 1`` rows, target over
-``B``), and at the paper's sizes the per-step Python work of a pass (slicing, allocating its
-outputs, choosing a branch per level, collecting what the backward pass reads) costs about a
-tenth of the pass: ~50 us of ~450 us for the online pass of a 3-level Hopper network,
-measured. Made once, a pass is a list of calls on tensors that already exist: the same
-products, in the same order, into buffers that stay. What the backward pass reads lives in
-those buffers until the next pass overwrites them, so one pass per row count must finish its
-backward before it runs again (the update's order).
+Why: the update runs the same passes every step (online over ``2B + 1`` rows, target over
+``B``, the online pass's backward over ``B``), and at the paper's sizes the per-step Python
+work of a pass (slicing, allocating its outputs, choosing a branch per level, collecting what
+the backward pass reads) is a tenth of it: the online pass of a 3-level Hopper network took
+452 us, 404 us made once (measured alone); in the training loop the forward passes of a step
+went from about 880 to 725 us and its backward pass and Adam from about 800 to 670 us. Made
+once, a pass is a list of calls on tensors that already exist: the same products, in the
+same order, into buffers that stay. What the backward pass reads lives in those buffers until
+the next pass overwrites them, so a pass must finish its backward before it runs again (the
+update's order).
 
 For weights whose biases ride in their last row (grads.py's fold): the input and every trunk
-layer's output end in a column of ones. :func:`~posetsearch.agent.network.forward_pass` is
-the reference; ``tests/test_fixed_pass.py`` checks every output equals its, bit for bit.
+layer's output end in a column of ones. :func:`~posetsearch.agent.network.forward_pass` and
+grads.py's general backward are the references: ``tests/test_fixed_pass.py`` checks every
+output of a pass equals forward_pass's (to rounding: the folded biases are summed in another
+order) and ``tests/test_grads.py`` checks the gradients against autograd.
 """
 
 from __future__ import annotations

@@ -15,9 +15,10 @@ lays them out so) each 2-D layer's bias (trunk and first layer, plain DDQN) ride
 weight as one more row, against a column of ones after the layer's input: no product spends a
 pass over its output adding the bias, and no bias gradient needs a sum of its own. The forward
 pass is the network's own (:func:`~posetsearch.agent.network.forward_pass`, given detached
-weights), so the two cannot drift apart. ``tests/test_grads.py`` checks loss and gradients
-against autograd through the network: every structure kind, noisy layers, unequal bins, no
-trunk or no module hidden layer, both losses and both target reductions, in both parameter
+weights); with the biases folded, the passes and the backward run from buffers made once per
+row count (fixed_pass.py). ``tests/test_grads.py`` checks loss and gradients against
+autograd through the network: every structure kind, noisy layers, unequal bins, no trunk,
+none or two module hidden layers, both losses and both target reductions, in both parameter
 layouts.
 
 Shape letters: B batch, N rows (2B for the online pass), M modules, K bins, H hidden.
