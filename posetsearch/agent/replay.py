@@ -117,11 +117,10 @@ class ReplayBuffer:
             rows = rows.to(self.device, non_blocking=True)
             outcomes = outcomes.to(self.device, non_blocking=True)
             actions = actions.to(self.device, non_blocking=True)
-        # the views in one call each (split, unbind)
-        obs_BI, next_obs_BI, *act = rows.split(b)
-        rewards_B, terminated_B = outcomes.unbind(1)
+        # the views by indexing (Tensor.split runs Python code of its own: ~20 us cold)
+        act_obs_1I = rows[2 * b :] if act_obs is not None else None
         return ReplaySamples(
-            obs_BI, actions, rewards_B, next_obs_BI, terminated_B, act[0] if act else None, rows
+            rows[:b], actions, outcomes[:, 0], rows[b : 2 * b], outcomes[:, 1], act_obs_1I, rows
         )
 
     def state_dict(self) -> dict:
