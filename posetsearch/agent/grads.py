@@ -41,12 +41,10 @@ def _detached(pair: Pair) -> Pair:
 
 
 def _layer_grads(x: torch.Tensor, dz: torch.Tensor, out: Pair) -> None:
-    """Weight and bias gradients of ``x @ W + b`` (or its grouped form) into ``out``; a bias
-    folded into the weight's last row (``gb`` None) comes with the weight's."""
+    """Weight and bias gradients of ``x @ W + b`` (or its grouped form) into ``out`` (the
+    folded networks' backward is fixed_pass.py's)."""
     gw, gb = out
-    if gb is None:
-        torch.mm(x.t(), dz, out=gw)
-    elif gw.dim() == 3:
+    if gw.dim() == 3:
         torch.bmm(x.transpose(1, 2), dz, out=gw)
         torch.sum(dz, 1, keepdim=True, out=gb)
     else:
@@ -325,11 +323,7 @@ class HandWrittenUpdate:
         below = zip(online.level_offsets[1:], on.softs, self._reads_slots, strict=True)
         for off, soft, (gw, _) in below:  # the rows through which the modules below read
             torch.mm(soft[:b].t(), dz[:, off * width :], out=gw)
-        return _input_grad(dz, self._weight_rows(weights.first[0])) if self.has_trunk else None
-
-    def _weight_rows(self, w: torch.Tensor) -> torch.Tensor:
-        """The weight without its bias row, when folded: what the input gradient needs."""
-        return w[:-1] if self._fold else w
+        return _input_grad(dz, weights.first[0]) if self.has_trunk else None
 
     def _backward_trunk(
         self,
@@ -344,12 +338,10 @@ class HandWrittenUpdate:
         for i in range(len(trunk_inputs) - 1, -1, -1):
             out, x = outputs[i], trunk_inputs[i]
             out, x = (out[:, :b], x[:, :b]) if grouped else (out[:b], x[:b])
-            if self._fold:  # the output's column of ones is no unit's: no gradient
-                out = out[:, :-1]
             dz = _threshold_backward(dh, out, 0)
             _layer_grads(x, dz, self._trunk_slots[i][0])
             if i:
-                dh = _input_grad(dz, self._weight_rows(weights[i][0]))
+                dh = _input_grad(dz, weights[i][0])
 
     def _sigma_grads(self) -> None:
         """Noisy layers: d(mu + sigma eps)/d sigma = eps."""
