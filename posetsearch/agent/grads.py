@@ -234,10 +234,10 @@ class HandWrittenUpdate:
         passes = self._passes.get(n)
         if passes is None:
             online, target = self.online, self.target
-            dev, obs_dim = self.flat.device, online.trunk[0].fan_in
-            on = FixedPass(online, self._w_on, n, obs_dim, dev)
+            dev, dtype, obs_dim = self.flat.device, self.flat.dtype, online.trunk[0].fan_in
+            on = FixedPass(online, self._w_on, n, obs_dim, dev, dtype)
             tg = FixedPass(
-                target, self._weights(target), b, obs_dim, dev, inputs=on.inputs[b : 2 * b]
+                target, self._weights(target), b, obs_dim, dev, dtype, inputs=on.inputs[b : 2 * b]
             )
             bwd = FixedBackward(
                 online,
