@@ -93,3 +93,24 @@ def test_a_network_whose_parameters_are_in_another_order_is_refused():
     online.extra = torch.nn.Linear(2, 2)  # parameters the update does not know
     with pytest.raises(ValueError, match="order"):
         HandWrittenUpdate(online, copy.deepcopy(online), 0.9, "mse", "module")
+
+
+def test_a_double_precision_network_folds_and_matches_autograd():
+    """The update's buffers take the network's dtype (here float64), not float32."""
+    torch.manual_seed(3)
+    online = BranchingQNetwork(7, [5, 5, 5], [[1], [0, 2]], (16, 12), (8,)).double()
+    target = copy.deepcopy(online)
+    for net in (online, target):
+        as_views_of_one_tensor(list(net.parameters()))
+    b = 6
+    batch = (
+        torch.randn(b, 7, dtype=torch.float64),
+        torch.randint(0, 5, (b, 3)),
+        torch.randn(b, dtype=torch.float64),
+        torch.randn(b, 7, dtype=torch.float64),
+        (torch.rand(b) < 0.3).double(),
+    )
+    update = HandWrittenUpdate(online, target, 0.9, "mse", "module")
+    assert update._fold
+    assert_equal_to_autograd(update, online, target, batch, "mse", "module")
+    assert update.flat.dtype == torch.float64
