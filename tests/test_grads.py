@@ -114,3 +114,28 @@ def test_a_double_precision_network_folds_and_matches_autograd():
     assert update._fold
     assert_equal_to_autograd(update, online, target, batch, "mse", "module")
     assert update.flat.dtype == torch.float64
+
+
+def test_a_loss_taken_for_an_earlier_batch_is_not_carried_back():
+    """``loss`` in phase 1 (the learner's order) belongs to its own batch: a later
+    ``forward`` drops it, and ``backward`` given the new batch carries the new loss."""
+    torch.manual_seed(4)
+    online = BranchingQNetwork(7, [5, 5], [[0], [1]], (12,), (8,))
+    target = copy.deepcopy(online)
+    for net in (online, target):
+        as_views_of_one_tensor(list(net.parameters()))
+    update = HandWrittenUpdate(online, target, 0.9, "mse", "module")
+
+    def batch(b):
+        return (
+            torch.randn(b, 7),
+            torch.randint(0, 5, (b, 2)),
+            torch.randn(b),
+            torch.randn(b, 7),
+            (torch.rand(b) < 0.3).float(),
+        )
+
+    first = batch(6)
+    update.forward(first[0], first[3])
+    update.loss(first[1], first[2], first[4])
+    assert_equal_to_autograd(update, online, target, batch(6), "mse", "module")

@@ -132,6 +132,7 @@ class HandWrittenUpdate:
         )
         self._passes: dict[int, tuple[FixedPass, FixedPass, FixedBackward]] = {}  # per row count
         self._scales: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+        self._pending: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
         if self._fold:  # the weight gradient's view then holds the bias gradient too
 
             def folded_slot(slot: tuple[Pair, Pair | None]) -> tuple[Pair, Pair | None]:
@@ -192,6 +193,7 @@ class HandWrittenUpdate:
             )
             rows = torch.cat(parts)
         self._w_on = self._weights(self.online)
+        self._pending = None  # a loss taken before belongs to an earlier batch
         b = self._b = obs_BI.shape[0]
         if self._fold:  # the passes made once per row count (fixed_pass.py)
             on_pass, tg_pass, _ = self._fixed_passes(rows.shape[0], b)
@@ -252,11 +254,13 @@ class HandWrittenUpdate:
             passes = self._passes[n] = (on, tg, bwd)
         return passes
 
-    def backward(
+    def loss(
         self, actions_BM: torch.Tensor, rewards_B: torch.Tensor, terminated_B: torch.Tensor
-    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """Phase 2, after :meth:`forward`: the loss and every gradient (views of ``flat``)."""
-        online, b, on, q_on = self.online, self._b, self._on, self._q_on
+    ) -> torch.Tensor:
+        """After :meth:`forward`: the loss and its gradient at the Q-values played, kept for
+        :meth:`backward`. The learner takes it in phase 1, beside the passes it reads, before
+        the agent acts: its small operations then find their inputs still in the cache."""
+        online, b, q_on = self.online, self._b, self._q_on
         y_MB = targets_at_argmax(
             self._best_next,
             self._q_tg,
@@ -279,6 +283,21 @@ class HandWrittenUpdate:
             d_qsa = diff.mul_(to_grad)
             flat_d = d_qsa.view(-1)  # mean squared error from it: one dot product
             loss = torch.dot(flat_d, flat_d).mul_(to_loss)
+        self._pending = (loss, a_MB1, d_qsa)
+        return loss
+
+    def backward(
+        self,
+        actions_BM: torch.Tensor | None = None,
+        rewards_B: torch.Tensor | None = None,
+        terminated_B: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """Phase 2, after :meth:`forward` (and :meth:`loss`, or given its arguments): the
+        loss and every gradient (views of ``flat``)."""
+        if self._pending is None:
+            self.loss(actions_BM, rewards_B, terminated_B)
+        (loss, a_MB1, d_qsa), self._pending = self._pending, None
+        online, b, on, q_on = self.online, self._b, self._on, self._q_on
         if self._fold:  # made once per row count, like the passes (fixed_pass.py)
             self._passes[q_on.shape[1]][2].run(a_MB1, d_qsa)
         else:

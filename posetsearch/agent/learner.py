@@ -49,7 +49,6 @@ class DoubleDQNLearner:
         )
         self.updates = 0
         self.last_loss = float("nan")
-        self._batch: ReplaySamples | None = None
         if self.noisy:
             self.online.reset_noise(self.generator)
             self.target.reset_noise(self.generator)
@@ -63,23 +62,25 @@ class DoubleDQNLearner:
         return self.finish_update()
 
     def begin_update(self, batch: ReplaySamples) -> tuple[torch.Tensor, list[int]] | None:
-        """The update's forward passes; when the batch carries the observation to act on
-        (``act_obs_1I``), also the online Q ``(M, K)`` there, with the weights the update
-        starts from (what acting would use), and its argmax per module."""
+        """The update's forward passes and its loss; when the batch carries the observation
+        to act on (``act_obs_1I``), also the online Q ``(M, K)`` there, with the weights the
+        update starts from (what acting would use), and its argmax per module."""
         if self.noisy:
             self.online.reset_noise(self.generator)
             self.target.reset_noise(self.generator)
-        self._batch = batch
         # the hand-written passes need no autograd: inference mode skips its dispatch work
         with torch.inference_mode():
-            return self._hand.forward(batch.obs_BI, batch.next_obs_BI, batch.act_obs_1I, batch.rows)
+            acting = self._hand.forward(
+                batch.obs_BI, batch.next_obs_BI, batch.act_obs_1I, batch.rows
+            )
+            self._hand.loss(batch.actions_BM, batch.rewards_B, batch.terminated_B)
+        return acting
 
     def finish_update(self) -> torch.Tensor:
         """The backward pass, clipping and Adam for the batch of :meth:`begin_update`."""
-        batch, agent = self._batch, self.agent
-        self._batch = None
+        agent = self.agent
         with torch.inference_mode():
-            loss, grads = self._hand.backward(batch.actions_BM, batch.rewards_B, batch.terminated_B)
+            loss, grads = self._hand.backward()
         if agent.grad_clip is not None:
             self._clip_gradients(self._hand.flat, agent.grad_clip)
         self.adam.step(grads, self._hand.flat)
