@@ -65,10 +65,14 @@ def test_a_pass_on_another_pass_inputs_reads_them_in_place():
         torch.testing.assert_close(target.run().q(), ref, rtol=1e-5, atol=1e-6)
 
 
-def test_a_fixed_pass_refuses_unfolded_or_noisy_weights():
+def test_a_fixed_pass_refuses_unfolded_or_noisy_weights_and_misshaped_inputs():
     net = BranchingQNetwork(7, [5, 5], [[0, 1]], (12,), (8,))
     with pytest.raises(ValueError, match="folded"):
         FixedPass(net, net.layer_weights(), 4, 7, torch.device("cpu"))
     noisy = BranchingQNetwork(7, [5, 5], [[0, 1]], (12,), (8,), noisy=True)
     with pytest.raises(ValueError, match="plain network"):
         FixedPass(noisy, folded(noisy.layer_weights()), 4, 7, torch.device("cpu"))
+    with pytest.raises(ValueError, match="expected"):
+        FixedPass(
+            net, folded(net.layer_weights()), 4, 7, torch.device("cpu"), inputs=torch.ones(3, 8)
+        )

@@ -54,6 +54,8 @@ class FixedPass:
         def empty(*shape: int) -> torch.Tensor:
             return torch.empty(shape, device=device, dtype=dtype)
 
+        if inputs is not None and tuple(inputs.shape) != (n, obs_dim + 1):
+            raise ValueError(f"inputs of shape {tuple(inputs.shape)}, expected {(n, obs_dim + 1)}")
         self.inputs = ones(n, obs_dim + 1) if inputs is None else inputs
         self._obs = self.inputs[:, :-1]
         steps: list[Callable[[], object]] = []
