@@ -116,10 +116,10 @@ class HandWrittenUpdate:
         self._reads_slots = [(next(grads), next(grads) if r.noisy else None) for r in online.reads]
         self._layer_slots = [dense_slots(layer) for layer in online.layers]
         # Every 2-D layer's bias as its weight's last row, and a column of ones after each
-        # layer's input (the observations, each trunk layer's output, in buffers kept per row
-        # count): addmm spends a pass over its output putting the bias there first, which at
-        # 11 inputs is twice the product's time (27 us for addmm, 9 us folded, 129 x 11 x 512),
-        # and the bias gradients come with the weights'.
+        # layer's input (the observations, each trunk layer's output, in the fixed passes'
+        # buffers, fixed_pass.py): addmm spends a pass over its output putting the bias there
+        # first, which at 11 inputs is twice the product's time (27 us for addmm, 9 us
+        # folded, 129 x 11 x 512), and the bias gradients come with the weights'.
         self._fold = (
             not self.noisy
             and self.has_trunk
@@ -195,19 +195,17 @@ class HandWrittenUpdate:
         self._w_on = self._weights(self.online)
         self._pending = None  # a loss taken before belongs to an earlier batch
         b = self._b = obs_BI.shape[0]
-        if self._fold:  # the passes made once per row count (fixed_pass.py)
+        if self._fold:  # the passes made once per row count (fixed_pass.py); the target's
+            # inputs are the online pass's s' rows
             on_pass, tg_pass, _ = self._fixed_passes(rows.shape[0], b)
-            self._on = on_pass.run(rows)
+            self._on, tg = on_pass.run(rows), tg_pass.run()
         else:
             self._on = forward_pass(self.online, self._w_on, rows, inplace=True)
-        q_on = self._q_on = self._on.q()
+            tg = forward_pass(self.target, self._weights(self.target), next_obs_BI, inplace=True)
+        q_on, self._q_tg = self._on.q(), tg.q()
+        self._q_on = q_on
         best = q_on[:, b:].argmax(dim=-1, keepdim=True)  # online argmax at s' (and acting's)
         self._best_next = best[:, :b]
-        if self._fold:
-            tg = tg_pass.run()  # its inputs: the online pass's s' rows
-        else:
-            tg = forward_pass(self.target, self._weights(self.target), next_obs_BI, inplace=True)
-        self._q_tg = tg.q()
         if act_obs_1I is None:
             return None
         q_MK, greedy = q_on[:, 2 * b], best[:, b, 0]

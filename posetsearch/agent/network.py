@@ -365,10 +365,7 @@ def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def forward_pass(
-    net: BranchingQNetwork,
-    weights: Weights,
-    obs: torch.Tensor,
-    inplace: bool = False,
+    net: BranchingQNetwork, weights: Weights, obs: torch.Tensor, inplace: bool = False
 ) -> ForwardPass:
     """``net``'s pass over ``obs`` (N rows) with the given weights (the parameters, or detached
     views for the hand-written update). The trunk's part of every module's first layer is one
