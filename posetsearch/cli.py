@@ -75,6 +75,8 @@ def validate(spec: SpecArg, set_: SetOpt = None) -> None:
 
     plan = make_plan(_load(spec, set_))
     typer.echo(f"ok: {spec} ({plan.env_id}, {len(plan.modules)} modules: {', '.join(plan.names)})")
+    for note in plan.notes:
+        typer.echo(f"note: {note}", err=True)
 
 
 @app.command()

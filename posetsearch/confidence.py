@@ -44,10 +44,10 @@ def agreement(x: Sequence[Sequence[object]], y: Sequence[Sequence[object]]) -> f
 
 
 def infer_levels(
-    runs: Sequence[np.ndarray], cluster: ClusterSpec, seed: int
+    runs: Sequence[np.ndarray], cluster: ClusterSpec, seed: int, highest_on_top: bool = False
 ) -> tuple[tuple[int, ...], ...]:
     """Averaging, clustering and ordering of a set of runs' series (M, E_r) -> levels."""
-    return infer_from_runs(runs, cluster, seed)[0].levels
+    return infer_from_runs(runs, cluster, seed, highest_on_top)[0].levels
 
 
 @dataclass(frozen=True)
@@ -99,6 +99,7 @@ def bootstrap(
     resamples: int,
     names: Sequence[str],
     firm: float = 0.9,
+    highest_on_top: bool = False,
 ) -> Confidence:
     """Resample the runs with replacement ``resamples`` times and re-infer each time."""
     m = runs[0].shape[0]
@@ -110,7 +111,7 @@ def bootstrap(
     for _ in range(resamples):
         pick = tuple(sorted(rng.integers(0, len(runs), size=len(runs)).tolist()))
         if pick not in cache:  # with few runs most resamples repeat: cluster each once
-            cache[pick] = infer_levels([runs[i] for i in pick], cluster, seed)
+            cache[pick] = infer_levels([runs[i] for i in pick], cluster, seed, highest_on_top)
         levels = cache[pick]
         counts[levels] += 1
         where = {mod: j for j, level in enumerate(levels) for mod in level}
@@ -143,6 +144,7 @@ def settling(
     cluster: ClusterSpec,
     seed: int,
     points: int = 10,
+    highest_on_top: bool = False,
 ) -> list[tuple[int, float, tuple[tuple[int, ...], ...]]]:
     """Re-infer from the first ``t`` episodes of every run for growing ``t``:
     ``[(t, agreement with final, levels), ...]``."""
@@ -150,6 +152,6 @@ def settling(
     ts = sorted({int(t) for t in np.linspace(max(2, shortest // points), shortest, points)})
     out = []
     for t in ts:
-        levels = infer_levels([r[:, :t] for r in runs], cluster, seed)
+        levels = infer_levels([r[:, :t] for r in runs], cluster, seed, highest_on_top)
         out.append((t, agreement(levels, final), levels))
     return out

@@ -25,7 +25,9 @@ def _default(field: Any) -> str:
     else:
         value = field.default
     if isinstance(value, BaseModel):
-        return "(section)"
+        if value == type(value)():  # the section's own defaults, listed in its table
+            return "(section)"
+        return "`" + json.dumps(value.model_dump(mode="json", exclude_defaults=True)) + "`"
     return "`" + json.dumps(value) + "`"
 
 
@@ -39,7 +41,8 @@ def spec_reference_markdown() -> str:
         for name, field in model.model_fields.items():
             inner = _unwrap_model(field.annotation)
             if inner is not None and inner.__module__ == "posetsearch.spec":
-                nested.append((f"{prefix}{name}", inner, field))
+                if not _default(field).startswith("`{"):  # else its own row gives it whole
+                    nested.append((f"{prefix}{name}", inner, field))
                 if prefix == "":
                     continue
             desc = (field.description or "").replace("|", "\\|")

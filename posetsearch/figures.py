@@ -42,11 +42,17 @@ def plot_uncertainty(
     _save(fig, path)
 
 
-def plot_elbow(inertias: Sequence[float], chosen: int, path: Path) -> None:
-    """Inertia against the cluster count, with the elbow rule's choice marked."""
-    fig, ax = plt.subplots(figsize=(5, 3.5))
+def plot_elbow(clustering, path: Path) -> None:
+    """Inertia against the cluster count: the counts the rule could answer (shaded), its
+    criterion (each count's knee score, on the right axis) and its choice."""
+    inertias = clustering.inertias
+    chosen = clustering.n_clusters
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
     cs = np.arange(1, len(inertias) + 1)
-    ax.plot(cs, inertias, "o-")
+    if clustering.candidates:
+        lo, hi = min(clustering.candidates), max(clustering.candidates)
+        ax.axvspan(lo - 0.4, hi + 0.4, color="0.92", zorder=0, label=f"candidates {lo}..{hi}")
+    ax.plot(cs, inertias, "o-", label="inertia")
     ax.plot(
         [chosen],
         [inertias[chosen - 1]],
@@ -54,13 +60,24 @@ def plot_elbow(inertias: Sequence[float], chosen: int, path: Path) -> None:
         ms=12,
         mfc="none",
         mec="red",
-        label=f"chosen c = {chosen}",
+        label=f"chosen c = {chosen}" + ("" if clustering.clear else " (no clear knee)"),
     )
     ax.set_xlabel("clusters c")
     ax.set_ylabel("inertia (mean squared DTW distance)")
     ax.set_xticks(cs)
-    ax.legend()
     ax.grid(alpha=0.3)
+    handles, labels = ax.get_legend_handles_labels()
+    if clustering.knee_scores:
+        ax2 = ax.twinx()
+        scores = clustering.knee_scores
+        bars = ax2.bar(cs[: len(scores)], scores, width=0.3, alpha=0.35, color="tab:orange")
+        ax2.axhline(0, color="tab:orange", lw=0.8)
+        ax2.set_ylabel("knee score (distance below the chord)")
+        handles.append(bars)
+        labels.append("knee criterion (Kneedle)")
+    ax.legend(handles, labels, fontsize=7)
+    title = clustering.rule if len(clustering.rule) < 70 else clustering.rule[:67] + "..."
+    ax.set_title(title, fontsize=8)
     _save(fig, path)
 
 

@@ -66,7 +66,13 @@ def probe_run(
     unfinished one continues from its last intact checkpoint.
     """
     from .agent.trainer import Trainer
-    from .probes import ScoreStopRule, SettledStopRule, StageCheckpointer, UncertaintyProbe
+    from .probes import (
+        EpisodesStopRule,
+        ScoreStopRule,
+        SettledStopRule,
+        StageCheckpointer,
+        UncertaintyProbe,
+    )
     from .runs import atomic_write_json, has_checkpoint, load_checkpoint
 
     names = [m.name for m in modules]
@@ -90,6 +96,8 @@ def probe_run(
         names,
         run_dir / "series.csv",
         resume_episodes=state["stage1"]["episodes"] if state else None,
+        q_statistic=spec.probe.q_statistic,
+        sigma_statistic=spec.probe.sigma_statistic,
     )
     score = ScoreStopRule(spec.probe.warmup_episodes, spec.probe.k, spec.probe.score_window)
     rules: dict[str, Any] = {"score": score}
@@ -103,7 +111,11 @@ def probe_run(
             spec.probe.warmup_episodes,
             spec.probe.settle_episodes,
             spec.probe.settle_every,
+            spec.highest_u_on_top,
         )
+    elif spec.probe.stop == "episodes":
+        score.stops = False  # IS and S are still measured and reported
+        rules["episodes"] = EpisodesStopRule(spec.probe.episodes)
     if state:
         for name, rule in rules.items():
             rule.load_state_dict(state["stage1"][name])
@@ -118,7 +130,7 @@ def probe_run(
         )
     finally:
         probe.close()
-    stop_rule = rules.get("settled", score)
+    stop_rule = rules.get(spec.probe.stop, score)
     stopped_by = spec.probe.stop if stop_rule.reached else "budget"
     summary = {
         "run": job.run,
@@ -189,7 +201,9 @@ class InferResult:
             flag = {
                 "score": "reached S",
                 "settled": "structure settled",
-                "budget": "HIT THE STEP BUDGET",
+                "episodes": "ran its probe.episodes"
+                + ("" if r.get("reached_target") else " (S not reached)"),
+                "budget": "HIT THE STEP BUDGET before the stop rule ended it",
             }[r["stopped_by"]]
             lines.append(
                 f"  run {r['run']} (seed {r['seed']}): IS {_fmt(is_)}, S {_fmt(s)}, "
@@ -197,6 +211,9 @@ class InferResult:
             )
         extra = self.file.model_extra
         clustering = extra.get("clustering", {})
+        stage1 = extra.get("stage1", {})
+        if stage1.get("warning"):
+            lines.append(f"  WARNING: {stage1['warning']}")
         lines += [
             f"  elbow: {clustering.get('rule', '')}",
             f"  confidence: {extra.get('confidence', {}).get('verdict', 'n/a')}",
@@ -209,6 +226,34 @@ class InferResult:
             "structure.png, confidence.png, settling.png, series_mean.csv, traces/",
         ]
         return "\n".join(lines)
+
+
+def stage1_report(spec: Spec, runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """How stage 1's runs ended: by the stop rule, or at the step guard (``probe.max_steps``)
+    before it; written into ``structure.json`` and shown by ``infer``."""
+    at_guard = [r["run"] for r in runs if r["stopped_by"] == "budget"]
+    report: dict[str, Any] = {
+        "stop_rule": spec.probe.stop,
+        "max_steps": spec.probe.max_steps,
+        "runs": len(runs),
+        "ended_by_stop_rule": len(runs) - len(at_guard),
+        "runs_at_step_guard": at_guard,
+        "reached_target": sum(bool(r.get("reached_target")) for r in runs),
+        "warning": None,
+    }
+    if at_guard and len(at_guard) == len(runs):
+        report["warning"] = (
+            f"every run ({len(runs)}) ended at the step guard probe.max_steps "
+            f"({spec.probe.max_steps:,}) before the stop rule '{spec.probe.stop}' ended it: "
+            "this structure comes from a stage 1 the stop rule never ended"
+        )
+    elif at_guard:
+        report["warning"] = (
+            f"{len(at_guard)} of {len(runs)} runs (run {', '.join(map(str, at_guard))}) ended "
+            f"at the step guard probe.max_steps ({spec.probe.max_steps:,}) before the stop rule "
+            f"'{spec.probe.stop}' ended them"
+        )
+    return report
 
 
 def _run_jobs(
@@ -351,17 +396,31 @@ def _infer_locked(
             )
         series.append(u_ME)
     t0 = time.perf_counter()
-    clustering, mean_ML, std_ML = infer_from_runs(series, spec.cluster, spec.seed)
+    top_high = spec.highest_u_on_top
+    clustering, mean_ML, std_ML = infer_from_runs(series, spec.cluster, spec.seed, top_high)
     cluster_seconds = time.perf_counter() - t0
     from .confidence import bootstrap, settling
 
     confidence = None
     if spec.cluster.bootstrap > 0 and len(series) > 1:
         confidence = bootstrap(
-            series, clustering.levels, spec.cluster, spec.seed, spec.cluster.bootstrap, names
+            series,
+            clustering.levels,
+            spec.cluster,
+            spec.seed,
+            spec.cluster.bootstrap,
+            names,
+            highest_on_top=top_high,
         )
     settled = (
-        settling(series, clustering.levels, spec.cluster, spec.seed, spec.cluster.settling)
+        settling(
+            series,
+            clustering.levels,
+            spec.cluster,
+            spec.seed,
+            spec.cluster.settling,
+            highest_on_top=top_high,
+        )
         if spec.cluster.settling > 0
         else []
     )
@@ -398,10 +457,19 @@ def _infer_locked(
         "inertias": list(clustering.inertias),
         "spread": clustering.spread,
         "rule": clustering.rule,
+        "elbow": spec.cluster.elbow,
+        "candidates": list(clustering.candidates),
+        "knee_scores": list(clustering.knee_scores),
+        "clear_knee": clustering.clear,
         "smooth": spec.cluster.smooth,
+        "smoothing": "full windows",
+        "align": spec.cluster.align,
+        "episodes": list(spec.cluster.episodes) if spec.cluster.episodes else None,
         "grid": spec.cluster.length,
+        "order": "highest u on top" if top_high else "lowest u on top",
         "seconds": round(cluster_seconds, 3),
     }
+    file_data["stage1"] = stage1_report(spec, runs)
     file_data["confidence"] = (
         confidence.to_json(names)
         if confidence is not None
@@ -438,7 +506,7 @@ def _infer_locked(
         plot_settling(settled, out_dir / "settling.png")
 
     plot_uncertainty(mean_ML, std_ML, names, spec.probe.estimator, out_dir / "uncertainty.png")
-    plot_elbow(clustering.inertias, clustering.n_clusters, out_dir / "elbow.png")
+    plot_elbow(clustering, out_dir / "elbow.png")
     plot_structure(structure, file.uncertainty.per_module, out_dir / "structure.png")
     atomic_write_json(out_dir / "structure.json", file_data)
     return InferResult(

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .envs.make import ModuleInfo, make_env, resolve_modules
+from .envs.make import ModuleInfo, episodes_run_to_limit, make_env, resolve_modules
 from .errors import PosetsearchError
 from .spec import Spec
 from .structure import from_levels
@@ -131,6 +131,36 @@ def make_plan(spec: Spec, out_dir: Path | None = None, command: str = "infer") -
         raise
 
 
+def _check_guard(spec: Spec, limit: int | None, to_limit: bool | None) -> list[str]:
+    """Refuse a stage 1 whose warm-up (or fixed episode count) cannot fit the step guard:
+    ``episodes x the episode limit > probe.max_steps`` when every episode runs to the limit
+    (IS would never be measured); a note when only some episodes may end earlier."""
+    probe = spec.probe
+    counts = [("probe.warmup_episodes", probe.warmup_episodes, "warm-up")]
+    if probe.stop == "episodes":
+        counts.append(("probe.episodes", probe.episodes, "fixed episode count"))
+    notes = []
+    for field_name, episodes, what in counts:
+        if limit is None or episodes * limit <= probe.max_steps:
+            continue
+        need = episodes * limit
+        if to_limit:
+            raise PosetsearchError(
+                f"the {what} of {episodes} episodes needs {need:,} steps ({episodes} x the "
+                f"episode limit {limit}, which every episode of {spec.env.id} runs to), more "
+                f"than probe.max_steps ({probe.max_steps:,}): every run would end at the step "
+                f"guard first. Lower {field_name} to at most {probe.max_steps // limit} or "
+                f"raise probe.max_steps to at least {need:,}",
+                where=field_name,
+            )
+        notes.append(
+            f"{field_name} ({episodes}) fits probe.max_steps ({probe.max_steps:,}) only if "
+            f"episodes average at most {probe.max_steps // episodes} steps (limit {limit}); "
+            "runs whose episodes last longer end at the step guard"
+        )
+    return notes
+
+
 def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
     env = make_env(spec.env)
     try:
@@ -138,6 +168,7 @@ def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
         obs_shape = env.observation_space.shape
         limit = getattr(env.spec, "max_episode_steps", None) if env.spec is not None else None
         limit = spec.env.max_episode_steps or limit
+        to_limit = episodes_run_to_limit(env)
     finally:
         env.close()
     names = [m.name for m in modules]
@@ -150,12 +181,21 @@ def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
         )
     probe = spec.probe
     jobs = tuple(ProbeJob(i, s) for i, s in enumerate(derive_seeds(spec.seed, probe.runs)))
-    stop = (
+    measure = (
         f"after {probe.warmup_episodes} warm-up episodes, IS = mean return of the last "
-        f"{probe.score_window}; stop when that mean reaches S = IS + {probe.k - 1:g} x |IS| "
-        f"(k = {probe.k:g}), or at {probe.max_steps:,} steps"
+        f"{probe.score_window}"
     )
-    notes = []
+    target = f"S = IS + {probe.k - 1:g} x |IS| (k = {probe.k:g})"
+    guard = f"or at the step guard of {probe.max_steps:,} steps"
+    stop = {
+        "score": f"{measure}; stop when that mean reaches {target}, {guard}",
+        "settled": f"stop once the run's own structure has not changed for "
+        f"{probe.settle_episodes} episodes (checked every {probe.settle_every}, after "
+        f"{probe.warmup_episodes} warm-up episodes), {guard}; IS and {target} are reported",
+        "episodes": f"stop after {probe.episodes} episodes, {guard}; {measure} and {target} "
+        "are reported",
+    }[probe.stop]
+    notes = list(_check_guard(spec, limit, to_limit))
     if spec.probe.estimator == "sigma":
         notes.append("u_sigma needs noisy layers: stage 1 runs noisy-ddqn")
     return Plan(

@@ -16,33 +16,49 @@ import torch
 from .agent.trainer import PeriodicCheckpoint
 
 
-def q_spread_MK(q_MK: torch.Tensor, valid_MK: torch.Tensor | None) -> torch.Tensor:
-    """Within-vector variance of each module's Q-values over its real bins, shape (M,)."""
+def q_spread_MK(
+    q_MK: torch.Tensor, valid_MK: torch.Tensor | None, statistic: str = "variance"
+) -> torch.Tensor:
+    """Within-vector spread of each module's Q-values over its real bins, shape (M,):
+    the population ``variance`` (the paper's Eq. 6) or its square root, the ``std`` (what the
+    authors' code records)."""
     if valid_MK is None:
-        return q_MK.var(dim=-1, correction=0)
-    q = torch.where(valid_MK, q_MK, torch.zeros_like(q_MK))
-    count = valid_MK.sum(dim=-1)
-    mean = q.sum(dim=-1) / count
-    dev = torch.where(valid_MK, q_MK - mean.unsqueeze(-1), torch.zeros_like(q_MK))
-    return (dev * dev).sum(dim=-1) / count
+        var = q_MK.var(dim=-1, correction=0)
+    else:
+        q = torch.where(valid_MK, q_MK, torch.zeros_like(q_MK))
+        count = valid_MK.sum(dim=-1)
+        mean = q.sum(dim=-1) / count
+        dev = torch.where(valid_MK, q_MK - mean.unsqueeze(-1), torch.zeros_like(q_MK))
+        var = (dev * dev).sum(dim=-1) / count
+    return var.sqrt() if statistic == "std" else var
 
 
-def sigma_spread(net: Any, modules: int) -> np.ndarray:
-    """u_sigma per module: std over the union of its noisy layers' sigma_W and sigma_b."""
+def sigma_spread(net: Any, modules: int, statistic: str = "layers") -> np.ndarray:
+    """u_sigma per module. ``layers`` (the authors'): the std of each of the module's noisy
+    layers' weight sigmas, averaged with each layer's weight count as its weight. ``union``:
+    the std over the union of all its sigmas, weights and noisy biases; at initialisation
+    every layer holds sigma0 / sqrt(fan_in), so this std measures the gap between the layers'
+    fan-ins more than anything a module learnt."""
+    values = []
     with torch.no_grad():
-        return np.array(
-            [
-                float(torch.cat([t.reshape(-1) for t in net.module_sigmas(i)]).std(correction=0))
-                for i in range(modules)
-            ]
-        )
+        for i in range(modules):
+            if statistic == "union":
+                flat = torch.cat([t.reshape(-1) for t in net.module_sigmas(i)])
+                values.append(float(flat.std(correction=0)))
+                continue
+            layers = net.module_layer_sigmas(i)
+            counts = [t.numel() for t in layers]
+            stds = [float(t.std(correction=0)) for t in layers]
+            values.append(sum(n * v for n, v in zip(counts, stds, strict=True)) / sum(counts))
+    return np.array(values)
 
 
 class UncertaintyProbe:
     """Records one u value per module after every episode and appends it to a CSV at once.
 
-    ``q``: ``u_i = -mean over the episode's steps of var_j q_ij`` (Eq. 6).
-    ``sigma``: ``u_i = std(sigmas of module i)`` (Eq. 5).
+    ``q``: ``u_i = -mean over the episode's steps of spread_j q_ij``, the spread being the
+    ``std`` (the authors' code) or the ``variance`` (Eq. 6).
+    ``sigma``: ``u_i = `` the spread of module i's sigmas (Eq. 5; see :func:`sigma_spread`).
     """
 
     def __init__(
@@ -51,10 +67,13 @@ class UncertaintyProbe:
         names: list[str],
         path: Path | None = None,
         resume_episodes: int | None = None,
+        q_statistic: str = "variance",
+        sigma_statistic: str = "layers",
     ) -> None:
         """``resume_episodes``: continue the series at ``path`` after its first that many
         episodes (rows written after the checkpoint are dropped: the run replays them)."""
         self.estimator = estimator
+        self.q_statistic, self.sigma_statistic = q_statistic, sigma_statistic
         self.names = list(names)
         self.rows: list[tuple[int, int, float, list[float]]] = []  # episode, step, return, u
         self._sum: torch.Tensor | None = None
@@ -80,7 +99,7 @@ class UncertaintyProbe:
 
     def on_step(self, trainer: Any, info: Any) -> None:
         if self.estimator == "q":
-            spread = q_spread_MK(info.q_MK, trainer.valid_MK)
+            spread = q_spread_MK(info.q_MK, trainer.valid_MK, self.q_statistic)
             self._sum = spread if self._sum is None else self._sum + spread
             self._count += 1
 
@@ -89,7 +108,7 @@ class UncertaintyProbe:
             u = (-(self._sum / max(self._count, 1))).cpu().numpy()
             self._sum, self._count = None, 0
         else:
-            u = sigma_spread(trainer.net, len(self.names))
+            u = sigma_spread(trainer.net, len(self.names), self.sigma_statistic)
         values = [float(v) for v in u]
         self.rows.append((info.episode, info.step, float(info.ret), values))
         if self._file is not None:
@@ -190,8 +209,10 @@ class SettledStopRule:
         warmup: int,
         settle_episodes: int,
         every: int,
+        highest_on_top: bool = False,
     ) -> None:
         self.probe, self.cluster, self.seed = probe, cluster, seed
+        self.highest_on_top = highest_on_top
         self.warmup, self.settle_episodes, self.every = warmup, settle_episodes, every
         self.levels: tuple | None = None
         self.since: int | None = None  # episode at which the current structure appeared
@@ -219,7 +240,9 @@ class SettledStopRule:
             return False
         from .confidence import infer_levels
 
-        levels = infer_levels([self.probe.series_ME()], self.cluster, self.seed)
+        levels = infer_levels(
+            [self.probe.series_ME()], self.cluster, self.seed, self.highest_on_top
+        )
         self.history.append((info.episode, levels))
         if levels != self.levels:
             self.levels, self.since = levels, info.episode
@@ -228,6 +251,28 @@ class SettledStopRule:
             self.reached = True
             return True
         return False
+
+
+class EpisodesStopRule:
+    """``probe.stop: episodes``: stop after a fixed number of episodes (the authors' protocol:
+    Hopper 4000, Walker2d 6000, ...); the step guard still bounds the run."""
+
+    def __init__(self, episodes: int) -> None:
+        self.episodes = int(episodes)
+        self.reached = False
+
+    def on_step(self, trainer: Any, info: Any) -> None:
+        pass
+
+    def state_dict(self) -> dict:
+        return {"reached": self.reached}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.reached = state["reached"]
+
+    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+        self.reached = self.reached or info.episode >= self.episodes
+        return self.reached
 
 
 class StageCheckpointer(PeriodicCheckpoint):

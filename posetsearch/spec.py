@@ -143,9 +143,20 @@ class NetworkSpec(_Model):
         description="Hidden sizes of every action module. Paper: [128].",
     )
     noisy_sigma0: Float = Field(
-        default=0.5,
+        default=0.4,
         gt=0,
-        description="noisy-ddqn only: initial sigma = sigma0 / sqrt(fan_in) (Fortunato et al.).",
+        description="noisy-ddqn only: initial sigma = sigma0 / sqrt(fan_in) (the authors' 0.4; "
+        "Fortunato et al. use 0.5).",
+    )
+    noisy_trunk: bool = Field(
+        default=False,
+        description="noisy-ddqn only: noisy trunk layers too. false: only the action modules' "
+        "layers are noisy (the authors' code); true: every layer (posetsearch before 0.2).",
+    )
+    noisy_bias: bool = Field(
+        default=False,
+        description="noisy-ddqn only: noisy biases too. false: noise on the weights only (the "
+        "authors' code); true: weights and biases (Fortunato et al.).",
     )
 
 
@@ -195,7 +206,15 @@ class AgentSpec(_Model):
         "gaussian: N(0, gaussian_std) around the greedy continuous action, clipped to the "
         "bounds and re-discretised (Tavakoli et al.).",
     )
-    epsilon: EpsilonSpec = Field(default_factory=EpsilonSpec, description="Epsilon schedule.")
+    epsilon: EpsilonSpec = Field(
+        default_factory=EpsilonSpec, description="Epsilon schedule (ddqn, exploration epsilon)."
+    )
+    noisy_epsilon: EpsilonSpec | None = Field(
+        default_factory=lambda: EpsilonSpec(start=0.1, end=0.01, decay_steps=10_000),
+        description="noisy-ddqn only: per-module epsilon-greedy on top of the noise (the "
+        "authors' noisy runs: 0.1 -> 0.01 over 10k steps, the default); null: the noise alone "
+        "explores.",
+    )
     gaussian_std: Float = Field(
         default=0.2, gt=0, description="Std of Gaussian exploration, in action units."
     )
@@ -206,7 +225,16 @@ class AgentSpec(_Model):
     )
     loss: Literal["mse", "huber"] = Field(default="mse", description="TD loss per module.")
     grad_clip: Float | None = Field(
-        default=10.0, gt=0, description="Max global gradient norm; null disables clipping."
+        default=10.0,
+        gt=0,
+        description="Max global gradient norm; null disables clipping (the authors' runs; the "
+        "paper specs).",
+    )
+    bootstrap_truncation: bool = Field(
+        default=True,
+        description="true: a time limit is not termination, the target bootstraps through it "
+        "(METHOD.md 3, gymnasium's terminated vs truncated). false: every episode end is "
+        "terminal, as the authors' code stored it.",
     )
 
 
@@ -234,8 +262,29 @@ class ProbeSpec(_Model):
 
     estimator: Literal["q", "sigma"] = Field(
         default="q",
-        description="q: minus the within-vector variance of the module's Q-values (plain DDQN). "
-        "sigma: std of the module's noisy sigmas (implies agent.algorithm noisy-ddqn).",
+        description="q: minus the episode mean of the spread of the module's Q-vector (plain "
+        "DDQN; q_statistic says which spread). sigma: the spread of the module's noisy sigmas "
+        "(implies agent.algorithm noisy-ddqn; sigma_statistic says which).",
+    )
+    q_statistic: Literal["std", "variance"] = Field(
+        default="std",
+        description="u_q's spread of a Q-vector at each step: std (population; the authors' "
+        "code) or variance (the paper's Eq. 6). Same order of the module means, different "
+        "shapes for DTW k-means and the elbow.",
+    )
+    sigma_statistic: Literal["layers", "union"] = Field(
+        default="layers",
+        description="u_sigma: layers = the std of each of the module's noisy layers' weight "
+        "sigmas, averaged weighted by each layer's weight count (the authors' code); union = "
+        "the std over the union of all its sigmas (posetsearch before 0.2), which the gap "
+        "between the layers' sigma0/sqrt(fan_in) dominates.",
+    )
+    sigma_orientation: Literal["highest-on-top", "lowest-on-top"] = Field(
+        default="highest-on-top",
+        description="u_sigma only: which end of the sigma spread goes on top. highest-on-top: "
+        "the authors' clustering code, which produced the paper's Table 5; lowest-on-top: the "
+        "paper's prose (Section 3.2: low sigma spread = low uncertainty). u_q has no such "
+        "conflict: the largest Q spread is on top in both.",
     )
     runs: PosInt = Field(default=3, description="n: independent stage-1 runs, averaged.")
     warmup_episodes: PosInt = Field(
@@ -253,10 +302,16 @@ class ProbeSpec(_Model):
         default=1_000_000,
         description="Step budget per run; hitting it ends the run with a warning.",
     )
-    stop: Literal["score", "settled"] = Field(
+    stop: Literal["score", "settled", "episodes"] = Field(
         default="score",
         description="score: stop at S (Algorithm 1). settled: stop once the structure inferred "
-        "from the run's series so far has not changed for settle_episodes (after warm-up).",
+        "from the run's series so far has not changed for settle_episodes (after warm-up). "
+        "episodes: a fixed length of probe.episodes episodes (the authors' protocol).",
+    )
+    episodes: PosInt | None = Field(
+        default=None,
+        description="stop: episodes only: episodes per run (the authors ran Hopper 4000, "
+        "Walker2d and HalfCheetah 6000, Humanoid 15000).",
     )
     settle_episodes: PosInt = Field(
         default=100, description="settled: episodes the structure must stay unchanged."
@@ -273,6 +328,12 @@ class ProbeSpec(_Model):
         default=5.0, gt=0, description="...and at least every this many minutes."
     )
 
+    @model_validator(mode="after")
+    def _check(self) -> ProbeSpec:
+        if self.stop == "episodes" and self.episodes is None:
+            raise ValueError("stop 'episodes' needs probe.episodes (episodes per run)")
+        return self
+
 
 class ClusterSpec(_Model):
     """Structure inference from the series (METHOD.md section 6)."""
@@ -285,21 +346,55 @@ class ClusterSpec(_Model):
     )
     smooth: PosInt = Field(
         default=100,
-        description="Trailing moving mean over this many episodes before averaging (authors: 100).",
+        description="Moving mean over this many episodes before averaging, full windows only "
+        "(E episodes give E - smooth + 1 points; the authors': 100). A series shorter than the "
+        "window is smoothed over its whole length.",
+    )
+    align: Literal["progress", "truncate"] = Field(
+        default="progress",
+        description="How runs of different lengths are lined up before averaging. progress: "
+        "resample every smoothed series onto a grid of training progress 0..1 (METHOD.md 5). "
+        "truncate: cut every run to the shortest run's episode count, on the episode axis (the "
+        "authors' fixed episode range).",
+    )
+    episodes: tuple[Int, Int] | None = Field(
+        default=None,
+        description="[start, end]: cluster only the smoothed points of episodes start..end-1 "
+        "of every run (the authors clustered Hopper's episodes 0-3500); null: all.",
+    )
+    elbow: Literal["knee", "explained"] = Field(
+        default="knee",
+        description="How c is chosen. knee: among c = 2..m-1, the knee of the inertia curve "
+        "(Kneedle: the point furthest below the chord from c = 1 to the last fitted c, both "
+        "axes scaled to 0..1); c = 1 when the series are alike or no c lies below the chord "
+        "(no clear knee); then further splits by split_ratio. explained: the smallest c "
+        "explaining `explained` of the dispersion, then further splits by split_ratio.",
+    )
+    knee_min: Float = Field(
+        default=0.1,
+        ge=0,
+        description="knee: a knee scoring below this (distance below the chord, 0..1) is "
+        "kept but reported as no clear knee.",
+    )
+    one_per_level: bool = Field(
+        default=False,
+        description="Allow c = m (every module its own level), the trivial split that DTW "
+        "k-means always fits exactly; false: c <= m - 1 for m >= 3.",
     )
     explained: Float = Field(
         default=0.8,
         gt=0,
         le=1,
-        description="Elbow rule: the smallest c whose inertia is at most (1 - explained) x the "
-        "inertia of c = 1.",
+        description="elbow explained: the smallest c whose inertia is at most (1 - explained) "
+        "x the inertia of c = 1.",
     )
     split_ratio: Float = Field(
         default=0.2,
         gt=0,
         lt=1,
-        description="Elbow rule: after the explained-dispersion choice, take c + 1 while its "
-        "inertia is at most this fraction of inertia(c) (a split that removes most of the rest).",
+        description="Both elbow rules: after the first choice, take c + 1 (up to m - 1) while "
+        "its inertia is at most this fraction of inertia(c) (a split that removes most of the "
+        "rest).",
     )
     normalise: Literal["none", "relative"] = Field(
         default="none",
@@ -323,6 +418,13 @@ class ClusterSpec(_Model):
         description="If the RMS DTW distance of the series to their common centroid is below "
         "this fraction of their mean |u|, the modules are alike: one level (parallel).",
     )
+
+    @field_validator("episodes")
+    @classmethod
+    def _check_episodes(cls, value: tuple[int, int] | None) -> tuple[int, int] | None:
+        if value is not None and not 0 <= value[0] < value[1]:
+            raise ValueError(f"{list(value)} must be [start, end] with 0 <= start < end")
+        return value
 
 
 class RangeSpec(_Model):
@@ -432,9 +534,17 @@ class Spec(_Model):
                     "(the sigmas exist only in noisy layers)"
                 )
             self.agent.algorithm = "noisy-ddqn"
-        if self.agent.epsilon.points is None and self.agent.epsilon.end > self.agent.epsilon.start:
-            raise ValueError("agent.epsilon.end must not exceed agent.epsilon.start")
+        for name in ("epsilon", "noisy_epsilon"):
+            eps = getattr(self.agent, name)
+            if eps is not None and eps.points is None and eps.end > eps.start:
+                raise ValueError(f"agent.{name}.end must not exceed agent.{name}.start")
         return self
+
+    @property
+    def highest_u_on_top(self) -> bool:
+        """Whether clustering puts the highest mean u on top: u_sigma in the authors'
+        orientation. Everything else puts the lowest u (the most confident) on top."""
+        return self.probe.estimator == "sigma" and self.probe.sigma_orientation == "highest-on-top"
 
     def probe_agent(self) -> AgentSpec:
         """The agent stage 1 runs: the spec's, with noisy layers when the estimator needs them."""

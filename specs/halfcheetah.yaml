@@ -1,4 +1,5 @@
-# HalfCheetah-v5 in the paper's setting (METHOD.md sections 2-5, 8).
+# HalfCheetah-v5 in the paper's setting (METHOD.md sections 2-5, 8); README 'Whose choice is each
+# default' says which settings are the paper's text, which the authors' code, which ours.
 name: halfcheetah
 seed: 0
 env:
@@ -18,6 +19,9 @@ agent:
   learning_starts: 1000
   epsilon:
     points: [[0, 1.0], [10000, 0.1], [100000, 0.01]]
+  noisy_epsilon: {start: 0.1, end: 0.01, decay_steps: 10000}  # u_sigma runs (noisy-ddqn)
+  grad_clip: null            # the authors' runs clipped no gradients
+  bootstrap_truncation: true # ours (METHOD.md 3); the authors stored time limits as terminal
 train:
   steps: 1_000_000
   eval_every: 50
@@ -25,13 +29,18 @@ train:
 probe:
   estimator: q
   runs: 3
-  warmup_episodes: 350
+  # The paper's warm-up reads "350 games, 15k iterations": that is Hopper's count (short
+  # falling episodes). Every HalfCheetah episode runs 1000 steps, so 350 games would be 350k
+  # steps, more than the guard; 15 episodes are the paper's 15k iterations.
+  warmup_episodes: 15
   k: 1.5
-  score_window: 20
+  score_window: 10
   max_steps: 200_000
 cluster:
   max_clusters: 6
   length: 200
   smooth: 100
-reference_structures:
+reference_structures:     # Table 5 of the paper, and the body's order
   skeleton: [[bthigh, fthigh], [bshin, fshin], [bfoot, ffoot]]
+  paper_q: [[bthigh, fthigh], [bshin, fshin, bfoot, ffoot]]
+  paper_sigma: [[bthigh, fthigh], [bshin, fshin, bfoot, ffoot]]

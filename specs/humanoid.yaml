@@ -1,4 +1,5 @@
-# Humanoid-v5 in the paper's setting (METHOD.md sections 2-5, 8).
+# Humanoid-v5 in the paper's setting (METHOD.md sections 2-5, 8); README 'Whose choice is each
+# default' says which settings are the paper's text, which the authors' code, which ours.
 name: humanoid
 seed: 0
 env:
@@ -18,6 +19,9 @@ agent:
   learning_starts: 1000
   epsilon:
     points: [[0, 1.0], [10000, 0.1], [100000, 0.01]]
+  noisy_epsilon: {start: 0.1, end: 0.01, decay_steps: 10000}  # u_sigma runs (noisy-ddqn)
+  grad_clip: null            # the authors' runs clipped no gradients
+  bootstrap_truncation: true # ours (METHOD.md 3); the authors stored time limits as terminal
 train:
   steps: 1_000_000
   eval_every: 50
@@ -33,5 +37,7 @@ cluster:
   max_clusters: 6
   length: 200
   smooth: 100
-reference_structures:
+reference_structures:     # Table 5 of the paper, and the body's order
   skeleton: [[abdomen_y, abdomen_z, abdomen_x], [right_hip_x, right_hip_z, right_hip_y, left_hip_x, left_hip_z, left_hip_y, right_shoulder1, right_shoulder2, left_shoulder1, left_shoulder2], [right_knee, left_knee, right_elbow, left_elbow]]
+  paper_q: [[right_knee, left_knee], [right_hip_y, left_hip_y], [abdomen_x, abdomen_y, abdomen_z, right_hip_x, right_hip_z, left_hip_x, left_hip_z, right_shoulder1, right_shoulder2, left_shoulder1, left_shoulder2, right_elbow, left_elbow]]
+  paper_sigma: [[right_knee, left_knee], [right_hip_y, left_hip_y], [right_hip_z, left_hip_z], [abdomen_x, abdomen_y, abdomen_z, right_hip_x, left_hip_x, right_shoulder1, right_shoulder2, left_shoulder1, left_shoulder2, right_elbow, left_elbow]]

@@ -1,4 +1,5 @@
-# Walker2d-v5 in the paper's setting (METHOD.md sections 2-5, 8).
+# Walker2d-v5 in the paper's setting (METHOD.md sections 2-5, 8); README 'Whose choice is each
+# default' says which settings are the paper's text, which the authors' code, which ours.
 name: walker
 seed: 0
 env:
@@ -18,6 +19,9 @@ agent:
   learning_starts: 1000
   epsilon:
     points: [[0, 1.0], [10000, 0.1], [100000, 0.01]]
+  noisy_epsilon: {start: 0.1, end: 0.01, decay_steps: 10000}  # u_sigma runs (noisy-ddqn)
+  grad_clip: null            # the authors' runs clipped no gradients
+  bootstrap_truncation: true # ours (METHOD.md 3); the authors stored time limits as terminal
 train:
   steps: 1_000_000
   eval_every: 50
@@ -33,5 +37,7 @@ cluster:
   max_clusters: 6
   length: 200
   smooth: 100
-reference_structures:
+reference_structures:     # Table 5 of the paper, and the body's order
   skeleton: [[thigh_joint, thigh_left_joint], [leg_joint, leg_left_joint], [foot_joint, foot_left_joint]]
+  paper_q: [[thigh_joint, thigh_left_joint], [leg_joint, leg_left_joint], [foot_joint, foot_left_joint]]
+  paper_sigma: [[thigh_left_joint], [thigh_joint], [leg_left_joint, foot_joint], [foot_left_joint, leg_joint]]

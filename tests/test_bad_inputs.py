@@ -60,6 +60,31 @@ SPEC_CASES = [
         ["noisy-ddqn"],
     ),
     ("spec/missing-env", "seed: 1\n", [], ["env", "required"]),
+    (
+        "spec/warmup-cannot-fit-the-step-guard",
+        "env: {id: HalfCheetah-v5}\nprobe: {warmup_episodes: 350, max_steps: 200_000}\n",
+        [],
+        ["probe.warmup_episodes", ":2", "350,000 steps", "at most 200"],
+    ),
+    (
+        "spec/fixed-episodes-cannot-fit-the-step-guard",
+        "env: {id: HalfCheetah-v5}\n"
+        "probe: {warmup_episodes: 5, stop: episodes, episodes: 300, max_steps: 200_000}\n",
+        [],
+        ["probe.episodes", "300,000 steps"],
+    ),
+    (
+        "spec/stop-episodes-without-a-count",
+        HOPPER + "probe: {stop: episodes}\n",
+        [],
+        ["probe", "probe.episodes"],
+    ),
+    (
+        "spec/cluster-episodes-backwards",
+        HOPPER + "cluster: {episodes: [300, 100]}\n",
+        [],
+        ["cluster.episodes", "start < end"],
+    ),
     ("spec/empty-file", "", [], ["empty"]),
     ("spec/top-level-list", "- a\n- b\n", [], ["mapping"]),
     ("env/unknown-env-id", "env: {id: Nope-v9}\n", [], ["env.id", "Nope-v9", ":1"]),

@@ -7,8 +7,18 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
-from posetsearch.cluster import average_runs, cluster_series, moving_mean, to_progress_grid
+from posetsearch.cluster import (
+    average_runs,
+    choose_clusters,
+    choose_knee,
+    cluster_series,
+    full_window_mean,
+    knee_scores,
+    moving_mean,
+    to_progress_grid,
+)
 
 
 def synthetic(levels_of: list[float], length: int = 80, noise: float = 0.02, seed: int = 0):
@@ -23,11 +33,82 @@ def synthetic(levels_of: list[float], length: int = 80, noise: float = 0.02, see
 
 
 def test_known_grouping_and_order_are_recovered():
-    # modules 1 and 4 most confident (lowest u), then 0, 3, 5, then 2
-    u = synthetic([-2.0, -4.0, -0.5, -2.1, -3.9, -1.9])
+    # three evenly spaced pairs: modules 1 and 4 most confident (lowest u), then 0 and 3,
+    # then 2 and 5 (the shape of Walker2d's body order)
+    u = synthetic([-2.0, -3.0, -1.0, -2.05, -2.95, -1.05])
     result = cluster_series(u, max_clusters=6, seed=0)
-    assert result.levels == ((1, 4), (0, 3, 5), (2,))
+    assert result.levels == ((1, 4), (0, 3), (2, 5))
     assert list(result.per_level) == sorted(result.per_level)
+    assert result.clear and "knee at c = 2" in result.rule and "c = 3 removes" in result.rule
+
+
+@pytest.mark.parametrize("elbow", ["knee", "explained"])
+def test_a_lone_third_group_is_split_off(elbow):
+    # modules 1 and 4, then 0, 3, 5, then 2 alone
+    u = synthetic([-2.0, -4.0, -0.5, -2.1, -3.9, -1.9])
+    result = cluster_series(u, max_clusters=6, seed=0, elbow=elbow)
+    assert result.levels == ((1, 4), (0, 3, 5), (2,))
+
+
+@pytest.mark.parametrize("inertias", [(1.0, 0.3, 0.0), (1.0, 0.36, 0.0), (1.0, 0.45, 0.0)])
+def test_the_knee_never_answers_one_module_per_level(inertias):
+    c, rule, _, _ = choose_knee(inertias, (1, 2), spread=1.0, min_spread=0.01)
+    assert c == 2, rule
+
+
+def test_explained_rule_no_longer_takes_one_module_per_level():
+    # c = 2 explains only 64%: the old rule took c = 3 = m; allowed counts stop at m - 1
+    c, rule = choose_clusters((1.0, 0.36), spread=1.0, explained=0.8, min_spread=0.01)
+    assert c == 2 and "largest allowed" in rule
+
+
+def test_a_curve_without_a_knee_gives_one_level_and_says_so():
+    c, rule, _, clear = choose_knee((1.0, 0.6, 0.0), (1, 2), spread=1.0, min_spread=0.01)
+    assert c == 1 and not clear and "no clear knee" in rule
+    c, rule, _, clear = choose_knee((1.0, 0.47, 0.0), (1, 2), spread=1.0, min_spread=0.01)
+    assert c == 2 and not clear and "no clear knee" in rule  # a weak knee is flagged
+
+
+@pytest.mark.parametrize(
+    "inertias", [(1.0, 0.3, 0.0), (4.0, 1.0, 0.0, 0.0, 0.0, 0.0), (9.0, 1.7, 0.4, 0.1, 0.05)]
+)
+def test_knee_scores_are_kneedles_difference_curve(inertias):
+    from kneed import KneeLocator
+
+    x = list(range(1, len(inertias) + 1))
+    kneedle = KneeLocator(x, list(inertias), curve="convex", direction="decreasing")
+    np.testing.assert_allclose(knee_scores(inertias), kneedle.y_difference, atol=1e-12)
+
+
+def test_sigma_orientation_puts_the_highest_u_on_top():
+    u = synthetic([1.0, 3.0, 1.05, 2.95])
+    assert cluster_series(u, 4, seed=0).levels == ((0, 2), (1, 3))
+    assert cluster_series(u, 4, seed=0, highest_on_top=True).levels == ((1, 3), (0, 2))
+
+
+def test_full_window_smoothing_keeps_only_full_windows():
+    u = np.array([[1.0, 3.0, 5.0, 7.0, 9.0]])
+    np.testing.assert_allclose(full_window_mean(u, 2), [[2.0, 4.0, 6.0, 8.0]])
+    np.testing.assert_allclose(full_window_mean(u, 5), [[5.0]])
+    np.testing.assert_allclose(full_window_mean(u, 50), [[5.0]])  # shorter than the window
+
+
+def test_truncate_lines_runs_up_by_episode_and_progress_by_fraction():
+    # two runs of the same rising signal, one twice as long: by progress their ends meet,
+    # cut to the shortest they agree episode by episode
+    short = np.array([np.arange(11.0)])
+    long = np.array([np.arange(21.0)])
+    mean_p, std_p = average_runs([short, long], smooth=1, length=11, align="progress")
+    mean_t, std_t = average_runs([short, long], smooth=1, length=11, align="truncate")
+    np.testing.assert_allclose(std_t, 0.0)
+    np.testing.assert_allclose(mean_t[0], np.arange(11.0))
+    assert std_p[0, -1] == pytest.approx(5.0)  # episode 10 against episode 20
+
+
+def test_an_episode_range_is_cut_from_every_run():
+    u = np.array([np.arange(100.0)])
+    mean, _ = average_runs([u, u], smooth=1, length=5, align="truncate", episodes=(10, 30))
+    np.testing.assert_allclose(mean[0], np.linspace(10, 29, 5))
 
 
 def test_alike_series_give_a_single_level():

@@ -29,6 +29,16 @@ NETWORKS = {
     "no-trunk-no-hidden-two-levels": ([[1], [0, 2]], [4, 6, 5], False, False, (), ()),
     "independent-no-trunk": ([[0, 1, 2]], [4, 4, 4], True, False, (8,), ()),
     "sequential-noisy": ([[1], [0]], [4, 4], False, True, (8,), (16,)),
+    # the authors' noisy network (plain trunk and biases), the default
+    "three-levels-noisy-modules-only": (
+        [[1], [2, 0], [3]],
+        [5, 7, 3, 4],
+        False,
+        "modules",
+        (16,),
+        (32,),
+    ),
+    "independent-noisy-modules-only": ([[0, 1, 2]], [5, 5, 5], True, "modules", (8,), (16,)),
     "three-levels-two-hidden": ([[1], [2, 0], [3]], [5, 7, 3, 4], False, False, (16, 8), (32,)),
     "two-levels-no-hidden": ([[1], [0, 2]], [4, 6, 5], False, False, (), (16, 12)),
 }
@@ -42,7 +52,18 @@ def test_hand_written_gradients_equal_autograd(name, loss, reduction, flat):
     where the update folds the first trunk layer's bias into its weight."""
     levels, bins, independent, noisy, hidden, trunk = NETWORKS[name]
     torch.manual_seed(0)
-    online = BranchingQNetwork(7, bins, levels, trunk, hidden, noisy=noisy, independent=independent)
+    every = noisy is True  # True: every layer and bias noisy; "modules": the authors' layout
+    online = BranchingQNetwork(
+        7,
+        bins,
+        levels,
+        trunk,
+        hidden,
+        noisy=bool(noisy),
+        independent=independent,
+        noisy_trunk=every,
+        noisy_bias=every,
+    )
     target = copy.deepcopy(online)
     with torch.no_grad():
         for p in target.parameters():
@@ -63,6 +84,7 @@ def test_hand_written_gradients_equal_autograd(name, loss, reduction, flat):
         as_views_of_one_tensor(list(target.parameters()))
     update = HandWrittenUpdate(online, target, 0.9, loss, reduction)
     assert update._fold == (flat and not noisy and bool(trunk) and not independent)
+    assert len(update.grads) == len(list(online.parameters()))
     assert_equal_to_autograd(update, online, target, batch, loss, reduction)
     # the update keeps reading the live weights after a target sync and an optimiser step
     target.load_state_dict(online.state_dict())

@@ -46,6 +46,13 @@ def test_hopper_inference_end_to_end(tmp_path, capsys, tiny_hopper):
     for r in prov["runs"]:
         assert r["hit_budget"] == (r["stopped_by"] == "budget") == (not r["reached_target"])
     assert ("HIT THE STEP BUDGET" in stdout) == any(r["hit_budget"] for r in prov["runs"])
+    at_guard = [r["run"] for r in prov["runs"] if r["hit_budget"]]
+    assert data["stage1"]["runs_at_step_guard"] == at_guard
+    assert data["stage1"]["ended_by_stop_rule"] == 2 - len(at_guard)
+    assert (data["stage1"]["warning"] is not None) == bool(at_guard)
+    assert ("WARNING:" in stdout) == bool(at_guard)
+    if len(at_guard) == 2:
+        assert "comes from a stage 1 the stop rule never ended" in stdout
     assert prov["resolved_spec"]["name"] == "tiny-hopper" and prov["posetsearch_version"]
     assert data["uncertainty"]["estimator"] == "q"
     assert set(data["uncertainty"]["per_module"]) == set(structure.names)
@@ -94,6 +101,10 @@ def test_sigma_estimator_runs_noisy_ddqn(tmp_path, capsys, tiny_hopper):
     assert data["uncertainty"]["estimator"] == "sigma"
     assert data["provenance"]["resolved_spec"]["agent"]["algorithm"] == "noisy-ddqn"
     assert all(v > 0 for v in data["uncertainty"]["per_module"].values())
+    # the authors' orientation: the highest sigma spread on top
+    assert data["clustering"]["order"] == "highest u on top"
+    per_level = data["uncertainty"]["per_level"]
+    assert per_level == sorted(per_level, reverse=True)
 
 
 @pytest.mark.slow

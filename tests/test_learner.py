@@ -152,6 +152,38 @@ def test_epsilon_schedules():
     assert epsilon_at(paper, 200000) == pytest.approx(0.01)
 
 
+def test_noisy_agents_explore_with_their_own_epsilon_schedule():
+    noisy = AgentSpec(algorithm="noisy-ddqn")  # the authors': 0.1 -> 0.01 over 10k steps
+    assert epsilon_at(noisy, 0) == pytest.approx(0.1)
+    assert epsilon_at(noisy, 5000) == pytest.approx(0.055)
+    assert epsilon_at(noisy, 20000) == pytest.approx(0.01)
+    assert epsilon_at(AgentSpec(algorithm="noisy-ddqn", noisy_epsilon=None), 0) == 0.0
+
+
+@pytest.mark.parametrize("bootstrap", [True, False])
+def test_a_time_limit_is_terminal_only_when_truncation_does_not_bootstrap(bootstrap):
+    from posetsearch.agent.trainer import Trainer
+    from posetsearch.spec import Spec
+    from posetsearch.structure import parallel
+
+    # Hopper held still lives past 5 steps: every episode ends at the time limit
+    spec = Spec.model_validate(
+        {
+            "name": "t",
+            "env": {"id": "Hopper-v5", "max_episode_steps": 5},
+            "network": {"trunk": [8], "module_hidden": [8]},
+            "agent": {"learning_starts": 10_000, "bootstrap_truncation": bootstrap},
+        }
+    )
+    modules = resolve_modules(make_env(spec.env), spec.actions)
+    trainer = Trainer(spec, modules, parallel([m.name for m in modules]), seed=0)
+    trainer.run(20)
+    assert trainer.episode == 4
+    stored = trainer.buffer.state_dict()
+    terminal = stored["terminated"].numpy()
+    assert terminal.sum() == (0 if bootstrap else 4)
+
+
 @pytest.mark.parametrize("eps", [0.0, 0.3, 1.0])
 def test_epsilon_greedy_explores_each_module_uniformly_with_probability_eps(eps):
     from posetsearch.agent.trainer import Trainer

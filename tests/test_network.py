@@ -119,6 +119,28 @@ def test_noisy_layers_use_their_mean_in_eval_mode():
 
 
 def test_module_sigmas_cover_every_noisy_layer_of_the_module():
-    net = BranchingQNetwork(4, [3, 3], [[0, 1]], trunk=[8], module_hidden=[5], noisy=True)
+    net = BranchingQNetwork(
+        4, [3, 3], [[0, 1]], trunk=[8], module_hidden=[5], noisy=True, noisy_bias=True
+    )
     sizes = sum(t.numel() for t in net.module_sigmas(1))
     assert sizes == 8 * 5 + 5 + 5 * 3 + 3
+
+
+def test_noise_is_on_the_module_weights_only_by_default():
+    """The authors' noisy network: plain trunk, noisy module weights, plain biases."""
+    net = BranchingQNetwork(4, [3, 3], [[0], [1]], trunk=[8], module_hidden=[5], noisy=True)
+    names = {n for n, _ in net.named_parameters() if "sigma" in n}
+    assert names == {"first.sigma_weight", "reads.0.sigma_weight", "layers.0.sigma_weight"}
+    assert float(net.first.sigma_weight.detach().flatten()[0]) == pytest.approx(0.4 / 8**0.5)
+    every = BranchingQNetwork(
+        4, [3, 3], [[0], [1]], (8,), (5,), noisy=True, noisy_trunk=True, noisy_bias=True
+    )
+    assert {"trunk.0.sigma_weight", "trunk.0.sigma_bias", "first.sigma_bias"} <= {
+        n for n, _ in every.named_parameters()
+    }
+    # the module layers' sigmas still perturb the output; the trunk's output stays plain
+    obs = torch.randn(3, 4)
+    net.reset_noise()
+    h_train = net.trunk[0](obs)
+    net.eval()
+    assert torch.equal(h_train, net.trunk[0](obs))

@@ -9,11 +9,17 @@ import pytest
 import torch
 
 from posetsearch.agent.network import BranchingQNetwork
-from posetsearch.probes import ScoreStopRule, UncertaintyProbe, q_spread_MK, sigma_spread
+from posetsearch.probes import (
+    EpisodesStopRule,
+    ScoreStopRule,
+    UncertaintyProbe,
+    q_spread_MK,
+    sigma_spread,
+)
 
 
 def test_u_q_is_minus_the_mean_within_vector_variance_over_the_episode():
-    probe = UncertaintyProbe("q", ["a", "b"])
+    probe = UncertaintyProbe("q", ["a", "b"], q_statistic="variance")
     trainer = SimpleNamespace(valid_MK=None)
     qs = [torch.tensor([[0.0, 2.0], [1.0, 1.0]]), torch.tensor([[0.0, 4.0], [0.0, 2.0]])]
     for q in qs:
@@ -23,19 +29,58 @@ def test_u_q_is_minus_the_mean_within_vector_variance_over_the_episode():
     np.testing.assert_allclose(probe.series_ME()[:, 0], [-2.5, -0.5])
 
 
+def test_u_q_with_the_std_is_minus_the_mean_std_over_the_episode():
+    probe = UncertaintyProbe("q", ["a", "b"], q_statistic="std")
+    trainer = SimpleNamespace(valid_MK=None)
+    qs = [torch.tensor([[0.0, 2.0], [1.0, 1.0]]), torch.tensor([[0.0, 4.0], [0.0, 2.0]])]
+    for q in qs:
+        probe.on_step(trainer, SimpleNamespace(q_MK=q))
+    probe.on_episode_end(trainer, SimpleNamespace(episode=1, step=2, ret=3.0))
+    # stds: a: 1 and 2 -> mean 1.5; b: 0 and 1 -> mean 0.5 (the variances' means: 2.5, 0.5)
+    np.testing.assert_allclose(probe.series_ME()[:, 0], [-1.5, -0.5])
+
+
 def test_q_spread_ignores_padding_bins():
     q = torch.tensor([[1.0, 3.0, float("-inf")], [0.0, 1.0, 2.0]])
     valid = torch.tensor([[True, True, False], [True, True, True]])
     torch.testing.assert_close(q_spread_MK(q, valid), torch.tensor([1.0, 2.0 / 3.0]))
 
 
-def test_u_sigma_is_the_std_of_the_modules_sigmas():
-    net = BranchingQNetwork(3, [4, 4], [[0, 1]], trunk=[5], module_hidden=[6], noisy=True)
+def test_union_u_sigma_is_the_std_of_all_the_modules_sigmas():
+    net = BranchingQNetwork(
+        3, [4, 4], [[0, 1]], trunk=[5], module_hidden=[6], noisy=True, noisy_bias=True
+    )
     with torch.no_grad():
         for t in net.module_sigmas(1):
             t.fill_(0.25)
-    u = sigma_spread(net, 2)
+    u = sigma_spread(net, 2, "union")
     assert u[1] == pytest.approx(0.0) and u[0] > 0
+
+
+def test_authors_u_sigma_weights_each_layers_std_by_its_weight_count():
+    # module hidden 6, 4 bins, trunk output 5: layers of 5 x 6 = 30 and 6 x 4 = 24 weights
+    net = BranchingQNetwork(3, [4, 4], [[0, 1]], trunk=[5], module_hidden=[6], noisy=True)
+    first, out = net.module_layer_sigmas(0)
+    assert (first.numel(), out.numel()) == (30, 24)
+    with torch.no_grad():
+        net.first.sigma_weight.view(5, 2, 6)[:, 0] = torch.tensor([0.0, 2.0]).repeat(15).view(5, 6)
+        net.layers[0].sigma_weight[0] = torch.tensor([1.0, 3.0, 1.0, 3.0] * 6).view(6, 4)
+        net.layers[0].sigma_weight[1].fill_(0.5)  # module 1's output layer: std 0
+    u = sigma_spread(net, 2, "layers")
+    assert u[0] == pytest.approx((30 * 1.0 + 24 * 1.0) / 54)  # both layers have std 1
+    net.first.sigma_weight.data.view(5, 2, 6)[:, 0] *= 3  # first layer's std 3
+    u = sigma_spread(net, 2, "layers")
+    assert u[0] == pytest.approx((30 * 3.0 + 24 * 1.0) / 54)
+    # the union of both layers of a module whose layers are each constant is not 0
+    assert sigma_spread(net, 2, "union")[1] > 0 and u[1] == pytest.approx(
+        30 / 54 * float(net.module_layer_sigmas(1)[0].detach().std(correction=0))
+    )
+
+
+def test_episodes_stop_rule_stops_at_its_count():
+    rule = EpisodesStopRule(3)
+    stops = [rule.on_episode_end(None, SimpleNamespace(episode=i, ret=0.0)) for i in (1, 2, 3)]
+    assert stops == [False, False, True] and rule.reached
 
 
 def test_probe_appends_every_episode_to_disk_as_it_goes(tmp_path):

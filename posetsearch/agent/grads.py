@@ -106,9 +106,12 @@ class HandWrittenUpdate:
             offset += p.numel()
         grads = iter(self.grads)
 
-        def dense_slots(layer: Dense) -> tuple[Pair, Pair | None]:
+        def dense_slots(layer: Dense) -> tuple[Pair, tuple | None]:
             mu = (next(grads), next(grads))
-            return mu, ((next(grads), next(grads)) if layer.noisy else None)
+            if not layer.noisy:
+                return mu, None
+            # the sigmas' slots: the weight's, and the bias's where the bias is noisy
+            return mu, (next(grads), next(grads) if hasattr(layer, "sigma_bias") else None)
 
         # per layer: (weight grad, bias grad) and, for noisy layers, the sigmas' grads
         self._trunk_slots = [dense_slots(layer) for layer in online.trunk]
@@ -157,9 +160,11 @@ class HandWrittenUpdate:
             return cached
         with torch.no_grad():  # the noisy weights, as plain tensors: no autograd records
             w = net.layer_weights()
-        if self.noisy:
-            return w
         layers = [_detached(p) for p in w.layers]
+        if self.noisy:  # its plain layers (the trunk, by default) are the parameters: detach
+            trunk = [_detached(p) for p in w.trunk]
+            reads = [r.detach() for r in w.reads]
+            return Weights(trunk, _detached(w.first), reads, layers, net.by_level(layers))
         trunk, first = [_detached(p) for p in w.trunk], _detached(w.first)
         if self._fold:
             trunk = [(_folded(*p), None) for p in trunk]
@@ -365,8 +370,11 @@ class HandWrittenUpdate:
         if not self.noisy:
             return
         for layer, ((gw, gb), sigma) in self._dense:
+            if sigma is None:  # a plain layer of a noisy network (the trunk, by default)
+                continue
             eps_w, eps_b = layer.noise()
             torch.mul(gw, eps_w, out=sigma[0])
-            torch.mul(gb, eps_b, out=sigma[1])
+            if sigma[1] is not None:
+                torch.mul(gb, eps_b, out=sigma[1])
         for j, (gw, sigma_w) in enumerate(self._reads_slots):
             torch.mul(gw, self.online.reads_noise(j), out=sigma_w)

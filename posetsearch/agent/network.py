@@ -45,6 +45,7 @@ class Dense(nn.Module):
     - ``groups=G``: ``x_GBI @ W_GIO + b_G1O``, G independent layers in one ``baddbmm``.
 
     Noisy weights are ``mu + sigma * eps`` in training mode and ``mu`` in eval mode.
+    ``noisy_bias=False`` keeps the bias plain (the authors' noisy layers: weights only).
     """
 
     def __init__(
@@ -53,8 +54,9 @@ class Dense(nn.Module):
         fan_out: int,
         groups: int = 0,
         noisy: bool = False,
-        sigma0: float = 0.5,
+        sigma0: float = 0.4,
         blocks: int = 1,
+        noisy_bias: bool = True,
     ) -> None:
         super().__init__()
         if fan_out % blocks:
@@ -73,7 +75,8 @@ class Dense(nn.Module):
         self.bias = nn.Parameter(torch.empty(b_shape).uniform_(-bound, bound))
         if noisy:
             self.sigma_weight = nn.Parameter(torch.full(w_shape, sigma0 / math.sqrt(fan_in)))
-            self.sigma_bias = nn.Parameter(torch.full(b_shape, sigma0 / math.sqrt(fan_in)))
+            if noisy_bias:
+                self.sigma_bias = nn.Parameter(torch.full(b_shape, sigma0 / math.sqrt(fan_in)))
             if groups:
                 in_shape, out_shape = (groups, fan_in, 1), (groups, 1, fan_out)
             else:
@@ -96,7 +99,9 @@ class Dense(nn.Module):
         if not (self.noisy and self.training):
             return self.weight, self.bias
         eps_w, eps_b = self.noise()
-        return self.weight + self.sigma_weight * eps_w, self.bias + self.sigma_bias * eps_b
+        sigma_b = getattr(self, "sigma_bias", None)
+        bias = self.bias if sigma_b is None else self.bias + sigma_b * eps_b
+        return self.weight + self.sigma_weight * eps_w, bias
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.noisy and self.training:
@@ -172,8 +177,10 @@ class BranchingQNetwork(nn.Module):
         trunk: Sequence[int] = (512, 256),
         module_hidden: Sequence[int] = (128,),
         noisy: bool = False,
-        sigma0: float = 0.5,
+        sigma0: float = 0.4,
         independent: bool = False,
+        noisy_trunk: bool = False,
+        noisy_bias: bool = False,
     ) -> None:
         super().__init__()
         flat = [i for level in levels for i in level]
@@ -183,7 +190,9 @@ class BranchingQNetwork(nn.Module):
             raise ValueError("an independent structure has one level")
         self.bins = list(bins)
         self.levels_idx = [list(level) for level in levels]
+        # ``noisy``: the action modules' layers are noisy; the trunk too with ``noisy_trunk``
         self.independent, self.noisy = independent, noisy
+        self.noisy_trunk, self.noisy_bias = noisy and noisy_trunk, noisy and noisy_bias
         self.m, self.k = len(bins), max(bins)
         self.order = flat  # module indices in level order: the stacking order
         self.level_sizes = [len(level) for level in levels]
@@ -191,16 +200,19 @@ class BranchingQNetwork(nn.Module):
         groups = self.m if independent else 0
         sizes = [obs_dim, *trunk]
         t = self.trunk_out = sizes[-1]
+        nb = self.noisy_bias
         self.trunk = nn.ModuleList(
-            Dense(a, b, groups=groups, noisy=noisy, sigma0=sigma0)
+            Dense(a, b, groups=groups, noisy=self.noisy_trunk, sigma0=sigma0, noisy_bias=nb)
             for a, b in zip(sizes[:-1], sizes[1:], strict=True)
         )
         head = [*module_hidden, self.k]
         self.first_width = h = head[0]
         if independent:
-            self.first = Dense(t, h, groups=self.m, noisy=noisy, sigma0=sigma0)
+            self.first = Dense(t, h, groups=self.m, noisy=noisy, sigma0=sigma0, noisy_bias=nb)
         else:
-            self.first = Dense(t, self.m * h, noisy=noisy, sigma0=sigma0, blocks=self.m)
+            self.first = Dense(
+                t, self.m * h, noisy=noisy, sigma0=sigma0, blocks=self.m, noisy_bias=nb
+            )
         # each module's whole fan-in: the trunk's output and the padded softmax of every
         # module above
         fan_ins = [t + self.k * off for off, m_j in self._levels() for _ in range(m_j)]
@@ -220,9 +232,10 @@ class BranchingQNetwork(nn.Module):
                 self.first.bias[cols].uniform_(-bound, bound)
                 if noisy:
                     self.first.sigma_weight[:, cols].fill_(sigma0 / math.sqrt(t + rows))
+                if nb:
                     self.first.sigma_bias[cols].fill_(sigma0 / math.sqrt(t + rows))
         self.layers = nn.ModuleList(
-            Dense(a, b, groups=self.m, noisy=noisy, sigma0=sigma0)
+            Dense(a, b, groups=self.m, noisy=noisy, sigma0=sigma0, noisy_bias=nb)
             for a, b in zip(head[:-1], head[1:], strict=True)
         )
         mask = torch.zeros(self.m, 1, self.k, dtype=torch.bool)
@@ -297,25 +310,43 @@ class BranchingQNetwork(nn.Module):
         j = max(j for j, off in enumerate(self.level_offsets) if off <= p)
         h = self.first_width
         views: list[torch.Tensor] = []
-        w, b = of(self.first)
+        w, b = of(self.first)  # b is None where a noisy layer's bias is plain
         if self.independent:
-            views += [w[p], b[p]]
+            views += [w[p]] if b is None else [w[p], b[p]]
         else:
-            views += [w.view(w.shape[0], self.m, h)[:, p], b.view(self.m, h)[p]]
+            views.append(w.view(w.shape[0], self.m, h)[:, p])
+            views += [] if b is None else [b.view(self.m, h)[p]]
         for u in range(j):  # its rows for the softmax of each level above
             (wr, _) = of(self.reads[u])
             q = p - self.level_offsets[u + 1]
             views.append(wr.view(wr.shape[0], -1, h)[:, q])
         for layer in self.layers:
             w, b = of(layer)
-            views += [w[p], b[p]]
+            views += [w[p]] if b is None else [w[p], b[p]]
         return views
 
     def module_sigmas(self, index: int) -> list[torch.Tensor]:
-        """Every sigma entry of module ``index``'s own noisy layers (for u_sigma)."""
+        """Every sigma entry of module ``index``'s own noisy layers, weights and (when noisy)
+        biases: the union u_sigma of METHOD.md 4 (``probe.sigma_statistic: union``)."""
         return self.module_views(
             index, lambda layer: (layer.sigma_weight, getattr(layer, "sigma_bias", None))
         )
+
+    def module_layer_sigmas(self, index: int) -> list[torch.Tensor]:
+        """Module ``index``'s weight sigmas, one flat tensor per layer of the module: its
+        first layer (its columns for the trunk's output and its rows for the softmax of each
+        level above, one matrix as in the authors' network) and each further layer. The
+        authors' u_sigma takes the std of each and weights them by their sizes."""
+        p = self.order.index(index)
+        j = max(j for j, off in enumerate(self.level_offsets) if off <= p)
+        h = self.first_width
+        w = self.first.sigma_weight
+        first = [w[p] if self.independent else w.view(w.shape[0], self.m, h)[:, p]]
+        for u in range(j):
+            wr = self.reads[u].sigma_weight
+            first.append(wr.view(wr.shape[0], -1, h)[:, p - self.level_offsets[u + 1]])
+        layers = [torch.cat([t.reshape(-1) for t in first])]
+        return layers + [layer.sigma_weight[p].reshape(-1) for layer in self.layers]
 
     def valid_mask(self) -> torch.Tensor | None:
         """(M, K) True where a bin exists; None when every module has K bins."""

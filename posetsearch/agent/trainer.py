@@ -19,7 +19,7 @@ import torch
 
 from ..envs.discretise import DiscretiseActions
 from ..envs.make import ModuleInfo, make_env
-from ..spec import AgentSpec, Spec
+from ..spec import AgentSpec, EpsilonSpec, Spec
 from ..structure import Structure
 from .learner import DoubleDQNLearner
 from .network import BranchingQNetwork
@@ -135,8 +135,7 @@ class EpsilonSchedule:
     """Per-module exploration probability by step (linear or piecewise-linear), with the
     spec's points read once: it is asked at every env step."""
 
-    def __init__(self, agent: AgentSpec) -> None:
-        eps = agent.epsilon
+    def __init__(self, eps: EpsilonSpec) -> None:
         points = eps.points or [(0, eps.start), (eps.decay_steps, eps.end)]
         self.steps = [int(p[0]) for p in points]
         self.values = [float(p[1]) for p in points]
@@ -153,8 +152,11 @@ class EpsilonSchedule:
 
 
 def epsilon_at(agent: AgentSpec, step: int) -> float:
-    """Per-module exploration probability at ``step`` (linear or piecewise-linear)."""
-    return EpsilonSchedule(agent)(step)
+    """Per-module exploration probability at ``step`` (linear or piecewise-linear) of the
+    schedule ``agent`` explores with: ``epsilon`` for ddqn, ``noisy_epsilon`` for noisy-ddqn
+    (0 where that is null: the noise alone explores)."""
+    eps = agent.noisy_epsilon if agent.algorithm == "noisy-ddqn" else agent.epsilon
+    return 0.0 if eps is None else EpsilonSchedule(eps)(step)
 
 
 class Trainer:
@@ -187,16 +189,23 @@ class Trainer:
         levels = [[index[n] for n in level] for level in structure.levels]
         self.bins = np.array([m.bins for m in self.modules])
         self._bins_list = self.bins.tolist()
-        self._epsilon = EpsilonSchedule(self.agent)
+        noisy = self.agent.algorithm == "noisy-ddqn"
+        eps = self.agent.noisy_epsilon if noisy else self.agent.epsilon
+        self._epsilon = None if eps is None else EpsilonSchedule(eps)
+        # an episode end the target must not bootstrap through: termination, and also a time
+        # limit when agent.bootstrap_truncation is off (the authors' code)
+        self._truncation_ends_return = not self.agent.bootstrap_truncation
         self.net = BranchingQNetwork(
             obs_dim,
             self.bins.tolist(),
             levels,
             spec.network.trunk,
             spec.network.module_hidden,
-            noisy=self.agent.algorithm == "noisy-ddqn",
+            noisy=noisy,
             sigma0=spec.network.noisy_sigma0,
             independent=structure.independent,
+            noisy_trunk=spec.network.noisy_trunk,
+            noisy_bias=spec.network.noisy_bias,
         ).to(self.device)
         self.learner = DoubleDQNLearner(self.net, self.agent, self.seed)
         self.buffer = ReplayBuffer(
@@ -232,9 +241,10 @@ class Trainer:
             return self.rng.integers(0, self.bins)
         if greedy is None:
             greedy = q_MK.argmax(dim=-1).tolist()
-        if self.agent.algorithm == "noisy-ddqn":
-            return np.array(greedy, dtype=np.int64)  # the noise explores
-        if self.agent.exploration == "gaussian":
+        noisy = self.agent.algorithm == "noisy-ddqn"
+        if noisy and self._epsilon is None:
+            return np.array(greedy, dtype=np.int64)  # the noise alone explores
+        if self.agent.exploration == "gaussian" and not noisy:
             cont = self.env.table_MK[np.arange(len(self.modules)), greedy]
             cont = cont + self.rng.normal(0.0, self.agent.gaussian_std, size=cont.shape)
             return self.env.to_bins(cont)
@@ -329,7 +339,8 @@ class Trainer:
                 action, q_MK = self.act(obs)
             next_obs, reward, terminated, truncated, _ = self.env.step(action)
             done = terminated or truncated
-            self.buffer.add(obs, action, reward, next_obs, terminated, done)
+            ends_return = terminated or (truncated and self._truncation_ends_return)
+            self.buffer.add(obs, action, reward, next_obs, ends_return, done)
             self.step += 1
             ep_return += float(reward)
             ep_len += 1

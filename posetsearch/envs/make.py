@@ -206,3 +206,20 @@ def resolve_modules(env: gym.Env, actions: ActionsSpec) -> list[ModuleInfo]:
         ModuleInfo(name, i, bins[i], float(space.low[i]), float(space.high[i]))
         for i, name in enumerate(names)
     ]
+
+
+# gymnasium MuJoCo tasks with no termination: every episode runs to its time limit
+_NEVER_TERMINATE = {"HalfCheetahEnv", "SwimmerEnv", "ReacherEnv", "PusherEnv"}
+
+
+def episodes_run_to_limit(env: gym.Env) -> bool | None:
+    """True if every episode of ``env`` runs to its time limit (it never terminates), False if
+    episodes may end earlier, None if unknown. Lets ``validate`` tell a warm-up that cannot fit
+    the step guard from one that may not."""
+    base = env.unwrapped
+    if type(base).__name__ in _NEVER_TERMINATE:
+        return True
+    unhealthy = getattr(base, "_terminate_when_unhealthy", None)
+    if unhealthy is not None:
+        return not unhealthy
+    return None
