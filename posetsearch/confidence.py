@@ -1,20 +1,31 @@
-"""How firm an inferred structure is: a bootstrap over runs, and when the order settled.
+"""How firm an inferred structure is, from four signals that each say something different.
 
 The paper gives no such measure; our own Hopper measurements (issue 8) found the answer
 flipping between runs, so every inference reports one.
 
+- **Subsets of runs**: infer from every run alone, from every leave-one-out set, and from
+  every subset size in between (sampled when there are many): how often a user with fewer
+  runs would get the same structure, and how many runs that takes to reach 90%.
 - **Bootstrap**: resample the ``n`` runs with replacement ``B`` times (seeded), re-run the
   averaging, clustering and ordering on each resample, and count for every pair of modules how
-  often one is above the other or they share a level.
+  often one is above the other or they share a level. With ``n`` runs there are only
+  ``C(2n - 1, n)`` distinct resamples (10 for n = 3): the bootstrap alone cannot say "firm".
 - **Settling**: re-infer from the first ``t`` episodes of every run for growing ``t`` and
-  record the agreement with the final structure.
+  record the agreement with the final structure; the last quarter of that curve must agree.
+- **Stop rule**: whether the stop rule ended every run, or the step guard cut some short.
+
+The verdict is "firm" only when all four hold (:func:`assess`); otherwise it names the
+checks that failed and the most likely alternatives.
 """
 
 from __future__ import annotations
 
+import itertools
+import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -60,6 +71,7 @@ class Confidence:
     same_MM: np.ndarray  # fraction with a and b on one level
     alternatives: tuple[tuple[tuple[tuple[int, ...], ...], float], ...]  # most frequent first
     verdict: str
+    distinct: int = 0  # distinct resamples (multisets of runs) among them
 
     def to_json(self, names: Sequence[str]) -> dict:
         def named(levels):
@@ -68,6 +80,7 @@ class Confidence:
         return {
             "method": "bootstrap over runs",
             "resamples": self.resamples,
+            "distinct_resamples": self.distinct,
             "exact": self.exact,
             "verdict": self.verdict,
             "pairs": [
@@ -125,8 +138,12 @@ def bootstrap(
     chosen_t = tuple(tuple(level) for level in chosen)
     exact = counts[chosen_t] / resamples
     ranked = tuple((levels, n / resamples) for levels, n in counts.most_common())
+    possible = math.comb(2 * len(runs) - 1, len(runs))
     if exact >= firm:
-        verdict = f"firm: {exact:.0%} of {resamples} resamples give this structure"
+        verdict = (
+            f"{exact:.0%} of {resamples} resamples ({len(cache)} distinct of {possible} "
+            "possible) give this structure"
+        )
     else:
         top = [lv for lv, _ in ranked[:2]]
         if len(top) == 1:
@@ -135,7 +152,7 @@ def bootstrap(
             f"ambiguous between {_describe(top[0], names)} ({counts[top[0]] / resamples:.0%}) "
             f"and {_describe(top[1], names)} ({counts[top[1]] / resamples:.0%})"
         )
-    return Confidence(resamples, exact, above, same, ranked, verdict)
+    return Confidence(resamples, exact, above, same, ranked, verdict, len(cache))
 
 
 def settling(
@@ -155,3 +172,196 @@ def settling(
         levels = infer_levels([r[:, :t] for r in runs], cluster, seed, highest_on_top)
         out.append((t, agreement(levels, final), levels))
     return out
+
+
+@dataclass(frozen=True)
+class SubsetSupport:
+    """How often subsets of ``size`` runs infer the chosen structure."""
+
+    size: int
+    subsets: int  # subsets inferred (all of them, or a seeded sample)
+    exact: float  # fraction giving exactly the chosen structure
+    agreement: float  # mean pairwise agreement with it
+    alternatives: tuple[tuple[tuple[tuple[int, ...], ...], int], ...]  # other answers, counts
+
+
+def subset_support(
+    runs: Sequence[np.ndarray],
+    chosen: Sequence[Sequence[int]],
+    cluster: ClusterSpec,
+    seed: int,
+    max_subsets: int = 10,
+    highest_on_top: bool = False,
+) -> list[SubsetSupport]:
+    """Infer from subsets of the runs for every size 1 .. n - 1: each run alone, ..., each
+    leave-one-out set. Sizes with more than ``max_subsets`` subsets are sampled (seeded)."""
+    n = len(runs)
+    chosen_t = tuple(tuple(level) for level in chosen)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 9]))
+    out = []
+    for size in range(1, n):
+        combos = list(itertools.combinations(range(n), size))
+        if len(combos) > max_subsets:
+            pick = rng.choice(len(combos), size=max_subsets, replace=False)
+            combos = [combos[i] for i in sorted(pick)]
+        answers = [
+            infer_levels([runs[i] for i in combo], cluster, seed, highest_on_top)
+            for combo in combos
+        ]
+        counts = Counter(answers)
+        others = tuple((lv, c) for lv, c in counts.most_common() if lv != chosen_t)
+        out.append(
+            SubsetSupport(
+                size,
+                len(answers),
+                counts[chosen_t] / len(answers),
+                float(np.mean([agreement(a, chosen_t) for a in answers])),
+                others,
+            )
+        )
+    return out
+
+
+@dataclass(frozen=True)
+class Check:
+    """One signal of the verdict: whether it holds, and what it measured."""
+
+    name: str
+    ok: bool
+    detail: str
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """The verdict on an inferred structure and the four checks behind it."""
+
+    firm: bool
+    verdict: str
+    checks: tuple[Check, ...]
+    subsets: tuple[SubsetSupport, ...]
+    runs_for_90: int | None  # smallest subset size at which 90% infer it; None: none below n
+    bootstrap: Confidence | None
+
+    def to_json(self, names: Sequence[str]) -> dict[str, Any]:
+        def named(levels):
+            return [[names[i] for i in level] for level in levels]
+
+        data: dict[str, Any] = (
+            self.bootstrap.to_json(names)
+            if self.bootstrap is not None
+            else {"method": "bootstrap over runs", "resamples": 0}
+        )
+        data.update(
+            {
+                "verdict": self.verdict,
+                "firm": self.firm,
+                "checks": [{"name": c.name, "ok": c.ok, "detail": c.detail} for c in self.checks],
+                "subsets": [
+                    {
+                        "size": s.size,
+                        "subsets": s.subsets,
+                        "exact": s.exact,
+                        "agreement": s.agreement,
+                        "alternatives": [
+                            {"levels": named(lv), "count": c} for lv, c in s.alternatives
+                        ],
+                    }
+                    for s in self.subsets
+                ],
+                "runs_for_90": self.runs_for_90,
+            }
+        )
+        return data
+
+
+def assess(
+    chosen: Sequence[Sequence[int]],
+    n_runs: int,
+    boot: Confidence | None,
+    subsets: Sequence[SubsetSupport],
+    settled: Sequence[tuple[int, float, Any]],
+    runs_at_guard: Sequence[int],
+    names: Sequence[str],
+    firm: float = 0.9,
+) -> Assessment:
+    """Combine the four signals into one verdict; "firm" needs every check to hold:
+
+    1. runs: every leave-one-out set of runs gives the structure in at least ``firm`` of the
+       cases, and at least half the runs alone give it (n >= 2);
+    2. bootstrap: at least ``firm`` of the resamples give it (its distinct count is reported);
+    3. settling: every point of the last quarter of the settling curve agrees fully;
+    4. stop: the stop rule, not the step guard, ended every run.
+    """
+    checks = []
+    by_size = {s.size: s for s in subsets}
+    if n_runs < 2:
+        checks.append(Check("runs", False, "one run: nothing to compare it with"))
+    else:
+        alone, loo = by_size[1], by_size[n_runs - 1]
+        ok = loo.exact >= firm and alone.exact >= 0.5
+        checks.append(
+            Check(
+                "runs",
+                ok,
+                f"each run alone gives it {alone.exact:.0%} ({alone.subsets} runs), "
+                f"leave-one-out {loo.exact:.0%} ({loo.subsets} sets)",
+            )
+        )
+    if boot is None:
+        checks.append(Check("bootstrap", False, "not measured (needs n >= 2, bootstrap > 0)"))
+    else:
+        checks.append(
+            Check(
+                "bootstrap",
+                boot.exact >= firm,
+                f"{boot.exact:.0%} of {boot.resamples} resamples ({boot.distinct} distinct)",
+            )
+        )
+    if settled:
+        last_t = settled[-1][0]
+        tail = [a for t, a, _ in settled if t >= 0.75 * last_t]
+        checks.append(
+            Check(
+                "settling",
+                min(tail) >= 1.0,
+                f"agreement over the last quarter of the settling curve: min {min(tail):.2f} "
+                f"over {len(tail)} point(s)",
+            )
+        )
+    else:
+        checks.append(Check("settling", False, "not measured (cluster.settling is 0)"))
+    checks.append(
+        Check(
+            "stop",
+            not runs_at_guard,
+            "the stop rule ended every run"
+            if not runs_at_guard
+            else f"{len(runs_at_guard)} of {n_runs} run(s) ended at the step guard",
+        )
+    )
+    runs_for_90 = next((s.size for s in subsets if s.exact >= firm), None)
+    is_firm = all(c.ok for c in checks)
+    if is_firm:
+        verdict = "firm: all four checks hold (runs, bootstrap, settling, stop)"
+    else:
+        failed = ", ".join(c.name for c in checks if not c.ok)
+        alternatives = _alternatives(chosen, boot, subsets, names)
+        verdict = f"not firm (failed: {failed})" + (
+            f"; most likely alternatives: {alternatives}" if alternatives else ""
+        )
+    return Assessment(is_firm, verdict, tuple(checks), tuple(subsets), runs_for_90, boot)
+
+
+def _alternatives(chosen, boot, subsets, names, top: int = 2) -> str:
+    """The most frequent other answers, from the bootstrap (or the subsets without it)."""
+    chosen_t = tuple(tuple(level) for level in chosen)
+    if boot is not None:
+        ranked = [(lv, f"{f:.0%} of resamples") for lv, f in boot.alternatives if lv != chosen_t]
+    else:
+        counts: Counter = Counter()
+        for s in subsets:
+            for lv, c in s.alternatives:
+                counts[lv] += c
+        ranked = [(lv, f"{c} subset(s)") for lv, c in counts.most_common()]
+    return ", ".join(f"{_describe(lv, names)} ({what})" for lv, what in ranked[:top])
+

@@ -217,6 +217,7 @@ class InferResult:
         lines += [
             f"  elbow: {clustering.get('rule', '')}",
             f"  confidence: {extra.get('confidence', {}).get('verdict', 'n/a')}",
+            *_check_lines(extra.get("confidence", {})),
             "  settling (episodes per run: agreement with the final structure): "
             + ", ".join(
                 f"{p['episodes']}: {p['agreement']:.2f}" for p in extra.get("settling", [])
@@ -226,6 +227,22 @@ class InferResult:
             "structure.png, confidence.png, settling.png, series_mean.csv, traces/",
         ]
         return "\n".join(lines)
+
+
+def _check_lines(confidence: dict[str, Any]) -> list[str]:
+    lines = [
+        f"    [{'ok' if c['ok'] else 'FAILED'}] {c['name']}: {c['detail']}"
+        for c in confidence.get("checks", [])
+    ]
+    subsets = confidence.get("subsets", [])
+    if subsets:
+        sizes = ", ".join(f"{s['size']} run(s) {s['exact']:.0%}" for s in subsets)
+        need = confidence.get("runs_for_90")
+        lines.append(
+            f"    subsets of runs giving this structure: {sizes}; 90% reached with "
+            + (f"{need} run(s)" if need else "no fewer than all the runs")
+        )
+    return lines
 
 
 def stage1_report(spec: Spec, runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -399,7 +416,7 @@ def _infer_locked(
     top_high = spec.highest_u_on_top
     clustering, mean_ML, std_ML = infer_from_runs(series, spec.cluster, spec.seed, top_high)
     cluster_seconds = time.perf_counter() - t0
-    from .confidence import bootstrap, settling
+    from .confidence import assess, bootstrap, settling, subset_support
 
     confidence = None
     if spec.cluster.bootstrap > 0 and len(series) > 1:
@@ -423,6 +440,21 @@ def _infer_locked(
         )
         if spec.cluster.settling > 0
         else []
+    )
+    subsets = (
+        subset_support(series, clustering.levels, spec.cluster, spec.seed, highest_on_top=top_high)
+        if len(series) > 1
+        else []
+    )
+    stage1 = stage1_report(spec, runs)
+    assessment = assess(
+        clustering.levels,
+        len(series),
+        confidence,
+        subsets,
+        settled,
+        stage1["runs_at_step_guard"],
+        names,
     )
     structure = Structure(
         tuple(tuple(names[i] for i in level) for level in clustering.levels), label="inferred"
@@ -469,16 +501,8 @@ def _infer_locked(
         "order": "highest u on top" if top_high else "lowest u on top",
         "seconds": round(cluster_seconds, 3),
     }
-    file_data["stage1"] = stage1_report(spec, runs)
-    file_data["confidence"] = (
-        confidence.to_json(names)
-        if confidence is not None
-        else {
-            "method": "bootstrap over runs",
-            "resamples": 0,
-            "verdict": "not measured: needs n >= 2 runs and cluster.bootstrap > 0",
-        }
-    )
+    file_data["stage1"] = stage1
+    file_data["confidence"] = assessment.to_json(names)
     file_data["settling"] = [
         {"episodes": t, "agreement": a, "levels": [[names[i] for i in lv] for lv in levels]}
         for t, a, levels in settled

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from posetsearch.cluster import infer_from_runs, relative
-from posetsearch.confidence import agreement, bootstrap, infer_levels, settling
+from posetsearch.confidence import (
+    agreement,
+    assess,
+    bootstrap,
+    infer_levels,
+    settling,
+    subset_support,
+)
 from posetsearch.probes import SettledStopRule
 from posetsearch.spec import ClusterSpec
 
@@ -44,8 +51,49 @@ def test_clear_order_is_firm():
     chosen = infer_levels(runs, CLUSTER, seed=0)
     assert chosen == ((0,), (1, 2))
     conf = bootstrap(runs, chosen, CLUSTER, seed=0, resamples=20, names=["a", "b", "c"])
-    assert conf.exact == 1.0 and conf.verdict.startswith("firm")
+    assert conf.exact == 1.0 and "100% of 20 resamples" in conf.verdict
     assert conf.above_MM[0, 1] == 1.0 and conf.above_MM[1, 0] == 0.0
+    assert conf.distinct <= 35  # C(7, 4) multisets of 4 runs
+    subsets = subset_support(runs, chosen, CLUSTER, seed=0)
+    assert [s.size for s in subsets] == [1, 2, 3] and all(s.exact == 1.0 for s in subsets)
+    settled = settling(runs, chosen, CLUSTER, seed=0, points=4)
+    verdict = assess(chosen, 4, conf, subsets, settled, [], ["a", "b", "c"])
+    assert verdict.firm and verdict.verdict.startswith("firm") and verdict.runs_for_90 == 1
+
+
+def _three_runs_three_answers():
+    """Three runs whose module levels cross: each run alone puts another module on top."""
+    return [
+        runs_with(levels, n=1, noise=0.0, seed=i)[0]
+        for i, levels in enumerate([[-3.0, -1.0, -1.05], [-1.0, -3.0, -1.05], [-3.0, -1.1, -1.0]])
+    ]
+
+
+def test_a_full_bootstrap_is_not_firm_when_single_runs_disagree():
+    runs = _three_runs_three_answers()
+    chosen = infer_levels(runs, CLUSTER, seed=0)
+    subsets = subset_support(runs, chosen, CLUSTER, seed=0)
+    alone = subsets[0]
+    assert alone.size == 1 and alone.subsets == 3 and alone.exact < 1.0
+    # a bootstrap that agreed fully (as one over 3 runs can: 10 distinct resamples) is not
+    # enough on its own
+    full = bootstrap(runs, chosen, CLUSTER, seed=0, resamples=10, names=list("abc"))
+    full = type(full)(10, 1.0, full.above_MM, full.same_MM, ((chosen, 1.0),), "", 10)
+    verdict = assess(chosen, 3, full, subsets, [(10, 1.0, chosen)], [], list("abc"))
+    assert not verdict.firm and "runs" in verdict.verdict.split("failed:")[1]
+
+
+def test_settling_that_disagrees_or_runs_at_the_guard_are_not_firm():
+    runs = runs_with([-3.0, -1.0, -1.05], n=3, noise=0.02, seed=0)
+    chosen = infer_levels(runs, CLUSTER, seed=0)
+    subsets = subset_support(runs, chosen, CLUSTER, seed=0)
+    conf = bootstrap(runs, chosen, CLUSTER, seed=0, resamples=10, names=list("abc"))
+    curve = [(40, 1.0, chosen), (50, 0.0, ((1,), (0, 2))), (60, 1.0, chosen)]
+    unsettled = assess(chosen, 3, conf, subsets, curve, [], list("abc"))
+    assert not unsettled.firm and "failed: settling" in unsettled.verdict
+    at_guard = assess(chosen, 3, conf, subsets, curve[2:], [0, 2], list("abc"))
+    assert not at_guard.firm and "failed: stop" in at_guard.verdict
+    assert assess(chosen, 3, conf, subsets, curve[2:], [], list("abc")).firm
 
 
 def test_nearly_equal_modules_are_reported_ambiguous():

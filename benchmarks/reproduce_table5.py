@@ -1,0 +1,238 @@
+"""Reproduce the paper's Table 5: how often posetsearch infers the paper's structures.
+
+Runs ``posetsearch infer`` on the paper specs for every env x estimator x seed (resumable:
+a finished inference is read back, an interrupted one continues with ``--resume``), then
+writes ``table5.csv`` (one row per inference) and ``table5.md`` (the rows and, per env x
+estimator, the counts and the calibration of the "firm" verdicts) into ``--out``.
+
+    python benchmarks/reproduce_table5.py                      # Hopper and Walker2d, q and sigma
+    python benchmarks/reproduce_table5.py --envs Hopper-v5 --seeds 11 12 13
+    python benchmarks/reproduce_table5.py --table-only         # rebuild the tables from --out
+
+Seeds 11-15 are used nowhere else in the repository. Each inference runs its ``n`` stage-1
+runs in ``--workers`` processes (the local executor); a Walker2d inference at the paper
+setting takes about a quarter of an hour on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import platform
+import sys
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SPECS = {
+    "Hopper-v5": "hopper.yaml",
+    "Walker2d-v5": "walker.yaml",
+    "HalfCheetah-v5": "halfcheetah.yaml",
+    "Humanoid-v5": "humanoid.yaml",
+}
+COLUMNS = [
+    "env",
+    "estimator",
+    "seed",
+    "levels",
+    "agree_paper",
+    "agree_skeleton",
+    "paper_exact",
+    "paper_top",
+    "runs_reached_S",
+    "runs",
+    "steps",
+    "wall_seconds",
+    "firm",
+    "failed_checks",
+    "confirmed_by_other_seeds",
+]
+
+
+def describe(levels: Sequence[Sequence[str]]) -> str:
+    return " > ".join("{" + ", ".join(level) + "}" for level in levels)
+
+
+def run_one(
+    spec_path: Path,
+    estimator: str,
+    seed: int,
+    out: Path,
+    workers: int | None,
+    sets: Sequence[str],
+    quiet: bool,
+    recluster: bool,
+) -> dict:
+    """One inference, or the one already in ``out``; returns its structure file. With
+    ``recluster`` a finished inference is clustered and assessed again from its series
+    (``infer --resume`` on a finished stage 1 repeats only that part)."""
+    from posetsearch.api import infer
+    from posetsearch.spec import load_spec
+
+    done = out / "structure.json"
+    if recluster or not done.exists():
+        spec = load_spec(spec_path, [f"probe.estimator={estimator}", f"seed={seed}", *sets])
+        resume = (out / "traces").exists()
+        infer(spec, out=out, workers=workers, quiet=quiet, argv=sys.argv, resume=resume)
+    return json.loads(done.read_text(encoding="utf-8"))
+
+
+def row_of(env: str, estimator: str, seed: int, data: dict, references: dict) -> dict:
+    """One inference's line of the table."""
+    from posetsearch.confidence import agreement
+
+    levels = data["levels"]
+    paper = references.get(f"paper_{estimator}")
+    skeleton = references.get("skeleton")
+    runs = data["provenance"]["runs"]
+    confidence = data.get("confidence", {})
+    failed = [c["name"] for c in confidence.get("checks", []) if not c["ok"]]
+    return {
+        "env": env,
+        "estimator": estimator,
+        "seed": seed,
+        "levels": describe(levels),
+        "agree_paper": round(agreement(levels, paper), 3) if paper else None,
+        "agree_skeleton": round(agreement(levels, skeleton), 3) if skeleton else None,
+        "paper_exact": paper is not None
+        and [sorted(lv) for lv in levels] == [sorted(lv) for lv in paper],
+        "paper_top": paper is not None and sorted(levels[0]) == sorted(paper[0]),
+        "runs_reached_S": sum(bool(r.get("reached_target")) for r in runs),
+        "runs": len(runs),
+        "steps": sum(int(r["steps"]) for r in runs),
+        "wall_seconds": round(float(data["provenance"].get("wall_seconds", 0.0))),
+        "firm": bool(confidence.get("firm", False)),
+        "failed_checks": " ".join(failed),
+        "confirmed_by_other_seeds": None,
+    }
+
+
+def calibrate(rows: list[dict]) -> None:
+    """For each inference, the fraction of the other seeds (same env, estimator) that gave
+    the same structure: what a "firm" verdict promises."""
+    for row in rows:
+        others = [
+            r
+            for r in rows
+            if (r["env"], r["estimator"]) == (row["env"], row["estimator"])
+            and r["seed"] != row["seed"]
+        ]
+        if others:
+            same = sum(r["levels"] == row["levels"] for r in others)
+            row["confirmed_by_other_seeds"] = round(same / len(others), 3)
+
+
+def markdown(rows: list[dict], machine: str, command: str) -> str:
+    out = io.StringIO()
+    out.write("# Table 5, reproduced\n\n")
+    out.write(f"`{command}` on {machine}, {datetime.now(UTC).strftime('%Y-%m-%d')}.\n\n")
+    out.write(
+        "| env | u | seed | levels (top first) | agree paper | paper answer | paper top "
+        "| S reached | steps | wall s | verdict | other seeds agree |\n"
+    )
+    out.write("|---|---|---:|---|---:|:-:|:-:|:-:|---:|---:|---|---:|\n")
+    for r in rows:
+        verdict = "firm" if r["firm"] else f"not firm ({r['failed_checks']})"
+        confirmed = r["confirmed_by_other_seeds"]
+        out.write(
+            f"| {r['env']} | {r['estimator']} | {r['seed']} | {r['levels']} | "
+            f"{r['agree_paper']} | {'yes' if r['paper_exact'] else 'no'} | "
+            f"{'yes' if r['paper_top'] else 'no'} | {r['runs_reached_S']}/{r['runs']} | "
+            f"{r['steps']:,} | {r['wall_seconds']} | {verdict} | "
+            f"{'' if confirmed is None else f'{confirmed:.0%}'} |\n"
+        )
+    out.write(
+        "\n| env | u | inferences | paper answer | paper top level | every run reached S "
+        "| firm | firm and every other seed agrees |\n|---|---|---:|---:|---:|---:|---:|---:|\n"
+    )
+    groups = sorted({(r["env"], r["estimator"]) for r in rows})
+    for env, est in groups:
+        g = [r for r in rows if (r["env"], r["estimator"]) == (env, est)]
+        firm = [r for r in g if r["firm"]]
+        confirmed = sum(r["confirmed_by_other_seeds"] == 1.0 for r in firm)
+        out.write(
+            f"| {env} | {est} | {len(g)} | {sum(r['paper_exact'] for r in g)} | "
+            f"{sum(r['paper_top'] for r in g)} | "
+            f"{sum(r['runs_reached_S'] == r['runs'] for r in g)} | {len(firm)} | "
+            f"{confirmed} of {len(firm)} |\n"
+        )
+    return out.getvalue()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--envs", nargs="+", default=["Hopper-v5", "Walker2d-v5"], choices=sorted(SPECS)
+    )
+    parser.add_argument("--estimators", nargs="+", default=["q", "sigma"], choices=["q", "sigma"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[11, 12, 13, 14, 15])
+    parser.add_argument("--out", type=Path, default=Path("runs/table5"))
+    parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        help="a spec override for every inference (path=value)",
+    )
+    parser.add_argument(
+        "--table-only",
+        action="store_true",
+        help="only rebuild the tables from the inferences already in --out",
+    )
+    parser.add_argument(
+        "--recluster",
+        action="store_true",
+        help="cluster and assess the finished inferences in --out again (no new stage 1)",
+    )
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+
+    from posetsearch.errors import PosetsearchError
+    from posetsearch.runs import atomic_write_text
+    from posetsearch.spec import load_spec
+
+    rows = []
+    for env in args.envs:
+        spec_path = ROOT / "specs" / SPECS[env]
+        references = load_spec(spec_path).reference_structures
+        for est in args.estimators:
+            for seed in args.seeds:
+                out = args.out / env / est / f"seed_{seed}"
+                if args.table_only and not (out / "structure.json").exists():
+                    continue
+                try:
+                    data = run_one(
+                        spec_path,
+                        est,
+                        seed,
+                        out,
+                        args.workers,
+                        args.sets,
+                        args.quiet,
+                        args.recluster and (out / "structure.json").exists(),
+                    )
+                except PosetsearchError as exc:
+                    print(f"error: {exc}", file=sys.stderr)
+                    return 2
+                rows.append(row_of(env, est, seed, data, references))
+                print(f"{env} u_{est} seed {seed}: {rows[-1]['levels']}", file=sys.stderr)
+    calibrate(rows)
+    args.out.mkdir(parents=True, exist_ok=True)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=COLUMNS)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(args.out / "table5.csv", buf.getvalue())
+    machine = f"{platform.processor() or platform.machine()}, {platform.system()}"
+    command = "python benchmarks/reproduce_table5.py " + " ".join(argv or sys.argv[1:])
+    atomic_write_text(args.out / "table5.md", markdown(rows, machine, command.strip()))
+    print(f"wrote {args.out / 'table5.md'} and table5.csv ({len(rows)} inferences)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
