@@ -364,4 +364,3 @@ def _alternatives(chosen, boot, subsets, names, top: int = 2) -> str:
                 counts[lv] += c
         ranked = [(lv, f"{c} subset(s)") for lv, c in counts.most_common()]
     return ", ".join(f"{_describe(lv, names)} ({what})" for lv, what in ranked[:top])
-

@@ -386,7 +386,14 @@ def _infer_locked(
 
     started = time.perf_counter()
     has_runs = (out_dir / "traces").exists()
-    check_resumable(spec, out_dir, resume, started=has_runs, what="inference")
+    # stage 1 does not read the clustering (unless its stop rule re-infers), so a finished or
+    # interrupted stage 1 can be clustered again with other cluster options
+    free = {"reference_structures", "search", "train"}
+    if spec.probe.stop != "settled":
+        free.add("cluster")
+    check_resumable(
+        spec, out_dir, resume, started=has_runs, what="inference", may_differ=frozenset(free)
+    )
     n = len(plan.probe_jobs)
     cores = os.cpu_count() or 1
     if workers is not None and workers < 1:

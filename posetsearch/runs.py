@@ -135,9 +135,17 @@ def load_checkpoint(path: Path) -> tuple[Any, list[str]]:
     )
 
 
-def check_resumable(spec: Spec, out_dir: Path, resume: bool, started: bool, what: str) -> None:
+def check_resumable(
+    spec: Spec,
+    out_dir: Path,
+    resume: bool,
+    started: bool,
+    what: str,
+    may_differ: frozenset[str] = frozenset(),
+) -> None:
     """Refuse to overwrite an earlier run (``started``), or to resume one made from another
-    spec; ``what`` names the kind of run in the messages."""
+    spec; ``what`` names the kind of run in the messages. ``may_differ`` names the top-level
+    spec sections the resumed work does not depend on (an inference's clustering, say)."""
     saved = out_dir / "spec.resolved.yaml"
     if not resume:
         if started:
@@ -162,7 +170,9 @@ def check_resumable(spec: Spec, out_dir: Path, resume: bool, started: bool, what
         ) from None
     before = before.model_dump(mode="json")
     now = spec.model_dump(mode="json")
-    changed = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
+    changed = sorted(
+        k for k in set(before) | set(now) if before.get(k) != now.get(k) and k not in may_differ
+    )
     if changed:
         raise RunFolderError(
             f"the spec differs from the one this {what} started with (in {', '.join(changed)}); "

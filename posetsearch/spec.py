@@ -151,7 +151,7 @@ class NetworkSpec(_Model):
     noisy_trunk: bool = Field(
         default=False,
         description="noisy-ddqn only: noisy trunk layers too. false: only the action modules' "
-        "layers are noisy (the authors' code); true: every layer (posetsearch before 0.2).",
+        "layers are noisy (the authors' code); true: every layer (earlier builds).",
     )
     noisy_bias: bool = Field(
         default=False,
@@ -276,7 +276,7 @@ class ProbeSpec(_Model):
         default="layers",
         description="u_sigma: layers = the std of each of the module's noisy layers' weight "
         "sigmas, averaged weighted by each layer's weight count (the authors' code); union = "
-        "the std over the union of all its sigmas (posetsearch before 0.2), which the gap "
+        "the std over the union of all its sigmas (earlier builds), which the gap "
         "between the layers' sigma0/sqrt(fan_in) dominates.",
     )
     sigma_orientation: Literal["highest-on-top", "lowest-on-top"] = Field(
