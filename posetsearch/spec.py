@@ -27,6 +27,7 @@ from pydantic import (
 )
 
 from .errors import SpecError
+from .names import module_name_problem, plain_name_problem
 
 
 def _int_from_text(value: Any) -> Any:
@@ -127,6 +128,9 @@ class ActionsSpec(_Model):
         if isinstance(value, list) and all(isinstance(n, str) and n for n in value):
             if len(set(value)) != len(value):
                 raise ValueError("names must be unique")
+            for n in value:
+                if (problem := module_name_problem(n)) is not None:
+                    raise ValueError(f"module name {n[:60]!r} {problem}")
             return value
         raise ValueError("names must be 'auto' or a list of non-empty strings")
 
@@ -496,7 +500,12 @@ class Spec(_Model):
     name: str | None = Field(
         default=None, description="Experiment name (default: the spec file's stem)."
     )
-    seed: Int = Field(default=0, ge=0, description="Root seed; every run's seed derives from it.")
+    seed: Int = Field(
+        default=0,
+        ge=0,
+        lt=2**32,
+        description="Root seed (0 <= seed < 2^32); every run's seed derives from it.",
+    )
     device: Literal["auto", "cpu", "cuda"] = Field(
         default="auto", description="auto: CUDA when available, else CPU."
     )
@@ -512,6 +521,21 @@ class Spec(_Model):
         default_factory=dict,
         description="name -> levels of module names (top first), e.g. a skeleton order.",
     )
+
+    @field_validator("name")
+    @classmethod
+    def _check_name(cls, value: str | None) -> str | None:
+        if value is not None and (problem := plain_name_problem(value)) is not None:
+            raise ValueError(problem)
+        return value
+
+    @field_validator("reference_structures")
+    @classmethod
+    def _check_reference_names(cls, value: dict[str, Levels]) -> dict[str, Levels]:
+        for key in value:
+            if (problem := plain_name_problem(key)) is not None:
+                raise ValueError(f"name {key[:60]!r} {problem}")
+        return value
 
     _source: str = PrivateAttr(default="<spec>")
     _lines: dict[str, int] = PrivateAttr(default_factory=dict)
@@ -620,9 +644,88 @@ def _describe(errors: list[dict[str, Any]], source: str, root: yaml.Node | None)
         elif err["type"] == "missing":
             msg = "required field is missing"
         elif loc and "input" in err and err["type"] not in ("model_type", "dict_type"):
-            msg += f" (got {err['input']!r})"
+            msg += f" (got {_short(repr(err['input']))})"
         lines.append(f"{where}: {field}: {msg}")
     return "\n".join(lines)
+
+
+def _short(text: str, limit: int = 200) -> str:
+    """Values quoted in messages are cut: a spec may hold a huge value (an alias bomb)."""
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text):,} characters)"
+
+
+MAX_SPEC_BYTES = 1 << 20  # a spec is a page of YAML; 1 MiB leaves room for generated ones
+MAX_DEPTH = 64  # nesting a spec or --set value may have
+MAX_NODES = 100_000  # YAML nodes after aliases are expanded
+
+
+def check_yaml_tree(root: yaml.Node | None, source: str) -> None:
+    """Refuse what yaml.safe_load would accept but no spec needs: duplicate keys (PyYAML keeps
+    the last silently), nesting deeper than ``MAX_DEPTH``, and aliases that expand to more than
+    ``MAX_NODES`` nodes (a few hundred bytes of chained anchors can expand to billions)."""
+    stack: list[tuple[yaml.Node, int]] = [(root, 1)] if root is not None else []
+    visited = 0
+    while stack:
+        node, depth = stack.pop()
+        visited += 1
+        if visited > MAX_NODES:
+            raise SpecError(
+                f"the YAML expands to more than {MAX_NODES:,} nodes (through aliases '*'); a "
+                "spec needs far fewer: write the values out",
+                where=source,
+            )
+        if depth > MAX_DEPTH:
+            raise SpecError(
+                f"nesting deeper than {MAX_DEPTH} levels",
+                where=f"{source}:{node.start_mark.line + 1}",
+            )
+        if isinstance(node, yaml.MappingNode):
+            first: dict[str, int] = {}
+            for key, value in node.value:
+                line = key.start_mark.line + 1
+                if isinstance(key, yaml.ScalarNode):
+                    if key.value in first:
+                        raise SpecError(
+                            f"duplicate key '{_short(key.value, 60)}' (first at line "
+                            f"{first[key.value]}, again at line {line}); YAML would keep only "
+                            "the last",
+                            where=f"{source}:{line}",
+                        )
+                    first[key.value] = line
+                stack.append((key, depth + 1))
+                stack.append((value, depth + 1))
+        elif isinstance(node, yaml.SequenceNode):
+            stack.extend((child, depth + 1) for child in node.value)
+
+
+def _read_spec_text(path: Path, source: str) -> str:
+    """The spec file's text: a regular file of at most ``MAX_SPEC_BYTES`` (never a FIFO or a
+    device such as /dev/zero, which would hang or fill memory)."""
+    import os
+    import stat
+
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise SpecError("spec file not found", where=source) from None
+    except OSError as exc:
+        raise SpecError(f"cannot read spec file: {exc.strerror}", where=source) from None
+    if not stat.S_ISREG(info.st_mode):
+        raise SpecError("not a regular file (a spec is a YAML file)", where=source)
+    if info.st_size > MAX_SPEC_BYTES:
+        raise SpecError(
+            f"{info.st_size:,} bytes: a spec is at most {MAX_SPEC_BYTES:,} bytes", where=source
+        )
+    try:
+        with path.open("rb") as f:
+            data = f.read(MAX_SPEC_BYTES + 1)
+        if len(data) > MAX_SPEC_BYTES:
+            raise SpecError(f"a spec is at most {MAX_SPEC_BYTES:,} bytes", where=source)
+        return data.decode("utf-8")
+    except OSError as exc:
+        raise SpecError(f"cannot read spec file: {exc.strerror}", where=source) from None
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"cannot read spec file: not UTF-8 ({exc.reason})", where=source) from None
 
 
 _FREE_FORM = {"kwargs", "bins", "reference_structures", "space"}
@@ -637,6 +740,7 @@ def _apply_override(raw: dict[str, Any], text: str) -> None:
     if not all(parts):
         raise SpecError(f"malformed path {path_text!r}", where="--set")
     try:
+        check_yaml_tree(yaml.compose(value_text, Loader=yaml.SafeLoader), "--set")
         value = yaml.safe_load(value_text) if value_text.strip() else None
     except yaml.YAMLError as exc:
         raise SpecError(f"{path_text}: value is not valid YAML: {exc}", where="--set") from None
@@ -661,6 +765,11 @@ def _apply_override(raw: dict[str, Any], text: str) -> None:
                 )
             model = next_model
         if last:
+            # a mapping given for a section merges into it: --set 'probe={k: 2}' changes k
+            # and keeps the section's other keys (a free-form mapping is replaced whole)
+            old = node.get(part)
+            if isinstance(value, dict) and isinstance(old, dict) and model is not None:
+                value = {**old, **value}
             node[part] = value
         else:
             child = node.get(part)
@@ -709,14 +818,10 @@ def load_spec(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> 
     """Read, override and validate a spec file; every problem raises a :class:`SpecError`."""
     path = Path(path)
     source = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SpecError("spec file not found", where=source) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpecError(f"cannot read spec file: {exc}", where=source) from None
+    text = _read_spec_text(path, source)
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
+        check_yaml_tree(root, source)
         raw = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)

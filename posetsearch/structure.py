@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import networkx as nx
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from .errors import StructureError
 
@@ -111,7 +111,8 @@ def from_levels(levels: Iterable[Iterable[str]], label: str = "custom") -> Struc
 
 
 class _FileModel(BaseModel):
-    model_config = ConfigDict(extra="allow")
+    # strict: as strict as the published schema (no "-1" for a number, no false for an index)
+    model_config = ConfigDict(extra="allow", strict=True)
 
 
 class FileEnv(_FileModel):
@@ -120,6 +121,16 @@ class FileEnv(_FileModel):
 
 class FileModule(_FileModel):
     name: str = Field(description="Module name (unique).")
+
+    @field_validator("name")
+    @classmethod
+    def _check_name(cls, value: str) -> str:
+        from .names import module_name_problem
+
+        if (problem := module_name_problem(value)) is not None:
+            raise ValueError(f"module name {value[:60]!r} {problem}")
+        return value
+
     index: int = Field(ge=0, description="Index of the action dimension this module drives.")
     bins: int = Field(ge=2, description="Number of evenly spaced bins, both bounds included.")
     low: float = Field(description="Lowest action value (bin 0).")
@@ -260,7 +271,8 @@ def parse_structure(raw: Any, where: str) -> StructureFile:
                 f"not a structure file: format is {raw.get('format')!r}, expected {FORMAT!r}",
                 where=where,
             )
-        if raw.get("version") != VERSION:
+        version = raw.get("version")
+        if type(version) is not int or version != VERSION:  # true == 1 in Python, not in JSON
             raise StructureError(
                 f"structure file version {raw.get('version')!r} is not supported "
                 f"(this posetsearch reads version {VERSION})",
@@ -278,11 +290,28 @@ def parse_structure(raw: Any, where: str) -> StructureFile:
     return data
 
 
+MAX_STRUCTURE_BYTES = 64 << 20  # far above a 20,000-module file's few MB
+
+
 def read_structure_file(path: str | Path) -> StructureFile:
     """Read and validate a structure file, without an environment."""
+    import os
+    import stat
+
     path = Path(path)
     try:
-        raw = json.loads(path.read_text(encoding="utf-8"))
+        info = os.stat(path)
+        if not stat.S_ISREG(info.st_mode):  # a FIFO would hang, /dev/zero fill memory
+            raise StructureError("not a regular file (a structure file is JSON)", where=str(path))
+        if info.st_size > MAX_STRUCTURE_BYTES:
+            raise StructureError(
+                f"{info.st_size:,} bytes: a structure file is at most "
+                f"{MAX_STRUCTURE_BYTES:,} bytes",
+                where=str(path),
+            )
+        with path.open("rb") as f:
+            text = f.read(MAX_STRUCTURE_BYTES + 1).decode("utf-8")
+        raw = json.loads(text)
     except FileNotFoundError:
         raise StructureError("structure file not found", where=str(path)) from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -291,6 +320,8 @@ def read_structure_file(path: str | Path) -> StructureFile:
         raise StructureError(
             f"not valid JSON (line {exc.lineno}, column {exc.colno}): {exc.msg}", where=str(path)
         ) from None
+    except RecursionError:
+        raise StructureError("JSON nested too deeply", where=str(path)) from None
     return parse_structure(raw, str(path))
 
 

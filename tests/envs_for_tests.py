@@ -23,6 +23,12 @@ class UnboundedEnv(gym.Env):
         return np.zeros(2, np.float32), 0.0, False, False, {}
 
 
+class FixedDimensionEnv(UnboundedEnv):
+    """A second action dimension whose bounds are equal: nothing to discretise."""
+
+    action_space = gym.spaces.Box(np.array([-1.0, 0.5]), np.array([1.0, 0.5]))
+
+
 class ImageActionEnv(UnboundedEnv):
     action_space = gym.spaces.Box(-1, 1, shape=(2, 2))
 

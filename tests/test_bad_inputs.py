@@ -22,6 +22,17 @@ from conftest import good_file, run_cli, write, write_spec
 from posetsearch.runs import FolderLock, save_checkpoint
 
 HOPPER = "env: {id: Hopper-v5}\n"
+
+
+def _alias_bomb(levels: int = 8) -> str:
+    """A few hundred bytes of chained anchors under env.kwargs: 10^9 nodes once expanded."""
+    lines = ["env:", "  id: Hopper-v5", "  kwargs:", "    a: &a [x, x, x, x, x, x, x, x, x, x]"]
+    for i in range(levels):
+        prev, name = chr(97 + i), chr(98 + i)
+        lines.append(f"    {name}: &{name} [" + ", ".join([f"*{prev}"] * 10) + "]")
+    return "\n".join(lines) + "\n"
+
+
 SEARCH = HOPPER + "search:\n  space:\n"
 
 # (kind/id, spec text, extra CLI args for `validate`, words the message must contain)
@@ -60,6 +71,48 @@ SPEC_CASES = [
         ["noisy-ddqn"],
     ),
     ("spec/missing-env", "seed: 1\n", [], ["env", "required"]),
+    ("spec/name-leaves-runs", "name: ../../escape\n" + HOPPER, [], ["name", "plain name"]),
+    ("spec/name-absolute", "name: /tmp/x\n" + HOPPER, [], ["name", "'/'"]),
+    ("spec/name-control-char", 'name: "a\\x00b"\n' + HOPPER, [], ["name", "control"]),
+    (
+        "spec/reference-name-leaves-out",
+        HOPPER + "reference_structures:\n  ../x: [[thigh_joint, leg_joint, foot_joint]]\n",
+        [],
+        ["reference_structures", "plain name"],
+    ),
+    ("spec/seed-beyond-32-bits", HOPPER + "seed: 4294967296\n", [], ["seed", "less than"]),
+    ("spec/seed-beyond-64-bits", HOPPER + "seed: 18446744073709551616\n", [], ["seed"]),
+    (
+        "spec/module-name-with-comma",
+        HOPPER + "actions: {names: ['thigh,hip', leg, foot]}\n",
+        [],
+        ["actions.names", "','"],
+    ),
+    (
+        "spec/module-name-with-newline",
+        HOPPER + 'actions: {names: ["thigh\\nhip", leg, foot]}\n',
+        [],
+        ["actions.names", "newlines"],
+    ),
+    (
+        "spec/duplicate-section",
+        HOPPER + "agent: {lr: 0.1}\nprobe: {k: 2}\nagent: {gamma: 0.9}\n",
+        [],
+        ["duplicate key 'agent'", "line 2", "line 4"],
+    ),
+    ("spec/alias-bomb", _alias_bomb(), [], ["aliases", "100,000 nodes"]),
+    (
+        "spec/nested-too-deep",
+        HOPPER.replace("}", ", kwargs: {x: " + "[" * 300 + "]" * 300 + "}}"),
+        [],
+        ["nesting deeper than 64"],
+    ),
+    (
+        "spec/set-nested-too-deep",
+        HOPPER,
+        ["--set", "env.kwargs={x: " + "[" * 300 + "]" * 300 + "}"],
+        ["--set", "nesting deeper than 64"],
+    ),
     (
         "spec/warmup-cannot-fit-the-step-guard",
         "env: {id: HalfCheetah-v5}\nprobe: {warmup_episodes: 350, max_steps: 200_000}\n",
@@ -118,6 +171,12 @@ SPEC_CASES = [
         "env: {id: 'envs_for_tests:UnboundedEnv'}\n",
         [],
         ["env.id", "unbounded"],
+    ),
+    (
+        "env/equal-bounds",
+        "env: {id: 'envs_for_tests:FixedDimensionEnv'}\n",
+        [],
+        ["env.id", "action dimension 1", "bounds are equal"],
     ),
     ("env/matrix-actions", "env: {id: 'envs_for_tests:ImageActionEnv'}\n", [], ["env.id", "shape"]),
     (
@@ -242,6 +301,14 @@ STRUCTURE_CASES = [
     ("structure/bad-indices", lambda d: d["modules"][0].update(index=7), ["indices"]),
     ("structure/low-above-high", lambda d: d["modules"][0].update(low=2.0), ["low"]),
     ("structure/top-level-list", lambda d: None, ["top level"]),
+    ("structure/version-true", lambda d: d.update(version=True), ["version True"]),
+    ("structure/index-false", lambda d: d["modules"][0].update(index=False), ["index"]),
+    ("structure/low-a-string", lambda d: d["modules"][0].update(low="-1"), ["low"]),
+    (
+        "structure/module-name-with-control-char",
+        lambda d: d["modules"][0].update(name="thigh\u0007"),
+        ["control characters"],
+    ),
 ]
 
 
@@ -268,6 +335,23 @@ def test_structure_file_that_does_not_fit_the_env(case, tmp_path, capsys, tiny_h
     args = ["train", tiny_hopper, "--structure", path, "--out", tmp_path / "o", "-q"]
     _assert_clean(*run_cli(args, capsys), [str(path), *words])  # ... but not for Hopper
     assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_structure_file_nested_too_deep(tmp_path, capsys):
+    path = write(tmp_path, '{"format": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    _assert_clean(*run_cli(["show", path], capsys), ["nested too deeply"])
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_spec_or_structure_that_is_not_a_regular_file(kind, tmp_path, capsys):
+    """A FIFO would hang a reader, /dev/zero fill its memory: both are refused at once."""
+    if kind == "fifo":
+        path = tmp_path / "pipe"
+        os.mkfifo(path)
+    else:
+        path = "/dev/zero"
+    _assert_clean(*run_cli(["validate", path], capsys), ["not a regular file"])
+    _assert_clean(*run_cli(["show", path], capsys), ["not a regular file"])
 
 
 def test_structure_file_not_json_or_missing(tmp_path, capsys):

@@ -109,6 +109,15 @@ def test_set_overrides_parse_yaml_values_and_create_sections(tmp_path):
     assert spec.probe.k == 2.0
 
 
+def test_a_mapping_set_on_a_section_merges_into_it(tmp_path):
+    path = write_spec(tmp_path, "env: {id: Hopper-v5}\nprobe: {runs: 5, k: 1.2}\n")
+    spec = load_spec(path, ["probe={k: 2}"])
+    assert spec.probe.k == 2.0 and spec.probe.runs == 5  # runs kept, not reset to 3
+    # a free-form mapping is replaced whole
+    path = write_spec(tmp_path, "env: {id: Hopper-v5, kwargs: {a: 1}}\n", "b.yaml")
+    assert load_spec(path, ["env.kwargs={b: 2}"]).env.kwargs == {"b": 2}
+
+
 def test_set_value_is_validated_like_the_file(tmp_path):
     path = write_spec(tmp_path, "env: {id: Hopper-v5}\n")
     with pytest.raises(SpecError, match="probe.runs"):

@@ -202,6 +202,23 @@ def resolve_modules(env: gym.Env, actions: ActionsSpec) -> list[ModuleInfo]:
         bins = [actions.bins.get(n, 17) for n in names]
     else:
         bins = [int(actions.bins)] * m
+    from ..names import module_name_problem
+
+    for name in names:
+        if (problem := module_name_problem(name)) is not None:
+            raise EnvironmentSpecError(
+                f"the environment names a module {name[:60]!r}, which {problem}; give names "
+                "with actions.names",
+                where="actions.names",
+            )
+    for i, name in enumerate(names):
+        if not float(space.low[i]) < float(space.high[i]):
+            raise EnvironmentSpecError(
+                f"action dimension {i} ('{name}') has low {float(space.low[i])} and high "
+                f"{float(space.high[i])}: a dimension whose bounds are equal has nothing to "
+                "discretise (a module needs low < high)",
+                where="env.id",
+            )
     return [
         ModuleInfo(name, i, bins[i], float(space.low[i]), float(space.high[i]))
         for i, name in enumerate(names)
