@@ -134,3 +134,31 @@ def test_portable_example_trains_from_the_file_alone(tmp_path):
     assert "levels [['foot_joint'], ['thigh_joint', 'leg_joint']]" in proc.stdout
     source = (ROOT / "examples" / "train_from_structure.py").read_text()
     assert "import posetsearch" not in source and "from posetsearch" not in source
+
+
+@pytest.mark.slow
+def test_resume_of_a_finished_inference_clusters_it_again_with_new_options(tmp_path):
+    spec = load_spec(write_spec(tmp_path, TOY_SPEC))
+    out = tmp_path / "toy"
+    first = infer(spec, out=out, workers=1, quiet=True)
+    series = (out / "traces/run_0/series.csv").read_text()
+    again = load_spec(
+        write_spec(tmp_path, TOY_SPEC), ["cluster.align=truncate", "cluster.elbow=explained"]
+    )
+    second = infer(again, out=out, workers=1, quiet=True, resume=True)
+    data = json.loads((out / "structure.json").read_text())
+    assert data["clustering"]["align"] == "truncate" and data["clustering"]["elbow"] == "explained"
+    assert (out / "traces/run_0/series.csv").read_text() == series  # stage 1 not repeated
+    assert [r["steps"] for r in second.runs] == [r["steps"] for r in first.runs]
+    # a change stage 1 depends on is still refused
+    other = load_spec(write_spec(tmp_path, TOY_SPEC), ["agent.lr=0.01"])
+    with pytest.raises(Exception, match="agent"):
+        infer(other, out=out, workers=1, quiet=True, resume=True)
+
+
+def test_validate_notes_a_warm_up_that_may_not_fit_the_step_guard(tmp_path, capsys):
+    path = write_spec(tmp_path, "env: {id: Hopper-v5}\nprobe: {warmup_episodes: 350}\n")
+    code, _, err = run_cli(["validate", path, "--set", "probe.max_steps=200000"], capsys)
+    assert code == 0 and "note: probe.warmup_episodes (350) fits probe.max_steps" in err
+    code, _, err = run_cli(["validate", path], capsys)
+    assert code == 0 and "note:" not in err  # 350 x 1000 fits the default 1,000,000
