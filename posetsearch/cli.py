@@ -90,7 +90,9 @@ def plan(
     from .plan import make_plan
 
     resolved = make_plan(_load(spec, set_), out_dir=out)
-    typer.echo(json.dumps(resolved.to_dict(), indent=2) if as_json else resolved.render())
+    from .runs import standard_json
+
+    typer.echo(standard_json(resolved.to_dict()) if as_json else resolved.render())
 
 
 @app.command()

@@ -7,6 +7,7 @@ import csv
 import hashlib
 import io
 import json
+import math
 import os
 import platform
 import sys
@@ -40,9 +41,10 @@ def prepare_out_dir(path: Path) -> Path:
         raise RunFolderError("exists and is not a folder", where=f"--out {path}")
     try:
         path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".write-test"
-        probe.write_text("")
-        probe.unlink()
+        # a fresh name, created exclusively: a planted link at a fixed name is never followed
+        fd, probe = tempfile.mkstemp(dir=path, prefix=".write-test.")
+        os.close(fd)
+        os.unlink(probe)
     except OSError as exc:
         raise RunFolderError(f"cannot write there: {exc.strerror}", where=f"--out {path}") from None
     return path
@@ -72,8 +74,24 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def _finite(data: Any) -> Any:
+    if isinstance(data, float) and not math.isfinite(data):
+        return None
+    if isinstance(data, dict):
+        return {k: _finite(v) for k, v in data.items()}
+    if isinstance(data, list | tuple):
+        return [_finite(v) for v in data]
+    return data
+
+
+def standard_json(data: Any, indent: int | None = 2) -> str:
+    """JSON as the standard has it: NaN and infinities (which Python's json writes as
+    ``NaN``/``Infinity``, and other readers refuse) become null."""
+    return json.dumps(_finite(data), indent=indent, sort_keys=False, allow_nan=False)
+
+
 def atomic_write_json(path: Path, data: Any) -> None:
-    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+    atomic_write_text(path, standard_json(data) + "\n")
 
 
 def atomic_write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> None:
@@ -181,12 +199,25 @@ def check_resumable(
         )
 
 
+def remove_temporaries(folder: Path) -> None:
+    """Delete the temporaries an interrupted atomic write leaves (``.<name>.<random>.tmp``)
+    anywhere in a run folder: called with the folder's lock held, so none is being written."""
+    for tmp in Path(folder).rglob(".*.tmp"):
+        if tmp.is_file() and not tmp.is_symlink():
+            tmp.unlink(missing_ok=True)
+
+
 @contextlib.contextmanager
 def run_folder(path: Path, fresh: bool) -> Iterator[Path]:
-    """Create (``fresh``: a not-yet-used variant of) the run folder and hold its lock."""
+    """Create (``fresh``: a not-yet-used variant of) the run folder and hold its lock; clean
+    the temporaries of interrupted writes when it starts and when it ends."""
     folder = prepare_out_dir(fresh_default_dir(path) if fresh else path)
     with FolderLock(folder):
-        yield folder
+        remove_temporaries(folder)
+        try:
+            yield folder
+        finally:
+            remove_temporaries(folder)
 
 
 class FolderLock:
@@ -199,7 +230,14 @@ class FolderLock:
     def __enter__(self) -> FolderLock:
         import fcntl
 
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:  # O_NOFOLLOW: a link planted at .lock would have its target truncated
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as exc:
+            raise RunFolderError(
+                f"cannot take the folder's lock: {exc.strerror}"
+                + (" (.lock is a symbolic link; remove it)" if self.path.is_symlink() else ""),
+                where=str(self.path.parent),
+            ) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -68,15 +68,17 @@ class Structure:
         flat = self.names
         if any(not level for level in self.levels):
             raise StructureError("a level is empty", where=where)
-        dupes = sorted({n for n in flat if flat.count(n) > 1})
+        dupes = _duplicates(flat)
         if dupes:
             raise StructureError(f"module(s) {dupes} appear in more than one place", where=where)
         unknown = sorted(set(flat) - set(names))
         if unknown:
             raise StructureError(
-                f"unknown module(s) {unknown}; the modules are {list(names)}", where=where
+                f"unknown module(s) {unknown[:10]}; the modules are {list(names)[:20]}",
+                where=where,
             )
-        missing = [n for n in names if n not in set(flat)]
+        present = set(flat)
+        missing = [n for n in names if n not in present]
         if missing:
             raise StructureError(
                 f"levels must partition all modules; missing {missing}", where=where
@@ -205,10 +207,18 @@ def build_file(
     )
 
 
+def _duplicates(items: Sequence[str]) -> list[str]:
+    """The items that occur more than once (linear: files may hold many modules)."""
+    from collections import Counter
+
+    return sorted(n for n, c in Counter(items).items() if c > 1)
+
+
 def check_file(data: StructureFile, where: str) -> Structure:
-    """The checks beyond the schema: partition, edges downward and acyclic, and complete."""
+    """The checks beyond the schema: partition, edges downward and acyclic, and complete.
+    Every check is linear in the modules and edges."""
     names = [m.name for m in data.modules]
-    dupes = sorted({n for n in names if names.count(n) > 1})
+    dupes = _duplicates(names)
     if dupes:
         raise StructureError(f"duplicate module name(s) {dupes}", where=f"{where}: modules")
     indices = sorted(m.index for m in data.modules)

@@ -161,6 +161,18 @@ SPEC_CASES = [
         ["env.id", "not a gymnasium.Env"],
     ),
     (
+        "env/entry-point-runs-a-command",
+        "env: {id: 'subprocess:run', kwargs: {args: [touch, CALLED]}}\n",
+        [],
+        ["env.id", "not a gymnasium.Env subclass", "calls only those"],
+    ),
+    (
+        "env/entry-point-deletes-a-folder",
+        "env: {id: 'shutil:rmtree', kwargs: {path: KEEP}}\n",
+        [],
+        ["env.id", "not a gymnasium.Env subclass"],
+    ),
+    (
         "env/entry-point-raises",
         "env: {id: 'envs_for_tests:Broken'}\n",
         [],
@@ -243,10 +255,14 @@ def _assert_clean(code: int, out: str, err: str, words: list[str]) -> None:
 
 
 @pytest.mark.parametrize("case", SPEC_CASES, ids=[c[0] for c in SPEC_CASES])
-def test_bad_spec(case, tmp_path, capsys):
+def test_bad_spec(case, tmp_path, capsys, monkeypatch):
     _, text, extra, words = case
     path = write_spec(tmp_path, text)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "KEEP").mkdir()
     _assert_clean(*run_cli(["validate", path, *extra], capsys), words)
+    # nothing the spec named was run: no file created, no folder deleted
+    assert not (tmp_path / "CALLED").exists() and (tmp_path / "KEEP").is_dir()
 
 
 # --- structure files: through `show` (the file alone) and `train` (against the env) --------

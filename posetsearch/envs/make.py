@@ -76,7 +76,25 @@ def _load_entry_point(target: str) -> type:
         ) from None
     if not callable(obj):
         raise EnvironmentSpecError(f"entry point {target!r} is not callable", where="env.id")
+    if not _is_env_factory(obj, target):
+        # a spec names code to run: only an environment's constructor is ever called
+        raise EnvironmentSpecError(
+            f"entry point {target!r} is not a gymnasium.Env subclass nor a function that "
+            "gymnasium registers as an environment's entry point; posetsearch calls only those",
+            where="env.id",
+        )
     return obj
+
+
+def _is_env_factory(obj: object, target: str) -> bool:
+    """A ``gymnasium.Env`` subclass, or the entry point of an environment registered with
+    gymnasium (by the same ``module:attr`` string or the same object)."""
+    if isinstance(obj, type):
+        return issubclass(obj, gym.Env)
+    return any(
+        env_spec.entry_point == target or env_spec.entry_point is obj
+        for env_spec in gym.registry.values()
+    )
 
 
 def make_env(env_spec: EnvSpec, render_mode: str | None = None) -> gym.Env:
