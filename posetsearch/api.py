@@ -95,7 +95,7 @@ def train(
     plan = make_plan(spec, out_dir=out, command="train")
     chosen = resolve_structure(structure, plan)
     folder = out if out is not None else plan.out_dir.parent / f"train-{_slug(chosen.label)}"
-    with run_folder(folder, fresh=out is None) as out_dir:
+    with run_folder(folder, fresh=out is None, kind="training run") as out_dir:
         started = (out_dir / "summary.json").exists() or has_checkpoint(out_dir / RESUME_FILE)
         check_resumable(spec, out_dir, resume, started=started, what="training run")
         plan = dataclasses.replace(plan, out_dir=out_dir)
@@ -120,7 +120,7 @@ def _train_locked(
     if n_steps < 1:
         raise PosetsearchError("must be at least 1", where="--steps")
     if not resume:
-        write_run_header(out_dir, spec, argv, structure=chosen.describe())
+        write_run_header(out_dir, spec, argv, kind="training run", structure=chosen.describe())
     with _progress(quiet) as progress:
         bar = TaskProgress(progress, f"train {chosen.label}", n_steps) if progress else None
         summary = train_run(

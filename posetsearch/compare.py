@@ -383,10 +383,12 @@ def run_compare(
     )
     if len(set(labels)) != len(labels):
         raise PosetsearchError("a structure is named twice", where="--structures")
-    with run_folder(plan.out_dir, fresh=False) as out_dir:
+    with run_folder(plan.out_dir, fresh=False, kind="comparison") as out_dir:
         if (out_dir / "spec.resolved.yaml").exists():  # a re-run resumes: same spec only
             check_resumable(spec, out_dir, resume=True, started=True, what="comparison")
-        write_run_header(out_dir, spec, argv, structures=labels, seeds=seeds, steps=n_steps)
+        write_run_header(
+            out_dir, spec, argv, kind="comparison", structures=labels, seeds=seeds, steps=n_steps
+        )
         inferred = structure_file
         if inferred is None and {"inferred", "inverse"} & set(labels):
             inferred = out_dir / "infer" / "structure.json"

@@ -367,7 +367,7 @@ def run_inference(
         raise PosetsearchError("--resume needs the --out folder of the inference", "--resume")
 
     plan = make_plan(spec, out_dir=out, command="infer")
-    with run_folder(plan.out_dir, fresh=out is None and not resume) as out_dir:
+    with run_folder(plan.out_dir, fresh=out is None and not resume, kind="inference") as out_dir:
         plan = dataclasses.replace(plan, out_dir=out_dir)
         return _infer_locked(spec, plan, out_dir, workers, quiet, argv, resume)
 
@@ -406,7 +406,9 @@ def _infer_locked(
         verb = "resuming in" if resume else "writing to"
         sys.stderr.write(f"posetsearch infer: {verb} {out_dir}\n")
     if not resume:
-        write_run_header(out_dir, spec, argv, workers=workers, threads_per_worker=threads)
+        write_run_header(
+            out_dir, spec, argv, kind="inference", workers=workers, threads_per_worker=threads
+        )
     runs = _run_jobs(plan, out_dir, workers, threads, quiet, resume)
     names = plan.names
     series = []

@@ -207,11 +207,62 @@ def remove_temporaries(folder: Path) -> None:
             tmp.unlink(missing_ok=True)
 
 
+# what an earlier build's folder holds, for folders whose provenance names no kind
+_KIND_MARKS = {
+    "inference": ("traces", "structure.json"),
+    "training run": ("curve.csv", "summary.json", "resume.pt", "checkpoint.pt"),
+    "comparison": ("report.md", "table.csv"),
+    "study": ("study.db", "trials.csv"),
+}
+
+
+def folder_kind(folder: Path) -> str | None:
+    """Which command's run ``folder`` holds (``provenance.json``'s ``kind``, else what its
+    files show), or None when it holds none."""
+    prov = Path(folder) / "provenance.json"
+    if prov.is_file():
+        with contextlib.suppress(OSError, ValueError):
+            kind = json.loads(prov.read_text(encoding="utf-8")).get("kind")
+            if isinstance(kind, str):
+                return kind
+    for kind, marks in _KIND_MARKS.items():
+        if any((Path(folder) / mark).exists() for mark in marks):
+            return kind
+    return None
+
+
+def _a(noun: str) -> str:
+    return ("an " if noun[0] in "aeiou" else "a ") + noun
+
+
+def check_folder_kind(folder: Path, kind: str) -> None:
+    """Refuse an out folder that holds another command's run, or files that are no run at
+    all (``--out /``): writing there would replace or mix with what it holds."""
+    found = folder_kind(folder)
+    if found is not None and found != kind:
+        raise RunFolderError(
+            f"holds {_a(found)}, not {_a(kind)}; writing there would break it: choose another "
+            "--out",
+            where=f"--out {folder}",
+        )
+    if found is None:
+        visible = sorted(p.name for p in Path(folder).iterdir() if not p.name.startswith("."))
+        if visible and not (Path(folder) / "spec.resolved.yaml").exists():
+            shown = ", ".join(visible[:5]) + (", ..." if len(visible) > 5 else "")
+            raise RunFolderError(
+                f"is not empty and holds no posetsearch run ({shown}); choose an empty or new "
+                "folder",
+                where=f"--out {folder}",
+            )
+
+
 @contextlib.contextmanager
-def run_folder(path: Path, fresh: bool) -> Iterator[Path]:
-    """Create (``fresh``: a not-yet-used variant of) the run folder and hold its lock; clean
-    the temporaries of interrupted writes when it starts and when it ends."""
+def run_folder(path: Path, fresh: bool, kind: str) -> Iterator[Path]:
+    """Create (``fresh``: a not-yet-used variant of) the run folder of a ``kind`` of run and
+    hold its lock; refuse a folder holding something else; clean the temporaries of
+    interrupted writes when it starts and when it ends."""
     folder = prepare_out_dir(fresh_default_dir(path) if fresh else path)
+    check_folder_kind(folder, kind)  # before the lock: a folder that is no run gets no .lock
     with FolderLock(folder):
         remove_temporaries(folder)
         try:
@@ -283,7 +334,10 @@ def provenance(spec: Spec, argv: Sequence[str] | None = None, **extra: Any) -> d
     }
 
 
-def write_run_header(out: Path, spec: Spec, argv: Sequence[str] | None, **extra: Any) -> None:
-    """The resolved spec (YAML) and provenance (JSON) every run folder starts with."""
+def write_run_header(
+    out: Path, spec: Spec, argv: Sequence[str] | None, kind: str, **extra: Any
+) -> None:
+    """The resolved spec (YAML) and provenance (JSON, naming the ``kind`` of run) every run
+    folder starts with."""
     atomic_write_text(out / "spec.resolved.yaml", spec_to_yaml(spec))
-    atomic_write_json(out / "provenance.json", provenance(spec, argv, **extra))
+    atomic_write_json(out / "provenance.json", provenance(spec, argv, kind=kind, **extra))

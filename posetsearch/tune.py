@@ -388,7 +388,7 @@ def run_tune(
     import optuna
 
     from .plan import make_plan
-    from .runs import prepare_out_dir, write_run_header
+    from .runs import check_folder_kind, prepare_out_dir, write_run_header
 
     if spec.search is None:
         raise SpecError(
@@ -408,6 +408,7 @@ def run_tune(
         raise SpecError("nothing to search: the space is empty", where="search.space")
     plan = make_plan(spec, out_dir=out, command="tune")
     out_dir = prepare_out_dir(plan.out_dir)
+    check_folder_kind(out_dir, "study")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     name = search.study or str(spec.name)
     store, url = open_storage(search, out_dir)
@@ -417,7 +418,7 @@ def run_tune(
         )
     except ValueError as exc:
         raise PosetsearchError(f"cannot use study {name!r}: {exc}", where="--study") from None
-    write_run_header(out_dir, spec, argv, storage=url, study=name)
+    write_run_header(out_dir, spec, argv, kind="study", storage=url, study=name)
     reference = _reference(spec, plan, out_dir) if search.objective == "stability" else None
     payloads = [
         {

@@ -433,6 +433,28 @@ def _earlier_inference(tmp_path):
     return ["infer", "{spec}", "--out", tmp_path / "o"], ["earlier inference", "--resume"]
 
 
+def _train_into_an_inference(tmp_path):
+    (tmp_path / "o" / "traces").mkdir(parents=True)
+    (tmp_path / "o" / "provenance.json").write_text('{"kind": "inference"}')
+    (tmp_path / "o" / "spec.resolved.yaml").write_text(HOPPER)
+    args = ["train", "{spec}", "--out", tmp_path / "o", "--resume"]
+    return args, ["holds an inference, not a training run", "another --out"]
+
+
+def _out_holds_other_files(tmp_path):
+    (tmp_path / "home").mkdir()
+    (tmp_path / "home" / "thesis.tex").write_text("years of work")
+    args = ["infer", "{spec}", "--out", tmp_path / "home"]
+    return args, ["not empty and holds no posetsearch run", "thesis.tex"]
+
+
+def _out_lock_is_a_planted_link(tmp_path):
+    (tmp_path / "o").mkdir()
+    (tmp_path / "precious").write_text("keep me")
+    (tmp_path / "o" / ".lock").symlink_to(tmp_path / "precious")
+    return ["train", "{spec}", "--out", tmp_path / "o"], [".lock is a symbolic link"]
+
+
 def _resume_without_out(tmp_path):
     return ["train", "{spec}", "--resume"], ["--resume", "--out"]
 
@@ -455,6 +477,9 @@ OUT_CASES = [
     ("out/locked-by-another-process", _out_locked),
     ("out/holds-an-earlier-training", _earlier_training),
     ("out/holds-an-earlier-inference", _earlier_inference),
+    ("out/train-into-an-inference", _train_into_an_inference),
+    ("out/holds-files-that-are-no-run", _out_holds_other_files),
+    ("out/lock-is-a-planted-link", _out_lock_is_a_planted_link),
     ("out/resume-without-out", _resume_without_out),
     ("out/resume-with-nothing-there", _resume_nothing_there),
     ("out/resume-with-another-spec", _resume_other_spec),
@@ -470,6 +495,13 @@ def test_bad_out_folder(case, tmp_path, capsys, tiny_hopper):
     finally:
         for release in cleanup:
             release()
+    # nothing that was there is lost or changed
+    if (tmp_path / "precious").exists():
+        assert (tmp_path / "precious").read_text() == "keep me"
+    if (tmp_path / "home").exists():
+        assert [p.name for p in (tmp_path / "home").iterdir()] == ["thesis.tex"]
+    if (tmp_path / "o" / "provenance.json").exists():
+        assert (tmp_path / "o" / "provenance.json").read_text() == '{"kind": "inference"}'
 
 
 # --- other command-line arguments ---------------------------------------------------------
