@@ -460,6 +460,14 @@ def _run_all(jobs: list[dict], workers: int, summaries: dict, quiet: bool) -> No
         for job in jobs:
             report(*_job(job))
         return
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+    from .processes import die_with_parent
+
+    pool_ = ProcessPoolExecutor(
+        workers,
+        mp_context=mp.get_context("spawn"),
+        initializer=die_with_parent,
+        initargs=(os.getpid(),),
+    )
+    with pool_ as pool:
         for future in as_completed([pool.submit(_job, job) for job in jobs]):
             report(*future.result())

@@ -299,7 +299,15 @@ def _run_jobs(
                 )
                 results.append(probe_run(spec, plan.modules, job, out_dir, threads, bar, resume))
         return results
-    manager = mp.Manager()
+    from multiprocessing.managers import SyncManager
+
+    from .processes import die_with_parent
+
+    # spawned, not forked: a forked manager would inherit the folder lock's descriptor and
+    # hold it after this process died; both it and the workers die with this process
+    spawn = mp.get_context("spawn")
+    manager = SyncManager(ctx=spawn)
+    manager.start(die_with_parent, (os.getpid(),))
     q = manager.Queue() if progress is not None else None
     payloads = [
         {
@@ -314,7 +322,10 @@ def _run_jobs(
         for job in jobs
     ]
     ctx = progress if progress is not None else contextlib.nullcontext()
-    with ctx, ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+    pool_ = ProcessPoolExecutor(
+        workers, mp_context=spawn, initializer=die_with_parent, initargs=(os.getpid(),)
+    )
+    with ctx, pool_ as pool:
         futures = [pool.submit(_worker, p) for p in payloads]
         bars = {}
         if progress is not None:

@@ -271,6 +271,16 @@ def run_folder(path: Path, fresh: bool, kind: str) -> Iterator[Path]:
             remove_temporaries(folder)
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 class FolderLock:
     """An exclusive lock on a run folder: a second process on it is refused, clearly."""
 
@@ -299,7 +309,14 @@ class FolderLock:
                 "it or choose another --out",
                 where=str(self.path.parent),
             ) from None
+        before = os.read(fd, 64).decode(errors="replace").strip()
+        if before.isdigit() and int(before) != os.getpid() and not _alive(int(before)):
+            sys.stderr.write(
+                f"posetsearch: took over the lock of {self.path.parent}: its holder (pid "
+                f"{before}) is gone\n"
+            )
         os.ftruncate(fd, 0)
+        os.lseek(fd, 0, os.SEEK_SET)
         os.write(fd, str(os.getpid()).encode())
         self._fd = fd
         return self

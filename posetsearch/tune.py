@@ -28,6 +28,7 @@ from __future__ import annotations
 import csv
 import math
 import multiprocessing as mp
+import os
 import shutil
 import time
 import warnings
@@ -298,6 +299,10 @@ def _worker(payload: dict[str, Any]) -> None:
     """One local worker process: optimise until the study has its trials."""
     import optuna
 
+    from .processes import die_with_parent
+
+    if payload.get("parent_pid"):
+        die_with_parent(payload["parent_pid"])
     warnings.filterwarnings("ignore")
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # reasons go to user_attrs instead
     spec = Spec.model_validate(payload["spec"])
@@ -432,6 +437,8 @@ def run_tune(
         for w in range(workers)
     ]
     ctx = mp.get_context("spawn")
+    for p in payloads:  # each worker ends with this process (processes.die_with_parent)
+        p["parent_pid"] = os.getpid()
     procs = [ctx.Process(target=_worker, args=(p,)) for p in payloads]
     for proc in procs:
         proc.start()

@@ -268,3 +268,68 @@ def test_a_full_disk_is_a_clear_error_and_the_run_resumes_from_what_was_saved(tm
     code, _, err = run_cli(["train", spec, "--out", out, "--resume", "-q"], capsys)
     assert code == 0, err
     assert (ref / "curve.csv").read_text() == (out / "curve.csv").read_text()
+
+
+def _processes_marked(mark: str) -> list[int]:
+    """Pids of live processes whose environment holds ``mark`` (Linux /proc)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/environ", "rb") as f:
+                if mark.encode() in f.read():
+                    found.append(int(entry))
+        except OSError:
+            continue
+    return found
+
+
+def _series_rows(out) -> int:
+    return sum(
+        max(0, len(p.read_text().splitlines()) - 1) for p in out.glob("traces/run_*/series.csv")
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_two_worker_inference_killed_three_times_resumes_to_the_same_structure(tmp_path, capsys):
+    spec = write_spec(tmp_path, RESUMABLE)
+    ref = tmp_path / "ref"
+    code, _, err = run_cli(["infer", spec, "--out", ref, "--workers", "1", "-q"], capsys)
+    assert code == 0, err
+    total = _series_rows(ref)
+    out = tmp_path / "killed"
+    for i, fraction in enumerate((0.1, 0.4, 0.7)):
+        mark = f"POSETSEARCH_KILL_TEST={tmp_path.name}-{i}"
+        args = [sys.executable, "-m", "posetsearch", "infer", str(spec), "--out", str(out)]
+        args += ["--workers", "2", "-q"] + (["--resume"] if i else [])
+        env = {**os.environ, mark.split("=")[0]: mark.split("=")[1]}
+        proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        deadline = time.monotonic() + 120
+        while _series_rows(out) < fraction * total and time.monotonic() < deadline:
+            assert proc.poll() is None, "the inference ended before it could be killed"
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        # every worker and the manager die with it: nothing keeps appending or holds the lock
+        deadline = time.monotonic() + 10
+        while _processes_marked(mark) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _processes_marked(mark), "processes of the killed inference live on"
+        rows = _series_rows(out)
+        time.sleep(1.0)
+        assert _series_rows(out) == rows
+        with FolderLock(out):
+            pass
+        assert not (out / "structure.json").exists()
+    code, _, err = run_cli(["infer", spec, "--out", out, "--resume", "-q"], capsys)
+    assert code == 0, err
+    assert not list(out.rglob(".*.tmp"))  # temporaries of interrupted writes are gone
+    for run in (0, 1):
+        a = (ref / "traces" / f"run_{run}" / "series.csv").read_text()
+        b = (out / "traces" / f"run_{run}" / "series.csv").read_text()
+        assert a == b, f"run {run} differs after three kills"
+    s_ref = json.loads((ref / "structure.json").read_text())
+    s_out = json.loads((out / "structure.json").read_text())
+    assert s_ref["levels"] == s_out["levels"]
