@@ -91,6 +91,11 @@ def probe_run(
     if resume and has_checkpoint(ckpt_path):
         state, notes = load_checkpoint(ckpt_path)
         trainer.restore(state, str(ckpt_path))
+        if not isinstance(state.get("stage1"), dict) or "episodes" not in state["stage1"]:
+            raise PosetsearchError(
+                "is not a stage-1 checkpoint (no 'stage1' record); start a new inference",
+                where=str(ckpt_path),
+            )
     probe = UncertaintyProbe(
         spec.probe.estimator,
         names,

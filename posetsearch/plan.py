@@ -7,6 +7,8 @@ The environment is created once here, so a wrong id or an unusable action space 
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -131,6 +133,51 @@ def make_plan(spec: Spec, out_dir: Path | None = None, command: str = "infer") -
         raise
 
 
+def memory_needed(spec: Spec, obs_dim: int, modules: Sequence[ModuleInfo]) -> tuple[int, int]:
+    """Bytes one run allocates: (replay buffer, network). The network's parameters are held
+    about six times (online, target, gradients, Adam's two moments, one flat copy)."""
+    from .agent.replay import ReplayBuffer
+
+    replay = ReplayBuffer.bytes_needed(spec.agent.buffer_size, obs_dim, len(modules))
+    sizes = [obs_dim, *spec.network.trunk]
+    trunk = sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+    head = [*spec.network.module_hidden, max(m.bins for m in modules)]
+    m, k = len(modules), head[-1]
+    first = (sizes[-1] + 1 + k * m) * head[0] * m  # trunk output and softmax inputs
+    further = sum((a + 1) * b * m for a, b in zip(head[:-1], head[1:], strict=True))
+    params = (trunk + first + further) * 4
+    noisy = 2 if spec.agent.algorithm == "noisy-ddqn" or spec.probe.estimator == "sigma" else 1
+    return replay, params * 6 * noisy
+
+
+def _physical_memory() -> int | None:
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _check_resources(spec: Spec, obs_dim: int, modules: Sequence[ModuleInfo]) -> None:
+    """Refuse, before anything is allocated, a run that cannot fit this machine's memory, and
+    more torch threads than it has cores (torch can crash on absurd thread counts)."""
+    cores = os.cpu_count() or 1
+    if spec.train.threads is not None and spec.train.threads > cores:
+        raise PosetsearchError(
+            f"{spec.train.threads} threads asked for, but this machine has {cores} cores",
+            where="train.threads",
+        )
+    replay, network = memory_needed(spec, obs_dim, modules)
+    total = _physical_memory()
+    if total is not None and replay + network > total:
+        field_name = "agent.buffer_size" if replay >= network else "network"
+        raise PosetsearchError(
+            f"one run needs about {(replay + network) / 1e9:,.1f} GB (replay buffer "
+            f"{replay / 1e9:,.1f} GB, network {network / 1e9:,.1f} GB), more than this "
+            f"machine's {total / 1e9:,.1f} GB",
+            where=field_name,
+        )
+
+
 def _check_guard(spec: Spec, limit: int | None, to_limit: bool | None) -> list[str]:
     """Refuse a stage 1 whose warm-up (or fixed episode count) cannot fit the step guard:
     ``episodes x the episode limit > probe.max_steps`` when every episode runs to the limit
@@ -179,6 +226,7 @@ def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
             f"observations of shape {obs_shape}; posetsearch's MLP trunk needs flat vectors",
             where="env.id",
         )
+    _check_resources(spec, int(obs_shape[0]), modules)
     probe = spec.probe
     jobs = tuple(ProbeJob(i, s) for i, s in enumerate(derive_seeds(spec.seed, probe.runs)))
     measure = (

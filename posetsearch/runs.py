@@ -146,7 +146,14 @@ def load_checkpoint(path: Path) -> tuple[Any, list[str]]:
         if expected != hashlib.sha256(data).hexdigest():
             warnings.append(f"{candidate} is corrupt (checksum mismatch); skipped")
             continue
-        return torch.load(io.BytesIO(data), weights_only=True), warnings
+        try:  # weights_only: a checkpoint carrying code (any pickle) is refused, not run
+            return torch.load(io.BytesIO(data), weights_only=True), warnings
+        except Exception as exc:
+            raise RunFolderError(
+                "is not a posetsearch checkpoint: torch.load(weights_only=True) refuses it "
+                f"({type(exc).__name__}: {str(exc).splitlines()[0][:200]})",
+                where=str(candidate),
+            ) from None
     raise RunFolderError(
         "no intact checkpoint to resume from" + (f" ({'; '.join(warnings)})" if warnings else ""),
         where=str(path),

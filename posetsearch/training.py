@@ -104,8 +104,16 @@ def train_run(
     if resume and has_checkpoint(out_dir / RESUME_FILE):
         state, _notes = load_checkpoint(out_dir / RESUME_FILE)
         trainer.restore(state, str(out_dir / RESUME_FILE))
-        recorder.rows = [tuple(row) for row in state["train"]["rows"]]
-        prior = {k: state["train"][k] for k in prior}
+        try:
+            recorder.rows = [tuple(row) for row in state["train"]["rows"]]
+            prior = {k: state["train"][k] for k in prior}
+        except (KeyError, TypeError) as exc:
+            from .errors import RunFolderError
+
+            raise RunFolderError(
+                f"is not a complete training checkpoint (no {exc}); train into a new --out",
+                where=str(out_dir / RESUME_FILE),
+            ) from None
         resumed_from = trainer.step
     saver = TrainCheckpointer(
         out_dir, recorder, spec.train.eval_every, spec.train.checkpoint_minutes, prior

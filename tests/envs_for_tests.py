@@ -29,6 +29,27 @@ class FixedDimensionEnv(UnboundedEnv):
     action_space = gym.spaces.Box(np.array([-1.0, 0.5]), np.array([1.0, 0.5]))
 
 
+class StepRaisesEnv(UnboundedEnv):
+    """Bounded actions; its step fails on the third call."""
+
+    action_space = gym.spaces.Box(-1, 1, shape=(2,))
+
+    def __init__(self, fault: str = "raise"):
+        self.fault, self.t = fault, 0
+
+    def step(self, action):
+        self.t += 1
+        obs, reward = np.zeros(2, np.float32), 0.0
+        if self.t >= 3:
+            if self.fault == "raise":
+                raise ValueError("the simulator exploded")
+            if self.fault == "shape":
+                obs = np.zeros(3, np.float32)
+            if self.fault == "reward":
+                reward = "lots"
+        return obs, reward, False, False, {}
+
+
 class ImageActionEnv(UnboundedEnv):
     action_space = gym.spaces.Box(-1, 1, shape=(2, 2))
 

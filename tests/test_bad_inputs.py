@@ -80,6 +80,24 @@ SPEC_CASES = [
         [],
         ["reference_structures", "plain name"],
     ),
+    (
+        "spec/replay-beyond-memory",
+        HOPPER + "agent: {buffer_size: 1e12}\n",
+        [],
+        ["agent.buffer_size", ":2", "GB", "more than this machine's"],
+    ),
+    (
+        "spec/network-beyond-memory",
+        HOPPER + "network: {trunk: [100000000]}\n",
+        [],
+        ["network", "network", "GB"],
+    ),
+    (
+        "spec/threads-beyond-the-machine",
+        HOPPER + "train: {threads: 100000}\n",
+        [],
+        ["train.threads", "cores"],
+    ),
     ("spec/seed-beyond-32-bits", HOPPER + "seed: 4294967296\n", [], ["seed", "less than"]),
     ("spec/seed-beyond-64-bits", HOPPER + "seed: 18446744073709551616\n", [], ["seed"]),
     (
@@ -263,6 +281,26 @@ def test_bad_spec(case, tmp_path, capsys, monkeypatch):
     _assert_clean(*run_cli(["validate", path, *extra], capsys), words)
     # nothing the spec named was run: no file created, no folder deleted
     assert not (tmp_path / "CALLED").exists() and (tmp_path / "KEEP").is_dir()
+
+
+# environments that fail only when stepped: through `train`
+RUN_CASES = [
+    ("env/step-raises", "raise", ["StepRaisesEnv", "raised ValueError at step 3", "exploded"]),
+    ("env/step-wrong-shape", "shape", ["observation of shape (3,) at step 3", "(2,)"]),
+    ("env/step-reward-not-a-number", "reward", ["reward that is not a number at step 3"]),
+]
+
+
+@pytest.mark.parametrize("case", RUN_CASES, ids=[c[0] for c in RUN_CASES])
+def test_env_that_fails_when_stepped(case, tmp_path, capsys):
+    _, fault, words = case
+    spec = write_spec(
+        tmp_path,
+        "env: {id: 'envs_for_tests:StepRaisesEnv', kwargs: {fault: " + fault + "}}\n"
+        "network: {trunk: [8], module_hidden: [4]}\nagent: {buffer_size: 100}\n",
+    )
+    args = ["train", spec, "--out", tmp_path / "t", "--steps", "20", "-q"]
+    _assert_clean(*run_cli(args, capsys), words)
 
 
 # --- structure files: through `show` (the file alone) and `train` (against the env) --------
@@ -557,7 +595,61 @@ def test_a_checkpoint_of_an_older_format_is_refused(tmp_path, capsys, tiny_hoppe
     _assert_clean(*run_cli(args, capsys), ["format version 1", "without --resume", "resume.pt"])
 
 
-CHECKPOINT_CASES = ["checkpoint/corrupt-with-no-previous-copy", "checkpoint/older-format"]
+class _RunsACommand:
+    def __reduce__(self):
+        return (os.system, ("touch HACKED",))
+
+
+def test_a_checkpoint_that_carries_code_is_refused_and_not_run(
+    tmp_path, capsys, tiny_hopper, monkeypatch
+):
+    import hashlib
+    import pickle
+
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "spec.resolved.yaml").write_text(tiny_hopper.read_text())
+    data = pickle.dumps({"x": _RunsACommand()})
+    (out / "resume.pt").write_bytes(data)
+    (out / "resume.pt.sha256").write_text(hashlib.sha256(data).hexdigest() + "\n")
+    args = ["train", tiny_hopper, "--out", out, "--resume", "-q"]
+    _assert_clean(*run_cli(args, capsys), ["not a posetsearch checkpoint", "weights_only"])
+    assert not (tmp_path / "HACKED").exists()
+
+
+@pytest.mark.parametrize(
+    "state, words",
+    [
+        ({"format": "posetsearch.checkpoint", "version": 2}, ["not a complete", "learner"]),
+        (
+            {
+                "format": "posetsearch.checkpoint",
+                "version": 2,
+                "structure": [["thigh_joint", "leg_joint", "foot_joint"]],
+            },
+            ["trained with the structure {thigh_joint, leg_joint, foot_joint}", "--structure"],
+        ),
+    ],
+    ids=["lacks-keys", "another-structure"],
+)
+def test_a_checkpoint_that_does_not_fit_is_refused(state, words, tmp_path, capsys, tiny_hopper):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "spec.resolved.yaml").write_text(tiny_hopper.read_text())
+    save_checkpoint(state, out / "resume.pt")
+    structure = "parallel" if "structure" not in state else "sequential"
+    args = ["train", tiny_hopper, "--structure", structure, "--out", out, "--resume", "-q"]
+    _assert_clean(*run_cli(args, capsys), words)
+
+
+CHECKPOINT_CASES = [
+    "checkpoint/corrupt-with-no-previous-copy",
+    "checkpoint/older-format",
+    "checkpoint/carries-code",
+    "checkpoint/lacks-keys",
+    "checkpoint/another-structure",
+]
 
 
 def test_catalogue_covers_every_kind():

@@ -215,7 +215,7 @@ def test_compare_continues_an_interrupted_run_where_it_stopped(tmp_path, capsys)
     assert code == 2 and "seed" in err  # a re-run with another spec is refused
 
 
-def test_nan_q_values_stop_stage1_with_the_step_named_and_keep_series_and_checkpoint(
+def test_a_nan_observation_stops_stage1_naming_the_env_and_keeps_series_and_checkpoint(
     tmp_path, capsys
 ):
     spec = write_spec(
@@ -230,7 +230,9 @@ def test_nan_q_values_stop_stage1_with_the_step_named_and_keep_series_and_checkp
     out = tmp_path / "o"
     code, _, err = run_cli(["infer", spec, "--out", out, "--workers", "1", "-q"], capsys)
     assert code == 2 and "Traceback" not in err
-    assert "Q-values became nan at step 60" in err and "non-finite observation" in err
+    # named at once, as the environment's fault, not later as a diverged loss
+    assert "envs_for_tests:NaNAfterEnv returned a non-finite observation at step 55" in err
+    assert "diverged" not in err
     run = out / "traces" / "run_0"
     rows = (run / "series.csv").read_text().splitlines()[1:]
     assert len(rows) == 5  # the five episodes before the one that broke

@@ -34,6 +34,11 @@ class ReplaySamples(NamedTuple):
 class ReplayBuffer:
     """Ring of ``capacity`` slots; ``add`` one transition per env step, ``sample`` batches."""
 
+    @staticmethod
+    def bytes_needed(capacity: int, obs_dim: int, modules: int) -> int:
+        """What a buffer of these sizes allocates (its arrays below), before allocating it."""
+        return (capacity + 2) * obs_dim * 4 + capacity * (modules + 2 * 4 + 1)
+
     def __init__(
         self, capacity: int, obs_dim: int, modules: int, seed: int, device: str = "cpu"
     ) -> None:

@@ -185,6 +185,7 @@ class Trainer:
         self.env = DiscretiseActions(make_env(spec.env), self.modules)
         self._eval_env: DiscretiseActions | None = None
         obs_dim = int(self.env.observation_space.shape[0])
+        self._obs_shape = tuple(self.env.observation_space.shape)
         index = {m.name: m.index for m in self.modules}
         levels = [[index[n] for n in level] for level in structure.levels]
         self.bins = np.array([m.bins for m in self.modules])
@@ -317,7 +318,7 @@ class Trainer:
         if self._obs is None:
             # The first episode is seeded; later ones (also after a restore) continue the
             # env's own RNG stream, so a resumed run resets exactly as the original did.
-            self._obs, _ = self.env.reset(seed=None if self._started else self.seed)
+            self._obs = self._reset(seed=None if self._started else self.seed)
             self._started = True
         obs = self._obs
         ep_return, ep_len = 0.0, 0
@@ -337,7 +338,7 @@ class Trainer:
                 action = self.choose(q_MK, greedy)
             else:
                 action, q_MK = self.act(obs)
-            next_obs, reward, terminated, truncated, _ = self.env.step(action)
+            next_obs, reward, terminated, truncated = self._step(action)
             done = terminated or truncated
             ends_return = terminated or (truncated and self._truncation_ends_return)
             self.buffer.add(obs, action, reward, next_obs, ends_return, done)
@@ -383,7 +384,7 @@ class Trainer:
                     break
                 # reset after the callbacks: a checkpoint taken there holds the env's RNG
                 # as it was before this reset, which a resumed run replays
-                obs, _ = self.env.reset()
+                obs = self._reset()
             elif progress is not None and self.step % 500 == 0:
                 progress.update(self.step, None)
         stats.train_seconds += time.perf_counter() - t0
@@ -391,6 +392,49 @@ class Trainer:
         stats.steps = self.step
         stats.episodes = self.episode
         return stats
+
+    def _env_error(self, what: str) -> Exception:
+        from ..errors import EnvironmentSpecError
+
+        return EnvironmentSpecError(f"the environment {self.spec.env.id} {what}", where="env.id")
+
+    def _checked_obs(self, obs: object, when: str) -> np.ndarray:
+        """The env's observation, refused (naming the env and the step) when it has the wrong
+        shape or a non-finite value: a NaN stored in the replay would otherwise surface later
+        as a diverged loss."""
+        if np.shape(obs) != self._obs_shape:
+            raise self._env_error(
+                f"returned an observation of shape {np.shape(obs)} {when}; its observation "
+                f"space has shape {self._obs_shape}"
+            )
+        if not np.isfinite(obs).all():
+            raise self._env_error(f"returned a non-finite observation {when}")
+        return obs  # type: ignore[return-value]
+
+    def _reset(self, seed: int | None = None) -> np.ndarray:
+        try:
+            obs, _ = self.env.reset(seed=seed)
+        except Exception as exc:  # the env's own code failed: say whose and where
+            raise self._env_error(
+                f"raised {type(exc).__name__} in reset after step {self.step}: {exc}"
+            ) from None
+        return self._checked_obs(obs, f"at the reset after step {self.step}")
+
+    def _step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
+        """``env.step`` with every way an env can fail named: it raises, or returns a
+        misshapen or non-finite observation or a reward that is not a number."""
+        n = self.step + 1
+        try:
+            next_obs, reward, terminated, truncated, _ = self.env.step(action)
+        except Exception as exc:
+            raise self._env_error(f"raised {type(exc).__name__} at step {n}: {exc}") from None
+        try:
+            reward = float(reward)
+        except (TypeError, ValueError):
+            raise self._env_error(
+                f"returned a reward that is not a number at step {n}: {str(reward)[:60]!r}"
+            ) from None
+        return self._checked_obs(next_obs, f"at step {n}"), reward, terminated, truncated
 
     def _check_finite_q(self, q_MK: torch.Tensor, obs: np.ndarray) -> None:
         """Stop with a clear error if the acting Q-values are NaN or infinite (checked once
@@ -451,8 +495,12 @@ class Trainer:
     def restore(self, state: dict, source: str = "checkpoint") -> None:
         """Continue from :meth:`checkpoint_state` (read from ``source``, named in errors);
         the next ``run`` resets the env."""
-        version = state.get("version")
-        if state.get("format") != "posetsearch.checkpoint" or version != CHECKPOINT_VERSION:
+        version = state.get("version") if isinstance(state, dict) else None
+        if not isinstance(state, dict) or state.get("format") != "posetsearch.checkpoint":
+            from ..errors import RunFolderError
+
+            raise RunFolderError("is not a posetsearch checkpoint", where=source)
+        if version != CHECKPOINT_VERSION:
             from ..errors import RunFolderError
 
             raise RunFolderError(
@@ -461,6 +509,35 @@ class Trainer:
                 "start the run again without --resume, into a new --out folder",
                 where=source,
             )
+        saved = state.get("structure"), bool(state.get("independent", False))
+        mine = [list(level) for level in self.structure.levels], self.structure.independent
+        if isinstance(saved[0], list) and (
+            [list(level) for level in saved[0]] != mine[0] or saved[1] != mine[1]
+        ):
+            from ..errors import RunFolderError
+
+            def text(levels, independent):
+                return " > ".join("{" + ", ".join(map(str, lv)) + "}" for lv in levels) + (
+                    " (independent)" if independent else ""
+                )
+
+            raise RunFolderError(
+                f"this run was trained with the structure {text(*saved)}, not {text(*mine)}: "
+                "resume it with that --structure, or train into a new --out",
+                where=source,
+            )
+        try:
+            self._restore(state)
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            from ..errors import RunFolderError
+
+            raise RunFolderError(
+                f"is not a complete posetsearch checkpoint ({type(exc).__name__}: "
+                f"{str(exc)[:200]}); start the run again without --resume",
+                where=source,
+            ) from None
+
+    def _restore(self, state: dict) -> None:
         self.learner.load_state_dict(state["learner"])
         self.step = int(state["step"])
         self.episode = int(state["episode"])
