@@ -655,7 +655,8 @@ CHECKPOINT_CASES = [
 def test_catalogue_covers_every_kind():
     ids = [c[0] for c in SPEC_CASES + STRUCTURE_CASES + FIT_CASES + STORAGE_CASES + OUT_CASES]
     ids += [c[0] for c in FLAG_CASES] + CHECKPOINT_CASES
-    ids += ["structure/not-json", "structure/missing-file"]
+    ids += ["structure/not-json", "structure/missing-file", "structure/nested-too-deep"]
+    ids += [c[0] for c in RUN_CASES] + ["spec/not-a-regular-file", "structure/not-a-regular-file"]
     counts = collections.Counter(i.split("/")[0] for i in ids)
     assert len(ids) == len(set(ids))
     kinds = {"spec", "env", "set", "structure", "storage", "out", "flag", "checkpoint"}

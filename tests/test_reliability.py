@@ -335,3 +335,27 @@ def test_a_two_worker_inference_killed_three_times_resumes_to_the_same_structure
     s_ref = json.loads((ref / "structure.json").read_text())
     s_out = json.loads((out / "structure.json").read_text())
     assert s_ref["levels"] == s_out["levels"]
+
+
+def test_temporaries_of_interrupted_writes_are_cleaned_when_a_run_starts(tmp_path):
+    from posetsearch.runs import run_folder
+
+    folder = tmp_path / "o"
+    (folder / "traces" / "run_0").mkdir(parents=True)
+    (folder / "spec.resolved.yaml").write_text("name: x\n")
+    left = [folder / ".resume.pt.k2j3.tmp", folder / "traces" / "run_0" / ".series.csv.x.tmp"]
+    for path in left:
+        path.write_bytes(b"partial")
+    keep = folder / "traces" / "run_0" / "series.csv"
+    keep.write_text("episode\n")
+    with run_folder(folder, fresh=False, kind="inference"):
+        assert not any(p.exists() for p in left)
+    assert keep.exists()
+
+
+def test_json_outputs_are_standard_json():
+    from posetsearch.runs import standard_json
+
+    text = standard_json({"a": float("inf"), "b": [float("nan"), 1.5], "c": {"d": -float("inf")}})
+    assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": {"d": None}}
+    assert "Infinity" not in text and "NaN" not in text
