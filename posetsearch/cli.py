@@ -33,7 +33,8 @@ SetOpt = Annotated[
     typer.Option(
         "--set",
         help="Override a spec field: path=value, value parsed as YAML "
-        "(e.g. --set agent.lr=3e-4 --set network.trunk='[64, 64]'). Repeatable.",
+        "(e.g. --set agent.lr=3e-4 --set network.trunk='[64, 64]'). A mapping given for a "
+        "section merges into it (--set 'probe={k: 2}' keeps probe's other keys). Repeatable.",
     ),
 ]
 OutOpt = Annotated[
@@ -167,7 +168,8 @@ def infer(
         typer.Option(
             "--resume",
             help="Continue an interrupted inference in --out: finished runs are kept, the "
-            "others continue from their last checkpoint.",
+            "others continue from their last checkpoint. On a finished inference it repeats "
+            "only the clustering, with the spec's current cluster options.",
         ),
     ] = False,
 ) -> None:

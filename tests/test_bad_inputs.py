@@ -490,6 +490,7 @@ def _out_lock_is_a_planted_link(tmp_path):
     (tmp_path / "o").mkdir()
     (tmp_path / "precious").write_text("keep me")
     (tmp_path / "o" / ".lock").symlink_to(tmp_path / "precious")
+    (tmp_path / "o" / ".write-test").symlink_to(tmp_path / "precious")
     return ["train", "{spec}", "--out", tmp_path / "o"], [".lock is a symbolic link"]
 
 

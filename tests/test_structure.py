@@ -128,3 +128,21 @@ def test_any_file_is_a_structure_or_a_clean_error(key, value):
         assert str(exc)
     else:
         assert parsed.structure().levels
+
+
+def test_a_file_of_20000_modules_is_read_and_checked(tmp_path, capsys):
+    """The checks are linear (benchmarks/bench_structure.py times them); here: they pass."""
+    import json as json_
+
+    from conftest import run_cli
+
+    from posetsearch.envs.make import ModuleInfo
+    from posetsearch.structure import build_file, from_levels
+
+    modules = [ModuleInfo(f"m{i}", i, 3, -1.0, 1.0) for i in range(20_000)]
+    data = build_file(from_levels([[m.name for m in modules]]), "X-v0", modules)
+    path = tmp_path / "big.json"
+    path.write_text(json_.dumps(data.model_dump(mode="json")))
+    code, out, err = run_cli(["show", path], capsys)
+    assert code == 0, err
+    assert "20000 modules, 1 level(s)" in out
