@@ -1,4 +1,14 @@
-"""posetsearch: uncertainty-driven structure search for branching Deep Q-Networks."""
+"""posetsearch: uncertainty-driven structure search for branching Deep Q-Networks.
+
+The library behind the CLI, one call per command::
+
+    import posetsearch
+
+    plan = posetsearch.validate("hopper")                    # a shipped spec, a file or a Spec
+    result = posetsearch.infer("quickstart", overrides=["probe.runs=2"])
+    result.structure.levels                                  # top (most confident) first
+    posetsearch.train("hopper", structure=str(result.out_dir / "structure.json"))
+"""
 
 from __future__ import annotations
 
@@ -6,21 +16,29 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__", "load_spec", "load_structure", "make_plan"]
+_LAZY = {
+    "load_spec": "spec",
+    "load_structure": "structure",
+    "make_plan": "plan",
+    "validate": "api",
+    "infer": "api",
+    "train": "api",
+    "compare": "api",
+    "tune": "api",
+    "Spec": "spec",
+    "Structure": "structure",
+}
+__all__ = ["__version__", *_LAZY]
 
 
 def __getattr__(name: str) -> Any:
     # Lazy, so that `import posetsearch` (and the CLI's --help) stays light.
-    if name == "load_structure":
-        from .structure import load_structure
+    if name in _LAZY:
+        import importlib
 
-        return load_structure
-    if name == "load_spec":
-        from .spec import load_spec
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module 'posetsearch' has no attribute {name!r}")
 
-        return load_spec
-    if name == "make_plan":
-        from .plan import make_plan
 
-        return make_plan
-    raise AttributeError(name)
+def __dir__() -> list[str]:
+    return sorted(__all__)

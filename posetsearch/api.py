@@ -10,12 +10,42 @@ import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .errors import PosetsearchError
 from .plan import Plan, make_plan
 from .spec import Spec
 from .structure import Structure, independent, load_structure, parallel, sequential
+
+if TYPE_CHECKING:
+    from .compare import CompareResult
+    from .inference import InferResult
+    from .tune import TuneResult
+
+
+SpecLike = Spec | str | Path
+
+
+def as_spec(spec: SpecLike, overrides: Sequence[str] = ()) -> Spec:
+    """A validated spec from a :class:`Spec`, a spec file or a shipped spec's bare name
+    (``"hopper"``), with ``--set``-style overrides (``"probe.runs=5"``) applied."""
+    if isinstance(spec, Spec):
+        if not overrides:
+            return spec
+        from .spec import _apply_override, validate_spec_data
+
+        raw = spec.model_dump(mode="json")
+        for text in overrides:
+            _apply_override(raw, text)
+        return validate_spec_data(raw, source=spec._source)
+    from .spec import load_spec
+
+    return load_spec(spec, list(overrides))
+
+
+def validate(spec: SpecLike, overrides: Sequence[str] = ()) -> Plan:
+    """Every check ``posetsearch validate`` runs; returns the resolved :class:`Plan`."""
+    return make_plan(as_spec(spec, overrides))
 
 
 def resolve_structure(arg: str, plan: Plan) -> Structure:
@@ -74,19 +104,21 @@ def _progress(quiet: bool):
 
 
 def train(
-    spec: Spec,
+    spec: SpecLike,
     structure: str = "parallel",
     out: Path | None = None,
     steps: int | None = None,
     quiet: bool = False,
     argv: Sequence[str] | None = None,
     resume: bool = False,
+    overrides: Sequence[str] = (),
 ) -> TrainResult:
     """Stage 2: train ``spec``'s agent with a structure; write curve, summary, checkpoint.
 
     ``resume`` continues the run in ``out`` from its last resumable state (or returns it when
     it is finished); without it an earlier run in ``out`` is never overwritten.
     """
+    spec = as_spec(spec, overrides)
     from .runs import check_resumable, has_checkpoint, run_folder
     from .training import RESUME_FILE
 
@@ -134,14 +166,38 @@ def _slug(text: str) -> str:
 
 
 def infer(
-    spec: Spec,
+    spec: SpecLike,
     out: Path | None = None,
     workers: int | None = None,
     quiet: bool = False,
     argv: Sequence[str] | None = None,
     resume: bool = False,
-):
-    """Stage 1 and structure inference (see :mod:`posetsearch.inference`)."""
+    overrides: Sequence[str] = (),
+) -> InferResult:
+    """Stage 1 and structure inference (see :mod:`posetsearch.inference`): returns the
+    inferred :class:`~posetsearch.structure.Structure`, the structure file and the runs.
+
+    >>> result = posetsearch.infer("quickstart", overrides=["probe.runs=2"])  # doctest: +SKIP
+    >>> result.structure.levels, result.file.model_extra["confidence"]["verdict"]
+    """
     from .inference import run_inference
 
-    return run_inference(spec, out=out, workers=workers, quiet=quiet, argv=argv, resume=resume)
+    return run_inference(
+        as_spec(spec, overrides), out=out, workers=workers, quiet=quiet, argv=argv, resume=resume
+    )
+
+
+def compare(spec: SpecLike, overrides: Sequence[str] = (), **options: Any) -> CompareResult:
+    """Train structures side by side over seeds (``posetsearch compare``); ``options`` are
+    :func:`posetsearch.compare.run_compare`'s (structures, seeds, steps, workers, out, ...)."""
+    from .compare import run_compare
+
+    return run_compare(as_spec(spec, overrides), **options)
+
+
+def tune(spec: SpecLike, overrides: Sequence[str] = (), **options: Any) -> TuneResult:
+    """An Optuna study around the inference (``posetsearch tune``); ``options`` are
+    :func:`posetsearch.tune.run_tune`'s (trials, workers, storage, study, out, ...)."""
+    from .tune import run_tune
+
+    return run_tune(as_spec(spec, overrides), **options)

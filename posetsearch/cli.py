@@ -27,7 +27,13 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-SpecArg = Annotated[Path, typer.Argument(help="The YAML spec file.", show_default=False)]
+SpecArg = Annotated[
+    Path,
+    typer.Argument(
+        help="The YAML spec file, or the bare name of a shipped spec (hopper, walker, ...).",
+        show_default=False,
+    ),
+]
 SetOpt = Annotated[
     list[str] | None,
     typer.Option(
@@ -94,6 +100,30 @@ def plan(
     from .runs import standard_json
 
     typer.echo(standard_json(resolved.to_dict()) if as_json else resolved.render())
+
+
+@app.command()
+def init(
+    name: Annotated[str, typer.Argument(help="A shipped spec: hopper, walker, ...")],
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Where to write it (default: NAME.yaml here).")
+    ] = None,
+) -> None:
+    """Copy a shipped spec into a file to edit (never over an existing file)."""
+    from .runs import atomic_write_text
+    from .spec import SHIPPED_SPECS, shipped_specs
+
+    if name not in shipped_specs():
+        raise PosetsearchError(
+            f"no shipped spec {name!r}; choose one of {', '.join(shipped_specs())}", where="NAME"
+        )
+    target = out if out is not None else Path(f"{name}.yaml")
+    if target.exists():
+        raise PosetsearchError("exists already; choose another --out", where=str(target))
+    if not target.parent.is_dir():
+        raise PosetsearchError("its folder does not exist", where=str(target))
+    atomic_write_text(target, (SHIPPED_SPECS / f"{name}.yaml").read_text(encoding="utf-8"))
+    typer.echo(f"wrote {target} (posetsearch validate {target}; posetsearch infer {target})")
 
 
 @app.command()

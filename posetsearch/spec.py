@@ -707,7 +707,12 @@ def _read_spec_text(path: Path, source: str) -> str:
     try:
         info = os.stat(path)
     except FileNotFoundError:
-        raise SpecError("spec file not found", where=source) from None
+        raise SpecError(
+            "spec file not found (shipped specs, usable by bare name: "
+            + ", ".join(shipped_specs())
+            + ")",
+            where=source,
+        ) from None
     except OSError as exc:
         raise SpecError(f"cannot read spec file: {exc.strerror}", where=source) from None
     if not stat.S_ISREG(info.st_mode):
@@ -814,9 +819,29 @@ def check_search_space(spec: Spec) -> None:
             )
 
 
-def load_spec(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Spec:
-    """Read, override and validate a spec file; every problem raises a :class:`SpecError`."""
+SHIPPED_SPECS = Path(__file__).parent / "specs"
+
+
+def shipped_specs() -> list[str]:
+    """The names of the specs that ship in the package (``posetsearch init NAME``)."""
+    return sorted(p.stem for p in SHIPPED_SPECS.glob("*.yaml"))
+
+
+def resolve_spec_path(path: str | Path) -> Path:
+    """``path`` itself, or for a bare name that is no file here (``hopper``), the shipped
+    spec of that name."""
     path = Path(path)
+    if not path.exists() and path.suffix == "" and path.parent == Path("."):
+        shipped = SHIPPED_SPECS / f"{path.name}.yaml"
+        if shipped.is_file():
+            return shipped
+    return path
+
+
+def load_spec(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Spec:
+    """Read, override and validate a spec file (or a shipped spec by its bare name, e.g.
+    ``hopper``); every problem raises a :class:`SpecError`."""
+    path = resolve_spec_path(path)
     source = str(path)
     text = _read_spec_text(path, source)
     try:

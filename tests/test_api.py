@@ -1,0 +1,66 @@
+"""The Python API: one call per command, on specs given as objects, files or shipped names."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+from conftest import TOY_SPEC, run_cli, write_spec
+
+import posetsearch
+
+
+def test_the_package_exports_one_call_per_command():
+    for name in ("validate", "infer", "train", "compare", "tune", "load_spec", "load_structure"):
+        assert callable(getattr(posetsearch, name))
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        posetsearch.nope  # noqa: B018
+
+
+def test_import_stays_light():
+    code = "import sys, posetsearch; print('torch' in sys.modules, 'tslearn' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout
+    assert out.split() == ["False", "False"]
+
+
+def test_validate_takes_a_shipped_name_a_file_or_a_spec_with_overrides(tmp_path):
+    plan = posetsearch.validate("hopper", overrides=["probe.runs=5"])
+    assert plan.names == ["thigh_joint", "leg_joint", "foot_joint"]
+    assert len(plan.probe_jobs) == 5
+    spec = posetsearch.load_spec(write_spec(tmp_path, TOY_SPEC))
+    assert posetsearch.validate(spec, overrides=["probe.runs=3"]).spec.probe.runs == 3
+    assert spec.probe.runs == 2  # the given spec is not changed
+
+
+@pytest.mark.slow
+def test_infer_then_train_from_python_on_a_tiny_spec(tmp_path):
+    path = write_spec(tmp_path, TOY_SPEC)
+    result = posetsearch.infer(path, out=tmp_path / "i", workers=1, quiet=True)
+    assert result.structure.levels[0] == ("lead",)
+    assert result.file.model_extra["confidence"]["checks"]
+    trained = posetsearch.train(
+        path,
+        structure=str(result.out_dir / "structure.json"),
+        out=tmp_path / "t",
+        steps=300,
+        quiet=True,
+    )
+    assert trained.summary["steps"] == 300 and trained.structure.levels[0] == ("lead",)
+
+
+def test_init_copies_a_shipped_spec_and_never_overwrites(tmp_path, capsys):
+    target = tmp_path / "mine.yaml"
+    code, out, _ = run_cli(["init", "walker", "--out", target], capsys)
+    assert code == 0 and "wrote" in out
+    assert target.read_text() == (posetsearch.spec.SHIPPED_SPECS / "walker.yaml").read_text()
+    code, _, err = run_cli(["init", "walker", "--out", target], capsys)
+    assert code == 2 and "exists already" in err
+    code, _, err = run_cli(["init", "nope", "--out", tmp_path / "x.yaml"], capsys)
+    assert code == 2 and "hopper" in err and "Traceback" not in err
+
+
+def test_a_bare_shipped_name_works_where_a_spec_file_does(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run_cli(["validate", "hopper"], capsys)
+    assert code == 0 and "Hopper-v5" in out, err
