@@ -191,3 +191,10 @@ def test_readme_spec_reference_is_generated_from_the_models():
     from posetsearch.docs import spec_reference_markdown
 
     assert spec_reference_markdown() in (ROOT / "README.md").read_text(encoding="utf-8")
+
+
+@pytest.mark.parametrize("name", ["hopper", "walker", "halfcheetah", "humanoid", "quickstart"])
+def test_paper_specs_take_either_estimator(name):
+    spec = load_spec(SPECS / f"{name}.yaml", ["probe.estimator=sigma"])
+    assert spec.probe_agent().algorithm == "noisy-ddqn"
+    assert load_spec(SPECS / f"{name}.yaml").probe_agent().algorithm == "ddqn"

@@ -10,7 +10,7 @@ network:
   trunk: [512, 256]
   module_hidden: [128]
 agent:
-  algorithm: ddqn
+  # algorithm: ddqn by default; probe.estimator sigma makes stage 1 noisy-ddqn
   lr: 1.0e-4
   gamma: 0.99
   batch_size: 64
@@ -20,7 +20,7 @@ agent:
   epsilon:
     points: [[0, 1.0], [10000, 0.1], [100000, 0.01]]
   noisy_epsilon: {start: 0.1, end: 0.01, decay_steps: 10000}  # u_sigma runs (noisy-ddqn)
-  grad_clip: null            # the authors' runs clipped no gradients
+  grad_clip: 10.0            # the authors ran none; README: clipping kept the paper's answer
   bootstrap_truncation: true # ours (METHOD.md 3); the authors stored time limits as terminal
 train:
   steps: 1_000_000

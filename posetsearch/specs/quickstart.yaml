@@ -1,7 +1,8 @@
-# Hopper-v5 with a budget that makes `posetsearch infer specs/quickstart.yaml` finish in
-# about 5 minutes on 2 CPU cores: the paper's network, warm-up and stop rule (n = 3 runs),
-# with a 30k-step guard per run and a shorter smoothing window than the paper's 100 episodes.
-# specs/hopper.yaml is the paper's setting.
+# The newcomer's first inference: Hopper-v5 at the paper's setting (the network, the
+# authors' exploration, the stop rule S = 1.5 IS after 350 warm-up episodes, n = 3 runs).
+# Its stage 1 is specs/hopper.yaml's, so the README's Table 5 study (five seeds) says how
+# often it finds the paper's Hopper answer {foot_joint} > {thigh_joint, leg_joint}. Runs need
+# 27k-160k steps to reach S: the earlier quickstart's 30k-step guard stopped them first.
 name: quickstart
 seed: 0
 env:
@@ -12,14 +13,18 @@ network:
   trunk: [512, 256]
   module_hidden: [128]
 agent:
-  algorithm: ddqn
+  # algorithm: ddqn by default; probe.estimator sigma makes stage 1 noisy-ddqn
   lr: 1.0e-4
+  gamma: 0.99
   batch_size: 64
-  buffer_size: 100_000
+  buffer_size: 1_000_000
   target_update: 1000
   learning_starts: 1000
   epsilon:
     points: [[0, 1.0], [10000, 0.1], [100000, 0.01]]
+  noisy_epsilon: {start: 0.1, end: 0.01, decay_steps: 10000}  # u_sigma runs (noisy-ddqn)
+  grad_clip: 10.0            # the authors ran none; README: clipping kept the paper's answer
+  bootstrap_truncation: true # ours (METHOD.md 3); the authors stored time limits as terminal
 train:
   steps: 100_000
   eval_every: 50
@@ -30,10 +35,12 @@ probe:
   warmup_episodes: 350
   k: 1.5
   score_window: 20
-  max_steps: 30_000
+  max_steps: 200_000
 cluster:
-  max_clusters: 3
-  length: 100
-  smooth: 50
-reference_structures:
+  max_clusters: 6
+  length: 200
+  smooth: 100
+reference_structures:     # Table 5 of the paper, and the body's order
   skeleton: [[thigh_joint], [leg_joint], [foot_joint]]
+  paper_q: [[foot_joint], [thigh_joint, leg_joint]]
+  paper_sigma: [[foot_joint], [thigh_joint, leg_joint]]
