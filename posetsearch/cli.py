@@ -43,6 +43,13 @@ SetOpt = Annotated[
         "section merges into it (--set 'probe={k: 2}' keeps probe's other keys). Repeatable.",
     ),
 ]
+SeedOpt = Annotated[
+    int | None, typer.Option("--seed", help="Override the spec's seed (0 <= seed < 2^32).")
+]
+DeviceOpt = Annotated[
+    str | None,
+    typer.Option("--device", help="auto | cpu | cuda: override the spec's device."),
+]
 OutOpt = Annotated[
     Path | None,
     typer.Option("--out", help="Output folder (default: runs/<spec name>/<command>, printed)."),
@@ -66,12 +73,14 @@ def _root(
     """Infer the structure of branching Deep Q-Networks from module uncertainty."""
 
 
-def _load(spec: Path, sets: list[str] | None, seed: int | None = None):
+def _load(spec: Path, sets: list[str] | None, seed: int | None = None, device: str | None = None):
     from .spec import load_spec
 
     overrides = list(sets or [])
     if seed is not None:
         overrides.append(f"seed={seed}")
+    if device is not None:
+        overrides.append(f"device={device}")
     return load_spec(spec, overrides)
 
 
@@ -156,7 +165,8 @@ def train(
     ] = "parallel",
     out: OutOpt = None,
     steps: Annotated[int | None, typer.Option("--steps", help="Override train.steps.")] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="Override the spec's seed.")] = None,
+    seed: SeedOpt = None,
+    device: DeviceOpt = None,
     set_: SetOpt = None,
     quiet: QuietOpt = False,
     resume: Annotated[
@@ -172,7 +182,7 @@ def train(
     from .api import train as run_train
 
     result = run_train(
-        _load(spec, set_, seed),
+        _load(spec, set_, seed, device),
         structure,
         out=out,
         steps=steps,
@@ -190,7 +200,8 @@ def infer(
     workers: Annotated[
         int | None, typer.Option("--workers", help="Worker processes (default min(n, cores)).")
     ] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="Override the spec's seed.")] = None,
+    seed: SeedOpt = None,
+    device: DeviceOpt = None,
     set_: SetOpt = None,
     quiet: QuietOpt = False,
     resume: Annotated[
@@ -207,7 +218,7 @@ def infer(
     from .api import infer as run_infer
 
     result = run_infer(
-        _load(spec, set_, seed),
+        _load(spec, set_, seed, device),
         out=out,
         workers=workers,
         quiet=quiet,
@@ -254,6 +265,8 @@ def compare(
         int | None, typer.Option("--workers", help="Worker processes (default: cores).")
     ] = None,
     out: OutOpt = None,
+    seed: SeedOpt = None,
+    device: DeviceOpt = None,
     set_: SetOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
@@ -262,7 +275,7 @@ def compare(
 
     labels = [s.strip() for s in structures.split(",") if s.strip()] if structures else None
     result = run_compare(
-        _load(spec, set_),
+        _load(spec, set_, seed, device),
         structures=labels,
         seeds=seeds,
         steps=steps,
@@ -288,6 +301,8 @@ def tune(
     ] = None,
     study: Annotated[str | None, typer.Option("--study", help="Study name.")] = None,
     out: OutOpt = None,
+    seed: SeedOpt = None,
+    device: DeviceOpt = None,
     set_: SetOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
@@ -295,7 +310,7 @@ def tune(
     from .tune import run_tune
 
     result = run_tune(
-        _load(spec, set_),
+        _load(spec, set_, seed, device),
         trials=trials,
         workers=workers,
         storage=storage,

@@ -664,3 +664,11 @@ def test_catalogue_covers_every_kind():
     assert set(counts) == kinds, counts
     if os.environ.get("POSETSEARCH_CATALOGUE_COUNTS"):
         sys.stderr.write(f"catalogue: {sum(counts.values())} cases {dict(counts)}\n")
+
+
+def test_device_and_seed_flags_on_every_training_command(tmp_path, capsys, tiny_hopper):
+    for command in ("train", "infer", "compare", "tune"):
+        code, _, err = run_cli([command, tiny_hopper, "--device", "gpu", "-q"], capsys)
+        assert code == 2 and "device" in err and "Traceback" not in err, (command, err)
+        code, _, err = run_cli([command, tiny_hopper, "--seed", str(2**40), "-q"], capsys)
+        assert code == 2 and "seed" in err and "Traceback" not in err, (command, err)

@@ -359,3 +359,14 @@ def test_json_outputs_are_standard_json():
     text = standard_json({"a": float("inf"), "b": [float("nan"), 1.5], "c": {"d": -float("inf")}})
     assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": {"d": None}}
     assert "Infinity" not in text and "NaN" not in text
+
+
+def test_outputs_get_the_usual_file_mode(tmp_path):
+    from posetsearch.runs import atomic_write_json
+
+    old = os.umask(0o022)
+    try:
+        atomic_write_json(tmp_path / "a.json", {"x": 1})
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644
