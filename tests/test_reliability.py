@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+import uuid
 
 import pytest
 import torch
@@ -303,7 +304,7 @@ def test_a_two_worker_inference_killed_three_times_resumes_to_the_same_structure
     total = _series_rows(ref)
     out = tmp_path / "killed"
     for i, fraction in enumerate((0.1, 0.4, 0.7)):
-        mark = f"POSETSEARCH_KILL_TEST={tmp_path.name}-{i}"
+        mark = f"POSETSEARCH_KILL_TEST={uuid.uuid4().hex}"
         args = [sys.executable, "-m", "posetsearch", "infer", str(spec), "--out", str(out)]
         args += ["--workers", "2", "-q"] + (["--resume"] if i else [])
         env = {**os.environ, mark.split("=")[0]: mark.split("=")[1]}
