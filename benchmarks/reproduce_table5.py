@@ -45,7 +45,7 @@ COLUMNS = [
     "runs_reached_S",
     "runs",
     "steps",
-    "wall_seconds",
+    "wall_seconds",  # stage 1's wall time (the runs on --workers processes)
     "firm",
     "failed_checks",
     "confirmed_by_other_seeds",
@@ -103,7 +103,9 @@ def row_of(env: str, estimator: str, seed: int, data: dict, references: dict) ->
         "runs_reached_S": sum(bool(r.get("reached_target")) for r in runs),
         "runs": len(runs),
         "steps": sum(int(r["steps"]) for r in runs),
-        "wall_seconds": round(float(data["provenance"].get("wall_seconds", 0.0))),
+        "wall_seconds": round(
+            float(data["provenance"].get("stage1_wall_seconds", data["provenance"]["wall_seconds"]))
+        ),
         "firm": bool(confidence.get("firm", False)),
         "failed_checks": " ".join(failed),
         "confirmed_by_other_seeds": None,

@@ -234,6 +234,19 @@ class InferResult:
         return "\n".join(lines)
 
 
+def _earlier_stage1_seconds(out_dir: Path, resume: bool) -> float:
+    """The stage-1 wall time of the invocations before a resume (a re-clustering of a
+    finished inference keeps the time its stage 1 took)."""
+    path = out_dir / "structure.json"
+    if not resume or not path.is_file():
+        return 0.0
+    try:
+        prov = json.loads(path.read_text(encoding="utf-8")).get("provenance", {})
+        return float(prov.get("stage1_wall_seconds", prov.get("wall_seconds", 0.0)))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return 0.0
+
+
 def _check_lines(confidence: dict[str, Any]) -> list[str]:
     lines = [
         f"    [{'ok' if c['ok'] else 'FAILED'}] {c['name']}: {c['detail']}"
@@ -425,7 +438,9 @@ def _infer_locked(
         write_run_header(
             out_dir, spec, argv, kind="inference", workers=workers, threads_per_worker=threads
         )
+    t_stage1 = time.perf_counter()
     runs = _run_jobs(plan, out_dir, workers, threads, quiet, resume)
+    stage1_seconds = time.perf_counter() - t_stage1 + _earlier_stage1_seconds(out_dir, resume)
     names = plan.names
     series = []
     for r in runs:
@@ -495,6 +510,7 @@ def _infer_locked(
         n=n,
         runs=runs,
         wall_seconds=round(time.perf_counter() - started, 3),
+        stage1_wall_seconds=round(stage1_seconds, 3),
     )
     file = build_file(
         structure,
