@@ -276,7 +276,13 @@ def cluster_series(
     fitted = min(candidates[-1] + 1, m) if elbow == "knee" else candidates[-1]
     per_module = u_ML.mean(axis=1)
     results = [_kmeans(u_ML, c, seed) for c in range(1, fitted + 1)]
-    inertias = tuple(r[1] for r in results)
+    # tslearn reports an infinite inertia when c exceeds the distinct series (an empty
+    # cluster): such a c fits no better than the count before it
+    inertias_c: list[float] = []
+    for _, inertia in results:
+        ok = np.isfinite(inertia) or not inertias_c
+        inertias_c.append(float(inertia) if ok else inertias_c[-1])
+    inertias = tuple(inertias_c)
     scale = float(np.mean(np.abs(u_ML))) or 1.0
     spread = float(np.sqrt(inertias[0] / length)) / scale
     scores: tuple[float, ...] = ()

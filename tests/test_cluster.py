@@ -163,3 +163,11 @@ def test_tslearn_dtw_is_cached_on_disk_between_processes(tmp_path):
     assert any(
         p.suffix == ".nbi" and "_njit_accumulated_matrix" in p.name for p in tmp_path.rglob("*")
     )
+
+
+def test_two_identical_series_and_a_third_give_two_levels():
+    # tslearn reports an infinite inertia for c = 3 here (an empty cluster)
+    u = synthetic([-1.0, -1.0, -3.0], noise=0.0)
+    u[1] = u[0]
+    result = cluster_series(u, max_clusters=3, seed=0)
+    assert result.levels == ((2,), (0, 1)) and all(np.isfinite(result.inertias))
