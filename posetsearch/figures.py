@@ -24,7 +24,12 @@ def _save(fig, path: Path) -> None:
 
 
 def plot_uncertainty(
-    mean_ML: np.ndarray, std_ML: np.ndarray, names: Sequence[str], estimator: str, path: Path
+    mean_ML: np.ndarray,
+    std_ML: np.ndarray,
+    names: Sequence[str],
+    estimator: str,
+    path: Path,
+    highest_on_top: bool = False,
 ) -> None:
     """Per-module uncertainty over training progress: mean and spread over runs (Fig. 3)."""
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -35,7 +40,8 @@ def plot_uncertainty(
             x, mean_ML[i] - std_ML[i], mean_ML[i] + std_ML[i], alpha=0.2, color=line.get_color()
         )
     ax.set_xlabel("training progress (fraction of each run)")
-    ax.set_ylabel(f"u_{estimator} (higher = less confident)")
+    meaning = "higher = on top (the authors' orientation)" if highest_on_top else "higher = lower"
+    ax.set_ylabel(f"u_{estimator} ({meaning})")
     ax.set_title("module uncertainty, mean and std over runs")
     ax.legend(fontsize=7, ncol=2 if len(names) > 6 else 1)
     ax.grid(alpha=0.3)

@@ -570,7 +570,9 @@ def _infer_locked(
     if settled:
         plot_settling(settled, out_dir / "settling.png")
 
-    plot_uncertainty(mean_ML, std_ML, names, spec.probe.estimator, out_dir / "uncertainty.png")
+    plot_uncertainty(
+        mean_ML, std_ML, names, spec.probe.estimator, out_dir / "uncertainty.png", top_high
+    )
     plot_elbow(clustering, out_dir / "elbow.png")
     plot_structure(structure, file.uncertainty.per_module, out_dir / "structure.png")
     atomic_write_json(out_dir / "structure.json", file_data)
