@@ -40,7 +40,7 @@ def plot_uncertainty(
             x, mean_ML[i] - std_ML[i], mean_ML[i] + std_ML[i], alpha=0.2, color=line.get_color()
         )
     ax.set_xlabel("training progress (fraction of each run)")
-    meaning = "higher = on top (the authors' orientation)" if highest_on_top else "higher = lower"
+    meaning = "higher = higher level, as the authors'" if highest_on_top else "higher = lower level"
     ax.set_ylabel(f"u_{estimator} ({meaning})")
     ax.set_title("module uncertainty, mean and std over runs")
     ax.legend(fontsize=7, ncol=2 if len(names) > 6 else 1)
