@@ -162,3 +162,14 @@ def test_validate_notes_a_warm_up_that_may_not_fit_the_step_guard(tmp_path, caps
     assert code == 0 and "note: probe.warmup_episodes (350) fits probe.max_steps" in err
     code, _, err = run_cli(["validate", path], capsys)
     assert code == 0 and "note:" not in err  # 350 x 1000 fits the default 1,000,000
+
+
+def test_a_fixed_episode_count_ends_every_run_there(tmp_path):
+    spec = load_spec(
+        write_spec(tmp_path, TOY_SPEC),
+        ["probe.stop=episodes", "probe.episodes=30", "cluster.bootstrap=0", "cluster.settling=0"],
+    )
+    result = infer(spec, out=tmp_path / "e", workers=1, quiet=True)
+    assert [r["episodes"] for r in result.runs] == [30, 30]
+    assert all(r["stopped_by"] == "episodes" for r in result.runs)
+    assert result.file.model_extra["stage1"]["runs_at_step_guard"] == []
