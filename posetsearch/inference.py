@@ -28,6 +28,7 @@ import time
 import warnings
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -353,7 +354,15 @@ def _run_jobs(
         while not all(f.done() for f in futures):
             _drain(q, bars, timeout=0.5)
         _drain(q, bars, timeout=0.0)
-        results = [f.result() for f in futures]
+        try:
+            results = [f.result() for f in futures]
+        except BrokenProcessPool:
+            raise PosetsearchError(
+                "a worker process died (killed, or out of memory) before its run finished; "
+                "finished runs and the others' last checkpoints are kept: continue with "
+                "--resume",
+                where=f"--out {out_dir}",
+            ) from None
     manager.shutdown()
     return results
 
