@@ -371,3 +371,47 @@ def test_outputs_get_the_usual_file_mode(tmp_path):
     finally:
         os.umask(old)
     assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        kids.append(int(entry))
+            except (OSError, IndexError, ValueError):
+                continue
+    return kids
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_worker_killed_alone_ends_infer_with_a_clear_error_and_it_resumes(tmp_path, capsys):
+    spec = write_spec(tmp_path, RESUMABLE)
+    out = tmp_path / "o"
+    args = [sys.executable, "-m", "posetsearch", "infer", str(spec), "--out", str(out)]
+    proc = subprocess.Popen(
+        [*args, "--workers", "2", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.monotonic() + 120
+    while _series_rows(out) < 10 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    # the pool's workers train; the spawned manager (if any) and resource tracker do not
+    busy = max(_children(proc.pid), key=lambda p: _cpu_ticks(p))
+    os.kill(busy, signal.SIGKILL)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in err, err
+    assert "a worker process died" in err and "--resume" in err
+    code, _, err = run_cli(["infer", spec, "--out", out, "--resume", "-q"], capsys)
+    assert code == 0, err
+
+
+def _cpu_ticks(pid: int) -> int:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return int(fields[11]) + int(fields[12])
+    except (OSError, IndexError, ValueError):
+        return -1
