@@ -1,8 +1,8 @@
 # The newcomer's first inference: Hopper-v5 at the paper's setting (the network, the
 # authors' exploration, the stop rule S = 1.5 IS after 350 warm-up episodes, n = 3 runs).
 # Its stage 1 is specs/hopper.yaml's, so the README's Table 5 study (five seeds) says how
-# often it finds the paper's Hopper answer {foot_joint} > {thigh_joint, leg_joint}. Runs need
-# 27k-160k steps to reach S: the earlier quickstart's 30k-step guard stopped them first.
+# often it finds the paper's Hopper answer {foot_joint} > {thigh_joint, leg_joint}. Runs needed
+# 26k-160k steps to reach S in the study: the earlier quickstart's 30k-step guard stopped them first.
 name: quickstart
 seed: 0
 env:
