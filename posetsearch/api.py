@@ -32,11 +32,11 @@ def as_spec(spec: SpecLike, overrides: Sequence[str] = ()) -> Spec:
     if isinstance(spec, Spec):
         if not overrides:
             return spec
-        from .spec import _apply_override, validate_spec_data
+        from .spec import apply_override, validate_spec_data
 
         raw = spec.model_dump(mode="json")
         for text in overrides:
-            _apply_override(raw, text)
+            apply_override(raw, text)
         return validate_spec_data(raw, source=spec._source)
     from .spec import load_spec
 

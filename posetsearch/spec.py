@@ -736,7 +736,7 @@ def _read_spec_text(path: Path, source: str) -> str:
 _FREE_FORM = {"kwargs", "bins", "reference_structures", "space"}
 
 
-def _apply_override(raw: dict[str, Any], text: str) -> None:
+def apply_override(raw: dict[str, Any], text: str) -> None:
     """Apply one ``--set path=value`` (value parsed as YAML) to the raw spec mapping."""
     if "=" not in text:
         raise SpecError(f"expected path=value, got {text!r}", where="--set")
@@ -804,7 +804,7 @@ def check_search_space(spec: Spec) -> None:
                 "an empty list has nothing to try", where=spec.where(f"search.space.{name}")
             )
         try:
-            _apply_override({}, f"{spec_path(name)}={probe_value!r}")
+            apply_override({}, f"{spec_path(name)}={probe_value!r}")
         except SpecError as exc:
             raise SpecError(
                 exc.message.removeprefix(f"{spec_path(name)}: "),
@@ -860,7 +860,7 @@ def load_spec(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> 
             f"a spec is a mapping of sections, got a YAML {type(raw).__name__}", where=source
         )
     for override in overrides:
-        _apply_override(raw, override)
+        apply_override(raw, override)
     raw.setdefault("name", path.stem)
     spec = validate_spec_data(raw, source=source, root=root)
     check_search_space(spec)

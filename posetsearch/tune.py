@@ -43,7 +43,7 @@ from .errors import PosetsearchError, SpecError
 from .spec import (
     SearchSpec,
     Spec,
-    _apply_override,
+    apply_override,
     check_search_space,
     spec_path,
     validate_spec_data,
@@ -92,9 +92,9 @@ def most_expensive(space: dict[str, Any]) -> dict[str, Any]:
 def apply(spec: Spec, overrides: Sequence[str], **fields: Any) -> Spec:
     raw = spec.model_dump(mode="json")
     for text in overrides:
-        _apply_override(raw, text)
+        apply_override(raw, text)
     for key, value in fields.items():
-        _apply_override(raw, f"{key}={value}")
+        apply_override(raw, f"{key}={value}")
     return validate_spec_data(raw, source="trial overrides")
 
 
