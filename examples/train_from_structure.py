@@ -22,9 +22,21 @@ import torch.nn.functional as F
 from torch import nn
 
 
+def mlp(sizes: list[int]) -> list[nn.Module]:
+    layers: list[nn.Module] = []
+    for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+        layers += [nn.Linear(a, b), nn.ReLU()]
+    return layers
+
+
 class StructuredQ(nn.Module):
-    def __init__(self, obs_dim: int, structure: dict, trunk: int = 256, hidden: int = 128):
+    """The file's network: a trunk (one per module when ``independent``) and one head per
+    module, sized by the file's ``network`` section ([256] and [128] for a file without one)."""
+
+    def __init__(self, obs_dim: int, structure: dict):
         super().__init__()
+        network = structure.get("network") or {}
+        trunk, hidden = network.get("trunk") or [256], network.get("module_hidden") or [128]
         self.modules_ = sorted(structure["modules"], key=lambda m: m["index"])
         self.names = [m["name"] for m in self.modules_]
         self.bins = {m["name"]: m["bins"] for m in self.modules_}
@@ -32,22 +44,25 @@ class StructuredQ(nn.Module):
         for edge in structure["edges"]:
             self.parents[edge["target"]].append(edge["source"])
         self.order = [n for level in structure["levels"] for n in level]  # parents come first
-        self.trunk = nn.Sequential(nn.Linear(obs_dim, trunk), nn.ReLU())
+        self.independent = bool(structure.get("independent"))
+        self.sizes = (list(trunk), list(hidden))
+        trunks = self.names if self.independent else ["shared"]
+        self.trunks = nn.ModuleDict({t: nn.Sequential(*mlp([obs_dim, *trunk])) for t in trunks})
         self.heads = nn.ModuleDict(
             {
                 n: nn.Sequential(
-                    nn.Linear(trunk + sum(self.bins[p] for p in self.parents[n]), hidden),
-                    nn.ReLU(),
-                    nn.Linear(hidden, self.bins[n]),
+                    *mlp([trunk[-1] + sum(self.bins[p] for p in self.parents[n]), *hidden]),
+                    nn.Linear(hidden[-1], self.bins[n]),
                 )
                 for n in self.names
             }
         )
 
     def forward(self, obs: torch.Tensor) -> dict[str, torch.Tensor]:
-        h = self.trunk(obs)
+        shared = None if self.independent else self.trunks["shared"](obs)
         q: dict[str, torch.Tensor] = {}
         for n in self.order:
+            h = self.trunks[n](obs) if self.independent else shared
             inputs = [h] + [torch.softmax(q[p], dim=-1).detach() for p in self.parents[n]]
             q[n] = self.heads[n](torch.cat(inputs, dim=-1))
         return q
@@ -65,12 +80,20 @@ def main() -> None:
         structure = json.load(f)
     if structure.get("format") != "posetsearch.structure" or structure.get("version") != 1:
         raise SystemExit(f"{args.structure}: not a posetsearch structure file, version 1")
-    env = gym.make(args.env or structure["env"]["id"])
+    env_spec = structure["env"]
+    kwargs = dict(env_spec.get("kwargs") or {})
+    if env_spec.get("max_episode_steps"):
+        kwargs["max_episode_steps"] = env_spec["max_episode_steps"]
+    env = gym.make(args.env or env_spec["id"], **kwargs)
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
 
     q = StructuredQ(env.observation_space.shape[0], structure)
+    print(
+        f"network: trunk {q.sizes[0]}, module hidden {q.sizes[1]}, "
+        + ("one trunk per module" if q.independent else "one shared trunk")
+    )
     q_target = copy.deepcopy(q)
     opt = torch.optim.Adam(q.parameters(), lr=1e-3)
     values = {

@@ -19,15 +19,21 @@ __version__ = "0.1.0"
 _LAZY = {
     "load_spec": "spec",
     "load_structure": "structure",
-    "make_plan": "plan",
+    "make_plan": "planner",
     "validate": "api",
+    "plan": "api",
     "infer": "api",
     "train": "api",
     "compare": "api",
     "tune": "api",
+    "evaluate": "api",
+    "export": "api",
     "Spec": "spec",
     "Structure": "structure",
+    "Plan": "planner",
 }
+# No submodule may share a name with a call above: importing ``posetsearch.<name>`` would
+# replace the call with the module (hence comparison.py, tuning.py, planner.py).
 __all__ = ["__version__", *_LAZY]
 
 

@@ -13,14 +13,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .errors import PosetsearchError
-from .plan import Plan, make_plan
+from .planner import Plan, make_plan
 from .spec import Spec
 from .structure import Structure, independent, load_structure, parallel, sequential
 
 if TYPE_CHECKING:
-    from .compare import CompareResult
+    from .comparison import CompareResult
+    from .evaluation import EvaluateResult
     from .inference import InferResult
-    from .tune import TuneResult
+    from .tuning import TuneResult
 
 
 SpecLike = Spec | str | Path
@@ -46,6 +47,11 @@ def as_spec(spec: SpecLike, overrides: Sequence[str] = ()) -> Spec:
 def validate(spec: SpecLike, overrides: Sequence[str] = ()) -> Plan:
     """Every check ``posetsearch validate`` runs; returns the resolved :class:`Plan`."""
     return make_plan(as_spec(spec, overrides))
+
+
+def plan(spec: SpecLike, overrides: Sequence[str] = (), out: Path | None = None) -> Plan:
+    """The explicit plan ``posetsearch plan`` prints: modules, bins, probe jobs, stop rule."""
+    return make_plan(as_spec(spec, overrides), out_dir=out)
 
 
 def resolve_structure(arg: str, plan: Plan) -> Structure:
@@ -86,7 +92,9 @@ class TrainResult:
                 f"({s['steps_per_second']:.0f} training steps/s)",
                 f"  evaluation return: final {s['final_eval_return']:.1f}, best "
                 + (f"{best:.1f}" if best is not None else "n/a"),
-                f"  outputs in {self.out_dir}: curve.csv, summary.json, checkpoint.pt",
+                f"  outputs in {self.out_dir}: curve.csv, summary.json, checkpoint.pt (last), "
+                "best.pt (best evaluation)",
+                f"  play it: posetsearch evaluate {self.out_dir} --checkpoint best",
             ]
         )
 
@@ -178,7 +186,7 @@ def infer(
     inferred :class:`~posetsearch.structure.Structure`, the structure file and the runs.
 
     >>> result = posetsearch.infer("quickstart", overrides=["probe.runs=2"])  # doctest: +SKIP
-    >>> result.structure.levels, result.file.model_extra["confidence"]["verdict"]
+    >>> result.structure.levels, result.file.confidence.verdict
     """
     from .inference import run_inference
 
@@ -189,15 +197,52 @@ def infer(
 
 def compare(spec: SpecLike, overrides: Sequence[str] = (), **options: Any) -> CompareResult:
     """Train structures side by side over seeds (``posetsearch compare``); ``options`` are
-    :func:`posetsearch.compare.run_compare`'s (structures, seeds, steps, workers, out, ...)."""
-    from .compare import run_compare
+    :func:`posetsearch.comparison.run_compare`'s (structures, seeds, steps, workers, out, ...)."""
+    from .comparison import run_compare
 
     return run_compare(as_spec(spec, overrides), **options)
 
 
 def tune(spec: SpecLike, overrides: Sequence[str] = (), **options: Any) -> TuneResult:
     """An Optuna study around the inference (``posetsearch tune``); ``options`` are
-    :func:`posetsearch.tune.run_tune`'s (trials, workers, storage, study, out, ...)."""
-    from .tune import run_tune
+    :func:`posetsearch.tuning.run_tune`'s (trials, workers, storage, study, out, ...)."""
+    from .tuning import run_tune
 
     return run_tune(as_spec(spec, overrides), **options)
+
+
+def evaluate(
+    run_dir: str | Path,
+    episodes: int = 10,
+    checkpoint: str = "best",
+    video: str | Path | None = None,
+    seed: int | None = None,
+) -> EvaluateResult:
+    """Play a training run's greedy policy (``posetsearch evaluate``): mean and std return;
+    ``checkpoint`` is ``best`` (best.pt) or ``last`` (checkpoint.pt)."""
+    from .evaluation import evaluate_run
+
+    if checkpoint not in ("best", "last"):
+        raise PosetsearchError(f"{checkpoint!r}: choose best or last", where="--checkpoint")
+    return evaluate_run(
+        Path(run_dir),
+        episodes,
+        checkpoint,
+        Path(video) if video else None,
+        seed,  # type: ignore[arg-type]
+    )
+
+
+def export(
+    run_dir: str | Path, out: str | Path, checkpoint: str = "best", fmt: str = "torchscript"
+) -> Path:
+    """Write a training run's greedy policy (``posetsearch export``): observation in,
+    continuous action out, as TorchScript (``torch.jit.load``) or ``pt2``
+    (``torch.export.load(path).module()``), loadable with torch alone."""
+    from .policy_file import export_run
+
+    if checkpoint not in ("best", "last"):
+        raise PosetsearchError(f"{checkpoint!r}: choose best or last", where="--checkpoint")
+    if fmt not in ("torchscript", "pt2"):
+        raise PosetsearchError(f"{fmt!r}: choose torchscript or pt2", where="--format")
+    return export_run(Path(run_dir), Path(out), checkpoint, fmt)  # type: ignore[arg-type]

@@ -87,7 +87,7 @@ def _load(spec: Path, sets: list[str] | None, seed: int | None = None, device: s
 @app.command()
 def validate(spec: SpecArg, set_: SetOpt = None) -> None:
     """Check a spec, its environment included, and say ok or what is wrong."""
-    from .plan import make_plan
+    from .planner import make_plan
 
     plan = make_plan(_load(spec, set_))
     typer.echo(f"ok: {spec} ({plan.env_id}, {len(plan.modules)} modules: {', '.join(plan.names)})")
@@ -103,7 +103,7 @@ def plan(
     out: OutOpt = None,
 ) -> None:
     """Print the explicit plan a spec compiles into: modules, bins, probe jobs, stop rule."""
-    from .plan import make_plan
+    from .planner import make_plan
 
     resolved = make_plan(_load(spec, set_), out_dir=out)
     from .runs import standard_json
@@ -228,6 +228,65 @@ def infer(
     typer.echo(result.render())
 
 
+CheckpointOpt = Annotated[
+    str, typer.Option("--checkpoint", help="best (best.pt, the best evaluation) or last.")
+]
+RunDirArg = Annotated[
+    Path, typer.Argument(help="The --out folder of `posetsearch train`.", show_default=False)
+]
+
+
+@app.command()
+def evaluate(
+    run_dir: RunDirArg,
+    episodes: Annotated[int, typer.Option("--episodes", "-n", help="Greedy episodes.")] = 10,
+    checkpoint: CheckpointOpt = "best",
+    video: Annotated[
+        Path | None,
+        typer.Option("--video", help="Record every episode as MP4 into this (new) folder."),
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="First episode's env seed (default: spec's).")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+) -> None:
+    """Play a trained run's greedy policy; print the mean and std return."""
+    from .api import evaluate as run_evaluate
+
+    result = run_evaluate(run_dir, episodes, checkpoint, video, seed)
+    typer.echo(json.dumps(result.to_dict(), indent=2) if as_json else result.render())
+
+
+@app.command()
+def export(
+    run_dir: RunDirArg,
+    out: Annotated[Path, typer.Option("--out", help="The TorchScript file to write.")],
+    checkpoint: CheckpointOpt = "best",
+    fmt: Annotated[
+        str,
+        typer.Option(
+            "--format",
+            help="torchscript (torch.jit.load; deprecated by torch 2.10+, still widest "
+            "support) or pt2 (torch.export.load(...).module()).",
+        ),
+    ] = "torchscript",
+) -> None:
+    """Write a trained policy as one file for torch alone: observation in, continuous
+    action out."""
+    from .api import export as run_export
+
+    path = run_export(run_dir, out, checkpoint, fmt)
+    load = (
+        f"torch.jit.load({str(path)!r})"
+        if fmt == "torchscript"
+        else f"torch.export.load({str(path)!r}).module()"
+    )
+    typer.echo(
+        f"wrote {path}: policy = {load}; action = policy(obs) "
+        "(one observation as a float tensor in, the continuous action out)"
+    )
+
+
 @app.command()
 def show(
     file: Annotated[Path, typer.Argument(help="A structure file.", show_default=False)],
@@ -271,7 +330,7 @@ def compare(
     quiet: QuietOpt = False,
 ) -> None:
     """Train several structures for the same budget and seeds; write report.md, curves.png."""
-    from .compare import run_compare
+    from .comparison import run_compare
 
     labels = [s.strip() for s in structures.split(",") if s.strip()] if structures else None
     result = run_compare(
@@ -307,7 +366,7 @@ def tune(
     quiet: QuietOpt = False,
 ) -> None:
     """Optuna study around bins, k, n (and any spec field); re-running resumes it."""
-    from .tune import run_tune
+    from .tuning import run_tune
 
     result = run_tune(
         _load(spec, set_, seed, device),

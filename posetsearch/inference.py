@@ -37,7 +37,7 @@ import numpy as np
 
 from .envs.make import ModuleInfo
 from .errors import PosetsearchError
-from .plan import Plan, ProbeJob, make_plan
+from .planner import Plan, ProbeJob, make_plan
 from .spec import Spec
 from .structure import Structure, StructureFile, build_file, parallel
 
@@ -215,7 +215,7 @@ class InferResult:
                 f"  run {r['run']} (seed {r['seed']}): IS {_fmt(is_)}, S {_fmt(s)}, "
                 f"{r['steps']:,} steps, {r['episodes']} episodes, {r['wall_seconds']:.0f} s, {flag}"
             )
-        extra = self.file.model_extra
+        extra = self.file.model_dump(mode="json", exclude_none=True)
         clustering = extra.get("clustering", {})
         stage1 = extra.get("stage1", {})
         if stage1.get("warning"):
@@ -531,6 +531,9 @@ def _infer_locked(
             "per_level": list(clustering.per_level),
         },
         provenance=prov,
+        env_kwargs=spec.env.kwargs,
+        max_episode_steps=spec.env.max_episode_steps,
+        network=spec.network_description(),
     )
     file_data = file.model_dump(mode="json")
     file_data["clustering"] = {

@@ -46,7 +46,7 @@ def render_structure(path: Path, fmt: str = "text") -> str:
     if fmt == "node-link":
         return json.dumps(nx.node_link_data(graph, edges="edges"), indent=2)
     unc = data.uncertainty
-    prov = data.provenance
+    prov = data.provenance.model_dump(exclude_none=True)
     lines = [
         f"{path}: {data.env.id}, {len(data.modules)} modules, {len(data.levels)} level(s)"
         + (" (independent trunks)" if data.independent else ""),
@@ -57,9 +57,8 @@ def render_structure(path: Path, fmt: str = "text") -> str:
     lines.append(f"  edges: {len(data.edges)} (every higher -> lower pair)")
     if unc.estimator:
         lines.append(f"  estimator: u_{unc.estimator}")
-    confidence = (data.model_extra or {}).get("confidence")
-    if isinstance(confidence, dict) and confidence.get("verdict"):
-        lines.append(f"  confidence: {confidence['verdict']}")
+    if data.confidence is not None:
+        lines.append(f"  confidence: {data.confidence.verdict}")
     if prov:
         lines.append(
             f"  made by posetsearch {prov.get('posetsearch_version', '?')} on "

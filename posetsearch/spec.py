@@ -570,6 +570,19 @@ class Spec(_Model):
         orientation. Everything else puts the lowest u (the most confident) on top."""
         return self.probe.estimator == "sigma" and self.probe.sigma_orientation == "highest-on-top"
 
+    def network_description(self) -> dict[str, Any]:
+        """The stage-1 network as the structure file's ``network`` section describes it."""
+        algorithm = self.probe_agent().algorithm
+        noisy = algorithm == "noisy-ddqn"
+        return {
+            "algorithm": algorithm,
+            "trunk": list(self.network.trunk),
+            "module_hidden": list(self.network.module_hidden),
+            "noisy_trunk": self.network.noisy_trunk if noisy else None,
+            "noisy_bias": self.network.noisy_bias if noisy else None,
+            "noisy_sigma0": self.network.noisy_sigma0 if noisy else None,
+        }
+
     def probe_agent(self) -> AgentSpec:
         """The agent stage 1 runs: the spec's, with noisy layers when the estimator needs them."""
         if self.probe.estimator == "sigma":

@@ -1,4 +1,5 @@
-"""One stage-2 training run into a folder: ``curve.csv``, ``summary.json``, ``checkpoint.pt``.
+"""One stage-2 training run into a folder: ``curve.csv``, ``summary.json``, ``checkpoint.pt``
+(the last weights) and ``best.pt`` (the weights of the best evaluation so far).
 
 Shared by ``posetsearch train`` and ``posetsearch compare``.
 """
@@ -17,6 +18,8 @@ from .structure import Structure
 
 CURVE_HEADER = ["episode", "step", "return", "length", "eval_return"]
 RESUME_FILE = "resume.pt"  # the resumable state of an unfinished run
+BEST_FILE = "best.pt"  # the weights at the best evaluation so far (what `evaluate` plays)
+LAST_FILE = "checkpoint.pt"
 
 
 class CurveRecorder:
@@ -68,7 +71,33 @@ class TrainCheckpointer(PeriodicCheckpoint):
         }
 
     def after_save(self, trainer: Any) -> None:
-        trainer.save_checkpoint(self.out_dir / "checkpoint.pt")
+        trainer.save_checkpoint(self.out_dir / LAST_FILE)
+
+
+class BestCheckpoint:
+    """Saves ``best.pt`` whenever an evaluation beats every earlier one (SB3's
+    ``EvalCallback(best_model_save_path=...)``); ``best`` is the best return before this
+    part of the run (a resumed run keeps its earlier best)."""
+
+    def __init__(self, out_dir: Path, best: float | None) -> None:
+        self.path, self.best = Path(out_dir) / BEST_FILE, best
+
+    def offer(self, trainer: Any, eval_return: float | None) -> None:
+        if eval_return is None or (self.best is not None and eval_return <= self.best):
+            return
+        self.best = float(eval_return)
+        state = trainer.checkpoint_state()
+        state["eval_return"] = self.best
+        from .runs import save_checkpoint
+
+        save_checkpoint(state, self.path)
+
+    def on_step(self, trainer: Any, info: Any) -> None:
+        pass
+
+    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+        self.offer(trainer, info.eval_return)
+        return False
 
 
 def train_run(
@@ -118,9 +147,11 @@ def train_run(
     saver = TrainCheckpointer(
         out_dir, recorder, spec.train.eval_every, spec.train.checkpoint_minutes, prior
     )
+    earlier = [e[2] for e in prior["evaluations"]]
+    best = BestCheckpoint(out_dir, max(earlier) if earlier else None)
     stats = trainer.run(
         max(0, steps - trainer.step),
-        [recorder, saver, *callbacks],
+        [recorder, best, saver, *callbacks],
         eval_every=spec.train.eval_every,
         eval_games=spec.train.eval_games,
         progress=progress,
@@ -129,7 +160,8 @@ def train_run(
     final = trainer.evaluate(spec.train.eval_games)
     stats.eval_seconds += time.perf_counter() - t_eval
     stats.evaluations.append((trainer.episode, trainer.step, final))
-    trainer.save_checkpoint(out_dir / "checkpoint.pt")
+    best.offer(trainer, final)
+    trainer.save_checkpoint(out_dir / LAST_FILE)
     atomic_write_csv(out_dir / "curve.csv", CURVE_HEADER, recorder.rows)
     evaluations = [tuple(e) for e in prior["evaluations"]] + stats.evaluations
     evals = [e[2] for e in evaluations]

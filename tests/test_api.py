@@ -12,8 +12,16 @@ import posetsearch
 
 
 def test_the_package_exports_one_call_per_command():
-    for name in ("validate", "infer", "train", "compare", "tune", "load_spec", "load_structure"):
-        assert callable(getattr(posetsearch, name))
+    # the modules behind the commands, imported first: none may shadow a call
+    import posetsearch.comparison
+    import posetsearch.inference
+    import posetsearch.planner
+    import posetsearch.training
+    import posetsearch.tuning  # noqa: F401
+
+    calls = ("validate", "plan", "infer", "train", "compare", "tune", "evaluate", "export")
+    for name in (*calls, "load_spec", "load_structure"):
+        assert callable(getattr(posetsearch, name)), name
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         posetsearch.nope  # noqa: B018
 
@@ -38,7 +46,7 @@ def test_infer_then_train_from_python_on_a_tiny_spec(tmp_path):
     path = write_spec(tmp_path, TOY_SPEC)
     result = posetsearch.infer(path, out=tmp_path / "i", workers=1, quiet=True)
     assert result.structure.levels[0] == ("lead",)
-    assert result.file.model_extra["confidence"]["checks"]
+    assert result.file.confidence.checks
     trained = posetsearch.train(
         path,
         structure=str(result.out_dir / "structure.json"),

@@ -374,6 +374,36 @@ def test_bad_structure_file(case, tmp_path, capsys):
     _assert_clean(*run_cli(["show", path], capsys), words)
 
 
+# the refusals JSON Schema cannot express (README, "The structure file": rules for readers)
+NOT_IN_THE_SCHEMA = {
+    "structure/unknown-module-in-levels",
+    "structure/duplicate-module",
+    "structure/module-twice-in-levels",
+    "structure/not-a-partition",
+    "structure/edge-goes-up",
+    "structure/edge-within-a-level",
+    "structure/edge-to-unknown",
+    "structure/missing-edge",
+    "structure/bad-indices",
+    "structure/low-above-high",
+}
+
+
+@pytest.mark.parametrize("case", STRUCTURE_CASES, ids=[c[0] for c in STRUCTURE_CASES])
+def test_the_schema_refuses_what_it_can_express(case):
+    """Every refusal of load_structure that JSON Schema can say, the shipped schema says too;
+    the others are accepted by it (so this list stays true)."""
+    import jsonschema
+
+    from posetsearch.structure import structure_json_schema
+
+    cid, mutate, _ = case
+    data = [1, 2] if cid.endswith("top-level-list") else _mutated(mutate)
+    validator = jsonschema.Draft202012Validator(structure_json_schema())
+    refused = not validator.is_valid(data)
+    assert refused == (cid not in NOT_IN_THE_SCHEMA), cid
+
+
 FIT_CASES = [
     ("structure/other-bins-than-the-env", lambda d: d["modules"][2].update(bins=5), ["bins"]),
     ("structure/other-bounds", lambda d: d["modules"][0].update(low=-0.5), ["bounds"]),

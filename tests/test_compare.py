@@ -131,3 +131,28 @@ def test_tianshou_adapter_builds_from_a_structure_file(tmp_path):
     assert q.shape == (4, 3, 9) and state is None
     assert net.num_branches == 3 and net.action_per_branch == 9
     assert net.parents["thigh_joint"] == ["foot_joint"] and net.parents["foot_joint"] == []
+
+
+def test_tianshou_trains_with_the_adapter(tmp_path):
+    """The adapter is a working consumer: Tianshou's own BDQN trains with it (a few hundred
+    steps), with the sizes the file's network section gives."""
+    import torch
+
+    from examples.tianshou_adapter import train
+    from posetsearch.envs import make_env, resolve_modules
+    from posetsearch.spec import ActionsSpec, EnvSpec
+    from posetsearch.structure import build_file, from_levels
+
+    modules = resolve_modules(make_env(EnvSpec(id="Hopper-v5")), ActionsSpec(bins=5))
+    s = from_levels([["foot_joint"], ["thigh_joint", "leg_joint"]])
+    network = {"algorithm": "ddqn", "trunk": [32], "module_hidden": [16]}
+    path = tmp_path / "s.json"
+    data = build_file(s, "Hopper-v5", modules, network=network).model_dump(mode="json")
+    path.write_text(json.dumps(data))
+    out = train(path, steps=600, seed=3)
+    net = out["net"]
+    assert net.trunk[0].out_features == 32 and net.heads["foot_joint"][0].out_features == 16
+    # thigh reads foot's softmax: its first layer sees the trunk output and 5 bins
+    assert net.heads["thigh_joint"][0].in_features == 32 + 5
+    assert len(out["losses"]) >= 20 and all(torch.isfinite(torch.tensor(out["losses"])))
+    assert out["test_return"] > 0  # Hopper's healthy reward: greedy episodes ran

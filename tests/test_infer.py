@@ -55,6 +55,12 @@ def test_hopper_inference_end_to_end(tmp_path, capsys, tiny_hopper):
         assert "comes from a stage 1 the stop rule never ended" in stdout
     assert prov["resolved_spec"]["name"] == "tiny-hopper" and prov["posetsearch_version"]
     assert data["uncertainty"]["estimator"] == "q"
+    # what a consumer needs to rebuild the agent travels with the file
+    spec = load_spec(tiny_hopper)
+    assert data["network"]["trunk"] == spec.network.trunk
+    assert data["network"]["module_hidden"] == spec.network.module_hidden
+    assert data["network"]["algorithm"] == "ddqn"
+    assert data["env"]["kwargs"] == spec.env.kwargs
     assert set(data["uncertainty"]["per_module"]) == set(structure.names)
     assert data["confidence"]["resamples"] == 30 and data["confidence"]["verdict"]
     assert data["settling"][-1]["agreement"] == 1.0
@@ -111,27 +117,34 @@ def test_sigma_estimator_runs_noisy_ddqn(tmp_path, capsys, tiny_hopper):
 def test_portable_example_trains_from_the_file_alone(tmp_path):
     from posetsearch.envs import resolve_modules
     from posetsearch.spec import ActionsSpec
-    from posetsearch.structure import build_file, from_levels
+    from posetsearch.structure import build_file, from_levels, independent
 
     modules = resolve_modules(make_env(EnvSpec(id="Hopper-v5")), ActionsSpec(bins=7))
-    s = from_levels([["foot_joint"], ["thigh_joint", "leg_joint"]])
-    path = tmp_path / "s.json"
-    path.write_text(json.dumps(build_file(s, "Hopper-v5", modules).model_dump(mode="json")))
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "examples" / "train_from_structure.py"),
-            str(path),
-            "--steps",
-            "700",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
-    assert proc.returncode == 0, proc.stderr
-    assert "levels [['foot_joint'], ['thigh_joint', 'leg_joint']]" in proc.stdout
+    network = {"algorithm": "ddqn", "trunk": [32, 16], "module_hidden": [8]}
+    cases = [
+        (from_levels([["foot_joint"], ["thigh_joint", "leg_joint"]]), "one shared trunk"),
+        (independent([m.name for m in modules]), "one trunk per module"),
+    ]
+    for s, trunks in cases:
+        path = tmp_path / "s.json"
+        data = build_file(s, "Hopper-v5", modules, network=network).model_dump(mode="json")
+        path.write_text(json.dumps(data))
+        proc = subprocess.run(
+            [
+                sys.executable,
+                str(ROOT / "examples" / "train_from_structure.py"),
+                str(path),
+                "--steps",
+                "700",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+        assert proc.returncode == 0, proc.stderr
+        assert f"levels {[list(level) for level in s.levels]}" in proc.stdout
+        assert f"network: trunk [32, 16], module hidden [8], {trunks}" in proc.stdout
     source = (ROOT / "examples" / "train_from_structure.py").read_text()
     assert "import posetsearch" not in source and "from posetsearch" not in source
 
@@ -172,4 +185,4 @@ def test_a_fixed_episode_count_ends_every_run_there(tmp_path):
     result = infer(spec, out=tmp_path / "e", workers=1, quiet=True)
     assert [r["episodes"] for r in result.runs] == [30, 30]
     assert all(r["stopped_by"] == "episodes" for r in result.runs)
-    assert result.file.model_extra["stage1"]["runs_at_step_guard"] == []
+    assert result.file.stage1.runs_at_step_guard == []

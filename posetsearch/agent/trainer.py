@@ -159,6 +159,30 @@ def epsilon_at(agent: AgentSpec, step: int) -> float:
     return 0.0 if eps is None else EpsilonSchedule(eps)(step)
 
 
+def build_network(
+    spec: Spec,
+    agent: AgentSpec,
+    modules: Sequence[ModuleInfo],
+    structure: Structure,
+    obs_dim: int,
+) -> BranchingQNetwork:
+    """The branching Q-network a run of ``spec`` trains (on CPU): what a checkpoint's
+    ``learner.online`` weights load into."""
+    index = {m.name: m.index for m in modules}
+    return BranchingQNetwork(
+        obs_dim,
+        [m.bins for m in modules],
+        [[index[n] for n in level] for level in structure.levels],
+        spec.network.trunk,
+        spec.network.module_hidden,
+        noisy=agent.algorithm == "noisy-ddqn",
+        sigma0=spec.network.noisy_sigma0,
+        independent=structure.independent,
+        noisy_trunk=spec.network.noisy_trunk,
+        noisy_bias=spec.network.noisy_bias,
+    )
+
+
 class Trainer:
     """A (Noisy) Double DQN agent with a given structure on the spec's environment."""
 
@@ -186,8 +210,6 @@ class Trainer:
         self._eval_env: DiscretiseActions | None = None
         obs_dim = int(self.env.observation_space.shape[0])
         self._obs_shape = tuple(self.env.observation_space.shape)
-        index = {m.name: m.index for m in self.modules}
-        levels = [[index[n] for n in level] for level in structure.levels]
         self.bins = np.array([m.bins for m in self.modules])
         self._bins_list = self.bins.tolist()
         noisy = self.agent.algorithm == "noisy-ddqn"
@@ -196,18 +218,7 @@ class Trainer:
         # an episode end the target must not bootstrap through: termination, and also a time
         # limit when agent.bootstrap_truncation is off (the authors' code)
         self._truncation_ends_return = not self.agent.bootstrap_truncation
-        self.net = BranchingQNetwork(
-            obs_dim,
-            self.bins.tolist(),
-            levels,
-            spec.network.trunk,
-            spec.network.module_hidden,
-            noisy=noisy,
-            sigma0=spec.network.noisy_sigma0,
-            independent=structure.independent,
-            noisy_trunk=spec.network.noisy_trunk,
-            noisy_bias=spec.network.noisy_bias,
-        ).to(self.device)
+        self.net = build_network(spec, self.agent, self.modules, structure, obs_dim).to(self.device)
         self.learner = DoubleDQNLearner(self.net, self.agent, self.seed)
         self.buffer = ReplayBuffer(
             self.agent.buffer_size, obs_dim, len(self.modules), self.seed, str(self.device)

@@ -234,7 +234,7 @@ def objective(trial: Any, ctx: dict[str, Any]) -> Any:
     """One trial: sample, convert, infer (and train, for score)."""
     from .confidence import agreement
     from .inference import run_inference
-    from .plan import derive_seeds
+    from .planner import derive_seeds
 
     spec: Spec = ctx["spec"]
     search = spec.search
@@ -264,7 +264,7 @@ def objective(trial: Any, ctx: dict[str, Any]) -> Any:
         trial.set_user_attr("agreements", agree)
         values = (float(np.mean(agree)), float(np.mean(steps)))
     else:
-        from .plan import make_plan
+        from .planner import make_plan
         from .training import train_run
 
         res = run_inference(base, out=trial_dir / "infer", workers=1, quiet=True)
@@ -392,7 +392,7 @@ def run_tune(
     """Create or resume the study, run ``workers`` local processes, write the outputs."""
     import optuna
 
-    from .plan import make_plan
+    from .planner import make_plan
     from .runs import check_folder_kind, prepare_out_dir, write_run_header
 
     if spec.search is None:

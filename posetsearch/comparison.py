@@ -32,7 +32,7 @@ import numpy as np
 
 from .envs.make import ModuleInfo
 from .errors import PosetsearchError
-from .plan import Plan, make_plan
+from .planner import Plan, make_plan
 from .spec import Spec
 from .structure import Structure, from_levels, independent, load_structure, parallel, sequential
 
@@ -367,7 +367,7 @@ def run_compare(
     argv: Sequence[str] | None = None,
 ) -> CompareResult:
     """Train every structure for the same budget and seeds; write the report."""
-    from .plan import derive_seeds
+    from .planner import derive_seeds
     from .runs import check_resumable, run_folder, write_run_header
 
     if seeds < 1:

@@ -1,0 +1,81 @@
+"""``posetsearch export``: a trained run as one file that needs torch alone.
+
+The file maps one observation (a float tensor of the env's observation shape) to the
+continuous action the greedy policy plays: per module the bin of highest Q, then that bin's
+value (``low + i (high - low) / (bins - 1)``). Two formats: TorchScript (``torch.jit.load``;
+deprecated from torch 2.10 on but still the most widely loadable, C++ included) and
+``torch.export``'s ExportedProgram (``torch.export.load(path).module()``), its successor.
+No posetsearch, gymnasium or MuJoCo is needed to run either.
+"""
+
+from __future__ import annotations
+
+import io
+import warnings
+from pathlib import Path
+from typing import Literal
+
+import torch
+from torch import nn
+
+from .errors import RunFolderError
+from .evaluation import Which, load_policy
+
+
+class GreedyContinuousPolicy(nn.Module):
+    """Observation ``(I,)`` -> continuous action ``(M,)``: argmax bin per module, then its
+    value from the bin table."""
+
+    def __init__(self, net: nn.Module, table_MK: torch.Tensor) -> None:
+        super().__init__()
+        self.net = net
+        self.register_buffer("table_MK", table_MK)
+
+    def forward(self, obs_I: torch.Tensor) -> torch.Tensor:
+        q_MK = self.net(obs_I.to(torch.float32).unsqueeze(0))[0]
+        bins_M = q_MK.argmax(dim=-1)
+        return self.table_MK.gather(1, bins_M.unsqueeze(1)).squeeze(1)
+
+
+Format = Literal["torchscript", "pt2"]
+
+
+def export_run(
+    run_dir: Path, out: Path, which: Which = "best", fmt: Format = "torchscript"
+) -> Path:
+    """Write ``out``: the run's greedy policy traced (TorchScript) or exported
+    (``torch.export``), checked against the network it came from on random observations
+    before it is kept."""
+    from .runs import atomic_write_bytes
+
+    out = Path(out)
+    if out.exists():
+        raise RunFolderError("exists already; choose another --out", where=str(out))
+    if not out.parent.is_dir():
+        raise RunFolderError("its folder does not exist", where=str(out))
+    policy = load_policy(Path(run_dir), which)
+    example = torch.zeros(policy.obs_dim)
+    module = GreedyContinuousPolicy(policy.net, torch.as_tensor(policy.table_MK).float()).eval()
+    module.requires_grad_(False)
+    # traced with grad mode on: the network's in-place fast path (taken under no_grad) writes
+    # into its outputs with ``out=``, which a caller with grad mode on could not run
+    with torch.inference_mode(False), torch.enable_grad():
+        if fmt == "torchscript":
+            with warnings.catch_warnings():  # its deprecation is said in --help and the README
+                warnings.simplefilter("ignore", DeprecationWarning)
+                program = torch.jit.trace(module, example, check_trace=False)
+            run = program
+        else:
+            program = torch.export.export(module, (example,))
+            run = program.module()
+        generator = torch.Generator().manual_seed(0)
+        for _ in range(8):  # the file must act as the module does (no baked-in branch)
+            obs = torch.randn(example.shape, generator=generator)
+            if not torch.equal(run(obs), module(obs)):
+                raise RuntimeError("the exported policy differs from the network it came from")
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        (torch.jit.save if fmt == "torchscript" else torch.export.save)(program, buf)
+    atomic_write_bytes(out, buf.getvalue())
+    return out
