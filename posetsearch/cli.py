@@ -55,6 +55,14 @@ OutOpt = Annotated[
     typer.Option("--out", help="Output folder (default: runs/<spec name>/<command>, printed)."),
 ]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
+TensorBoardOpt = Annotated[
+    bool,
+    typer.Option(
+        "--tensorboard",
+        help="Write TensorBoard event files into each run's tensorboard/ folder (log.tensorboard"
+        "; then: tensorboard --logdir OUT).",
+    ),
+]
 
 
 def _version(value: bool) -> None:
@@ -73,10 +81,18 @@ def _root(
     """Infer the structure of branching Deep Q-Networks from module uncertainty."""
 
 
-def _load(spec: Path, sets: list[str] | None, seed: int | None = None, device: str | None = None):
+def _load(
+    spec: Path,
+    sets: list[str] | None,
+    seed: int | None = None,
+    device: str | None = None,
+    tensorboard: bool = False,
+):
     from .spec import load_spec
 
     overrides = list(sets or [])
+    if tensorboard:
+        overrides.append("log.tensorboard=true")
     if seed is not None:
         overrides.append(f"seed={seed}")
     if device is not None:
@@ -169,6 +185,7 @@ def train(
     device: DeviceOpt = None,
     set_: SetOpt = None,
     quiet: QuietOpt = False,
+    tensorboard: TensorBoardOpt = False,
     resume: Annotated[
         bool,
         typer.Option(
@@ -182,7 +199,7 @@ def train(
     from .api import train as run_train
 
     result = run_train(
-        _load(spec, set_, seed, device),
+        _load(spec, set_, seed, device, tensorboard),
         structure,
         out=out,
         steps=steps,
@@ -204,6 +221,7 @@ def infer(
     device: DeviceOpt = None,
     set_: SetOpt = None,
     quiet: QuietOpt = False,
+    tensorboard: TensorBoardOpt = False,
     resume: Annotated[
         bool,
         typer.Option(
@@ -218,7 +236,7 @@ def infer(
     from .api import infer as run_infer
 
     result = run_infer(
-        _load(spec, set_, seed, device),
+        _load(spec, set_, seed, device, tensorboard),
         out=out,
         workers=workers,
         quiet=quiet,
@@ -328,13 +346,14 @@ def compare(
     device: DeviceOpt = None,
     set_: SetOpt = None,
     quiet: QuietOpt = False,
+    tensorboard: TensorBoardOpt = False,
 ) -> None:
     """Train several structures for the same budget and seeds; write report.md, curves.png."""
     from .comparison import run_compare
 
     labels = [s.strip() for s in structures.split(",") if s.strip()] if structures else None
     result = run_compare(
-        _load(spec, set_, seed, device),
+        _load(spec, set_, seed, device, tensorboard),
         structures=labels,
         seeds=seeds,
         steps=steps,

@@ -128,14 +128,19 @@ def probe_run(
     checkpointer = StageCheckpointer(
         ckpt_path, probe, rules, spec.probe.checkpoint_every, spec.probe.checkpoint_minutes
     )
+    from .tensorboard_log import tensorboard_callbacks
+
+    loggers = tensorboard_callbacks(spec, run_dir, names, probe)
     try:
         stats = trainer.run(
             spec.probe.max_steps - trainer.step,
-            [probe, *rules.values(), checkpointer],
+            [probe, *loggers, *rules.values(), checkpointer],
             progress=progress,
         )
     finally:
         probe.close()
+        for logger in loggers:
+            logger.close()
     stop_rule = rules.get(spec.probe.stop, score)
     stopped_by = spec.probe.stop if stop_rule.reached else "budget"
     summary = {

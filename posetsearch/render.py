@@ -38,6 +38,14 @@ def render_structure(path: Path, fmt: str = "text") -> str:
         )
     graph, data = _graph(Path(path))
     if fmt == "dot":
+        try:
+            import pydot  # noqa: F401  (networkx writes dot through it)
+        except ImportError:
+            raise PosetsearchError(
+                "dot output needs pydot: pip install 'posetsearch[dot]' (or use --format "
+                "graphml or node-link)",
+                where="--format",
+            ) from None
         return nx.nx_pydot.to_pydot(graph).to_string()
     if fmt == "graphml":
         buf = io.BytesIO()

@@ -203,8 +203,9 @@ def check_resumable(
         ) from None
     before = before.model_dump(mode="json")
     now = spec.model_dump(mode="json")
+    free = may_differ | {"log"}  # logging changes no result
     changed = sorted(
-        k for k in set(before) | set(now) if before.get(k) != now.get(k) and k not in may_differ
+        k for k in set(before) | set(now) if before.get(k) != now.get(k) and k not in free
     )
     if changed:
         raise RunFolderError(
@@ -297,51 +298,62 @@ def _alive(pid: int) -> bool:
 
 
 class FolderLock:
-    """An exclusive lock on a run folder: a second process on it is refused, clearly."""
+    """An exclusive lock on a run folder: a second process on it is refused, clearly.
+
+    The lock itself is :mod:`filelock`'s (fcntl on POSIX, msvcrt on Windows); beside it,
+    ``.lock.pid`` names the holder so that a refusal can say who holds the folder.
+    """
 
     def __init__(self, folder: Path) -> None:
         self.path = Path(folder) / ".lock"
-        self._fd: int | None = None
+        self.holder = Path(folder) / ".lock.pid"
+        self._lock: Any = None
+
+    def _holder_pid(self) -> str:
+        try:
+            return self.holder.read_text(encoding="utf-8").strip()
+        except OSError:
+            return ""
 
     def __enter__(self) -> FolderLock:
-        import fcntl
+        from filelock import FileLock, Timeout
 
-        try:  # O_NOFOLLOW: a link planted at .lock would have its target truncated
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        where = str(self.path.parent)
+        for link in (self.path, self.holder):
+            if link.is_symlink():  # its target would be truncated or overwritten
+                raise RunFolderError(
+                    f"cannot take the folder's lock: {link.name} is a symbolic link; remove it",
+                    where=where,
+                )
+        lock = FileLock(str(self.path), mode=0o644)
+        try:
+            lock.acquire(timeout=0)
+        except Timeout:
+            raise RunFolderError(
+                f"another posetsearch process (pid {self._holder_pid() or '?'}) is using this "
+                "folder; wait for it or choose another --out",
+                where=where,
+            ) from None
         except OSError as exc:
             raise RunFolderError(
-                f"cannot take the folder's lock: {exc.strerror}"
-                + (" (.lock is a symbolic link; remove it)" if self.path.is_symlink() else ""),
-                where=str(self.path.parent),
+                f"cannot take the folder's lock: {exc.strerror}", where=where
             ) from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.read(fd, 64).decode(errors="replace").strip() or "?"
-            os.close(fd)
-            raise RunFolderError(
-                f"another posetsearch process (pid {holder}) is using this folder; wait for "
-                "it or choose another --out",
-                where=str(self.path.parent),
-            ) from None
-        before = os.read(fd, 64).decode(errors="replace").strip()
+        before = self._holder_pid()
         if before.isdigit() and int(before) != os.getpid() and not _alive(int(before)):
             sys.stderr.write(
                 f"posetsearch: took over the lock of {self.path.parent}: its holder (pid "
                 f"{before}) is gone\n"
             )
-        os.ftruncate(fd, 0)
-        os.lseek(fd, 0, os.SEEK_SET)
-        os.write(fd, str(os.getpid()).encode())
-        self._fd = fd
+        atomic_write_text(self.holder, str(os.getpid()))
+        self._lock = lock
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self._fd is not None:
-            with contextlib.suppress(OSError):  # a clean exit leaves no holder's pid behind
-                os.ftruncate(self._fd, 0)
-            os.close(self._fd)  # closing releases the lock
-            self._fd = None
+        if self._lock is not None:
+            # a clean exit leaves no holder's pid behind
+            self.holder.unlink(missing_ok=True)
+            self._lock.release()
+            self._lock = None
 
 
 _PACKAGES = ("torch", "gymnasium", "mujoco", "numpy", "tslearn", "networkx", "pydantic", "optuna")

@@ -242,6 +242,21 @@ class AgentSpec(_Model):
     )
 
 
+class LogSpec(_Model):
+    """Live logging beside each run's CSVs (``--tensorboard`` sets ``tensorboard``)."""
+
+    tensorboard: bool = Field(
+        default=False,
+        description="Write TensorBoard event files into each run's tensorboard/ folder: "
+        "episode return and length, evaluation return, TD loss, mean max-Q per module, "
+        "epsilon, steps/s, and in stage 1 each module's u (pip install "
+        "'posetsearch[tensorboard]').",
+    )
+    every: PosInt = Field(
+        default=1000, description="Env steps between the training scalars (loss, Q, epsilon)."
+    )
+
+
 class TrainSpec(_Model):
     """Stage 2 (``posetsearch train``): budget, evaluation and checkpoints."""
 
@@ -516,6 +531,7 @@ class Spec(_Model):
     train: TrainSpec = Field(default_factory=TrainSpec, description="Stage 2 training.")
     probe: ProbeSpec = Field(default_factory=ProbeSpec, description="Stage 1 probes.")
     cluster: ClusterSpec = Field(default_factory=ClusterSpec, description="Clustering.")
+    log: LogSpec = Field(default_factory=LogSpec, description="Live logging (TensorBoard).")
     search: SearchSpec | None = Field(default=None, description="Optuna study (tune).")
     reference_structures: dict[str, Levels] = Field(
         default_factory=dict,

@@ -149,17 +149,26 @@ def train_run(
     )
     earlier = [e[2] for e in prior["evaluations"]]
     best = BestCheckpoint(out_dir, max(earlier) if earlier else None)
-    stats = trainer.run(
-        max(0, steps - trainer.step),
-        [recorder, best, saver, *callbacks],
-        eval_every=spec.train.eval_every,
-        eval_games=spec.train.eval_games,
-        progress=progress,
-    )
-    t_eval = time.perf_counter()
-    final = trainer.evaluate(spec.train.eval_games)
-    stats.eval_seconds += time.perf_counter() - t_eval
-    stats.evaluations.append((trainer.episode, trainer.step, final))
+    from .tensorboard_log import tensorboard_callbacks
+
+    loggers = tensorboard_callbacks(spec, out_dir, [m.name for m in modules])
+    try:
+        stats = trainer.run(
+            max(0, steps - trainer.step),
+            [recorder, best, *loggers, saver, *callbacks],
+            eval_every=spec.train.eval_every,
+            eval_games=spec.train.eval_games,
+            progress=progress,
+        )
+        t_eval = time.perf_counter()
+        final = trainer.evaluate(spec.train.eval_games)
+        stats.eval_seconds += time.perf_counter() - t_eval
+        stats.evaluations.append((trainer.episode, trainer.step, final))
+        for logger in loggers:
+            logger.writer.add_scalar("eval/return", final, trainer.step)
+    finally:
+        for logger in loggers:
+            logger.close()
     best.offer(trainer, final)
     trainer.save_checkpoint(out_dir / LAST_FILE)
     atomic_write_csv(out_dir / "curve.csv", CURVE_HEADER, recorder.rows)

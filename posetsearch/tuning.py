@@ -11,7 +11,7 @@ heartbeats and retried (``RetryHeartbeatStaleTrialCallback``); a trial killed be
 first heartbeat, which Optuna never fails, is failed and retried by
 :func:`_fail_silent_trials`. Optuna's FAQ warns against SQLite under heavy parallel writes: a
 few local workers writing once per trial (minutes apart) are far from that. For many
-machines, give a PostgreSQL or MySQL URL.
+machines, give a PostgreSQL URL (the tested one; MySQL URLs pass through untested).
 
 Exactly ``--trials`` trials finish: a trial runs only if fewer than that many trials with a
 smaller number are finished or running; any other is recorded as FAIL with the user attribute

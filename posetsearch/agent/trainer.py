@@ -273,6 +273,13 @@ class Trainer:
             dtype=np.int64,
         )
 
+    @property
+    def epsilon(self) -> float:
+        """The per-module exploration probability now (1 before learning starts: random)."""
+        if self.step < self.agent.learning_starts:
+            return 1.0
+        return 0.0 if self._epsilon is None else self._epsilon(self.step)
+
     def _ensure_eval_env(self) -> DiscretiseActions:
         if self._eval_env is None:
             self._eval_env = DiscretiseActions(make_env(self.spec.env), self.modules)
