@@ -114,7 +114,7 @@ def _progress(quiet: bool):
 def train(
     spec: SpecLike,
     structure: str = "parallel",
-    out: Path | None = None,
+    out: str | Path | None = None,
     steps: int | None = None,
     quiet: bool = False,
     argv: Sequence[str] | None = None,
@@ -127,6 +127,7 @@ def train(
     it is finished); without it an earlier run in ``out`` is never overwritten.
     """
     spec = as_spec(spec, overrides)
+    out = Path(out) if out is not None else None
     from .runs import check_resumable, has_checkpoint, run_folder
     from .training import RESUME_FILE
 
@@ -175,7 +176,7 @@ def _slug(text: str) -> str:
 
 def infer(
     spec: SpecLike,
-    out: Path | None = None,
+    out: str | Path | None = None,
     workers: int | None = None,
     quiet: bool = False,
     argv: Sequence[str] | None = None,
@@ -191,7 +192,12 @@ def infer(
     from .inference import run_inference
 
     return run_inference(
-        as_spec(spec, overrides), out=out, workers=workers, quiet=quiet, argv=argv, resume=resume
+        as_spec(spec, overrides),
+        out=Path(out) if out is not None else None,
+        workers=workers,
+        quiet=quiet,
+        argv=argv,
+        resume=resume,
     )
 
 

@@ -44,17 +44,21 @@ def test_validate_takes_a_shipped_name_a_file_or_a_spec_with_overrides(tmp_path)
 @pytest.mark.slow
 def test_infer_then_train_from_python_on_a_tiny_spec(tmp_path):
     path = write_spec(tmp_path, TOY_SPEC)
-    result = posetsearch.infer(path, out=tmp_path / "i", workers=1, quiet=True)
+    result = posetsearch.infer(path, out=str(tmp_path / "i"), workers=1, quiet=True)
     assert result.structure.levels[0] == ("lead",)
     assert result.file.confidence.checks
     trained = posetsearch.train(
         path,
         structure=str(result.out_dir / "structure.json"),
-        out=tmp_path / "t",
+        out=str(tmp_path / "t"),
         steps=300,
         quiet=True,
     )
     assert trained.summary["steps"] == 300 and trained.structure.levels[0] == ("lead",)
+    score = posetsearch.evaluate(tmp_path / "t", episodes=2, checkpoint="last")
+    assert len(score.returns) == 2 and score.mean == sum(score.returns) / 2
+    exported = posetsearch.export(tmp_path / "t", tmp_path / "policy.pt")
+    assert exported.stat().st_size > 0
 
 
 def test_init_copies_a_shipped_spec_and_never_overwrites(tmp_path, capsys):
