@@ -55,6 +55,22 @@ OutOpt = Annotated[
     typer.Option("--out", help="Output folder (default: runs/<spec name>/<command>, printed)."),
 ]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
+ExecutorOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--executor",
+        help="local (worker processes here) or ray (tasks on a Ray cluster); the spec's "
+        "executor by default.",
+    ),
+]
+RayAddressOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--ray-address",
+        help="The Ray cluster (ray://head:10001, auto); default RAY_ADDRESS, else a local "
+        "Ray instance.",
+    ),
+]
 TensorBoardOpt = Annotated[
     bool,
     typer.Option(
@@ -87,12 +103,20 @@ def _load(
     seed: int | None = None,
     device: str | None = None,
     tensorboard: bool = False,
+    executor: str | None = None,
+    ray_address: str | None = None,
 ):
     from .spec import load_spec
 
     overrides = list(sets or [])
     if tensorboard:
         overrides.append("log.tensorboard=true")
+    if executor is not None:
+        if executor not in ("local", "ray"):
+            raise PosetsearchError(f"{executor!r}: choose local or ray", where="--executor")
+        overrides.append(f"executor={executor}")
+    if ray_address is not None:
+        overrides.append(f"ray_address={json.dumps(ray_address)}")
     if seed is not None:
         overrides.append(f"seed={seed}")
     if device is not None:
@@ -220,6 +244,8 @@ def infer(
     seed: SeedOpt = None,
     device: DeviceOpt = None,
     set_: SetOpt = None,
+    executor: ExecutorOpt = None,
+    ray_address: RayAddressOpt = None,
     quiet: QuietOpt = False,
     tensorboard: TensorBoardOpt = False,
     resume: Annotated[
@@ -236,7 +262,7 @@ def infer(
     from .api import infer as run_infer
 
     result = run_infer(
-        _load(spec, set_, seed, device, tensorboard),
+        _load(spec, set_, seed, device, tensorboard, executor, ray_address),
         out=out,
         workers=workers,
         quiet=quiet,
@@ -345,6 +371,8 @@ def compare(
     seed: SeedOpt = None,
     device: DeviceOpt = None,
     set_: SetOpt = None,
+    executor: ExecutorOpt = None,
+    ray_address: RayAddressOpt = None,
     quiet: QuietOpt = False,
     tensorboard: TensorBoardOpt = False,
 ) -> None:
@@ -353,7 +381,7 @@ def compare(
 
     labels = [s.strip() for s in structures.split(",") if s.strip()] if structures else None
     result = run_compare(
-        _load(spec, set_, seed, device, tensorboard),
+        _load(spec, set_, seed, device, tensorboard, executor, ray_address),
         structures=labels,
         seeds=seeds,
         steps=steps,
@@ -382,13 +410,15 @@ def tune(
     seed: SeedOpt = None,
     device: DeviceOpt = None,
     set_: SetOpt = None,
+    executor: ExecutorOpt = None,
+    ray_address: RayAddressOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
     """Optuna study around bins, k, n (and any spec field); re-running resumes it."""
     from .tuning import run_tune
 
     result = run_tune(
-        _load(spec, set_, seed, device),
+        _load(spec, set_, seed, device, executor=executor, ray_address=ray_address),
         trials=trials,
         workers=workers,
         storage=storage,

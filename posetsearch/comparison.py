@@ -18,12 +18,10 @@ from __future__ import annotations
 
 import csv
 import json
-import multiprocessing as mp
 import os
 import time
 import warnings
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -171,9 +169,9 @@ def _ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> dict[str, Any
     return summary
 
 
-def _job(payload: dict[str, Any]) -> tuple[str, int, dict[str, Any]]:
-    """Worker entry point: one (structure, seed) run into its folder (plain-data arguments)."""
-    warnings.filterwarnings("ignore")
+def compare_job(payload: dict[str, Any], progress: Any = None) -> tuple[str, int, dict[str, Any]]:
+    """Executor entry point: one (structure, seed) run into its folder (plain-data
+    arguments)."""
     from .training import train_run
 
     spec = Spec.model_validate(payload["spec"])
@@ -195,6 +193,7 @@ def _job(payload: dict[str, Any]) -> tuple[str, int, dict[str, Any]]:
             payload["seed"],
             payload["steps"],
             out_dir,
+            progress=progress,
             threads=payload["threads"],
             resume=True,  # an interrupted run continues from its resume.pt
         )
@@ -430,10 +429,11 @@ def run_compare(
                 )
         reused = len(summaries)
         n_workers = max(1, min(workers or cores, len(jobs) or 1))
-        threads = spec.train.threads or max(1, cores // n_workers)
+        on_ray = spec.executor == "ray"
+        threads = spec.train.threads or (1 if on_ray else max(1, cores // n_workers))
         for job in jobs:
             job["threads"] = threads
-        _run_all(jobs, n_workers, summaries, quiet)
+        _run_all(spec, jobs, n_workers, threads, summaries, quiet, out_dir)
         table = aggregate(labels, summaries)
         from .figures import plt  # noqa: F401  (Agg backend)
 
@@ -442,10 +442,21 @@ def run_compare(
     return CompareResult(out_dir, table, len(jobs), reused)
 
 
-def _run_all(jobs: list[dict], workers: int, summaries: dict, quiet: bool) -> None:
+def _run_all(
+    spec: Spec,
+    jobs: list[dict],
+    workers: int,
+    threads: int,
+    summaries: dict,
+    quiet: bool,
+    out_dir: Path,
+) -> None:
     import sys
 
-    def report(label: str, seed: int, s: dict) -> None:
+    from .executors import Job, make_executor
+
+    def report(_job: Job, result: tuple[str, int, dict]) -> None:
+        label, seed, s = result
         summaries[(label, seed)] = s
         if not quiet:
             sys.stderr.write(
@@ -454,20 +465,21 @@ def _run_all(jobs: list[dict], workers: int, summaries: dict, quiet: bool) -> No
                 f"({len(summaries)} runs finished)\n"
             )
 
-    if not quiet and jobs:
-        sys.stderr.write(f"posetsearch compare: {len(jobs)} runs on {workers} worker(s)\n")
-    if workers == 1:
-        for job in jobs:
-            report(*_job(job))
+    if not jobs:
         return
-    from .processes import die_with_parent
-
-    pool_ = ProcessPoolExecutor(
+    where = "on Ray" if spec.executor == "ray" else f"on {workers} worker(s)"
+    if not quiet:
+        sys.stderr.write(f"posetsearch compare: {len(jobs)} runs {where}\n")
+    executor = make_executor(
+        spec.executor,
         workers,
-        mp_context=mp.get_context("spawn"),
-        initializer=die_with_parent,
-        initargs=(os.getpid(),),
+        quiet=True,  # one line per finished run instead of a bar per run
+        address=spec.ray_address,
+        threads=threads,
+        device=spec.device,
+        where=f"--out {out_dir}",
     )
-    with pool_ as pool:
-        for future in as_completed([pool.submit(_job, job) for job in jobs]):
-            report(*future.result())
+    executor.run(
+        [Job(f"{j['label']} seed {j['seed']}", compare_job, j, j["steps"]) for j in jobs],
+        on_done=report,
+    )

@@ -17,174 +17,22 @@ Run folder (``--out``, default ``runs/<spec name>/infer``)::
 
 from __future__ import annotations
 
-import contextlib
-import csv
 import dataclasses
 import json
-import multiprocessing as mp
 import os
-import queue as queue_mod
 import time
-import warnings
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .envs.make import ModuleInfo
 from .errors import PosetsearchError
-from .planner import Plan, ProbeJob, make_plan
+from .planner import Plan, make_plan
 from .spec import Spec
-from .structure import Structure, StructureFile, build_file, parallel
-
-
-class _QueueProgress:
-    """Sends a worker's progress to the parent, which draws the bars."""
-
-    def __init__(self, q: Any, run: int) -> None:
-        self.q, self.run = q, run
-
-    def update(self, step: int, episode: Any) -> None:
-        self.q.put((self.run, step, None if episode is None else float(episode.ret)))
-
-
-def probe_run(
-    spec: Spec,
-    modules: Sequence[ModuleInfo],
-    job: ProbeJob,
-    out_dir: Path,
-    threads: int | None,
-    progress: Any = None,
-    resume: bool = False,
-) -> dict[str, Any]:
-    """One stage-1 run on the parallel structure; series go to ``traces/run_<i>/``.
-
-    With ``resume``, a finished run (its ``summary.json`` exists) is returned as it is, and an
-    unfinished one continues from its last intact checkpoint.
-    """
-    from .agent.trainer import Trainer
-    from .probes import (
-        EpisodesStopRule,
-        ScoreStopRule,
-        SettledStopRule,
-        StageCheckpointer,
-        UncertaintyProbe,
-    )
-    from .runs import atomic_write_json, has_checkpoint, load_checkpoint
-
-    names = [m.name for m in modules]
-    run_dir = Path(out_dir) / "traces" / f"run_{job.run}"
-    summary_path = run_dir / "summary.json"
-    ckpt_path = run_dir / "checkpoint.pt"
-    if resume and summary_path.exists():
-        return json.loads(summary_path.read_text(encoding="utf-8"))
-    run_dir.mkdir(parents=True, exist_ok=True)
-    started = time.perf_counter()
-    trainer = Trainer(
-        spec, modules, parallel(names), seed=job.seed, agent=spec.probe_agent(), threads=threads
-    )
-    state = None
-    notes: list[str] = []
-    if resume and has_checkpoint(ckpt_path):
-        state, notes = load_checkpoint(ckpt_path)
-        trainer.restore(state, str(ckpt_path))
-        if not isinstance(state.get("stage1"), dict) or "episodes" not in state["stage1"]:
-            raise PosetsearchError(
-                "is not a stage-1 checkpoint (no 'stage1' record); start a new inference",
-                where=str(ckpt_path),
-            )
-    probe = UncertaintyProbe(
-        spec.probe.estimator,
-        names,
-        run_dir / "series.csv",
-        resume_episodes=state["stage1"]["episodes"] if state else None,
-        q_statistic=spec.probe.q_statistic,
-        sigma_statistic=spec.probe.sigma_statistic,
-    )
-    score = ScoreStopRule(spec.probe.warmup_episodes, spec.probe.k, spec.probe.score_window)
-    rules: dict[str, Any] = {"score": score}
-    if spec.probe.stop == "settled":
-        # the score rule still measures IS and S (reported), but only settling stops the run
-        score.stops = False
-        rules["settled"] = SettledStopRule(
-            probe,
-            spec.cluster,
-            job.seed,
-            spec.probe.warmup_episodes,
-            spec.probe.settle_episodes,
-            spec.probe.settle_every,
-            spec.highest_u_on_top,
-        )
-    elif spec.probe.stop == "episodes":
-        score.stops = False  # IS and S are still measured and reported
-        rules["episodes"] = EpisodesStopRule(spec.probe.episodes)
-    if state:
-        for name, rule in rules.items():
-            rule.load_state_dict(state["stage1"][name])
-    checkpointer = StageCheckpointer(
-        ckpt_path, probe, rules, spec.probe.checkpoint_every, spec.probe.checkpoint_minutes
-    )
-    from .tensorboard_log import tensorboard_callbacks
-
-    loggers = tensorboard_callbacks(spec, run_dir, names, probe)
-    try:
-        stats = trainer.run(
-            spec.probe.max_steps - trainer.step,
-            [probe, *loggers, *rules.values(), checkpointer],
-            progress=progress,
-        )
-    finally:
-        probe.close()
-        for logger in loggers:
-            logger.close()
-    stop_rule = rules.get(spec.probe.stop, score)
-    stopped_by = spec.probe.stop if stop_rule.reached else "budget"
-    summary = {
-        "run": job.run,
-        "seed": job.seed,
-        "steps": stats.steps,
-        "episodes": stats.episodes,
-        "wall_seconds": round(time.perf_counter() - started, 3),
-        "steps_per_second": round(stats.steps_per_second, 1),
-        "initial_score": score.initial_score,
-        "target_score": score.target,
-        "final_score": score.score,
-        "reached_target": score.reached,
-        "stop_rule": spec.probe.stop,
-        "stopped_by": stopped_by,
-        "hit_budget": stopped_by == "budget",
-        "resumed_from_step": int(state["step"]) if state else None,
-        "note": "; ".join([score.note, *notes]).strip("; "),
-    }
-    atomic_write_json(summary_path, summary)
-    # a finished run is never resumed: its checkpoints (replay included) only cost disk
-    for leftover in run_dir.glob("checkpoint.pt*"):
-        leftover.unlink(missing_ok=True)
-    return summary
-
-
-def _worker(payload: dict[str, Any]) -> dict[str, Any]:
-    """Process-pool entry point (spawned: arguments are plain data)."""
-    warnings.filterwarnings("ignore")
-    spec = Spec.model_validate(payload["spec"])
-    modules = [ModuleInfo(**m) for m in payload["modules"]]
-    job = ProbeJob(**payload["job"])
-    progress = _QueueProgress(payload["queue"], job.run) if payload["queue"] is not None else None
-    return probe_run(
-        spec, modules, job, Path(payload["out"]), payload["threads"], progress, payload["resume"]
-    )
-
-
-def read_series(path: Path, names: Sequence[str]) -> np.ndarray:
-    """A run's ``series.csv`` as (modules, episodes)."""
-    with path.open(encoding="utf-8") as f:
-        reader = csv.DictReader(f)
-        rows = [[float(r[n]) for n in names] for r in reader]
-    return np.array(rows, dtype=np.float64).T.reshape(len(names), -1)
+from .stage1 import read_series, stage1_job, stage1_payload, stage1_report
+from .structure import Structure, StructureFile, build_file
 
 
 def _fmt(value: float | None) -> str:
@@ -269,126 +117,22 @@ def _check_lines(confidence: dict[str, Any]) -> list[str]:
     return lines
 
 
-def stage1_report(spec: Spec, runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """How stage 1's runs ended: by the stop rule, or at the step guard (``probe.max_steps``)
-    before it; written into ``structure.json`` and shown by ``infer``."""
-    at_guard = [r["run"] for r in runs if r["stopped_by"] == "budget"]
-    report: dict[str, Any] = {
-        "stop_rule": spec.probe.stop,
-        "max_steps": spec.probe.max_steps,
-        "runs": len(runs),
-        "ended_by_stop_rule": len(runs) - len(at_guard),
-        "runs_at_step_guard": at_guard,
-        "reached_target": sum(bool(r.get("reached_target")) for r in runs),
-        "warning": None,
-    }
-    if at_guard and len(at_guard) == len(runs):
-        report["warning"] = (
-            f"every run ({len(runs)}) ended at the step guard probe.max_steps "
-            f"({spec.probe.max_steps:,}) before the stop rule '{spec.probe.stop}' ended it: "
-            "this structure comes from a stage 1 the stop rule never ended"
-        )
-    elif at_guard:
-        report["warning"] = (
-            f"{len(at_guard)} of {len(runs)} runs (run {', '.join(map(str, at_guard))}) ended "
-            f"at the step guard probe.max_steps ({spec.probe.max_steps:,}) before the stop rule "
-            f"'{spec.probe.stop}' ended them"
-        )
-    return report
-
-
-def _run_jobs(
-    plan: Plan, out_dir: Path, workers: int, threads: int, quiet: bool, resume: bool
+def _run_stage1(
+    plan: Plan, out_dir: Path, executor: Any, threads: int, resume: bool
 ) -> list[dict[str, Any]]:
-    spec = plan.spec
-    jobs = plan.probe_jobs
-    budget = spec.probe.max_steps
-    if quiet:
-        progress = None
-    else:
-        from .progress import make_progress
+    """Every probe job through the executor; results in run order."""
+    from .executors import Job
 
-        progress = make_progress()
-    if workers == 1:
-        from .progress import TaskProgress
-
-        results = []
-        ctx = progress if progress is not None else contextlib.nullcontext()
-        with ctx:
-            for job in jobs:
-                bar = (
-                    TaskProgress(progress, f"run {job.run}", budget)
-                    if progress is not None
-                    else None
-                )
-                results.append(probe_run(spec, plan.modules, job, out_dir, threads, bar, resume))
-        return results
-    from multiprocessing.managers import SyncManager
-
-    from .processes import die_with_parent
-
-    # spawned, not forked: a forked manager would inherit the folder lock's descriptor and
-    # hold it after this process died; both it and the workers die with this process
-    spawn = mp.get_context("spawn")
-    manager = SyncManager(ctx=spawn)
-    manager.start(die_with_parent, (os.getpid(),))
-    q = manager.Queue() if progress is not None else None
-    payloads = [
-        {
-            "spec": spec.model_dump(mode="json"),
-            "modules": [m.__dict__ for m in plan.modules],
-            "job": job.__dict__,
-            "out": str(out_dir),
-            "threads": threads,
-            "queue": q,
-            "resume": resume,
-        }
-        for job in jobs
+    jobs = [
+        Job(
+            f"run {j.run}",
+            stage1_job,
+            stage1_payload(plan, j, out_dir, threads, resume),
+            plan.spec.probe.max_steps,
+        )
+        for j in plan.probe_jobs
     ]
-    ctx = progress if progress is not None else contextlib.nullcontext()
-    pool_ = ProcessPoolExecutor(
-        workers, mp_context=spawn, initializer=die_with_parent, initargs=(os.getpid(),)
-    )
-    with ctx, pool_ as pool:
-        futures = [pool.submit(_worker, p) for p in payloads]
-        bars = {}
-        if progress is not None:
-            from .progress import TaskProgress
-
-            bars = {j.run: TaskProgress(progress, f"run {j.run}", budget) for j in jobs}
-        while not all(f.done() for f in futures):
-            _drain(q, bars, timeout=0.5)
-        _drain(q, bars, timeout=0.0)
-        try:
-            results = [f.result() for f in futures]
-        except BrokenProcessPool:
-            raise PosetsearchError(
-                "a worker process died (killed, or out of memory) before its run finished; "
-                "finished runs and the others' last checkpoints are kept: continue with "
-                "--resume",
-                where=f"--out {out_dir}",
-            ) from None
-    manager.shutdown()
-    return results
-
-
-class _Ep:
-    def __init__(self, ret: float) -> None:
-        self.ret = ret
-
-
-def _drain(q: Any, bars: dict[int, Any], timeout: float) -> None:
-    if q is None:
-        time.sleep(timeout)
-        return
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            run, step, ret = q.get(timeout=max(0.0, deadline - time.monotonic()))
-        except (queue_mod.Empty, EOFError, OSError):
-            return
-        if run in bars:
-            bars[run].update(step, None if ret is None else _Ep(ret))
+    return executor.run(jobs)
 
 
 def run_inference(
@@ -442,18 +186,38 @@ def _infer_locked(
     if workers is not None and workers < 1:
         raise PosetsearchError("must be at least 1", where="--workers")
     workers = min(workers or min(n, cores), n)
-    threads = spec.train.threads or max(1, cores // workers)
+    on_ray = spec.executor == "ray"
+    # a Ray task asks for train.threads CPUs (1 by default): the cluster's cores, not ours
+    threads = spec.train.threads or (1 if on_ray else max(1, cores // workers))
     if not quiet:
         import sys
 
         verb = "resuming in" if resume else "writing to"
-        sys.stderr.write(f"posetsearch infer: {verb} {out_dir}\n")
+        where = "on Ray" if on_ray else f"on {workers} worker(s)"
+        sys.stderr.write(f"posetsearch infer: {verb} {out_dir} ({n} runs {where})\n")
     if not resume:
         write_run_header(
-            out_dir, spec, argv, kind="inference", workers=workers, threads_per_worker=threads
+            out_dir,
+            spec,
+            argv,
+            kind="inference",
+            executor=spec.executor,
+            workers=None if on_ray else workers,
+            threads_per_worker=threads,
         )
+    from .executors import make_executor
+
+    executor = make_executor(
+        spec.executor,
+        workers,
+        quiet,
+        spec.ray_address,
+        threads,
+        spec.device,
+        where=f"--out {out_dir}",
+    )
     t_stage1 = time.perf_counter()
-    runs = _run_jobs(plan, out_dir, workers, threads, quiet, resume)
+    runs = _run_stage1(plan, out_dir, executor, threads, resume)
     stage1_seconds = time.perf_counter() - t_stage1 + _earlier_stage1_seconds(out_dir, resume)
     names = plan.names
     series = []

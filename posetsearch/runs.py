@@ -203,7 +203,7 @@ def check_resumable(
         ) from None
     before = before.model_dump(mode="json")
     now = spec.model_dump(mode="json")
-    free = may_differ | {"log"}  # logging changes no result
+    free = may_differ | {"log", "executor", "ray_address"}  # where or how logged: same result
     changed = sorted(
         k for k in set(before) | set(now) if before.get(k) != now.get(k) and k not in free
     )

@@ -524,6 +524,16 @@ class Spec(_Model):
     device: Literal["auto", "cpu", "cuda"] = Field(
         default="auto", description="auto: CUDA when available, else CPU."
     )
+    executor: Literal["local", "ray"] = Field(
+        default="local",
+        description="Where independent runs go: local worker processes, or tasks on a Ray "
+        "cluster (pip install 'posetsearch[ray]'; README 'On a cluster').",
+    )
+    ray_address: str | None = Field(
+        default=None,
+        description="The Ray cluster to use (e.g. ray://head:10001 or auto); null: "
+        "RAY_ADDRESS, else a local Ray instance.",
+    )
     env: EnvSpec = Field(description="The environment.")
     actions: ActionsSpec = Field(default_factory=ActionsSpec, description="Discretisation.")
     network: NetworkSpec = Field(default_factory=NetworkSpec, description="Q-network.")

@@ -1,0 +1,388 @@
+"""One way to run independent jobs (a stage-1 run, a compare run, a tune worker): locally in
+worker processes, or as tasks on a Ray cluster.
+
+A :class:`Job` is a top-level function with plain-data arguments, called as
+``fn(payload, progress)`` where ``progress`` has ``update(step, episode_or_None)``; it writes
+only under ``payload["out"]`` and returns plain data. Every command builds its jobs and hands
+them to :func:`make_executor`'s executor, which runs them, draws one progress bar per job and
+returns the results in job order.
+
+Ray (``pip install 'posetsearch[ray]'``): each job is a task asking for ``threads`` CPUs (and
+one GPU when the spec's device is CUDA). Where the driver's out folder is visible to the task
+(a shared filesystem, or one machine), the task writes there; otherwise it writes into a
+temporary folder on its node and returns the files, which the driver writes into the out
+folder. The driver tells the two apart by a marker file it writes into the out folder before
+submitting (``POSETSEARCH_RAY_TRANSFER=always`` makes every task return its files). A task
+whose worker or node dies is retried (``RAY_MAX_RETRIES`` times, default
+3), and on a shared filesystem continues from its last checkpoint: jobs are always resumable.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import queue as queue_mod
+import secrets
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, Protocol
+
+from .errors import PosetsearchError
+
+ExecutorKind = Literal["local", "ray"]
+KINDS: tuple[str, ...] = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One unit of work: ``fn(payload, progress)``; ``label`` and ``total`` (steps) draw its
+    progress bar (no bar when ``total`` is 0)."""
+
+    label: str
+    fn: Callable[[dict[str, Any], Any], Any]
+    payload: dict[str, Any]
+    total: int = 0
+
+
+class Executor(Protocol):
+    kind: str
+
+    def run(
+        self, jobs: Sequence[Job], on_done: Callable[[Job, Any], None] | None = None
+    ) -> list[Any]:
+        """Run every job; ``on_done`` is called as each finishes (any order); the results
+        come back in job order."""
+        ...
+
+
+# --- progress --------------------------------------------------------------------------------
+
+
+class _Episode:
+    def __init__(self, ret: float) -> None:
+        self.ret = ret
+
+
+class _QueueProgress:
+    """A job's progress sent to the driver through a queue (``put((index, step, ret))``)."""
+
+    def __init__(self, q: Any, index: int) -> None:
+        self.q, self.index = q, index
+
+    def update(self, step: int, episode: Any) -> None:
+        self.q.put((self.index, step, None if episode is None else float(episode.ret)))
+
+
+class _Bars:
+    """The driver's progress bars, one per job, fed by ``(index, step, ret)`` updates."""
+
+    def __init__(self, jobs: Sequence[Job], quiet: bool) -> None:
+        self.progress = None
+        self.bars: dict[int, Any] = {}
+        if quiet:
+            return
+        from .progress import TaskProgress, make_progress
+
+        self.progress = make_progress()
+        self.bars = {
+            i: TaskProgress(self.progress, job.label, job.total)
+            for i, job in enumerate(jobs)
+            if job.total
+        }
+
+    def __enter__(self) -> _Bars:
+        if self.progress is not None:
+            self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.progress is not None:
+            self.progress.__exit__(*exc)
+
+    def update(self, index: int, step: int, ret: float | None) -> None:
+        if index in self.bars:
+            self.bars[index].update(step, None if ret is None else _Episode(ret))
+
+    def drain(self, get: Callable[[float], Any], timeout: float) -> None:
+        """Apply every update ``get`` yields until it raises ``queue.Empty`` (or the wait
+        ``timeout`` ends)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                index, step, ret = get(max(0.0, deadline - time.monotonic()))
+            except (queue_mod.Empty, EOFError, OSError):
+                return
+            self.update(index, step, ret)
+
+
+# --- local -------------------------------------------------------------------------------------
+
+
+def _local_entry(job: Job, q: Any, index: int) -> Any:
+    """A pool worker's entry point: the job with its progress going to the driver."""
+    import warnings
+
+    warnings.filterwarnings("ignore")
+    return job.fn(job.payload, _QueueProgress(q, index) if q is not None else None)
+
+
+class LocalExecutor:
+    """Worker processes on this machine (spawned; each dies with the driver); one worker
+    runs the jobs in this process."""
+
+    kind = "local"
+
+    def __init__(self, workers: int, quiet: bool = False, where: str = "--out") -> None:
+        self.workers, self.quiet, self.where = max(1, int(workers)), quiet, where
+
+    def run(
+        self, jobs: Sequence[Job], on_done: Callable[[Job, Any], None] | None = None
+    ) -> list[Any]:
+        if not jobs:
+            return []
+        if self.workers == 1:
+            return self._in_process(jobs, on_done)
+        from multiprocessing.managers import SyncManager
+
+        from .processes import die_with_parent
+
+        # spawned, not forked: a forked manager would inherit the folder lock's descriptor and
+        # hold it after this process died; both it and the workers die with this process
+        spawn = mp.get_context("spawn")
+        manager = SyncManager(ctx=spawn)
+        manager.start(die_with_parent, (os.getpid(),))
+        q = manager.Queue() if not self.quiet else None
+        pool_ = ProcessPoolExecutor(
+            min(self.workers, len(jobs)),
+            mp_context=spawn,
+            initializer=die_with_parent,
+            initargs=(os.getpid(),),
+        )
+        results: list[Any] = [None] * len(jobs)
+        try:
+            with _Bars(jobs, self.quiet) as bars, pool_ as pool:
+                futures = {pool.submit(_local_entry, job, q, i): i for i, job in enumerate(jobs)}
+                pending = set(futures)
+                while pending:
+                    if q is not None:
+                        bars.drain(lambda t: q.get(timeout=t), 0.5)
+                    else:
+                        time.sleep(0.2)
+                    for future in [f for f in pending if f.done()]:
+                        pending.discard(future)
+                        i = futures[future]
+                        results[i] = future.result()
+                        if on_done is not None:
+                            on_done(jobs[i], results[i])
+                if q is not None:
+                    bars.drain(lambda t: q.get(timeout=t), 0.0)
+        except BrokenProcessPool:
+            raise PosetsearchError(
+                "a worker process died (killed, or out of memory) before its job finished; "
+                "finished jobs and the others' last checkpoints are kept: run the same command "
+                "again (with --resume where it has one)",
+                where=self.where,
+            ) from None
+        finally:
+            manager.shutdown()
+        return results
+
+    def _in_process(
+        self, jobs: Sequence[Job], on_done: Callable[[Job, Any], None] | None
+    ) -> list[Any]:
+        results = []
+        with _Bars(jobs, self.quiet) as bars:
+            for i, job in enumerate(jobs):
+                bar = bars.bars.get(i)
+                results.append(job.fn(job.payload, bar))
+                if on_done is not None:
+                    on_done(job, results[-1])
+        return results
+
+
+# --- Ray ---------------------------------------------------------------------------------------
+
+
+def _ray_entry(job: Job, q: Any, index: int, marker: str | None) -> dict[str, Any]:
+    """A Ray task: the job in the driver's out folder when this node sees it (``marker``
+    exists there), else in a local temporary folder whose files are returned."""
+    import warnings
+
+    warnings.filterwarnings("ignore")
+    payload = dict(job.payload)
+    out = Path(payload["out"]) if "out" in payload else None
+    shared = out is None or marker is None or (out.parent / marker).exists()
+    payload["resume"] = True  # a retried task continues from its last checkpoint
+    progress = _QueueProgress(q, index) if q is not None else None
+    if shared:
+        return {"result": job.fn(payload, progress), "files": None}
+    with tempfile.TemporaryDirectory(prefix="posetsearch-") as tmp:
+        payload["out"] = str(Path(tmp) / out.name)
+        result = job.fn(payload, progress)
+        files = {
+            str(p.relative_to(payload["out"])): p.read_bytes()
+            for p in Path(payload["out"]).rglob("*")
+            if p.is_file()
+        }
+    return {"result": _repath(result, payload["out"], str(out)), "files": files}
+
+
+def _repath(value: Any, old: str, new: str) -> Any:
+    """``value`` with the temporary folder in its strings replaced by the driver's."""
+    if isinstance(value, str):
+        return value.replace(old, new)
+    if isinstance(value, dict):
+        return {k: _repath(v, old, new) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return type(value)(_repath(v, old, new) for v in value)
+    return value
+
+
+def ray_available() -> bool:
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+class RayExecutor:
+    """Tasks on a Ray cluster (``address``; else ``RAY_ADDRESS``; else a local instance)."""
+
+    kind = "ray"
+
+    def __init__(
+        self,
+        address: str | None = None,
+        cpus_per_job: int = 1,
+        gpus_per_job: float = 0.0,
+        quiet: bool = False,
+        where: str = "--out",
+    ) -> None:
+        if not ray_available():
+            raise PosetsearchError(
+                "the ray executor needs Ray: pip install 'posetsearch[ray]'", where="--executor"
+            )
+        self.address = address or os.environ.get("RAY_ADDRESS") or None
+        self.cpus, self.gpus = max(1, int(cpus_per_job)), float(gpus_per_job)
+        self.quiet, self.where = quiet, where
+
+    @contextlib.contextmanager
+    def _connected(self):
+        import ray
+
+        if ray.is_initialized():
+            yield
+            return
+        try:
+            ray.init(
+                address=self.address,
+                include_dashboard=False,
+                log_to_driver=False,
+                configure_logging=False,
+            )
+        except Exception as exc:  # a wrong address, a cluster that is down
+            raise PosetsearchError(
+                f"cannot connect to Ray ({type(exc).__name__}: {str(exc).splitlines()[0][:200]})",
+                where="--ray-address" if self.address else "--executor",
+            ) from None
+        try:
+            yield
+        finally:
+            ray.shutdown()
+
+    def run(
+        self, jobs: Sequence[Job], on_done: Callable[[Job, Any], None] | None = None
+    ) -> list[Any]:
+        if not jobs:
+            return []
+        import ray
+
+        with self._connected():
+            from ray.util.queue import Queue
+
+            q = Queue() if not self.quiet else None
+            # POSETSEARCH_RAY_TRANSFER=always: every task returns its files (as if no
+            # filesystem were shared), e.g. where a shared one is slow or not consistent
+            if os.environ.get("POSETSEARCH_RAY_TRANSFER", "auto") == "always":
+                marker = ".posetsearch-not-shared"
+            else:
+                marker = self._write_markers(jobs)
+            retries = int(os.environ.get("RAY_MAX_RETRIES", "3"))
+            task = ray.remote(num_cpus=self.cpus, num_gpus=self.gpus, max_retries=retries)(
+                _ray_entry
+            )
+            refs = [task.remote(job, q, i, marker) for i, job in enumerate(jobs)]
+            index = {ref: i for i, ref in enumerate(refs)}
+            results: list[Any] = [None] * len(jobs)
+            pending = list(refs)
+            try:
+                with _Bars(jobs, self.quiet) as bars:
+                    while pending:
+                        done, pending = ray.wait(pending, num_returns=1, timeout=0.5)
+                        if q is not None:
+                            bars.drain(lambda t: q.get(block=True, timeout=max(t, 1e-3)), 0.0)
+                        for ref in done:
+                            i = index[ref]
+                            results[i] = self._collect(jobs[i], ray.get(ref))
+                            if on_done is not None:
+                                on_done(jobs[i], results[i])
+            except ray.exceptions.RayError as exc:
+                raise PosetsearchError(
+                    f"a Ray task failed ({type(exc).__name__}: "
+                    f"{str(exc).splitlines()[0][:300]}); finished jobs are kept: run the same "
+                    "command again (with --resume where it has one)",
+                    where=self.where,
+                ) from None
+            finally:
+                self._remove_markers(jobs, marker)
+        return results
+
+    def _write_markers(self, jobs: Sequence[Job]) -> str:
+        """A file only the driver's filesystem holds, beside each job's out folder."""
+        marker = f".posetsearch-shared-{secrets.token_hex(8)}"
+        for folder in {Path(j.payload["out"]).parent for j in jobs if "out" in j.payload}:
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / marker).write_text("posetsearch: shared-filesystem marker\n")
+        return marker
+
+    def _remove_markers(self, jobs: Sequence[Job], marker: str) -> None:
+        for folder in {Path(j.payload["out"]).parent for j in jobs if "out" in j.payload}:
+            (folder / marker).unlink(missing_ok=True)
+
+    def _collect(self, job: Job, answer: dict[str, Any]) -> Any:
+        """Write the files a task on another filesystem returned; return its result."""
+        if answer["files"] is not None:
+            from .runs import atomic_write_bytes
+
+            out = Path(job.payload["out"])
+            for rel, data in answer["files"].items():
+                target = out / rel
+                target.parent.mkdir(parents=True, exist_ok=True)
+                atomic_write_bytes(target, data)
+        return answer["result"]
+
+
+def make_executor(
+    kind: str,
+    workers: int,
+    quiet: bool = False,
+    address: str | None = None,
+    threads: int = 1,
+    device: str = "cpu",
+    where: str = "--out",
+) -> Executor:
+    """The executor ``--executor`` names: ``local`` (``workers`` processes) or ``ray``
+    (each job asks for ``threads`` CPUs, and a GPU when ``device`` is CUDA)."""
+    if kind == "local":
+        return LocalExecutor(workers, quiet, where)
+    if kind == "ray":
+        gpus = 1.0 if device == "cuda" else 0.0
+        return RayExecutor(address, threads, gpus, quiet, where)
+    raise PosetsearchError(f"unknown executor {kind!r}; choose local or ray", where="--executor")

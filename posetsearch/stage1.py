@@ -1,0 +1,197 @@
+"""A stage-1 run: the parallel-structure agent trained with the uncertainty probes and the
+stop rule attached, its series streamed to ``traces/run_<i>/`` (METHOD.md sections 4-5).
+
+:func:`stage1_job` is the executor's entry point (plain-data arguments, see
+:mod:`posetsearch.executors`); :func:`probe_run` does the work.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .envs.make import ModuleInfo
+from .errors import PosetsearchError
+from .planner import Plan, ProbeJob
+from .spec import Spec
+from .structure import parallel
+
+
+def probe_run(
+    spec: Spec,
+    modules: Sequence[ModuleInfo],
+    job: ProbeJob,
+    out_dir: Path,
+    threads: int | None,
+    progress: Any = None,
+    resume: bool = False,
+) -> dict[str, Any]:
+    """One stage-1 run on the parallel structure; series go to ``traces/run_<i>/``.
+
+    With ``resume``, a finished run (its ``summary.json`` exists) is returned as it is, and an
+    unfinished one continues from its last intact checkpoint.
+    """
+    from .agent.trainer import Trainer
+    from .probes import (
+        EpisodesStopRule,
+        ScoreStopRule,
+        SettledStopRule,
+        StageCheckpointer,
+        UncertaintyProbe,
+    )
+    from .runs import atomic_write_json, has_checkpoint, load_checkpoint
+
+    names = [m.name for m in modules]
+    run_dir = Path(out_dir) / "traces" / f"run_{job.run}"
+    summary_path = run_dir / "summary.json"
+    ckpt_path = run_dir / "checkpoint.pt"
+    if resume and summary_path.exists():
+        return json.loads(summary_path.read_text(encoding="utf-8"))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    trainer = Trainer(
+        spec, modules, parallel(names), seed=job.seed, agent=spec.probe_agent(), threads=threads
+    )
+    state = None
+    notes: list[str] = []
+    if resume and has_checkpoint(ckpt_path):
+        state, notes = load_checkpoint(ckpt_path)
+        trainer.restore(state, str(ckpt_path))
+        if not isinstance(state.get("stage1"), dict) or "episodes" not in state["stage1"]:
+            raise PosetsearchError(
+                "is not a stage-1 checkpoint (no 'stage1' record); start a new inference",
+                where=str(ckpt_path),
+            )
+    probe = UncertaintyProbe(
+        spec.probe.estimator,
+        names,
+        run_dir / "series.csv",
+        resume_episodes=state["stage1"]["episodes"] if state else None,
+        q_statistic=spec.probe.q_statistic,
+        sigma_statistic=spec.probe.sigma_statistic,
+    )
+    score = ScoreStopRule(spec.probe.warmup_episodes, spec.probe.k, spec.probe.score_window)
+    rules: dict[str, Any] = {"score": score}
+    if spec.probe.stop == "settled":
+        # the score rule still measures IS and S (reported), but only settling stops the run
+        score.stops = False
+        rules["settled"] = SettledStopRule(
+            probe,
+            spec.cluster,
+            job.seed,
+            spec.probe.warmup_episodes,
+            spec.probe.settle_episodes,
+            spec.probe.settle_every,
+            spec.highest_u_on_top,
+        )
+    elif spec.probe.stop == "episodes":
+        score.stops = False  # IS and S are still measured and reported
+        rules["episodes"] = EpisodesStopRule(spec.probe.episodes)
+    if state:
+        for name, rule in rules.items():
+            rule.load_state_dict(state["stage1"][name])
+    checkpointer = StageCheckpointer(
+        ckpt_path, probe, rules, spec.probe.checkpoint_every, spec.probe.checkpoint_minutes
+    )
+    from .tensorboard_log import tensorboard_callbacks
+
+    loggers = tensorboard_callbacks(spec, run_dir, names, probe)
+    try:
+        stats = trainer.run(
+            spec.probe.max_steps - trainer.step,
+            [probe, *loggers, *rules.values(), checkpointer],
+            progress=progress,
+        )
+    finally:
+        probe.close()
+        for logger in loggers:
+            logger.close()
+    stop_rule = rules.get(spec.probe.stop, score)
+    stopped_by = spec.probe.stop if stop_rule.reached else "budget"
+    summary = {
+        "run": job.run,
+        "seed": job.seed,
+        "steps": stats.steps,
+        "episodes": stats.episodes,
+        "wall_seconds": round(time.perf_counter() - started, 3),
+        "steps_per_second": round(stats.steps_per_second, 1),
+        "initial_score": score.initial_score,
+        "target_score": score.target,
+        "final_score": score.score,
+        "reached_target": score.reached,
+        "stop_rule": spec.probe.stop,
+        "stopped_by": stopped_by,
+        "hit_budget": stopped_by == "budget",
+        "resumed_from_step": int(state["step"]) if state else None,
+        "note": "; ".join([score.note, *notes]).strip("; "),
+    }
+    atomic_write_json(summary_path, summary)
+    # a finished run is never resumed: its checkpoints (replay included) only cost disk
+    for leftover in run_dir.glob("checkpoint.pt*"):
+        leftover.unlink(missing_ok=True)
+    return summary
+
+
+def stage1_job(payload: dict[str, Any], progress: Any = None) -> dict[str, Any]:
+    """Executor entry point: one stage-1 run from plain data (``stage1_payload``)."""
+    spec = Spec.model_validate(payload["spec"])
+    modules = [ModuleInfo(**m) for m in payload["modules"]]
+    job = ProbeJob(**payload["job"])
+    return probe_run(
+        spec, modules, job, Path(payload["out"]), payload["threads"], progress, payload["resume"]
+    )
+
+
+def stage1_payload(
+    plan: Plan, job: ProbeJob, out_dir: Path, threads: int, resume: bool
+) -> dict[str, Any]:
+    return {
+        "spec": plan.spec.model_dump(mode="json"),
+        "modules": [m.__dict__ for m in plan.modules],
+        "job": job.__dict__,
+        "out": str(out_dir),
+        "threads": threads,
+        "resume": resume,
+    }
+
+
+def read_series(path: Path, names: Sequence[str]) -> np.ndarray:
+    """A run's ``series.csv`` as (modules, episodes)."""
+    with path.open(encoding="utf-8") as f:
+        reader = csv.DictReader(f)
+        rows = [[float(r[n]) for n in names] for r in reader]
+    return np.array(rows, dtype=np.float64).T.reshape(len(names), -1)
+
+
+def stage1_report(spec: Spec, runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """How stage 1's runs ended: by the stop rule, or at the step guard (``probe.max_steps``)
+    before it; written into ``structure.json`` and shown by ``infer``."""
+    at_guard = [r["run"] for r in runs if r["stopped_by"] == "budget"]
+    report: dict[str, Any] = {
+        "stop_rule": spec.probe.stop,
+        "max_steps": spec.probe.max_steps,
+        "runs": len(runs),
+        "ended_by_stop_rule": len(runs) - len(at_guard),
+        "runs_at_step_guard": at_guard,
+        "reached_target": sum(bool(r.get("reached_target")) for r in runs),
+        "warning": None,
+    }
+    if at_guard and len(at_guard) == len(runs):
+        report["warning"] = (
+            f"every run ({len(runs)}) ended at the step guard probe.max_steps "
+            f"({spec.probe.max_steps:,}) before the stop rule '{spec.probe.stop}' ended it: "
+            "this structure comes from a stage 1 the stop rule never ended"
+        )
+    elif at_guard:
+        report["warning"] = (
+            f"{len(at_guard)} of {len(runs)} runs (run {', '.join(map(str, at_guard))}) ended "
+            f"at the step guard probe.max_steps ({spec.probe.max_steps:,}) before the stop rule "
+            f"'{spec.probe.stop}' ended them"
+        )
+    return report
