@@ -103,7 +103,6 @@ def apply(spec: Spec, overrides: Sequence[str], **fields: Any) -> Spec:
 
 def open_storage(search: SearchSpec, out_dir: Path, url: str | None = None):
     """The study's storage: an RDB URL (heartbeats and retries) or the default SQLite file."""
-    import optuna
 
     url = url or search.storage or f"sqlite:///{(out_dir / 'study.db').resolve()}"
     if not url.startswith(("sqlite:", "postgresql", "mysql")):
@@ -113,17 +112,15 @@ def open_storage(search: SearchSpec, out_dir: Path, url: str | None = None):
         )
     engine = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {}
     try:
-        with warnings.catch_warnings():  # heartbeats are "experimental" in Optuna 5
-            warnings.simplefilter("ignore")
-            retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=3)
-            storage = optuna.storages.RDBStorage(
-                url,
-                engine_kwargs=engine,
-                heartbeat_interval=search.heartbeat,
-                grace_period=2 * search.heartbeat,
-                heartbeat_stale_trial_callback=retry,
-            )
-        return storage, url
+        for attempt in range(5):
+            try:
+                return _rdb_storage(url, engine, search.heartbeat), url
+            except Exception as exc:
+                # two processes creating a new storage's tables at once: the loser sees the
+                # winner's rows (an IntegrityError on alembic_version); its retry finds them
+                if "IntegrityError" not in type(exc).__name__ or attempt == 4:
+                    raise
+                time.sleep(0.5 * (attempt + 1))
     except ImportError as exc:
         raise PosetsearchError(
             f"the driver for {url.split(':')[0]} is not installed ({exc}); for PostgreSQL: "
@@ -136,14 +133,59 @@ def open_storage(search: SearchSpec, out_dir: Path, url: str | None = None):
         ) from None
 
 
+def _claim(store: Any, study_name: str, what: str) -> tuple[int, int]:
+    """A numbered claim in the helper study ``<study>:<what>``: ``(number, trial_id)``. The
+    storage numbers trials atomically, so two processes (on any machines) never get the
+    same number; the claim records its host and pid."""
+    import socket
+
+    import optuna
+
+    optuna.create_study(study_name=f"{study_name}:{what}", storage=store, load_if_exists=True)
+    trial_id = store.create_new_trial(store.get_study_id_from_name(f"{study_name}:{what}"))
+    store.set_trial_user_attr(trial_id, "host", socket.gethostname())
+    store.set_trial_user_attr(trial_id, "pid", os.getpid())
+    return store.get_trial_number_from_id(trial_id), trial_id
+
+
+def process_id(store: Any, study_name: str) -> int:
+    """This process's number in the study (0, 1, ...; unique over every machine)."""
+    from optuna.trial import TrialState
+
+    number, trial_id = _claim(store, study_name, "processes")
+    store.set_trial_state_values(trial_id, TrialState.COMPLETE, [float(number)])
+    return number
+
+
+def _rdb_storage(url: str, engine: dict[str, Any], heartbeat: int) -> Any:
+    import optuna
+
+    with warnings.catch_warnings():  # heartbeats are "experimental" in Optuna 5
+        warnings.simplefilter("ignore")
+        retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=3)
+        return optuna.storages.RDBStorage(
+            url,
+            engine_kwargs=engine,
+            heartbeat_interval=heartbeat,
+            grace_period=2 * heartbeat,
+            heartbeat_stale_trial_callback=retry,
+        )
+
+
 def _directions(search: SearchSpec) -> list[str]:
     return ["maximize", "minimize"] if search.objective == "stability" else ["maximize"]
 
 
-def _sampler(spec: Spec, worker: int):
+def sampler_seed(spec: Spec, process: int) -> int:
+    """The sampler seed of the study's ``process``-th process (numbered by the study, so
+    unique over every machine): processes must not propose the same points."""
+    return (spec.seed + 1000 * process) % 2**32
+
+
+def _sampler(spec: Spec, process: int):
     import optuna
 
-    seed = spec.seed + 1000 * worker  # workers must not propose the same points
+    seed = sampler_seed(spec, process)
     search = spec.search
     if search.grid:
         # every worker must shuffle the grid alike: GridSampler maps trial numbers to points
@@ -247,7 +289,10 @@ def objective(trial: Any, ctx: dict[str, Any]) -> Any:
     params = sample(trial, search.space)
     overrides = convert(params)
     trial.set_user_attr("overrides", overrides)
-    base = apply(spec, overrides, **QUIET_INFERENCE)
+    trial.set_user_attr("process", ctx.get("process", 0))
+    trial.set_user_attr("sampler_seed", sampler_seed(spec, ctx.get("process", 0)))
+    # a trial's runs stay in its worker's process: the worker is the unit the executor spreads
+    base = apply(spec, overrides, executor="local", **QUIET_INFERENCE)
     trial_dir = Path(ctx["out"]) / "trials" / f"trial_{trial.number}"
     if trial_dir.exists():  # a retried trial starts clean
         shutil.rmtree(trial_dir)
@@ -259,6 +304,8 @@ def objective(trial: Any, ctx: dict[str, Any]) -> Any:
             )
             levels.append([list(lv) for lv in res.structure.levels])
             agree.append(agreement(res.structure.levels, ctx["reference"]))
+            if r == 0:  # in the study, so that best/ is complete on any machine
+                trial.set_user_attr("structure", res.file.model_dump(mode="json"))
             steps.append(sum(run["steps"] for run in res.runs))
         trial.set_user_attr("levels", levels)
         trial.set_user_attr("agreements", agree)
@@ -269,6 +316,7 @@ def objective(trial: Any, ctx: dict[str, Any]) -> Any:
 
         res = run_inference(base, out=trial_dir / "infer", workers=1, quiet=True)
         trial.set_user_attr("levels", [[list(lv) for lv in res.structure.levels]])
+        trial.set_user_attr("structure", res.file.model_dump(mode="json"))
         train_dir = trial_dir / "train"
         train_dir.mkdir(parents=True, exist_ok=True)
         summary = train_run(
@@ -306,11 +354,24 @@ def _worker(payload: dict[str, Any]) -> None:
     warnings.filterwarnings("ignore")
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # reasons go to user_attrs instead
     spec = Spec.model_validate(payload["spec"])
-    storage, _ = open_storage(spec.search, Path(payload["out"]), payload["url"])
+    url = payload["url"]
+    if url.startswith("sqlite:///") and not Path(url.removeprefix("sqlite:///")).exists():
+        raise PosetsearchError(
+            f"this machine cannot see the study's SQLite file ({url}): on a cluster give every "
+            "machine one RDB storage (--storage postgresql://...)",
+            where="--storage",
+        )
+    storage, _ = open_storage(spec.search, Path(payload["out"]), url)
+    me = process_id(storage, payload["study"])
     study = optuna.load_study(
-        study_name=payload["study"], storage=storage, sampler=_sampler(spec, payload["worker"])
+        study_name=payload["study"], storage=storage, sampler=_sampler(spec, me)
     )
-    ctx = {"spec": spec, "out": payload["out"], "reference": payload["reference"]}
+    ctx = {
+        "spec": spec,
+        "out": payload["out"],
+        "reference": payload["reference"],
+        "process": me,
+    }
     # Optuna's GridSampler stops the study once every grid point has a finished trial, and
     # FAIL counts as finished: after a killed trial it stops before that point's retry (a
     # WAITING trial) has run, short of the total. Go on while such a retry is queued.
@@ -322,6 +383,33 @@ def _worker(payload: dict[str, Any]) -> None:
         )
         if not _retry_pending(study, spec.search.trials):
             break
+
+
+def tune_worker_job(payload: dict[str, Any], progress: Any = None) -> None:
+    """Executor entry point: one study worker (``_worker``) as a Ray task."""
+    payload = {k: v for k, v in payload.items() if k != "resume"}
+    _worker(payload)
+
+
+def _run_on_ray(spec: Spec, payloads: list[dict[str, Any]], quiet: bool) -> None:
+    """``--workers`` study workers as Ray tasks (each asks for train.threads CPUs, 1 by
+    default); they share the study through its storage."""
+    import sys
+
+    from .executors import Job, make_executor
+
+    if not quiet:
+        sys.stderr.write(f"posetsearch tune: {len(payloads)} worker(s) on Ray\n")
+    executor = make_executor(
+        "ray",
+        len(payloads),
+        quiet=True,
+        address=spec.ray_address,
+        threads=spec.train.threads or 1,
+        device=spec.device,
+        where="--executor",
+    )
+    executor.run([Job(f"worker {i}", tune_worker_job, p) for i, p in enumerate(payloads)])
 
 
 def _retry_pending(study: Any, n_trials: int) -> bool:
@@ -424,18 +512,24 @@ def run_tune(
     except ValueError as exc:
         raise PosetsearchError(f"cannot use study {name!r}: {exc}", where="--study") from None
     write_run_header(out_dir, spec, argv, kind="study", storage=url, study=name)
-    reference = _reference(spec, plan, out_dir) if search.objective == "stability" else None
+    reference = (
+        _reference(spec, plan, out_dir, store, name, quiet)
+        if search.objective == "stability"
+        else None
+    )
     payloads = [
         {
             "spec": spec.model_dump(mode="json"),
             "out": str(out_dir),
             "url": url,
             "study": name,
-            "worker": w,
             "reference": reference,
         }
-        for w in range(workers)
+        for _ in range(workers)
     ]
+    if spec.executor == "ray":
+        _run_on_ray(spec, payloads, quiet)
+        return _write_outputs(spec, store, url, name, out_dir)
     ctx = mp.get_context("spawn")
     for p in payloads:  # each worker ends with this process (processes.die_with_parent)
         p["parent_pid"] = os.getpid()
@@ -487,20 +581,72 @@ def _fail_running(store: Any, name: str, reason: str) -> None:
         store.set_trial_state_values(t._trial_id, TrialState.FAIL)
 
 
-def _reference(spec: Spec, plan: Any, out_dir: Path) -> list[list[str]]:
-    """The reference levels: the spec's file, or an inference at the most expensive setting."""
-    from .inference import run_inference
+REFERENCE_ATTR = "reference_levels"
+
+
+def _reference(
+    spec: Spec, plan: Any, out_dir: Path, store: Any, name: str, quiet: bool = True
+) -> list[list[str]]:
+    """The reference levels, one per study: the spec's file; else the levels stored in the
+    study; else the first process to claim it infers it at the most expensive setting and
+    stores it, while the others wait for it and read it."""
+    import optuna
+
     from .structure import load_structure
 
     if spec.search.reference:
         return [list(lv) for lv in load_structure(spec.search.reference, plan.modules).levels]
+    study = optuna.load_study(study_name=name, storage=store)
+    if REFERENCE_ATTR in study.user_attrs:
+        return study.user_attrs[REFERENCE_ATTR]
+    number, claim = _claim(store, name, "reference")
+    helper = optuna.load_study(study_name=f"{name}:reference", storage=store)
+    from optuna.trial import TrialState
+
+    waited = 0.0
+    while True:
+        earlier = [
+            t
+            for t in helper.get_trials(deepcopy=False)
+            if t.number < number and t.state in (TrialState.RUNNING, TrialState.COMPLETE)
+        ]
+        if not earlier:
+            break  # this process computes it
+        study = optuna.load_study(study_name=name, storage=store)
+        if REFERENCE_ATTR in study.user_attrs:
+            store.set_trial_state_values(claim, TrialState.COMPLETE, [0.0])
+            return study.user_attrs[REFERENCE_ATTR]
+        if not quiet and waited % 60 == 0:
+            holder = earlier[0].user_attrs
+            import sys
+
+            sys.stderr.write(
+                f"  waiting for the study's reference, inferred by pid {holder.get('pid')} on "
+                f"{holder.get('host')} (if that process is gone: --set search.reference=FILE)\n"
+            )
+        time.sleep(5.0)
+        waited += 5.0
+    try:
+        levels = _infer_reference(spec, out_dir)
+    except BaseException:
+        store.set_trial_state_values(claim, TrialState.FAIL)  # another process may take over
+        raise
+    study.set_user_attr(REFERENCE_ATTR, levels)
+    store.set_trial_state_values(claim, TrialState.COMPLETE, [0.0])
+    return levels
+
+
+def _infer_reference(spec: Spec, out_dir: Path) -> list[list[str]]:
+    from .inference import run_inference
+    from .structure import load_structure
+
     ref_dir = out_dir / "reference"
     if (ref_dir / "structure.json").exists():
         return [list(lv) for lv in load_structure(ref_dir / "structure.json").levels]
     setting = convert(most_expensive(spec.search.space))
     resume = (ref_dir / "traces").exists()
     res = run_inference(
-        apply(spec, setting, **{"cluster.bootstrap": 0}),
+        apply(spec, setting, executor="local", **{"cluster.bootstrap": 0}),
         out=ref_dir,
         workers=1,
         quiet=True,
@@ -551,11 +697,17 @@ def _write_outputs(spec: Spec, store: Any, url: str, name: str, out_dir: Path) -
         if complete and len(value_names) > 1
         else ([study.best_trial] if complete else [])
     )
+    from .runs import atomic_write_json
+
     for t in best:
+        target = best_dir / f"trial_{t.number}.json"
+        if "structure" in t.user_attrs:  # stored in the study by whichever machine ran it
+            atomic_write_json(target, t.user_attrs["structure"])
+            continue
         sub = "repeat_0" if spec.search.objective == "stability" else "infer"
         src = out_dir / "trials" / f"trial_{t.number}" / sub / "structure.json"
-        if src.exists():
-            shutil.copyfile(src, best_dir / f"trial_{t.number}.json")
+        if src.exists():  # a study written before structures were stored in it
+            shutil.copyfile(src, target)
     summary = [
         {
             "number": t.number,

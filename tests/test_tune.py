@@ -197,3 +197,55 @@ def test_a_trial_killed_before_its_first_heartbeat_is_failed_and_retried(tmp_pat
     killed = trials[silent.number]
     assert killed.state == optuna.trial.TrialState.FAIL
     assert killed.user_attrs["fail_reason"] == "killed before its first heartbeat"
+
+
+@pytest.mark.slow
+def test_two_machines_on_one_study_share_the_reference_and_every_structure(tmp_path):
+    """Two `tune` commands (as on two machines: each its own out folder) on one storage:
+    distinct process numbers and sampler seeds, one reference inferred for both, and each
+    machine's best/ holds every best trial's structure, whoever ran it."""
+    spec = write_spec(tmp_path, TUNE_SPEC.replace("trials: 3", "trials: 4"))
+    url = f"sqlite:///{tmp_path / 'shared.db'}"
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "posetsearch", "tune", str(spec), "--storage", url]
+            + ["--out", str(tmp_path / machine), "-q"],
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for machine in ("a", "b")
+    ]
+    for proc in procs:
+        _, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err
+    done = finished(url)
+    assert len(done) == 4
+    processes = {t.user_attrs["process"] for t in done}
+    seeds = {t.user_attrs["process"]: t.user_attrs["sampler_seed"] for t in done}
+    assert len(set(seeds.values())) == len(seeds)  # one seed per process
+    points = [(t.params["k"], t.params["agent.lr"]) for t in done]
+    assert len(set(points)) == len(points)  # no two processes proposed the same point
+    claims = optuna.load_study(study_name="tunetoy:reference", storage=url).get_trials()
+    computed = [c for c in claims if c.state == optuna.trial.TrialState.COMPLETE]
+    assert len(claims) == 2 and computed  # both asked; one inferred it, the other read it
+    assert sum((tmp_path / m / "reference" / "structure.json").exists() for m in "ab") == 1
+    assert processes <= {0, 1, 2, 3}
+    best = optuna.load_study(study_name="tunetoy", storage=url).best_trials
+    for machine in ("a", "b"):
+        names = {p.name for p in (tmp_path / machine / "best").glob("trial_*.json")}
+        assert names == {f"trial_{t.number}.json" for t in best}
+
+
+@pytest.mark.slow
+def test_tune_workers_on_ray(tmp_path, capsys):
+    spec = write_spec(tmp_path, TUNE_SPEC.replace("trials: 3", "trials: 2"))
+    out = tmp_path / "ray"
+    args = ["tune", spec, "--workers", "2", "--executor", "ray", "--out", out, "-q"]
+    code, _, err = run_cli(args, capsys)
+    assert code == 0, err
+    done = finished(f"sqlite:///{out / 'study.db'}")
+    assert len(done) == 2
+    assert len({t.user_attrs["sampler_seed"] for t in done}) == len(
+        {t.user_attrs["process"] for t in done}
+    )
+    assert list((out / "best").glob("trial_*.json"))
