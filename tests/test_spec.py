@@ -143,9 +143,9 @@ def test_every_field_has_a_description():
     def walk(model):
         for name, field in model.model_fields.items():
             assert field.description, f"{model.__name__}.{name} has no description"
-            from posetsearch.spec import _unwrap_model
+            from posetsearch.spec import unwrap_model
 
-            inner = _unwrap_model(field.annotation)
+            inner = unwrap_model(field.annotation)
             if inner is not None and inner.__module__ == "posetsearch.spec":
                 walk(inner)
 

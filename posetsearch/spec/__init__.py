@@ -1,0 +1,68 @@
+"""The YAML spec: pydantic models, safe loading with line numbers, and ``--set`` overrides.
+
+Every field says what it does where it is defined; ``posetsearch schema spec`` and the README's
+reference come from these descriptions. Config is data: nothing here evaluates a string.
+One module per part: ``base`` (what every section shares), ``environment``, ``learning``,
+``probing``, ``search``, ``root`` (the whole spec) and ``loading``.
+"""
+
+from .base import Float, Int, PosInt, Section
+from .environment import ActionsSpec, EnvSpec
+from .learning import AgentSpec, EpsilonSpec, LogSpec, NetworkSpec, TrainSpec
+from .loading import (
+    MAX_DEPTH,
+    MAX_NODES,
+    MAX_SPEC_BYTES,
+    SHIPPED_SPECS,
+    SHORTHANDS,
+    apply_override,
+    check_search_space,
+    check_yaml_tree,
+    load_spec,
+    resolve_spec_path,
+    shipped_specs,
+    spec_json_schema,
+    spec_path,
+    spec_to_yaml,
+    unwrap_model,
+    validate_spec_data,
+)
+from .probing import ClusterSpec, ProbeSpec
+from .root import Spec
+from .search import Levels, RangeSpec, SearchSpec
+
+__all__ = [
+    "MAX_DEPTH",
+    "MAX_NODES",
+    "MAX_SPEC_BYTES",
+    "SHIPPED_SPECS",
+    "SHORTHANDS",
+    "ActionsSpec",
+    "AgentSpec",
+    "ClusterSpec",
+    "EnvSpec",
+    "EpsilonSpec",
+    "Float",
+    "Int",
+    "Levels",
+    "LogSpec",
+    "NetworkSpec",
+    "PosInt",
+    "ProbeSpec",
+    "RangeSpec",
+    "SearchSpec",
+    "Section",
+    "Spec",
+    "TrainSpec",
+    "apply_override",
+    "check_search_space",
+    "check_yaml_tree",
+    "load_spec",
+    "resolve_spec_path",
+    "shipped_specs",
+    "spec_json_schema",
+    "spec_path",
+    "spec_to_yaml",
+    "unwrap_model",
+    "validate_spec_data",
+]
