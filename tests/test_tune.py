@@ -171,7 +171,7 @@ def test_a_trial_killed_before_its_first_heartbeat_is_failed_and_retried(tmp_pat
     # Optuna never fails a RUNNING trial that has no heartbeat; one killed between its
     # creation and its first heartbeat would block the study's total for ever
     from posetsearch.spec import load_spec
-    from posetsearch.tuning import _directions, _sampler, open_storage
+    from posetsearch.tuning import directions, make_sampler, open_storage
 
     spec_path = write_spec(tmp_path, GRID_SPEC)
     spec = load_spec(spec_path)
@@ -182,8 +182,8 @@ def test_a_trial_killed_before_its_first_heartbeat_is_failed_and_retried(tmp_pat
     study = optuna.create_study(
         study_name="tunetoy",
         storage=store,
-        directions=_directions(spec.search),
-        sampler=_sampler(spec, 0),
+        directions=directions(spec.search),
+        sampler=make_sampler(spec, 0),
     )
     with pytest.warns(UserWarning, match="Heartbeat"):  # Optuna: heartbeats want optimize()
         silent = study.ask()  # RUNNING, and no heartbeat will ever come

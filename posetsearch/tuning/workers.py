@@ -1,0 +1,104 @@
+"""Study workers: processes (or Ray tasks) that optimise until the study has its trials."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+from typing import Any
+
+from ..errors import PosetsearchError
+from ..spec import (
+    Spec,
+)
+from .objective import NotFiniteObjective, SkippedTrial, objective
+from .storage import make_sampler, open_storage, process_id
+
+
+def study_worker(payload: dict[str, Any]) -> None:
+    """One local worker process: optimise until the study has its trials."""
+    import optuna
+
+    from ..processes import die_with_parent
+
+    if payload.get("parent_pid"):
+        die_with_parent(payload["parent_pid"])
+    warnings.filterwarnings("ignore")
+    optuna.logging.set_verbosity(optuna.logging.ERROR)  # reasons go to user_attrs instead
+    spec = Spec.model_validate(payload["spec"])
+    url = payload["url"]
+    if url.startswith("sqlite:///") and not Path(url.removeprefix("sqlite:///")).exists():
+        raise PosetsearchError(
+            f"this machine cannot see the study's SQLite file ({url}): on a cluster give every "
+            "machine one RDB storage (--storage postgresql://...)",
+            where="--storage",
+        )
+    storage, _ = open_storage(spec.search, Path(payload["out"]), url)
+    me = process_id(storage, payload["study"])
+    study = optuna.load_study(
+        study_name=payload["study"], storage=storage, sampler=make_sampler(spec, me)
+    )
+    ctx = {
+        "spec": spec,
+        "out": payload["out"],
+        "reference": payload["reference"],
+        "process": me,
+    }
+    # Optuna's GridSampler stops the study once every grid point has a finished trial, and
+    # FAIL counts as finished: after a killed trial it stops before that point's retry (a
+    # WAITING trial) has run, short of the total. Go on while such a retry is queued.
+    while True:
+        study.optimize(
+            lambda t: objective(t, ctx),
+            catch=(SkippedTrial, NotFiniteObjective, PosetsearchError),
+            callbacks=[stop_when_done(spec.search.trials)],
+        )
+        if not retry_pending(study, spec.search.trials):
+            break
+
+
+def tune_worker_job(payload: dict[str, Any], progress: Any = None) -> None:
+    """Executor entry point: one study worker (``study_worker``) as a Ray task."""
+    payload = {k: v for k, v in payload.items() if k != "resume"}
+    study_worker(payload)
+
+
+def run_on_ray(spec: Spec, payloads: list[dict[str, Any]], quiet: bool) -> None:
+    """``--workers`` study workers as Ray tasks (each asks for train.threads CPUs, 1 by
+    default); they share the study through its storage."""
+    import sys
+
+    from ..executors import Job, make_executor
+
+    if not quiet:
+        sys.stderr.write(f"posetsearch tune: {len(payloads)} worker(s) on Ray\n")
+    executor = make_executor(
+        "ray",
+        len(payloads),
+        quiet=True,
+        address=spec.ray_address,
+        threads=spec.train.threads or 1,
+        device=spec.device,
+        where="--executor",
+    )
+    executor.run([Job(f"worker {i}", tune_worker_job, p) for i, p in enumerate(payloads)])
+
+
+def retry_pending(study: Any, n_trials: int) -> bool:
+    """True when the study is short of its total and a queued (WAITING) trial remains."""
+    from optuna.trial import TrialState
+
+    done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED))
+    return len(done) < n_trials and bool(
+        study.get_trials(deepcopy=False, states=(TrialState.WAITING,))
+    )
+
+
+def stop_when_done(n_trials: int):
+    from optuna.trial import TrialState
+
+    def callback(study: Any, trial: Any) -> None:
+        done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED))
+        if len(done) >= n_trials:
+            study.stop()
+
+    return callback
