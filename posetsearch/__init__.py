@@ -18,7 +18,7 @@ __version__ = "0.1.0"
 
 _LAZY = {
     "load_spec": "spec",
-    "load_structure": "structure",
+    "load_structure": "api",
     "make_plan": "planner",
     "validate": "api",
     "plan": "api",

@@ -15,7 +15,8 @@ from typing import TYPE_CHECKING, Any
 from .errors import PosetsearchError
 from .planner import Plan, make_plan
 from .spec import Spec
-from .structure import Structure, independent, load_structure, parallel, sequential
+from .structure import Structure, independent, parallel, read_structure_file, sequential
+from .structure import load_structure as load_structure_file
 
 if TYPE_CHECKING:
     from .comparison import CompareResult
@@ -42,6 +43,23 @@ def as_spec(spec: SpecLike, overrides: Sequence[str] = ()) -> Spec:
     from .spec import load_spec
 
     return load_spec(spec, list(overrides))
+
+
+def load_structure(path: str | Path, env: Any = None) -> Structure:
+    """Load a structure file and check it (partition, edges downward, acyclic, complete);
+    given ``env``, check that it fits. ``env`` is a gymnasium ``Env`` (names, count and bounds
+    are checked; bins are the spec's choice, not the env's) or a sequence of modules with
+    ``name``, ``bins``, ``low`` and ``high`` such as a plan's (bins checked too)."""
+    if env is not None and hasattr(env, "action_space"):
+        from .envs.make import resolve_modules
+        from .spec import ActionsSpec
+
+        by_name = {m.name: m.bins for m in read_structure_file(path).modules}
+        env = [
+            type(m)(m.name, m.index, by_name.get(m.name, m.bins), m.low, m.high)
+            for m in resolve_modules(env, ActionsSpec())
+        ]
+    return load_structure_file(path, env)
 
 
 def validate(spec: SpecLike, overrides: Sequence[str] = ()) -> Plan:
@@ -73,7 +91,7 @@ def resolve_structure(arg: str, plan: Plan) -> Structure:
             "structure of the spec, nor an existing structure file",
             where="--structure",
         )
-    return load_structure(path, plan.modules)
+    return load_structure_file(path, plan.modules)
 
 
 @dataclass(frozen=True)
