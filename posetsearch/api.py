@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 from .errors import PosetsearchError
 from .planner import Plan, make_plan
 from .spec import Spec
-from .structure import Structure, independent, parallel, read_structure_file, sequential
+from .structure import Structure, read_structure_file
 from .structure import load_structure as load_structure_file
 
 if TYPE_CHECKING:
@@ -70,28 +70,6 @@ def validate(spec: SpecLike, overrides: Sequence[str] = ()) -> Plan:
 def plan(spec: SpecLike, overrides: Sequence[str] = (), out: Path | None = None) -> Plan:
     """The explicit plan ``posetsearch plan`` prints: modules, bins, probe jobs, stop rule."""
     return make_plan(as_spec(spec, overrides), out_dir=out)
-
-
-def resolve_structure(arg: str, plan: Plan) -> Structure:
-    """``parallel`` | ``sequential`` | ``independent`` | ``inverse:PATH`` | a structure file."""
-    names = plan.names
-    builders = {"parallel": parallel, "sequential": sequential, "independent": independent}
-    if arg in builders:
-        return builders[arg](names)
-    if arg in plan.spec.reference_structures:
-        from .structure import from_levels
-
-        return from_levels(plan.spec.reference_structures[arg], label=arg)
-    if arg.startswith("inverse:"):
-        return resolve_structure(arg.removeprefix("inverse:"), plan).inverse()
-    path = Path(arg)
-    if not path.exists():
-        raise PosetsearchError(
-            f"{arg!r} is neither parallel, sequential, independent, inverse:PATH, a reference "
-            "structure of the spec, nor an existing structure file",
-            where="--structure",
-        )
-    return load_structure_file(path, plan.modules)
 
 
 @dataclass(frozen=True)
@@ -152,6 +130,8 @@ def train(
     if resume and out is None:
         raise PosetsearchError("--resume needs the --out folder of the run", "--resume")
     plan = make_plan(spec, out_dir=out, command="train")
+    from .choices import resolve_structure
+
     chosen = resolve_structure(structure, plan)
     folder = out if out is not None else plan.out_dir.parent / f"train-{_slug(chosen.label)}"
     with run_folder(folder, fresh=out is None, kind="training run") as out_dir:

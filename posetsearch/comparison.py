@@ -16,11 +16,9 @@ with the same out folder, and an interrupted one (killed, crashed) continues fro
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import time
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +30,7 @@ from .envs.make import ModuleInfo
 from .errors import PosetsearchError
 from .planner import Plan, make_plan
 from .spec import Spec
-from .structure import Structure, from_levels, independent, load_structure, parallel, sequential
+from .structure import Structure, load_structure
 
 DEFAULT = ("parallel", "sequential", "independent", "inferred", "inverse")
 
@@ -49,15 +47,12 @@ def resolve_structures(
     labels: Sequence[str], plan: Plan, inferred: Path | None
 ) -> dict[str, Structure | None]:
     """label -> Structure (``None`` for ddpg, the continuous-action baseline)."""
-    names = plan.names
+    from .choices import BUILDERS, resolve_structure
+
     out: dict[str, Structure | None] = {}
     for label in labels:
-        if label == "parallel":
-            out[label] = parallel(names)
-        elif label == "sequential":
-            out[label] = sequential(names)
-        elif label == "independent":
-            out[label] = independent(names)
+        if label in BUILDERS or label in plan.spec.reference_structures:
+            out[label] = resolve_structure(label, plan)
         elif label in ("inferred", "inverse"):
             if inferred is None:
                 raise PosetsearchError("needs the inferred structure file", where=label)
@@ -66,8 +61,6 @@ def resolve_structures(
             out[label] = (
                 s if label == "inferred" else Structure(s.inverse().levels, False, label="inverse")
             )
-        elif label in plan.spec.reference_structures:
-            out[label] = from_levels(plan.spec.reference_structures[label], label=label)
         elif label == "ddpg":
             if not _ddpg_available():
                 raise PosetsearchError(
@@ -225,15 +218,6 @@ class CompareResult:
         return "\n".join(lines)
 
 
-def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    with path.open(encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
-    return (
-        np.array([float(r["step"]) for r in rows]),
-        np.array([float(r["return"]) for r in rows]),
-    )
-
-
 def aggregate(labels: Sequence[str], summaries: dict[tuple[str, int], dict]) -> list[dict]:
     """Paper Table 2: per structure, the maximum over evaluation points of the mean over seeds."""
     table = []
@@ -257,101 +241,6 @@ def aggregate(labels: Sequence[str], summaries: dict[tuple[str, int], dict]) -> 
             }
         )
     return table
-
-
-def plot_curves(
-    labels: Sequence[str],
-    run_dirs: dict[tuple[str, int], Path],
-    summaries: dict[tuple[str, int], dict],
-    steps: int,
-    path: Path,
-) -> None:
-    from .cluster import moving_mean
-    from .figures import _save, plt
-
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    grid = np.linspace(0, steps, 100)
-    for label in labels:
-        keys = [k for k in run_dirs if k[0] == label]
-        curves = []
-        for key in keys:
-            x, y = _read_curve(run_dirs[key] / "curve.csv")
-            if len(x) == 0:
-                continue
-            smooth = moving_mean(y[None, :], 20)[0]
-            curves.append(np.interp(grid, x, smooth, left=np.nan))
-        if curves:
-            c = np.array(curves)
-            with warnings.catch_warnings():  # grid points before any seed's first episode
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mean, std = np.nanmean(c, axis=0), np.nanstd(c, axis=0)
-            line = ax1.plot(grid, mean, label=label)[0]
-            ax1.fill_between(grid, mean - std, mean + std, alpha=0.2, color=line.get_color())
-        evals = [summaries[k]["evaluations"] for k in keys]
-        n = min(len(e) for e in evals)
-        xs = np.mean([[p["step"] for p in e[:n]] for e in evals], axis=0)
-        ys = np.array([[p["return"] for p in e[:n]] for e in evals])
-        line = ax2.plot(xs, ys.mean(axis=0), "o-", ms=3, label=label)[0]
-        ax2.fill_between(
-            xs, ys.mean(0) - ys.std(0), ys.mean(0) + ys.std(0), alpha=0.2, color=line.get_color()
-        )
-    ax1.set_title("training return (moving mean over 20 episodes)")
-    ax2.set_title("evaluation return (greedy)")
-    for ax in (ax1, ax2):
-        ax.set_xlabel("environment steps")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    ax1.set_ylabel("return, mean and std over seeds")
-    _save(fig, path)
-
-
-def write_report(
-    out_dir: Path,
-    spec: Spec,
-    table: list[dict],
-    structures: dict,
-    summaries: dict,
-    steps: int,
-    seeds: list[int],
-    argv: Sequence[str] | None,
-) -> None:
-    from .runs import atomic_write_csv, atomic_write_text
-
-    atomic_write_csv(out_dir / "table.csv", list(table[0]), [list(r.values()) for r in table])
-    lines = [
-        f"# posetsearch compare: {spec.name} ({spec.env.id})",
-        "",
-        f"{len(seeds)} seeds ({', '.join(map(str, seeds))}), {steps:,} steps per run, evaluation "
-        f"every {spec.train.eval_every} episodes over {spec.train.eval_games} greedy games.",
-        "",
-        f"Command: `{' '.join(['posetsearch', *argv[1:]]) if argv else 'posetsearch compare'}`",
-        "",
-        "## Maximum mean evaluation return (as the paper's Table 2)",
-        "",
-        "| structure | max mean eval return | std over seeds | final mean eval | steps/s |",
-        "|---|---:|---:|---:|---:|",
-    ]
-    for r in table:
-        lines.append(
-            f"| {r['structure']} | {r['max_mean_eval_return']:.1f} | {r['std_at_max']:.1f} | "
-            f"{r['final_mean_eval_return']:.1f} | {r['mean_steps_per_second']:.0f} |"
-        )
-    lines += ["", "![learning curves](curves.png)", "", "## Structures", ""]
-    for label, s in structures.items():
-        lines.append(f"- **{label}**: {s.describe() if s is not None else 'DDPG (continuous)'}")
-    lines += [
-        "",
-        "## Runs",
-        "",
-        "| structure | seed | steps | wall s | steps/s | best eval |",
-        "|---|---:|---:|---:|---:|---:|",
-    ]
-    for (label, seed), s in sorted(summaries.items()):
-        lines.append(
-            f"| {label} | {seed} | {s['steps']:,} | {s['wall_seconds']:.0f} | "
-            f"{s['steps_per_second']:.0f} | {s['best_eval_return']:.1f} |"
-        )
-    atomic_write_text(out_dir / "report.md", "\n".join(lines) + "\n")
 
 
 def run_compare(
@@ -435,7 +324,7 @@ def run_compare(
             job["threads"] = threads
         _run_all(spec, jobs, n_workers, threads, summaries, quiet, out_dir)
         table = aggregate(labels, summaries)
-        from .figures import plt  # noqa: F401  (Agg backend)
+        from .reporting import plot_curves, write_report
 
         plot_curves(labels, run_dirs, summaries, n_steps, out_dir / "curves.png")
         write_report(out_dir, spec, table, resolved, summaries, n_steps, run_seeds, argv)

@@ -338,7 +338,7 @@ def _infer_locked(
             for i, p in enumerate(np.linspace(0, 1, mean_ML.shape[1]))
         ],
     )
-    from .figures import (
+    from .reporting import (
         plot_confidence,
         plot_elbow,
         plot_settling,

@@ -17,7 +17,7 @@ import numpy as np
 
 from .envs.make import ModuleInfo, episodes_run_to_limit, make_env, resolve_modules
 from .errors import PosetsearchError
-from .spec import Spec
+from .spec import Spec, needs_noisy
 from .structure import from_levels
 
 
@@ -146,7 +146,7 @@ def memory_needed(spec: Spec, obs_dim: int, modules: Sequence[ModuleInfo]) -> tu
     first = (sizes[-1] + 1 + k * m) * head[0] * m  # trunk output and softmax inputs
     further = sum((a + 1) * b * m for a, b in zip(head[:-1], head[1:], strict=True))
     params = (trunk + first + further) * 4
-    noisy = 2 if spec.agent.algorithm == "noisy-ddqn" or spec.probe.estimator == "sigma" else 1
+    noisy = 2 if spec.agent.algorithm == "noisy-ddqn" or needs_noisy(spec.probe.estimator) else 1
     return replay, params * 6 * noisy
 
 
@@ -244,7 +244,7 @@ def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
         "are reported",
     }[probe.stop]
     notes = list(_check_guard(spec, limit, to_limit))
-    if spec.probe.estimator == "sigma":
+    if needs_noisy(spec.probe.estimator):
         notes.append("u_sigma needs noisy layers: stage 1 runs noisy-ddqn")
     return Plan(
         spec=spec,

@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..errors import EnvironmentSpecError
-from ..spec import ActionsSpec, EnvSpec
+from ..spec import DEFAULT_BINS, ActionsSpec, EnvSpec
 
 
 @dataclass(frozen=True)
@@ -217,7 +217,7 @@ def resolve_modules(env: gym.Env, actions: ActionsSpec) -> list[ModuleInfo]:
                 f"bins given for unknown module(s) {unknown}; modules are {names}",
                 where="actions.bins",
             )
-        bins = [actions.bins.get(n, 17) for n in names]
+        bins = [actions.bins.get(n, DEFAULT_BINS) for n in names]
     else:
         bins = [int(actions.bins)] * m
     from ..names import module_name_problem

@@ -7,7 +7,7 @@ One module per part: ``base`` (what every section shares), ``environment``, ``le
 """
 
 from .base import Float, Int, PosInt, Section
-from .environment import ActionsSpec, EnvSpec
+from .environment import DEFAULT_BINS, ActionsSpec, EnvSpec
 from .learning import AgentSpec, EpsilonSpec, LogSpec, NetworkSpec, TrainSpec
 from .loading import (
     MAX_DEPTH,
@@ -27,11 +27,12 @@ from .loading import (
     unwrap_model,
     validate_spec_data,
 )
-from .probing import ClusterSpec, ProbeSpec
+from .probing import ClusterSpec, ProbeSpec, needs_noisy
 from .root import Spec
 from .search import Levels, RangeSpec, SearchSpec
 
 __all__ = [
+    "DEFAULT_BINS",
     "MAX_DEPTH",
     "MAX_NODES",
     "MAX_SPEC_BYTES",
@@ -58,6 +59,7 @@ __all__ = [
     "check_search_space",
     "check_yaml_tree",
     "load_spec",
+    "needs_noisy",
     "resolve_spec_path",
     "shipped_specs",
     "spec_json_schema",

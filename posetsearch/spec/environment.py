@@ -13,6 +13,8 @@ from pydantic import (
 from ..names import module_name_problem
 from .base import PosInt, Section, int_from_text
 
+DEFAULT_BINS = 17  # the paper's bins per action dimension
+
 
 class EnvSpec(Section):
     """Which environment stage 1 and training run on."""
@@ -43,7 +45,7 @@ class ActionsSpec(Section):
             }
         ),
     ] = Field(
-        default=17,
+        default=DEFAULT_BINS,
         description="Bins per dimension: one int for all, or {module_name: int} (the others keep "
         "17). Bins are evenly spaced from the action's low to its high bound, both included.",
     )

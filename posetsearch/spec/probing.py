@@ -13,6 +13,12 @@ from pydantic import (
 from .base import Float, Int, PosInt, Section
 
 
+def needs_noisy(estimator: str) -> bool:
+    """Whether stage 1 must run noisy-ddqn for ``estimator``: the sigmas u_sigma reads exist
+    only in noisy layers. The one place this rule is written."""
+    return estimator == "sigma"
+
+
 class ProbeSpec(Section):
     """Stage 1: uncertainty probes on the parallel structure (METHOD.md sections 4-5)."""
 

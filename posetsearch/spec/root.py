@@ -15,7 +15,7 @@ from ..names import plain_name_problem
 from .base import Int, Section
 from .environment import ActionsSpec, EnvSpec
 from .learning import AgentSpec, LogSpec, NetworkSpec, TrainSpec
-from .probing import ClusterSpec, ProbeSpec
+from .probing import ClusterSpec, ProbeSpec, needs_noisy
 from .search import Levels, SearchSpec
 
 
@@ -87,7 +87,7 @@ class Spec(Section):
 
     @model_validator(mode="after")
     def _cross_checks(self) -> Spec:
-        if self.probe.estimator == "sigma" and self.agent.algorithm != "noisy-ddqn":
+        if needs_noisy(self.probe.estimator) and self.agent.algorithm != "noisy-ddqn":
             if "algorithm" in self.agent.model_fields_set:
                 raise ValueError(
                     "probe.estimator 'sigma' needs agent.algorithm 'noisy-ddqn' "
@@ -121,6 +121,6 @@ class Spec(Section):
 
     def probe_agent(self) -> AgentSpec:
         """The agent stage 1 runs: the spec's, with noisy layers when the estimator needs them."""
-        if self.probe.estimator == "sigma":
+        if needs_noisy(self.probe.estimator):
             return self.agent.model_copy(update={"algorithm": "noisy-ddqn"})
         return self.agent

@@ -52,7 +52,7 @@ def write_outputs(spec: Spec, store: Any, url: str, name: str, out_dir: Path) ->
     import optuna
     from optuna.trial import TrialState
 
-    from ..figures import _save
+    from ..reporting import save_figure
     from ..runs import atomic_write_csv, atomic_write_text
 
     study = optuna.load_study(study_name=name, storage=store)
@@ -116,13 +116,13 @@ def write_outputs(spec: Spec, store: Any, url: str, name: str, out_dir: Path) ->
 
             if len(value_names) > 1:
                 ax = vis.plot_pareto_front(study, target_names=value_names)
-                _save(ax.figure, out_dir / "pareto.png")
+                save_figure(ax.figure, out_dir / "pareto.png")
                 ax = vis.plot_optimization_history(
                     study, target=lambda t: t.values[0], target_name="agreement"
                 )
             else:
                 ax = vis.plot_optimization_history(study)
-            _save(ax.figure, out_dir / "history.png")
+            save_figure(ax.figure, out_dir / "history.png")
     if spec.search.grid and spec.search.objective == "stability":
         grid_table(spec, complete, out_dir, atomic_write_csv, atomic_write_text)
     finished = len([t for t in trials if t.state in (TrialState.COMPLETE, TrialState.PRUNED)])

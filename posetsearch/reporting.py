@@ -1,8 +1,13 @@
-"""Figures people would rather look at than read (matplotlib, written atomically as PNG)."""
+"""Reporting: figures people would rather look at than read (matplotlib, written atomically
+as PNG) and the written reports beside them (compare's ``report.md``).
+
+:func:`save_figure` is the one way every command saves a figure."""
 
 from __future__ import annotations
 
+import csv
 import io
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -13,10 +18,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .runs import atomic_write_bytes  # noqa: E402
+from .spec import Spec  # noqa: E402
 from .structure import Structure  # noqa: E402
 
 
-def _save(fig, path: Path) -> None:
+def save_figure(fig, path: Path) -> None:
+    """Write ``fig`` to ``path`` as PNG (atomically) and close it."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     plt.close(fig)
@@ -45,7 +52,7 @@ def plot_uncertainty(
     ax.set_title("module uncertainty, mean and std over runs")
     ax.legend(fontsize=7, ncol=2 if len(names) > 6 else 1)
     ax.grid(alpha=0.3)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_elbow(clustering, path: Path) -> None:
@@ -84,7 +91,7 @@ def plot_elbow(clustering, path: Path) -> None:
     ax.legend(handles, labels, fontsize=7)
     title = clustering.rule if len(clustering.rule) < 70 else clustering.rule[:67] + "..."
     ax.set_title(title, fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_structure(structure: Structure, per_module: Mapping[str, float], path: Path) -> None:
@@ -121,7 +128,7 @@ def plot_structure(structure: Structure, per_module: Mapping[str, float], path: 
     ax.set_ylim(-len(levels) + 0.4, 0.6)
     ax.axis("off")
     ax.set_title("inferred structure (top: most confident)")
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_confidence(confidence, names: Sequence[str], path: Path) -> None:
@@ -148,7 +155,7 @@ def plot_confidence(confidence, names: Sequence[str], path: Path) -> None:
         f"P(row above column), '=' same level; {confidence.resamples} resamples", fontsize=8
     )
     fig.colorbar(img, ax=ax, fraction=0.046)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_settling(points, path: Path) -> None:
@@ -161,4 +168,110 @@ def plot_settling(points, path: Path) -> None:
     ax.set_ylabel("agreement with final structure")
     ax.set_title("when did the order settle?")
     ax.grid(alpha=0.3)
-    _save(fig, path)
+    save_figure(fig, path)
+
+
+# --- compare ---------------------------------------------------------------------------------
+
+
+def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    with path.open(encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    return (
+        np.array([float(r["step"]) for r in rows]),
+        np.array([float(r["return"]) for r in rows]),
+    )
+
+
+def plot_curves(
+    labels: Sequence[str],
+    run_dirs: dict[tuple[str, int], Path],
+    summaries: dict[tuple[str, int], dict],
+    steps: int,
+    path: Path,
+) -> None:
+    from .cluster import moving_mean
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    grid = np.linspace(0, steps, 100)
+    for label in labels:
+        keys = [k for k in run_dirs if k[0] == label]
+        curves = []
+        for key in keys:
+            x, y = _read_curve(run_dirs[key] / "curve.csv")
+            if len(x) == 0:
+                continue
+            smooth = moving_mean(y[None, :], 20)[0]
+            curves.append(np.interp(grid, x, smooth, left=np.nan))
+        if curves:
+            c = np.array(curves)
+            with warnings.catch_warnings():  # grid points before any seed's first episode
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean, std = np.nanmean(c, axis=0), np.nanstd(c, axis=0)
+            line = ax1.plot(grid, mean, label=label)[0]
+            ax1.fill_between(grid, mean - std, mean + std, alpha=0.2, color=line.get_color())
+        evals = [summaries[k]["evaluations"] for k in keys]
+        n = min(len(e) for e in evals)
+        xs = np.mean([[p["step"] for p in e[:n]] for e in evals], axis=0)
+        ys = np.array([[p["return"] for p in e[:n]] for e in evals])
+        line = ax2.plot(xs, ys.mean(axis=0), "o-", ms=3, label=label)[0]
+        ax2.fill_between(
+            xs, ys.mean(0) - ys.std(0), ys.mean(0) + ys.std(0), alpha=0.2, color=line.get_color()
+        )
+    ax1.set_title("training return (moving mean over 20 episodes)")
+    ax2.set_title("evaluation return (greedy)")
+    for ax in (ax1, ax2):
+        ax.set_xlabel("environment steps")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    ax1.set_ylabel("return, mean and std over seeds")
+    save_figure(fig, path)
+
+
+def write_report(
+    out_dir: Path,
+    spec: Spec,
+    table: list[dict],
+    structures: dict,
+    summaries: dict,
+    steps: int,
+    seeds: list[int],
+    argv: Sequence[str] | None,
+) -> None:
+    from .runs import atomic_write_csv, atomic_write_text
+
+    atomic_write_csv(out_dir / "table.csv", list(table[0]), [list(r.values()) for r in table])
+    lines = [
+        f"# posetsearch compare: {spec.name} ({spec.env.id})",
+        "",
+        f"{len(seeds)} seeds ({', '.join(map(str, seeds))}), {steps:,} steps per run, evaluation "
+        f"every {spec.train.eval_every} episodes over {spec.train.eval_games} greedy games.",
+        "",
+        f"Command: `{' '.join(['posetsearch', *argv[1:]]) if argv else 'posetsearch compare'}`",
+        "",
+        "## Maximum mean evaluation return (as the paper's Table 2)",
+        "",
+        "| structure | max mean eval return | std over seeds | final mean eval | steps/s |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for r in table:
+        lines.append(
+            f"| {r['structure']} | {r['max_mean_eval_return']:.1f} | {r['std_at_max']:.1f} | "
+            f"{r['final_mean_eval_return']:.1f} | {r['mean_steps_per_second']:.0f} |"
+        )
+    lines += ["", "![learning curves](curves.png)", "", "## Structures", ""]
+    for label, s in structures.items():
+        lines.append(f"- **{label}**: {s.describe() if s is not None else 'DDPG (continuous)'}")
+    lines += [
+        "",
+        "## Runs",
+        "",
+        "| structure | seed | steps | wall s | steps/s | best eval |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for (label, seed), s in sorted(summaries.items()):
+        lines.append(
+            f"| {label} | {seed} | {s['steps']:,} | {s['wall_seconds']:.0f} | "
+            f"{s['steps_per_second']:.0f} | {s['best_eval_return']:.1f} |"
+        )
+    atomic_write_text(out_dir / "report.md", "\n".join(lines) + "\n")
