@@ -125,7 +125,7 @@ def train(
     spec = as_spec(spec, overrides)
     out = Path(out) if out is not None else None
     from .runs import check_resumable, has_checkpoint, run_folder
-    from .training import RESUME_FILE
+    from .stage2 import RESUME_FILE
 
     if resume and out is None:
         raise PosetsearchError("--resume needs the --out folder of the run", "--resume")
@@ -153,7 +153,7 @@ def _train_locked(
 ) -> TrainResult:
     from .progress import TaskProgress
     from .runs import write_run_header
-    from .training import train_run
+    from .stage2 import train_run
 
     n_steps = steps if steps is not None else spec.train.steps
     if n_steps < 1:

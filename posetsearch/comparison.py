@@ -82,7 +82,7 @@ def _ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> dict[str, Any
 
     from .envs.make import make_env
     from .runs import atomic_write_csv, atomic_write_json
-    from .training import CURVE_HEADER
+    from .stage2 import CURVE_HEADER
 
     env = make_env(spec.env)
     eval_env = make_env(spec.env)
@@ -165,7 +165,7 @@ def _ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> dict[str, Any
 def compare_job(payload: dict[str, Any], progress: Any = None) -> tuple[str, int, dict[str, Any]]:
     """Executor entry point: one (structure, seed) run into its folder (plain-data
     arguments)."""
-    from .training import train_run
+    from .stage2 import train_run
 
     spec = Spec.model_validate(payload["spec"])
     out_dir = Path(payload["out"])

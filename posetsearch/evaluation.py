@@ -43,7 +43,7 @@ class LoadedPolicy:
 
 def checkpoint_path(run_dir: Path, which: Which) -> Path:
     """``best.pt`` or ``checkpoint.pt`` of a training run, or a clear error."""
-    from .training import BEST_FILE, LAST_FILE
+    from .stage2 import BEST_FILE, LAST_FILE
 
     run_dir = Path(run_dir)
     if not (run_dir / "spec.resolved.yaml").is_file():

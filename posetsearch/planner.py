@@ -30,6 +30,40 @@ class ProbeJob:
 
 
 @dataclass(frozen=True)
+class StopRule:
+    """What ends a stage-1 run (METHOD.md section 5): ``kind`` is ``probe.stop``; the step
+    guard ``max_steps`` ends it in every case."""
+
+    kind: str  # score | settled | episodes
+    warmup_episodes: int
+    k: float
+    score_window: int
+    max_steps: int
+    settle_episodes: int | None = None
+    settle_every: int | None = None
+    episodes: int | None = None
+
+    def describe(self) -> str:
+        measure = (
+            f"after {self.warmup_episodes} warm-up episodes, IS = mean return of the last "
+            f"{self.score_window}"
+        )
+        target = f"S = IS + {self.k - 1:g} x |IS| (k = {self.k:g})"
+        guard = f"or at the step guard of {self.max_steps:,} steps"
+        if self.kind == "settled":
+            return (
+                f"stop once the run's own structure has not changed for {self.settle_episodes} "
+                f"episodes (checked every {self.settle_every}, after {self.warmup_episodes} "
+                f"warm-up episodes), {guard}; IS and {target} are reported"
+            )
+        if self.kind == "episodes":
+            return (
+                f"stop after {self.episodes} episodes, {guard}; {measure} and {target} are reported"
+            )
+        return f"{measure}; stop when that mean reaches {target}, {guard}"
+
+
+@dataclass(frozen=True)
 class Plan:
     """The resolved, explicit form of a spec."""
 
@@ -40,7 +74,7 @@ class Plan:
     modules: tuple[ModuleInfo, ...]
     probe_algorithm: str
     probe_jobs: tuple[ProbeJob, ...]
-    stop_rule: str
+    stop: StopRule
     out_dir: Path
     step_estimate: int
     notes: tuple[str, ...] = field(default_factory=tuple)
@@ -73,7 +107,8 @@ class Plan:
                 "estimator": self.spec.probe.estimator,
                 "algorithm": self.probe_algorithm,
                 "jobs": [asdict(j) for j in self.probe_jobs],
-                "stop_rule": self.stop_rule,
+                "stop_rule": self.stop.describe(),
+                "stop": asdict(self.stop),
                 "max_steps_per_run": self.spec.probe.max_steps,
             },
             "cluster": self.spec.cluster.model_dump(),
@@ -99,7 +134,7 @@ class Plan:
             f"  stage 1        {len(self.probe_jobs)} run(s) of parallel {self.probe_algorithm}, "
             f"estimator u_{self.spec.probe.estimator}",
             "    seeds        " + ", ".join(str(j.seed) for j in self.probe_jobs),
-            f"    stop         {self.stop_rule}",
+            f"    stop         {self.stop.describe()}",
             f"  clustering     DTW k-means, c = 1..{self.max_clusters}, "
             f"smooth {self.spec.cluster.smooth} episodes, grid {self.spec.cluster.length}",
             f"  out            {self.out_dir}",
@@ -229,20 +264,16 @@ def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
     _check_resources(spec, int(obs_shape[0]), modules)
     probe = spec.probe
     jobs = tuple(ProbeJob(i, s) for i, s in enumerate(derive_seeds(spec.seed, probe.runs)))
-    measure = (
-        f"after {probe.warmup_episodes} warm-up episodes, IS = mean return of the last "
-        f"{probe.score_window}"
+    stop = StopRule(
+        kind=probe.stop,
+        warmup_episodes=probe.warmup_episodes,
+        k=probe.k,
+        score_window=probe.score_window,
+        max_steps=probe.max_steps,
+        settle_episodes=probe.settle_episodes if probe.stop == "settled" else None,
+        settle_every=probe.settle_every if probe.stop == "settled" else None,
+        episodes=probe.episodes if probe.stop == "episodes" else None,
     )
-    target = f"S = IS + {probe.k - 1:g} x |IS| (k = {probe.k:g})"
-    guard = f"or at the step guard of {probe.max_steps:,} steps"
-    stop = {
-        "score": f"{measure}; stop when that mean reaches {target}, {guard}",
-        "settled": f"stop once the run's own structure has not changed for "
-        f"{probe.settle_episodes} episodes (checked every {probe.settle_every}, after "
-        f"{probe.warmup_episodes} warm-up episodes), {guard}; IS and {target} are reported",
-        "episodes": f"stop after {probe.episodes} episodes, {guard}; {measure} and {target} "
-        "are reported",
-    }[probe.stop]
     notes = list(_check_guard(spec, limit, to_limit))
     if needs_noisy(spec.probe.estimator):
         notes.append("u_sigma needs noisy layers: stage 1 runs noisy-ddqn")
@@ -254,7 +285,7 @@ def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
         modules=tuple(modules),
         probe_algorithm=spec.probe_agent().algorithm,
         probe_jobs=jobs,
-        stop_rule=stop,
+        stop=stop,
         out_dir=Path(out_dir) if out_dir is not None else default_out_dir(spec, command),
         step_estimate=probe.runs * probe.max_steps,
         notes=tuple(notes),

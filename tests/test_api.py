@@ -16,7 +16,7 @@ def test_the_package_exports_one_call_per_command():
     import posetsearch.comparison
     import posetsearch.inference
     import posetsearch.planner
-    import posetsearch.training
+    import posetsearch.stage2
     import posetsearch.tuning  # noqa: F401
 
     calls = ("validate", "plan", "infer", "train", "compare", "tune", "evaluate", "export")

@@ -3,13 +3,11 @@
 Why: the update runs the same passes every step (online over ``2B + 1`` rows, target over
 ``B``, the online pass's backward over ``B``), and at the paper's sizes the per-step Python
 work of a pass (slicing, allocating its outputs, choosing a branch per level, collecting what
-the backward pass reads) is a tenth of it: the online pass of a 3-level Hopper network took
-452 us, 404 us made once (measured alone); in the training loop the forward passes of a step
-went from about 880 to 725 us and its backward pass and Adam from about 800 to 670 us. Made
-once, a pass is a list of calls on tensors that already exist: the same products, in the
-same order, into buffers that stay. What the backward pass reads lives in those buffers until
-the next pass overwrites them, so a pass must finish its backward before it runs again (the
-update's order).
+the backward pass reads) is a large part of it (the CHANGELOG and benchmarks/bench_train.py
+have the measurements). Made once, a pass is a list of calls on tensors that already exist:
+the same products, in the same order, into buffers that stay. What the backward pass reads
+lives in those buffers until the next pass overwrites them, so a pass must finish its
+backward before it runs again (the update's order).
 
 For weights whose biases ride in their last row (grads.py's fold): the input and every trunk
 layer's output end in a column of ones. :func:`~posetsearch.agent.network.forward_pass` and

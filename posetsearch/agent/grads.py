@@ -121,8 +121,8 @@ class HandWrittenUpdate:
         # Every 2-D layer's bias as its weight's last row, and a column of ones after each
         # layer's input (the observations, each trunk layer's output, in the fixed passes'
         # buffers, fixed_pass.py): addmm spends a pass over its output putting the bias there
-        # first, which at 11 inputs is twice the product's time (27 us for addmm, 9 us
-        # folded, 129 x 11 x 512), and the bias gradients come with the weights'.
+        # first, which with few inputs costs more than the product itself, and the bias
+        # gradients come with the weights'.
         self._fold = (
             not self.noisy
             and self.has_trunk

@@ -34,8 +34,8 @@ class DoubleDQNLearner:
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed)
         self._params = list(online.parameters())
-        # The fused kernel does Adam in one pass over memory: about 8x faster than the
-        # per-tensor loop on CPU at the paper's sizes, where Adam is memory-bound. Made
+        # The fused kernel does Adam in one pass over memory, which matters on CPU where
+        # Adam is memory-bound (benchmarks/bench_train.py). Made
         # before the update below caches views of the parameters: FastAdam moves them into
         # one flat tensor.
         self.adam = FastAdam(self._params, agent.lr)

@@ -122,7 +122,7 @@ class ReplayBuffer:
             rows = rows.to(self.device, non_blocking=True)
             outcomes = outcomes.to(self.device, non_blocking=True)
             actions = actions.to(self.device, non_blocking=True)
-        # the views by indexing (Tensor.split runs Python code of its own: ~20 us cold)
+        # the views by indexing (Tensor.split runs Python code of its own)
         act_obs_1I = rows[2 * b :] if act_obs is not None else None
         return ReplaySamples(
             rows[:b], actions, outcomes[:, 0], rows[b : 2 * b], outcomes[:, 1], act_obs_1I, rows

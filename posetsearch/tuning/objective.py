@@ -133,7 +133,7 @@ def objective(trial: Any, ctx: dict[str, Any]) -> Any:
         values = (float(np.mean(agree)), float(np.mean(steps)))
     else:
         from ..planner import make_plan
-        from ..training import train_run
+        from ..stage2 import train_run
 
         res = run_inference(base, out=trial_dir / "infer", workers=1, quiet=True)
         trial.set_user_attr("levels", [[list(lv) for lv in res.structure.levels]])

@@ -1,4 +1,4 @@
-"""One stage-2 training run into a folder: ``curve.csv``, ``summary.json``, ``checkpoint.pt``
+"""Stage 2: one training run into a folder: ``curve.csv``, ``summary.json``, ``checkpoint.pt``
 (the last weights) and ``best.pt`` (the weights of the best evaluation so far).
 
 Shared by ``posetsearch train`` and ``posetsearch compare``.
