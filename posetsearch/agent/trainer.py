@@ -34,8 +34,9 @@ def _flush_denormals_everywhere() -> None:
 
     Adam's moments decay through the denormal range, where x86 arithmetic is several times
     slower (the CHANGELOG has the measurement). Flushing changes nothing a DQN can notice. The
-    flag is per thread and threads inherit it when they are created, so it is set when this module is imported, before the first
-    parallel torch operation. It stays set for the process (a documented side effect).
+    flag is per thread and threads inherit it when they are created, so it is set when this
+    module is imported, before the first parallel torch operation. It stays set for the
+    process (a documented side effect).
     """
     torch.set_flush_denormal(True)
 
