@@ -16,6 +16,20 @@ from typing import Annotated
 import typer
 
 from . import __version__
+from .cli_options import (
+    CheckpointOpt,
+    DeviceOpt,
+    ExecutorOpt,
+    OutOpt,
+    QuietOpt,
+    RayAddressOpt,
+    RunDirArg,
+    SeedOpt,
+    SetOpt,
+    SpecArg,
+    TensorBoardOpt,
+    load_spec_for_command,
+)
 from .errors import PosetsearchError
 
 app = typer.Typer(
@@ -26,59 +40,6 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-
-SpecArg = Annotated[
-    Path,
-    typer.Argument(
-        help="The YAML spec file, or the bare name of a shipped spec (hopper, walker, ...).",
-        show_default=False,
-    ),
-]
-SetOpt = Annotated[
-    list[str] | None,
-    typer.Option(
-        "--set",
-        help="Override a spec field: path=value, value parsed as YAML "
-        "(e.g. --set agent.lr=3e-4 --set network.trunk='[64, 64]'). A mapping given for a "
-        "section merges into it (--set 'probe={k: 2}' keeps probe's other keys). Repeatable.",
-    ),
-]
-SeedOpt = Annotated[
-    int | None, typer.Option("--seed", help="Override the spec's seed (0 <= seed < 2^32).")
-]
-DeviceOpt = Annotated[
-    str | None,
-    typer.Option("--device", help="auto | cpu | cuda: override the spec's device."),
-]
-OutOpt = Annotated[
-    Path | None,
-    typer.Option("--out", help="Output folder (default: runs/<spec name>/<command>, printed)."),
-]
-QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
-ExecutorOpt = Annotated[
-    str | None,
-    typer.Option(
-        "--executor",
-        help="local (worker processes here) or ray (tasks on a Ray cluster); the spec's "
-        "executor by default.",
-    ),
-]
-RayAddressOpt = Annotated[
-    str | None,
-    typer.Option(
-        "--ray-address",
-        help="The Ray cluster (ray://head:10001, auto); default RAY_ADDRESS, else a local "
-        "Ray instance.",
-    ),
-]
-TensorBoardOpt = Annotated[
-    bool,
-    typer.Option(
-        "--tensorboard",
-        help="Write TensorBoard event files into each run's tensorboard/ folder (log.tensorboard"
-        "; then: tensorboard --logdir OUT).",
-    ),
-]
 
 
 def _version(value: bool) -> None:
@@ -97,39 +58,12 @@ def _root(
     """Infer the structure of branching Deep Q-Networks from module uncertainty."""
 
 
-def _load(
-    spec: Path,
-    sets: list[str] | None,
-    seed: int | None = None,
-    device: str | None = None,
-    tensorboard: bool = False,
-    executor: str | None = None,
-    ray_address: str | None = None,
-):
-    from .spec import load_spec
-
-    overrides = list(sets or [])
-    if tensorboard:
-        overrides.append("log.tensorboard=true")
-    if executor is not None:
-        if executor not in ("local", "ray"):
-            raise PosetsearchError(f"{executor!r}: choose local or ray", where="--executor")
-        overrides.append(f"executor={executor}")
-    if ray_address is not None:
-        overrides.append(f"ray_address={json.dumps(ray_address)}")
-    if seed is not None:
-        overrides.append(f"seed={seed}")
-    if device is not None:
-        overrides.append(f"device={device}")
-    return load_spec(spec, overrides)
-
-
 @app.command()
 def validate(spec: SpecArg, set_: SetOpt = None) -> None:
     """Check a spec, its environment included, and say ok or what is wrong."""
     from .planner import make_plan
 
-    plan = make_plan(_load(spec, set_))
+    plan = make_plan(load_spec_for_command(spec, set_))
     typer.echo(f"ok: {spec} ({plan.env_id}, {len(plan.modules)} modules: {', '.join(plan.names)})")
     for note in plan.notes:
         typer.echo(f"note: {note}", err=True)
@@ -145,7 +79,7 @@ def plan(
     """Print the explicit plan a spec compiles into: modules, bins, probe jobs, stop rule."""
     from .planner import make_plan
 
-    resolved = make_plan(_load(spec, set_), out_dir=out)
+    resolved = make_plan(load_spec_for_command(spec, set_), out_dir=out)
     from .runs import standard_json
 
     typer.echo(standard_json(resolved.to_dict()) if as_json else resolved.render())
@@ -223,7 +157,7 @@ def train(
     from .api import train as run_train
 
     result = run_train(
-        _load(spec, set_, seed, device, tensorboard),
+        load_spec_for_command(spec, set_, seed, device, tensorboard),
         structure,
         out=out,
         steps=steps,
@@ -262,7 +196,7 @@ def infer(
     from .api import infer as run_infer
 
     result = run_infer(
-        _load(spec, set_, seed, device, tensorboard, executor, ray_address),
+        load_spec_for_command(spec, set_, seed, device, tensorboard, executor, ray_address),
         out=out,
         workers=workers,
         quiet=quiet,
@@ -270,14 +204,6 @@ def infer(
         resume=resume,
     )
     typer.echo(result.render())
-
-
-CheckpointOpt = Annotated[
-    str, typer.Option("--checkpoint", help="best (best.pt, the best evaluation) or last.")
-]
-RunDirArg = Annotated[
-    Path, typer.Argument(help="The --out folder of `posetsearch train`.", show_default=False)
-]
 
 
 @app.command()
@@ -381,7 +307,7 @@ def compare(
 
     labels = [s.strip() for s in structures.split(",") if s.strip()] if structures else None
     result = run_compare(
-        _load(spec, set_, seed, device, tensorboard, executor, ray_address),
+        load_spec_for_command(spec, set_, seed, device, tensorboard, executor, ray_address),
         structures=labels,
         seeds=seeds,
         steps=steps,
@@ -418,7 +344,7 @@ def tune(
     from .tuning import run_tune
 
     result = run_tune(
-        _load(spec, set_, seed, device, executor=executor, ray_address=ray_address),
+        load_spec_for_command(spec, set_, seed, device, executor=executor, ray_address=ray_address),
         trials=trials,
         workers=workers,
         storage=storage,

@@ -10,6 +10,8 @@ from conftest import TOY_SPEC, run_cli, write_spec
 
 import posetsearch
 
+pytestmark = pytest.mark.slow  # the calls run real commands (infer, train) or start Python
+
 
 def test_the_package_exports_one_call_per_command():
     # the modules behind the commands, imported first: none may shadow a call
@@ -41,7 +43,6 @@ def test_validate_takes_a_shipped_name_a_file_or_a_spec_with_overrides(tmp_path)
     assert spec.probe.runs == 2  # the given spec is not changed
 
 
-@pytest.mark.slow
 def test_infer_then_train_from_python_on_a_tiny_spec(tmp_path):
     path = write_spec(tmp_path, TOY_SPEC)
     result = posetsearch.infer(path, out=str(tmp_path / "i"), workers=1, quiet=True)

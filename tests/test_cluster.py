@@ -144,6 +144,7 @@ def test_runs_of_unequal_length_average_on_a_progress_grid():
     np.testing.assert_allclose(std, 0, atol=1e-12)
 
 
+@pytest.mark.slow  # starts Python processes
 def test_tslearn_dtw_is_cached_on_disk_between_processes(tmp_path):
     # a fresh process with an empty cache folder: after clustering, numba has written
     # tslearn's compiled DTW there, so the next process loads instead of compiling

@@ -11,8 +11,9 @@ from conftest import ROOT, run_cli, write_spec
 
 from examples.sailing import SailingEnv
 
+pytestmark = pytest.mark.slow  # every test trains structures on a real env
 
-@pytest.mark.slow
+
 def test_compare_two_structures_two_seeds(tmp_path, capsys, tiny_hopper):
     out = tmp_path / "cmp"
     args = [
@@ -86,7 +87,6 @@ def test_sailing_env_rewards_follow_the_papers_description():
     assert term and r > 0.99  # reaching the destination pays 1.0 and ends the episode
 
 
-@pytest.mark.slow
 def test_infer_runs_on_the_sailing_env(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(ROOT)  # the entry point examples.sailing:SailingEnv lives in the checkout
     spec = write_spec(

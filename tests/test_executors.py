@@ -15,7 +15,7 @@ import time
 import pytest
 from conftest import TOY_SPEC, run_cli, write_spec
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.slow  # Ray instances, real runs and processes
 ONE_THREAD = ["--set", "train.threads=1"]
 
 

@@ -16,8 +16,9 @@ from posetsearch.envs import make_env
 from posetsearch.spec import EnvSpec, load_spec
 from posetsearch.structure import structure_json_schema
 
+pytestmark = pytest.mark.slow  # every test runs stage 1 on a real env
 
-@pytest.mark.slow
+
 def test_toy_inference_recovers_the_known_top_level(tmp_path):
     tops = []
     for seed in range(5):
@@ -28,7 +29,6 @@ def test_toy_inference_recovers_the_known_top_level(tmp_path):
     assert hits >= 4, tops
 
 
-@pytest.mark.slow
 def test_hopper_inference_end_to_end(tmp_path, capsys, tiny_hopper):
     out = tmp_path / "a"
     code, stdout, err = run_cli(
@@ -83,7 +83,6 @@ def test_hopper_inference_end_to_end(tmp_path, capsys, tiny_hopper):
     ).read_text()
 
 
-@pytest.mark.slow
 def test_sigma_estimator_runs_noisy_ddqn(tmp_path, capsys, tiny_hopper):
     out = tmp_path / "s"
     code, _, err = run_cli(
@@ -113,7 +112,6 @@ def test_sigma_estimator_runs_noisy_ddqn(tmp_path, capsys, tiny_hopper):
     assert per_level == sorted(per_level, reverse=True)
 
 
-@pytest.mark.slow
 def test_portable_example_trains_from_the_file_alone(tmp_path):
     from posetsearch.envs import resolve_modules
     from posetsearch.spec import ActionsSpec
@@ -149,7 +147,6 @@ def test_portable_example_trains_from_the_file_alone(tmp_path):
     assert "import posetsearch" not in source and "from posetsearch" not in source
 
 
-@pytest.mark.slow
 def test_resume_of_a_finished_inference_clusters_it_again_with_new_options(tmp_path):
     spec = load_spec(write_spec(tmp_path, TOY_SPEC))
     out = tmp_path / "toy"

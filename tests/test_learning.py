@@ -10,6 +10,8 @@ from conftest import write_spec
 from posetsearch.api import train
 from posetsearch.spec import load_spec
 
+pytestmark = pytest.mark.slow  # every test trains to show learning
+
 LEARN = """
 name: learn
 env: {id: Hopper-v5}
@@ -40,7 +42,6 @@ def random_return(episodes: int = 30, seed: int = 0) -> float:
     return float(np.mean(total))
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("structure", ["parallel", "sequential"])
 def test_branching_ddqn_beats_random_on_hopper(tmp_path, structure):
     spec = load_spec(write_spec(tmp_path, LEARN))

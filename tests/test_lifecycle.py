@@ -10,6 +10,8 @@ import pytest
 import torch
 from conftest import run_cli
 
+pytestmark = pytest.mark.slow  # every test trains on Hopper-v5
+
 
 @pytest.fixture
 def trained(tmp_path, capsys, tiny_hopper):
@@ -23,7 +25,6 @@ def trained(tmp_path, capsys, tiny_hopper):
     return out
 
 
-@pytest.mark.slow
 def test_best_checkpoint_holds_the_best_evaluation(trained):
     summary = json.loads((trained / "summary.json").read_text())
     best = torch.load(trained / "best.pt", weights_only=True)
@@ -33,7 +34,6 @@ def test_best_checkpoint_holds_the_best_evaluation(trained):
     assert best["step"] == at[0] and last["step"] == summary["steps"]
 
 
-@pytest.mark.slow
 def test_evaluate_plays_the_checkpoint_it_is_asked_for(trained, capsys):
     code, out, err = run_cli(
         ["evaluate", trained, "--episodes", "3", "--checkpoint", "last", "--json"], capsys
@@ -56,7 +56,6 @@ def test_evaluate_refuses_a_folder_that_is_not_a_run(tmp_path, capsys):
     assert code == 2 and "not a training run folder" in err and "Traceback" not in err
 
 
-@pytest.mark.slow
 def test_exported_policy_runs_with_torch_alone(trained, tmp_path, capsys):
     path = tmp_path / "policy.pt"
     code, out, err = run_cli(["export", trained, "--out", path], capsys)
@@ -95,7 +94,6 @@ print("ok", round(total, 3))
     assert torch.equal(scripted(obs), expected)
 
 
-@pytest.mark.slow
 def test_export_as_an_exported_program(trained, tmp_path, capsys):
     path = tmp_path / "policy.pt2"
     code, out, err = run_cli(["export", trained, "--out", path, "--format", "pt2"], capsys)
@@ -108,7 +106,6 @@ def test_export_as_an_exported_program(trained, tmp_path, capsys):
     assert torch.equal(policy(obs), torch.jit.load(str(scripted_out))(obs))
 
 
-@pytest.mark.slow
 def test_evaluate_records_a_video_per_episode(trained, tmp_path, capsys):
     videos = tmp_path / "videos"
     code, out, err = run_cli(["evaluate", trained, "-n", "2", "--video", videos], capsys)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import pytest
 from conftest import run_cli, write_spec
 
+pytestmark = pytest.mark.slow  # every test trains on Hopper-v5
+
 
 def _tags(folder):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -14,7 +16,6 @@ def _tags(folder):
     return {tag: acc.Scalars(tag) for tag in acc.Tags()["scalars"]}
 
 
-@pytest.mark.slow
 def test_train_logs_every_named_tag(tmp_path, capsys, tiny_hopper):
     out = tmp_path / "run"
     code, _, err = run_cli(
@@ -42,7 +43,6 @@ def test_train_logs_every_named_tag(tmp_path, capsys, tiny_hopper):
     assert all(0.0 <= e.value <= 1.0 for e in tags["train/epsilon"])
 
 
-@pytest.mark.slow
 def test_stage1_logs_each_modules_uncertainty(tmp_path, capsys):
     spec = write_spec(
         tmp_path,

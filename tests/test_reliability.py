@@ -17,6 +17,8 @@ from conftest import run_cli, write_spec
 from posetsearch.errors import RunFolderError
 from posetsearch.runs import FolderLock, load_checkpoint, save_checkpoint
 
+pytestmark = pytest.mark.slow  # every test kills, resumes or races real runs and processes
+
 RESUMABLE = """
 name: resumable
 env: {id: Hopper-v5}
@@ -28,7 +30,6 @@ cluster: {smooth: 3, length: 20, bootstrap: 5}
 """
 
 
-@pytest.mark.slow
 def test_resume_after_kill_gives_the_same_series_and_structure(tmp_path, capsys):
     spec = write_spec(tmp_path, RESUMABLE)
     ref = tmp_path / "ref"
@@ -294,7 +295,6 @@ def _series_rows(out) -> int:
     )
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_two_worker_inference_killed_three_times_resumes_to_the_same_structure(tmp_path, capsys):
     spec = write_spec(tmp_path, RESUMABLE)
@@ -386,7 +386,6 @@ def _children(pid: int) -> list[int]:
     return kids
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_a_worker_killed_alone_ends_infer_with_a_clear_error_and_it_resumes(tmp_path, capsys):
     spec = write_spec(tmp_path, RESUMABLE)

@@ -13,6 +13,8 @@ from posetsearch.envs import make_env, resolve_modules
 from posetsearch.spec import ActionsSpec, EnvSpec
 from posetsearch.structure import build_file, from_levels
 
+pytestmark = pytest.mark.slow  # every test trains on Hopper-v5
+
 
 def hand_written_structure(tmp_path):
     modules = resolve_modules(make_env(EnvSpec(id="Hopper-v5")), ActionsSpec())

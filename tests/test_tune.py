@@ -14,6 +14,8 @@ import optuna
 import pytest
 from conftest import run_cli, write_spec
 
+pytestmark = pytest.mark.slow  # every test runs a study: processes and real envs
+
 TUNE_SPEC = """
 name: tunetoy
 env: {id: "posetsearch.envs.toy:ToyOrderEnv"}
@@ -38,7 +40,6 @@ def finished(url: str, name: str = "tunetoy") -> list[optuna.trial.FrozenTrial]:
     return [t for t in study.get_trials() if t.state == optuna.trial.TrialState.COMPLETE]
 
 
-@pytest.mark.slow
 def test_two_workers_on_one_sqlite_storage_finish_every_trial_once(tmp_path, capsys):
     spec = write_spec(tmp_path, TUNE_SPEC)
     out = tmp_path / "study"
@@ -96,7 +97,6 @@ def _kill_mid_trial(spec, out) -> optuna.trial.FrozenTrial:
     return running[0]
 
 
-@pytest.mark.slow
 def test_a_killed_study_resumes_to_completion(tmp_path, capsys):
     spec = write_spec(
         tmp_path,
@@ -121,7 +121,6 @@ def test_a_killed_study_resumes_to_completion(tmp_path, capsys):
     assert len(list(csv.DictReader((out / "grid.csv").open()))) == 2
 
 
-@pytest.mark.slow
 def test_grid_points_are_shared_out_across_workers(tmp_path, capsys):
     text = (
         GRID_SPEC.replace("k: [1.2, 1.5]", "k: [1.2, 1.5, 2.0]")
@@ -137,7 +136,6 @@ def test_grid_points_are_shared_out_across_workers(tmp_path, capsys):
     assert sorted(t.params["k"] for t in done) == [1.2, 1.5, 2.0]  # each point exactly once
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(
     not os.environ.get("POSETSEARCH_TEST_POSTGRES"),
     reason="set POSETSEARCH_TEST_POSTGRES to a PostgreSQL URL (.ci/run does)",
@@ -166,7 +164,6 @@ def test_postgresql_storage(tmp_path, capsys):
     assert len(finished(url, name)) == 2
 
 
-@pytest.mark.slow
 def test_a_trial_killed_before_its_first_heartbeat_is_failed_and_retried(tmp_path, capsys):
     # Optuna never fails a RUNNING trial that has no heartbeat; one killed between its
     # creation and its first heartbeat would block the study's total for ever
@@ -199,7 +196,6 @@ def test_a_trial_killed_before_its_first_heartbeat_is_failed_and_retried(tmp_pat
     assert killed.user_attrs["fail_reason"] == "killed before its first heartbeat"
 
 
-@pytest.mark.slow
 def test_two_machines_on_one_study_share_the_reference_and_every_structure(tmp_path):
     """Two `tune` commands (as on two machines: each its own out folder) on one storage:
     distinct process numbers and sampler seeds, one reference inferred for both, and each
@@ -236,7 +232,6 @@ def test_two_machines_on_one_study_share_the_reference_and_every_structure(tmp_p
         assert names == {f"trial_{t.number}.json" for t in best}
 
 
-@pytest.mark.slow
 def test_tune_workers_on_ray(tmp_path, capsys):
     spec = write_spec(tmp_path, TUNE_SPEC.replace("trials: 3", "trials: 2"))
     out = tmp_path / "ray"
