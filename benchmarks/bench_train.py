@@ -5,7 +5,9 @@
 
 For each environment (17 bins, trunk 512-256, module hidden 128, batch 64, one update per
 env step, 2 threads) it prints the median steps/s over repeats of:
-1. posetsearch's Trainer, parallel and a 3-level structure;
+1. posetsearch's Trainer, parallel and a 3-level structure, with each update engine
+   (``agent.engine``: manual, the hand-written passes; autograd, the reference) and the
+   noisy network (u_sigma's stage 1) with each;
 2. a plain reference a user would write by hand: an nn.ModuleList of heads looped in
    Python, a replay that stores next observations too, separate forward passes;
 3. the update-only rate of both against this CPU's compute limit (FLOPs per update over
@@ -124,7 +126,7 @@ class PlainAgent:
 
 
 # --- posetsearch ----------------------------------------------------------------------------
-def make_trainer(env_id: str, levels):
+def make_trainer(env_id: str, levels, engine: str = "manual", algorithm: str = "ddqn"):
     from posetsearch.agent.trainer import Trainer
 
     spec = Spec.model_validate(
@@ -132,7 +134,12 @@ def make_trainer(env_id: str, levels):
             "name": "bench",
             "env": {"id": env_id},
             "device": "cpu",
-            "agent": {"learning_starts": 200, "buffer_size": 100_000},
+            "agent": {
+                "learning_starts": 200,
+                "buffer_size": 100_000,
+                "engine": engine,
+                "algorithm": algorithm,
+            },
         }
     )
     env = gym.make(env_id)
@@ -142,8 +149,8 @@ def make_trainer(env_id: str, levels):
     return Trainer(spec, modules, structure, seed=0)
 
 
-def posetsearch_rate(env_id, levels, steps, warm):
-    tr = make_trainer(env_id, levels)
+def posetsearch_rate(env_id, levels, steps, warm, engine="manual", algorithm="ddqn"):
+    tr = make_trainer(env_id, levels, engine, algorithm)
     tr.run(warm)
     t0 = time.perf_counter()
     stats = tr.run(steps)
@@ -218,7 +225,7 @@ def main() -> None:
         f"{args.steps} measured steps after {args.warm} warm-up steps, median of {args.repeats}\n"
     )
     header = (
-        f"{'env':<13}{'implementation':<28}{'steps/s':>9}{'x plain':>9}{'range':>12}"
+        f"{'env':<13}{'implementation':<36}{'steps/s':>9}{'x plain':>9}{'range':>12}"
         f"{'upd/s':>8}{'% peak':>8}"
     )
     print(header)
@@ -227,23 +234,30 @@ def main() -> None:
         env = gym.make(env_id)
         obs_dim, m = env.observation_space.shape[0], env.action_space.shape[0]
         fl = flops_per_update(obs_dim, m)
-        rates = {"plain": [], "parallel": [], "3 levels": []}
-        upd = {"plain": [], "parallel": [], "3 levels": []}
+        variants = {
+            "parallel": (None, "manual", "ddqn"),
+            "parallel autograd": (None, "autograd", "ddqn"),
+            "3 levels": (three_levels, "manual", "ddqn"),
+            "3 levels autograd": (three_levels, "autograd", "ddqn"),
+            "noisy parallel": (None, "manual", "noisy-ddqn"),
+            "noisy parallel autograd": (None, "autograd", "noisy-ddqn"),
+        }
+        rates: dict[str, list[float]] = {"plain": [], **{k: [] for k in variants}}
+        upd: dict[str, list[float]] = {"plain": [], **{k: [] for k in variants}}
         for _ in range(args.repeats):
             torch.manual_seed(0)
             agent = PlainAgent(gym.make(env_id))
             rates["plain"].append(agent.run(args.steps, args.warm))
             upd["plain"].append(update_rate_plain(agent))
-            for label, levels in (("parallel", None), ("3 levels", three_levels)):
-                rate, _, tr = posetsearch_rate(env_id, levels, args.steps, args.warm)
+            for label, (levels, engine, algorithm) in variants.items():
+                rate, _, tr = posetsearch_rate(
+                    env_id, levels, args.steps, args.warm, engine, algorithm
+                )
                 rates[label].append(rate)
                 upd[label].append(update_rate_posetsearch(tr))
         base = statistics.median(rates["plain"])
-        for label, name in (
-            ("plain", "plain reference"),
-            ("parallel", "posetsearch parallel"),
-            ("3 levels", "posetsearch 3 levels"),
-        ):
+        for label in rates:
+            name = "plain reference" if label == "plain" else f"posetsearch {label}"
             r = statistics.median(rates[label])
             u = statistics.median(upd[label])
             # each repeat runs the plain reference and posetsearch back to back: the range of
@@ -251,7 +265,7 @@ def main() -> None:
             paired = [a / p for a, p in zip(rates[label], rates["plain"], strict=True)]
             spread = "" if label == "plain" else f"{min(paired):.2f}-{max(paired):.2f}"
             print(
-                f"{env_id:<13}{name:<28}{r:>9.0f}{r / base:>9.2f}{spread:>12}{u:>8.0f}"
+                f"{env_id:<13}{name:<36}{r:>9.0f}{r / base:>9.2f}{spread:>12}{u:>8.0f}"
                 f"{100 * u * fl / peak:>7.1f}%"
             )
     print("\nx plain: ratio of the medians; range: the lowest and highest ratio of one repeat")

@@ -121,6 +121,7 @@ def probe_run(
         "episodes": stats.episodes,
         "wall_seconds": round(time.perf_counter() - started, 3),
         "steps_per_second": round(stats.steps_per_second, 1),
+        "engine": trainer.learner.engine,
         "initial_score": score.initial_score,
         "target_score": score.target,
         "final_score": score.score,

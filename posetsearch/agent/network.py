@@ -25,6 +25,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 Pair = tuple[torch.Tensor, torch.Tensor]
@@ -160,6 +161,21 @@ class Weights:
     level_layers: list[list[Pair]]  # per level, its rows of each further layer
 
 
+class TrunkNorm(nn.Module):
+    """LayerNorm over a trunk layer's output, with its own gain and shift per module when
+    every module has its own trunk (``groups``). An option only the autograd update trains."""
+
+    def __init__(self, width: int, groups: int = 0) -> None:
+        super().__init__()
+        shape = (groups, 1, width) if groups else (width,)
+        self.weight = nn.Parameter(torch.ones(shape))
+        self.bias = nn.Parameter(torch.zeros(shape))
+        self.width = width
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return torch.addcmul(self.bias, F.layer_norm(h, (self.width,)), self.weight)
+
+
 class BranchingQNetwork(nn.Module):
     """Trunk + levels of action modules; ``forward(obs_BI) -> q_BMK`` in module-index order.
 
@@ -181,6 +197,7 @@ class BranchingQNetwork(nn.Module):
         independent: bool = False,
         noisy_trunk: bool = False,
         noisy_bias: bool = False,
+        layer_norm: bool = False,
     ) -> None:
         super().__init__()
         flat = [i for level in levels for i in level]
@@ -247,6 +264,11 @@ class BranchingQNetwork(nn.Module):
         # position in level order of each module index, to restore index order in one gather
         self.register_buffer(
             "to_index", torch.tensor([flat.index(i) for i in range(self.m)]), persistent=False
+        )
+        # registered last, so the other parameters keep their order (and initial values)
+        self.layer_norm = layer_norm
+        self.trunk_norms = nn.ModuleList(
+            TrunkNorm(b, self.m if independent else 0) for b in (trunk if layer_norm else ())
         )
 
     def _levels(self) -> Iterator[tuple[int, int]]:
@@ -409,9 +431,11 @@ def forward_pass(
     n = obs.shape[0]
     h = obs.unsqueeze(0).expand(net.m, *obs.shape) if net.independent else obs
     out = ForwardPass(mids=[[] for _ in weights.layers[1:]])
-    for w, bias in weights.trunk:
+    for i, (w, bias) in enumerate(weights.trunk):
         out.trunk_inputs.append(h)
         h = _linear(h, w, bias).relu_()
+        if net.layer_norm:
+            h = net.trunk_norms[i](h)
     out.trunk_out = h
     first = _linear(h, *weights.first)
     hidden = bool(weights.layers)

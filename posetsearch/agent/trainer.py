@@ -180,6 +180,7 @@ def build_network(
         independent=structure.independent,
         noisy_trunk=spec.network.noisy_trunk,
         noisy_bias=spec.network.noisy_bias,
+        layer_norm=spec.network.layer_norm,
     )
 
 

@@ -39,6 +39,11 @@ class NetworkSpec(Section):
         description="noisy-ddqn only: noisy biases too. false: noise on the weights only (the "
         "authors' code); true: weights and biases (Fortunato et al.).",
     )
+    layer_norm: bool = Field(
+        default=False,
+        description="A LayerNorm after every trunk layer's ReLU (not in the paper). Only "
+        "agent.engine autograd trains it; auto picks autograd.",
+    )
 
 
 class EpsilonSpec(Section):
@@ -116,6 +121,14 @@ class AgentSpec(Section):
         description="true: a time limit is not termination, the target bootstraps through it "
         "(METHOD.md 3, gymnasium's terminated vs truncated). false: every episode end is "
         "terminal, as the authors' code stored it.",
+    )
+    engine: Literal["auto", "autograd", "manual"] = Field(
+        default="auto",
+        description="How the update is computed. autograd: the network's forward pass with "
+        "autograd and torch.optim.Adam, for every network option (the reference). manual: "
+        "hand-written passes and the fused Adam kernel, faster on CPU, for the networks it "
+        "covers. auto: manual where it covers the network, else autograd; the run's summary "
+        "says which ran.",
     )
 
 

@@ -94,6 +94,11 @@ class Spec(Section):
                     "(the sigmas exist only in noisy layers)"
                 )
             self.agent.algorithm = "noisy-ddqn"
+        if self.agent.engine == "manual" and self.network.layer_norm:
+            raise ValueError(
+                "agent.engine 'manual' has no hand-written derivative for network.layer_norm; "
+                "use agent.engine autograd or auto"
+            )
         for name in ("epsilon", "noisy_epsilon"):
             eps = getattr(self.agent, name)
             if eps is not None and eps.points is None and eps.end > eps.start:

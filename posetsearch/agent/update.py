@@ -1,0 +1,210 @@
+"""One update interface, two implementations (``agent.engine``).
+
+- :class:`AutogradUpdate`: the network's own forward pass with autograd and
+  ``torch.optim.Adam`` (fused where the device has the kernel), global-norm clipping by
+  ``clip_grad_norm_``. Every network option works here; it is the reference the manual path
+  is tested against (tests/test_update.py).
+- :class:`ManualUpdate`: the hand-written forward and backward passes (``grads.py``,
+  ``fixed_pass.py``) and the fused Adam kernel called directly (``adam.py``): faster on CPU
+  at the paper's sizes (``benchmarks/bench_train.py``), for the networks it covers.
+
+Both take a replay batch in :meth:`begin` (the forward passes and the loss, plus the online
+Q-values at the observation the agent is about to act on, so acting rides along the update)
+and finish the step in :meth:`finish` (backward, clipping, Adam). ``engine: auto`` takes the
+manual path where it supports the network, else autograd (:func:`make_update`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import torch
+import torch.nn.functional as F
+
+from .network import BranchingQNetwork
+from .replay import ReplaySamples
+from .targets import targets_at_argmax
+
+Acting = tuple[torch.Tensor, list[int]] | None
+
+
+class Update(Protocol):
+    name: str
+
+    def begin(self, batch: ReplaySamples) -> Acting: ...
+
+    def finish(self) -> torch.Tensor: ...
+
+    def optimizer_state(self) -> dict: ...
+
+    def load_optimizer_state(self, state: dict) -> None: ...
+
+
+def manual_supports(net: BranchingQNetwork) -> str | None:
+    """Why the hand-written update cannot train ``net`` (None when it can)."""
+    if getattr(net, "layer_norm", False):
+        return "network.layer_norm has no hand-written derivative"
+    return None
+
+
+class AutogradUpdate:
+    """The update as a user would write it with autograd: the reference implementation."""
+
+    name = "autograd"
+
+    def __init__(
+        self,
+        online: BranchingQNetwork,
+        target: BranchingQNetwork,
+        gamma: float,
+        loss: str,
+        reduction: str,
+        lr: float,
+        grad_clip: float | None,
+    ) -> None:
+        self.online, self.target = online, target
+        self.gamma, self.huber, self.reduction = gamma, loss == "huber", reduction
+        self.grad_clip = grad_clip
+        self.params = list(online.parameters())
+        device = self.params[0].device
+        try:  # one kernel over every parameter, where the device has it
+            self.optimizer = torch.optim.Adam(self.params, lr=lr, fused=device.type != "mps")
+        except (RuntimeError, ValueError):
+            self.optimizer = torch.optim.Adam(self.params, lr=lr)
+        self._loss: torch.Tensor | None = None
+
+    def begin(self, batch: ReplaySamples) -> Acting:
+        b = batch.obs_BI.shape[0]
+        rows = batch.rows
+        if rows is None:
+            parts = [batch.obs_BI, batch.next_obs_BI]
+            rows = torch.cat(parts if batch.act_obs_1I is None else [*parts, batch.act_obs_1I])
+        q_on = self.online(rows)  # (rows, M, K), with autograd
+        with torch.no_grad():
+            q_tg = self.target(batch.next_obs_BI)
+            best = q_on[b:].detach().argmax(dim=-1, keepdim=True)  # at s' (and acting's row)
+            y = targets_at_argmax(
+                best[:b],
+                q_tg,
+                batch.rewards_B,
+                batch.terminated_B,
+                self.gamma,
+                self.reduction,
+                module_dim=1,
+            )
+        q = q_on[:b].gather(-1, batch.actions_BM.unsqueeze(-1)).squeeze(-1)
+        self._loss = F.smooth_l1_loss(q, y) if self.huber else F.mse_loss(q, y)
+        if batch.act_obs_1I is None:
+            return None
+        return q_on[2 * b].detach().clone(), best[b, :, 0].tolist()
+
+    def finish(self) -> torch.Tensor:
+        loss, self._loss = self._loss, None
+        if loss is None:
+            raise RuntimeError("finish() without begin()")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(self.params, self.grad_clip)
+        self.optimizer.step()
+        return loss.detach()
+
+    def optimizer_state(self) -> dict:
+        return self.optimizer.state_dict()
+
+    def load_optimizer_state(self, state: dict) -> None:
+        self.optimizer.load_state_dict(state)
+
+
+class ManualUpdate:
+    """The hand-written passes and the fused Adam kernel (see the module docstring)."""
+
+    name = "manual"
+
+    def __init__(
+        self,
+        online: BranchingQNetwork,
+        target: BranchingQNetwork,
+        gamma: float,
+        loss: str,
+        reduction: str,
+        lr: float,
+        grad_clip: float | None,
+    ) -> None:
+        from .adam import FastAdam, as_views_of_one_tensor
+        from .grads import HandWrittenUpdate
+
+        reason = manual_supports(online)
+        if reason is not None:
+            raise ValueError(f"agent.engine manual: {reason}; use autograd (or auto)")
+        self.grad_clip = grad_clip
+        self._on_cpu = next(online.parameters()).device.type == "cpu"
+        # made before the passes below cache views of the parameters: FastAdam moves them
+        # into one flat tensor
+        self.adam = FastAdam(list(online.parameters()), lr)
+        # the target's parameters laid out the same way, so the update can read a layer's
+        # weight and bias as one matrix in both networks (grads.py)
+        as_views_of_one_tensor(list(target.parameters()))
+        self.passes = HandWrittenUpdate(online, target, gamma, loss, reduction)
+
+    def begin(self, batch: ReplaySamples) -> Acting:
+        # the hand-written passes need no autograd: inference mode skips its dispatch work
+        with torch.inference_mode():
+            acting = self.passes.forward(
+                batch.obs_BI, batch.next_obs_BI, batch.act_obs_1I, batch.rows
+            )
+            self.passes.loss(batch.actions_BM, batch.rewards_B, batch.terminated_B)
+        return acting
+
+    def finish(self) -> torch.Tensor:
+        with torch.inference_mode():
+            loss, grads = self.passes.backward()
+        if self.grad_clip is not None:
+            self._clip(self.passes.flat, self.grad_clip)
+        self.adam.step(grads, self.passes.flat)
+        return loss
+
+    def _clip(self, flat: torch.Tensor, max_norm: float) -> None:
+        """Global-norm clipping over the flat gradient buffer, skipping the rescale when
+        the norm is within bounds (``clip_grad_norm_`` always rescales; the branch is free
+        on CPU). The norm comes from one BLAS dot product."""
+        if self._on_cpu:
+            squared = float(torch.dot(flat, flat))
+            norm = math.sqrt(squared) if math.isfinite(squared) else float(flat.norm())
+            if norm > max_norm:
+                flat.mul_(max_norm / (norm + 1e-6))
+        else:  # no host sync on accelerators
+            total = torch.linalg.vector_norm(flat)
+            flat.mul_(torch.clamp(max_norm / (total + 1e-6), max=1.0))
+
+    def optimizer_state(self) -> dict:
+        return self.adam.state_dict()
+
+    def load_optimizer_state(self, state: dict) -> None:
+        self.adam.load_state_dict(state)
+
+
+ENGINES = {"autograd": AutogradUpdate, "manual": ManualUpdate}
+
+
+def resolve_engine(engine: str, net: BranchingQNetwork) -> str:
+    """``auto`` -> ``manual`` where it supports ``net``, else ``autograd``."""
+    if engine == "auto":
+        return "manual" if manual_supports(net) is None else "autograd"
+    return engine
+
+
+def make_update(
+    engine: str,
+    online: BranchingQNetwork,
+    target: BranchingQNetwork,
+    gamma: float,
+    loss: str,
+    reduction: str,
+    lr: float,
+    grad_clip: float | None,
+) -> Update:
+    """The update ``agent.engine`` names (``auto`` resolved by :func:`resolve_engine`)."""
+    cls = ENGINES[resolve_engine(engine, online)]
+    return cls(online, target, gamma, loss, reduction, lr, grad_clip)

@@ -1,0 +1,125 @@
+"""The update interface: the manual (hand-written) path trains as the autograd reference
+does, on every network kind; options only autograd covers pick it under ``engine: auto``."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from test_grads import NETWORKS
+
+from posetsearch.agent.learner import DoubleDQNLearner
+from posetsearch.agent.network import BranchingQNetwork
+from posetsearch.agent.replay import ReplaySamples
+from posetsearch.agent.update import resolve_engine
+from posetsearch.spec import AgentSpec
+
+
+def _network(name: str, layer_norm: bool = False) -> BranchingQNetwork:
+    levels, bins, independent, noisy, hidden, trunk = NETWORKS[name]
+    torch.manual_seed(0)
+    return BranchingQNetwork(
+        7,
+        bins,
+        levels,
+        trunk,
+        hidden,
+        noisy=bool(noisy),
+        independent=independent,
+        noisy_trunk=noisy is True,
+        noisy_bias=noisy is True,
+        layer_norm=layer_norm,
+    )
+
+
+def _batches(bins: list[int], n: int, b: int = 16) -> list[ReplaySamples]:
+    g = torch.Generator().manual_seed(1)
+    out = []
+    for _ in range(n):
+        actions = torch.stack([torch.randint(0, k, (b,), generator=g) for k in bins], dim=1)
+        out.append(
+            ReplaySamples(
+                obs_BI=torch.randn(b, 7, generator=g),
+                actions_BM=actions,
+                rewards_B=torch.randn(b, generator=g),
+                next_obs_BI=torch.randn(b, 7, generator=g),
+                terminated_B=(torch.rand(b, generator=g) < 0.2).float(),
+                act_obs_1I=torch.randn(1, 7, generator=g),
+            )
+        )
+    return out
+
+
+def _agent(engine: str, noisy: bool, loss: str = "mse") -> AgentSpec:
+    algorithm = "noisy-ddqn" if noisy else "ddqn"
+    return AgentSpec(engine=engine, algorithm=algorithm, lr=1e-3, grad_clip=1.0, loss=loss)
+
+
+@pytest.mark.parametrize("loss", ["mse", "huber"])
+@pytest.mark.parametrize("name", list(NETWORKS))
+def test_manual_trains_as_autograd_does(name, loss):
+    """Same start, same batches, same noise: after every update the acting Q-values, the
+    greedy bins, the loss and (at the end) every weight agree with the autograd reference."""
+    net = _network(name)
+    noisy = bool(NETWORKS[name][3])
+    manual = DoubleDQNLearner(copy.deepcopy(net), _agent("manual", noisy, loss), seed=3)
+    reference = DoubleDQNLearner(copy.deepcopy(net), _agent("autograd", noisy, loss), seed=3)
+    assert (manual.engine, reference.engine) == ("manual", "autograd")
+    for batch in _batches(NETWORKS[name][1], 6):
+        (q_m, greedy_m), (q_a, greedy_a) = manual.begin_update(batch), reference.begin_update(batch)
+        torch.testing.assert_close(q_m, q_a, rtol=1e-4, atol=1e-5)
+        assert greedy_m == greedy_a
+        torch.testing.assert_close(
+            manual.finish_update(), reference.finish_update(), rtol=1e-4, atol=1e-6
+        )
+    for p_m, p_a in zip(manual.online.parameters(), reference.online.parameters(), strict=True):
+        torch.testing.assert_close(p_m, p_a, rtol=1e-3, atol=1e-5)
+
+
+def test_auto_takes_manual_where_it_covers_the_network_else_autograd():
+    assert resolve_engine("auto", _network("parallel")) == "manual"
+    assert resolve_engine("auto", _network("parallel", layer_norm=True)) == "autograd"
+    with pytest.raises(ValueError, match="layer_norm"):
+        DoubleDQNLearner(_network("parallel", layer_norm=True), _agent("manual", False), seed=0)
+
+
+@pytest.mark.parametrize("name", ["parallel", "independent", "three-levels-two-hidden"])
+def test_layer_norm_trains_under_autograd(name):
+    """An option only the autograd path has: it fits a fixed batch (the loss falls)."""
+    learner = DoubleDQNLearner(_network(name, layer_norm=True), _agent("auto", False), seed=0)
+    assert learner.engine == "autograd"
+    assert any("trunk_norms" in k for k in learner.online.state_dict())
+    batch = _batches(NETWORKS[name][1], 1)[0]
+    learner.target.load_state_dict(learner.online.state_dict())
+    learner.target.requires_grad_(False)
+    losses = [float(learner.update(batch, step)) for step in range(60)]
+    assert losses[-1] < 0.5 * losses[0]
+
+
+@pytest.mark.slow
+def test_the_run_summary_says_which_engine_ran(tmp_path, capsys, tiny_hopper):
+    import json
+
+    from conftest import run_cli
+
+    for engine, layer_norm, expected in [
+        ("auto", "false", "manual"),
+        ("auto", "true", "autograd"),
+        ("autograd", "false", "autograd"),
+    ]:
+        out = tmp_path / f"{engine}-{layer_norm}"
+        args = ["train", tiny_hopper, "--out", out, "--steps", "150", "-q"]
+        args += ["--set", f"agent.engine={engine}", "--set", f"network.layer_norm={layer_norm}"]
+        code, _, err = run_cli(args, capsys)
+        assert code == 0, err
+        assert json.loads((out / "summary.json").read_text())["engine"] == expected
+
+
+def test_manual_on_a_network_it_does_not_cover_is_a_clear_error(tmp_path, capsys, tiny_hopper):
+    from conftest import run_cli
+
+    args = ["train", tiny_hopper, "--out", tmp_path / "o", "--steps", "50", "-q"]
+    args += ["--set", "agent.engine=manual", "--set", "network.layer_norm=true"]
+    code, _, err = run_cli(args, capsys)
+    assert code == 2 and "layer_norm" in err and "Traceback" not in err
