@@ -282,3 +282,34 @@ def test_every_update_sees_the_weights_adam_wrote():
         losses.append(float(learner.update(batch, 0)))
         torch.testing.assert_close(losses[-1], expected.item(), rtol=1e-5, atol=1e-6)
     assert losses[0] != losses[-1]  # the weights did change
+
+
+@pytest.mark.parametrize("torch_lacks", ["the-op", "its-signature"])
+def test_fast_adam_falls_back_to_torch_adam_where_the_private_op_is_not_as_expected(
+    torch_lacks, monkeypatch
+):
+    """A torch without ``torch._fused_adam_`` (or with another signature) must still train,
+    through the public optimiser, with the same steps as ``torch.optim.Adam``."""
+    from posetsearch.agent.adam import FastAdam
+
+    def other_signature(*args, **kwargs):
+        raise TypeError("_fused_adam_() got an unexpected keyword argument 'beta1'")
+
+    torch.manual_seed(0)
+    ours = [torch.nn.Parameter(torch.randn(5, 7)), torch.nn.Parameter(torch.randn(7))]
+    ref = [torch.nn.Parameter(p.detach().clone()) for p in ours]
+    if torch_lacks == "the-op":
+        monkeypatch.delattr(torch, "_fused_adam_")
+    else:
+        monkeypatch.setattr(torch, "_fused_adam_", other_signature)
+    fast = FastAdam(ours, lr=1e-2)
+    adam = torch.optim.Adam(ref, lr=1e-2)
+    for i in range(4):
+        grads = [torch.randn(5, 7), torch.randn(7)]
+        fast.step(grads, torch.cat([g.reshape(-1) for g in grads]))
+        for p, g in zip(ref, grads, strict=True):
+            p.grad = g.clone()
+        adam.step()
+        for a, b in zip(ours, ref, strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7, msg=f"step {i}")
+    assert float(fast.state_dict()["state"][0]["step"]) == 4

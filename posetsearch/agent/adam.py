@@ -22,9 +22,9 @@ class FastAdam:
 
     def __init__(self, params: Sequence[torch.nn.Parameter], lr: float) -> None:
         self.params = list(params)
-        try:
-            self.optimizer = torch.optim.Adam(self.params, lr=lr, fused=True)
+        try:  # a torch without the fused kernel's op: the public optimiser, unfused
             self._fused = hasattr(torch, "_fused_adam_")
+            self.optimizer = torch.optim.Adam(self.params, lr=lr, fused=self._fused or None)
         except (RuntimeError, ValueError):  # a device without the fused kernel
             self.optimizer = torch.optim.Adam(self.params, lr=lr)
             self._fused = False
@@ -54,6 +54,7 @@ class FastAdam:
                     [s[key] for s in state] for key in ("exp_avg", "exp_avg_sq", "step")
                 )
             return
+        per_param = grads
         if flat_grad is not None and self._flat is not None:
             params, grads = self._flat, [flat_grad]
             exp_avgs, exp_avg_sqs, steps = self._flat_lists
@@ -63,30 +64,50 @@ class FastAdam:
         group = self.optimizer.param_groups[0]
         beta1, beta2 = group["betas"]
         self._steps.add_(self._one)  # a tensor: a Python 1 is wrapped and converted each call
-        torch._fused_adam_(
-            params,
-            grads,
-            exp_avgs,
-            exp_avg_sqs,
-            [],
-            steps,
-            lr=group["lr"],
-            beta1=beta1,
-            beta2=beta2,
-            weight_decay=group["weight_decay"],
-            eps=group["eps"],
-            amsgrad=False,
-            maximize=False,
-            grad_scale=None,
-            found_inf=None,
-        )
+        try:
+            torch._fused_adam_(
+                params,
+                grads,
+                exp_avgs,
+                exp_avg_sqs,
+                [],
+                steps,
+                lr=group["lr"],
+                beta1=beta1,
+                beta2=beta2,
+                weight_decay=group["weight_decay"],
+                eps=group["eps"],
+                amsgrad=False,
+                maximize=False,
+                grad_scale=None,
+                found_inf=None,
+            )
+        except (TypeError, RuntimeError, AttributeError):
+            # a torch whose private op is gone or takes other arguments: the public optimiser
+            # from here on (the same state tensors, so nothing is lost)
+            self._steps.sub_(self._one)
+            self._unfuse()
+            self._step_through_optimizer(per_param)
 
     def _step_through_optimizer(self, grads: Sequence[torch.Tensor]) -> None:
         for p, g in zip(self.params, grads, strict=True):
             p.grad = g
-        self.optimizer.step()
+        try:
+            self.optimizer.step()
+        except (TypeError, AttributeError):  # the fused op is not what this torch's Adam calls
+            for state in self.optimizer.state.values():  # it counted the step before failing
+                if "step" in state:
+                    state["step"] -= 1
+            self._unfuse()
+            self.optimizer.step()
         for p in self.params:
             p.grad = None
+
+    def _unfuse(self) -> None:
+        """From here on the public optimiser's own loop (same state tensors, nothing lost)."""
+        self._fused, self._lists = False, None
+        for group in self.optimizer.param_groups:
+            group["fused"] = False
 
     def state_dict(self) -> dict:
         return self.optimizer.state_dict()
