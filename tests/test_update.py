@@ -123,3 +123,35 @@ def test_manual_on_a_network_it_does_not_cover_is_a_clear_error(tmp_path, capsys
     args += ["--set", "agent.engine=manual", "--set", "network.layer_norm=true"]
     code, _, err = run_cli(args, capsys)
     assert code == 2 and "layer_norm" in err and "Traceback" not in err
+
+
+@pytest.mark.slow  # torch.compile takes tens of seconds
+def test_the_compiled_update_trains_as_the_uncompiled_one():
+    net = _network("two-levels-unequal-bins")
+    eager = DoubleDQNLearner(copy.deepcopy(net), _agent("autograd", False), seed=3)
+    agent = _agent("autograd", False).model_copy(update={"compile": "inductor"})
+    compiled = DoubleDQNLearner(copy.deepcopy(net), agent, seed=3)
+    assert compiled.engine == "autograd+inductor"
+    for batch in _batches(NETWORKS["two-levels-unequal-bins"][1], 3):
+        (q_e, g_e), (q_c, g_c) = eager.begin_update(batch), compiled.begin_update(batch)
+        torch.testing.assert_close(q_c, q_e, rtol=1e-4, atol=1e-5)
+        assert g_c == g_e
+        torch.testing.assert_close(
+            compiled.finish_update(), eager.finish_update(), rtol=1e-4, atol=1e-6
+        )
+    for p_c, p_e in zip(compiled.online.parameters(), eager.online.parameters(), strict=True):
+        torch.testing.assert_close(p_c, p_e, rtol=1e-4, atol=1e-6)
+
+
+def test_compile_options_that_cannot_run_are_refused_by_the_spec(tmp_path, capsys, tiny_hopper):
+    from conftest import run_cli
+
+    for sets, words in [
+        (["agent.compile=inductor", "agent.engine=manual"], "engine 'manual'"),
+        (["agent.compile=cudagraph", "device=cpu"], "needs CUDA"),
+    ]:
+        args = ["validate", tiny_hopper]
+        for s in sets:
+            args += ["--set", s]
+        code, _, err = run_cli(args, capsys)
+        assert code == 2 and words in err, err

@@ -42,8 +42,11 @@ class DoubleDQNLearner:
             agent.target_reduction,
             agent.lr,
             agent.grad_clip,
+            agent.compile,
         )
-        self.engine = self.update_impl.name
+        self.engine = self.update_impl.name + (
+            f"+{agent.compile}" if agent.compile != "none" else ""
+        )
         self.updates = 0
         self.last_loss = float("nan")
         if self.noisy:

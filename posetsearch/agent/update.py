@@ -62,12 +62,25 @@ class AutogradUpdate:
         reduction: str,
         lr: float,
         grad_clip: float | None,
+        compile: str = "none",
     ) -> None:
         self.online, self.target = online, target
         self.gamma, self.huber, self.reduction = gamma, loss == "huber", reduction
         self.grad_clip = grad_clip
         self.params = list(online.parameters())
         device = self.params[0].device
+        self._passes = self._loss_and_acting
+        if compile != "none":
+            if compile == "cudagraph" and device.type != "cuda":
+                from ..errors import TrainingError
+
+                raise TrainingError(
+                    f"agent.compile 'cudagraph' needs CUDA; this run is on {device.type}",
+                    where="agent.compile",
+                )
+            mode = "reduce-overhead" if compile == "cudagraph" else None
+            self._passes = torch.compile(self._loss_and_acting, mode=mode, dynamic=False)
+        self.compiled = compile
         try:  # one kernel over every parameter, where the device has it
             self.optimizer = torch.optim.Adam(self.params, lr=lr, fused=device.type != "mps")
         except (RuntimeError, ValueError):
@@ -75,29 +88,45 @@ class AutogradUpdate:
         self._loss: torch.Tensor | None = None
 
     def begin(self, batch: ReplaySamples) -> Acting:
-        b = batch.obs_BI.shape[0]
         rows = batch.rows
         if rows is None:
             parts = [batch.obs_BI, batch.next_obs_BI]
             rows = torch.cat(parts if batch.act_obs_1I is None else [*parts, batch.act_obs_1I])
+        acting = batch.act_obs_1I is not None
+        self._loss, q_MK, greedy_M = self._passes(
+            rows,
+            batch.next_obs_BI,
+            batch.actions_BM,
+            batch.rewards_B,
+            batch.terminated_B,
+            acting,
+        )
+        return (q_MK.clone(), greedy_M.tolist()) if acting else None
+
+    def _loss_and_acting(
+        self,
+        rows: torch.Tensor,
+        next_obs_BI: torch.Tensor,
+        actions_BM: torch.Tensor,
+        rewards_B: torch.Tensor,
+        terminated_B: torch.Tensor,
+        acting: bool,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The passes and the loss (what ``agent.compile`` compiles); with ``acting``, the
+        online Q and its argmax at the last row, the observation about to be acted on."""
+        b = next_obs_BI.shape[0]
         q_on = self.online(rows)  # (rows, M, K), with autograd
         with torch.no_grad():
-            q_tg = self.target(batch.next_obs_BI)
+            q_tg = self.target(next_obs_BI)
             best = q_on[b:].detach().argmax(dim=-1, keepdim=True)  # at s' (and acting's row)
             y = targets_at_argmax(
-                best[:b],
-                q_tg,
-                batch.rewards_B,
-                batch.terminated_B,
-                self.gamma,
-                self.reduction,
-                module_dim=1,
+                best[:b], q_tg, rewards_B, terminated_B, self.gamma, self.reduction, module_dim=1
             )
-        q = q_on[:b].gather(-1, batch.actions_BM.unsqueeze(-1)).squeeze(-1)
-        self._loss = F.smooth_l1_loss(q, y) if self.huber else F.mse_loss(q, y)
-        if batch.act_obs_1I is None:
-            return None
-        return q_on[2 * b].detach().clone(), best[b, :, 0].tolist()
+        q = q_on[:b].gather(-1, actions_BM.unsqueeze(-1)).squeeze(-1)
+        loss = F.smooth_l1_loss(q, y) if self.huber else F.mse_loss(q, y)
+        if not acting:
+            return loss, q_on.new_empty(0), best.new_empty(0)
+        return loss, q_on[2 * b].detach(), best[b, :, 0]
 
     def finish(self) -> torch.Tensor:
         loss, self._loss = self._loss, None
@@ -185,9 +214,6 @@ class ManualUpdate:
         self.adam.load_state_dict(state)
 
 
-ENGINES = {"autograd": AutogradUpdate, "manual": ManualUpdate}
-
-
 def resolve_engine(engine: str, net: BranchingQNetwork) -> str:
     """``auto`` -> ``manual`` where it supports ``net``, else ``autograd``."""
     if engine == "auto":
@@ -204,7 +230,11 @@ def make_update(
     reduction: str,
     lr: float,
     grad_clip: float | None,
+    compile: str = "none",
 ) -> Update:
-    """The update ``agent.engine`` names (``auto`` resolved by :func:`resolve_engine`)."""
-    cls = ENGINES[resolve_engine(engine, online)]
-    return cls(online, target, gamma, loss, reduction, lr, grad_clip)
+    """The update ``agent.engine`` names (``auto`` resolved by :func:`resolve_engine`);
+    ``compile`` (``agent.compile``) is the autograd update's."""
+    name = "autograd" if compile != "none" else resolve_engine(engine, online)
+    if name == "autograd":
+        return AutogradUpdate(online, target, gamma, loss, reduction, lr, grad_clip, compile)
+    return ManualUpdate(online, target, gamma, loss, reduction, lr, grad_clip)

@@ -130,6 +130,13 @@ class AgentSpec(Section):
         "covers. auto: manual where it covers the network, else autograd; the run's summary "
         "says which ran.",
     )
+    compile: Literal["none", "inductor", "cudagraph"] = Field(
+        default="none",
+        description="autograd engine only: torch.compile the update's forward pass and loss "
+        "(inductor; its backward is compiled with it), or also capture it as a CUDA graph "
+        "(cudagraph, CUDA only). Compiling takes tens of seconds at the start of each run; "
+        "auto never picks it (not measured faster on CPU here).",
+    )
 
 
 class LogSpec(Section):

@@ -94,6 +94,13 @@ class Spec(Section):
                     "(the sigmas exist only in noisy layers)"
                 )
             self.agent.algorithm = "noisy-ddqn"
+        if self.agent.compile != "none" and self.agent.engine == "manual":
+            raise ValueError(
+                f"agent.compile '{self.agent.compile}' compiles the autograd update; "
+                "agent.engine 'manual' has none (use autograd or auto)"
+            )
+        if self.agent.compile == "cudagraph" and self.device == "cpu":
+            raise ValueError("agent.compile 'cudagraph' needs CUDA (device cpu given)")
         if self.agent.engine == "manual" and self.network.layer_norm:
             raise ValueError(
                 "agent.engine 'manual' has no hand-written derivative for network.layer_norm; "
