@@ -110,3 +110,11 @@ def test_a_killed_ray_worker_is_retried_and_the_structure_is_the_same(tmp_path, 
     for run in (0, 1):
         series = f"traces/run_{run}/series.csv"
         assert (out / series).read_text() == (local / series).read_text()
+
+
+def test_without_ray_the_ray_executor_names_the_extra(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # as on an install without the extra
+    spec = write_spec(tmp_path, TOY_SPEC)
+    code, _, err = run_cli(["infer", spec, "--out", tmp_path / "o", "--executor", "ray"], capsys)
+    assert code == 2 and "pip install 'posetsearch[ray]'" in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()  # nothing written

@@ -155,3 +155,29 @@ def test_compile_options_that_cannot_run_are_refused_by_the_spec(tmp_path, capsy
             args += ["--set", s]
         code, _, err = run_cli(args, capsys)
         assert code == 2 and words in err, err
+
+
+def test_after_100_updates_both_engines_give_the_same_q_values():
+    net = _network("three-levels-two-hidden")
+    manual = DoubleDQNLearner(copy.deepcopy(net), _agent("manual", False), seed=3)
+    reference = DoubleDQNLearner(copy.deepcopy(net), _agent("autograd", False), seed=3)
+    batches = _batches(NETWORKS["three-levels-two-hidden"][1], 100)
+    for i, batch in enumerate(batches):
+        for learner in (manual, reference):
+            learner.update(batch, i)
+            if i % 25 == 24:
+                learner.sync_target()
+    obs = torch.randn(64, 7, generator=torch.Generator().manual_seed(9))
+    with torch.no_grad():
+        torch.testing.assert_close(manual.online(obs), reference.online(obs), rtol=0, atol=1e-5)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="runs only where CUDA exists")
+@pytest.mark.parametrize("compile", ["none", "cudagraph"])
+def test_the_autograd_update_on_cuda(compile):
+    net = _network("parallel").cuda()
+    agent = _agent("autograd", False).model_copy(update={"compile": compile})
+    learner = DoubleDQNLearner(net, agent, seed=0)
+    batch = ReplaySamples(*[t.cuda() if t is not None else None for t in _batches([17] * 3, 1)[0]])
+    losses = [float(learner.update(batch, step)) for step in range(30)]
+    assert losses[-1] < losses[0]
