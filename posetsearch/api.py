@@ -199,20 +199,61 @@ def infer(
     )
 
 
-def compare(spec: SpecLike, overrides: Sequence[str] = (), **options: Any) -> CompareResult:
-    """Train structures side by side over seeds (``posetsearch compare``); ``options`` are
-    :func:`posetsearch.comparison.run_compare`'s (structures, seeds, steps, workers, out, ...)."""
+def compare(
+    spec: SpecLike,
+    structures: Sequence[str] | None = None,
+    *,
+    seeds: int = 2,
+    steps: int | None = None,
+    workers: int | None = None,
+    out: str | Path | None = None,
+    structure_file: str | Path | None = None,
+    overrides: Sequence[str] = (),
+    quiet: bool = False,
+    argv: Sequence[str] | None = None,
+) -> CompareResult:
+    """Train structures side by side over seeds (``posetsearch compare``): ``structures``
+    as ``--structures`` names them (default: all), each for ``steps`` with ``seeds`` seeds."""
     from .comparison import run_compare
 
-    return run_compare(as_spec(spec, overrides), **options)
+    return run_compare(
+        as_spec(spec, overrides),
+        structures=structures,
+        seeds=seeds,
+        steps=steps,
+        workers=workers,
+        out=Path(out) if out is not None else None,
+        structure_file=Path(structure_file) if structure_file is not None else None,
+        quiet=quiet,
+        argv=argv,
+    )
 
 
-def tune(spec: SpecLike, overrides: Sequence[str] = (), **options: Any) -> TuneResult:
-    """An Optuna study around the inference (``posetsearch tune``); ``options`` are
-    :func:`posetsearch.tuning.run_tune`'s (trials, workers, storage, study, out, ...)."""
+def tune(
+    spec: SpecLike,
+    *,
+    trials: int | None = None,
+    workers: int = 1,
+    storage: str | None = None,
+    study: str | None = None,
+    out: str | Path | None = None,
+    overrides: Sequence[str] = (),
+    quiet: bool = False,
+    argv: Sequence[str] | None = None,
+) -> TuneResult:
+    """An Optuna study around the inference (``posetsearch tune``); re-running resumes it."""
     from .tuning import run_tune
 
-    return run_tune(as_spec(spec, overrides), **options)
+    return run_tune(
+        as_spec(spec, overrides),
+        trials=trials,
+        workers=workers,
+        storage=storage,
+        study=study,
+        out=Path(out) if out is not None else None,
+        quiet=quiet,
+        argv=argv,
+    )
 
 
 def evaluate(

@@ -303,7 +303,7 @@ def compare(
     tensorboard: TensorBoardOpt = False,
 ) -> None:
     """Train several structures for the same budget and seeds; write report.md, curves.png."""
-    from .comparison import run_compare
+    from .api import compare as run_compare
 
     labels = [s.strip() for s in structures.split(",") if s.strip()] if structures else None
     result = run_compare(
@@ -341,7 +341,7 @@ def tune(
     quiet: QuietOpt = False,
 ) -> None:
     """Optuna study around bins, k, n (and any spec field); re-running resumes it."""
-    from .tuning import run_tune
+    from .api import tune as run_tune
 
     result = run_tune(
         load_spec_for_command(spec, set_, seed, device, executor=executor, ray_address=ray_address),
