@@ -9,7 +9,7 @@ import torch
 from conftest import autograd_loss_and_grads
 
 from posetsearch.agent.adam import as_views_of_one_tensor
-from posetsearch.agent.grads import HandWrittenUpdate
+from posetsearch.agent.manual_passes import ManualPasses
 from posetsearch.agent.network import BranchingQNetwork
 
 # levels, bins, independent, noisy, module hidden, trunk
@@ -82,7 +82,7 @@ def test_hand_written_gradients_equal_autograd(name, loss, reduction, flat):
     if flat:
         as_views_of_one_tensor(list(online.parameters()))
         as_views_of_one_tensor(list(target.parameters()))
-    update = HandWrittenUpdate(online, target, 0.9, loss, reduction)
+    update = ManualPasses(online, target, 0.9, loss, reduction)
     assert update._fold == (flat and not noisy and bool(trunk) and not independent)
     assert len(update.grads) == len(list(online.parameters()))
     assert_equal_to_autograd(update, online, target, batch, loss, reduction)
@@ -114,7 +114,7 @@ def test_a_network_whose_parameters_are_in_another_order_is_refused():
     online = BranchingQNetwork(3, [3, 3], [[0, 1]], (8,), (4,))
     online.extra = torch.nn.Linear(2, 2)  # parameters the update does not know
     with pytest.raises(ValueError, match="order"):
-        HandWrittenUpdate(online, copy.deepcopy(online), 0.9, "mse", "module")
+        ManualPasses(online, copy.deepcopy(online), 0.9, "mse", "module")
 
 
 def test_a_double_precision_network_folds_and_matches_autograd():
@@ -132,7 +132,7 @@ def test_a_double_precision_network_folds_and_matches_autograd():
         torch.randn(b, 7, dtype=torch.float64),
         (torch.rand(b) < 0.3).double(),
     )
-    update = HandWrittenUpdate(online, target, 0.9, "mse", "module")
+    update = ManualPasses(online, target, 0.9, "mse", "module")
     assert update._fold
     assert_equal_to_autograd(update, online, target, batch, "mse", "module")
     assert update.flat.dtype == torch.float64
@@ -146,7 +146,7 @@ def test_a_loss_taken_for_an_earlier_batch_is_not_carried_back():
     target = copy.deepcopy(online)
     for net in (online, target):
         as_views_of_one_tensor(list(net.parameters()))
-    update = HandWrittenUpdate(online, target, 0.9, "mse", "module")
+    update = ManualPasses(online, target, 0.9, "mse", "module")
 
     def batch(b):
         return (

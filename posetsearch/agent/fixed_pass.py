@@ -9,17 +9,17 @@ the same products, in the same order, into buffers that stay. What the backward 
 lives in those buffers until the next pass overwrites them, so a pass must finish its
 backward before it runs again (the update's order).
 
-For weights whose biases ride in their last row (grads.py's fold): the input and every trunk
+For weights whose biases ride in their last row (manual_passes.py's fold): the input and every trunk
 layer's output end in a column of ones. :func:`~posetsearch.agent.network.forward_pass` and
-grads.py's general backward are the references: ``tests/test_fixed_pass.py`` checks every
+manual_passes.py's general backward are the references: ``tests/test_fixed_pass.py`` checks every
 output of a pass equals forward_pass's (to rounding: the folded biases are summed in another
-order) and ``tests/test_grads.py`` checks the gradients against autograd.
+order) and ``tests/test_manual_passes.py`` checks the gradients against autograd.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from functools import partial as _call  # a step: the call with its arguments bound
+from functools import partial as bound  # a step: the call with its arguments bound
 
 import torch
 
@@ -62,11 +62,11 @@ class FixedPass:
         for w, _ in weights.trunk:  # the output keeps its column of ones (relu(1) = 1)
             out.trunk_inputs.append(h)
             buf = ones(n, w.shape[1] + 1)
-            steps += [_call(torch.mm, h, w, out=buf[:, :-1]), buf.relu_]
+            steps += [bound(torch.mm, h, w, out=buf[:, :-1]), buf.relu_]
             h = buf
         out.trunk_out = h
         first = out.first_all = empty(n, weights.first[0].shape[1])
-        steps.append(_call(torch.mm, h, weights.first[0], out=first))
+        steps.append(bound(torch.mm, h, weights.first[0], out=first))
         q_all = out.q_all = empty(net.m, n, net.k)
         mids = [empty(net.m, n, w.shape[-1]) for w, _ in weights.layers[:-1]]
         out.mids = [[mid] for mid in mids]
@@ -80,31 +80,31 @@ class FixedPass:
             q = q_all[off : off + m_j]
             if level_layers and level_layers[0][0].dim() == 2:  # one module, one further layer
                 (w, bias) = level_layers[0]
-                steps.append(_call(torch.addmm, bias, z, w, out=q[0]))
+                steps.append(bound(torch.addmm, bias, z, w, out=q[0]))
             else:
                 x = z.view(n, m_j, -1).transpose(0, 1)
                 for i, (w, bias) in enumerate(level_layers):
                     last = i == len(level_layers) - 1
                     y = q if last else mids[i][off : off + m_j]
-                    steps.append(_call(torch.baddbmm, bias, x, w, out=y))
+                    steps.append(bound(torch.baddbmm, bias, x, w, out=y))
                     if not last:
                         steps.append(y.relu_)
                     x = y
                 if not level_layers:  # no hidden layer: the Q-vectors are `first`'s
-                    steps.append(_call(q.copy_, x))
+                    steps.append(bound(q.copy_, x))
             if net.level_padded[j]:
-                steps.append(_call(q.masked_fill_, net.pad_mask[off : off + m_j], float("-inf")))
+                steps.append(bound(q.masked_fill_, net.pad_mask[off : off + m_j], float("-inf")))
             if j < n_levels - 1:  # every level below reads this level's softmax (n, M_j * K)
                 soft = empty(n, m_j * net.k)
                 if m_j == 1:
-                    steps.append(_call(torch.softmax, q[0], -1, out=soft))
+                    steps.append(bound(torch.softmax, q[0], -1, out=soft))
                 else:
                     probs = empty(m_j, n, net.k)
-                    steps.append(_call(torch.softmax, q, -1, out=probs))
-                    steps.append(_call(soft.view(n, m_j, net.k).copy_, probs.transpose(0, 1)))
+                    steps.append(bound(torch.softmax, q, -1, out=probs))
+                    steps.append(bound(soft.view(n, m_j, net.k).copy_, probs.transpose(0, 1)))
                 out.softs.append(soft)
                 below = first[:, (off + m_j) * width :]
-                steps.append(_call(below.addmm_, soft, weights.reads[j]))
+                steps.append(bound(below.addmm_, soft, weights.reads[j]))
         self.result = out
         self._steps = steps
 
@@ -125,7 +125,7 @@ class FixedBackward:
     """The backward pass of a :class:`FixedPass` over its first ``b`` rows (the batch's
     ``s``), made once like the pass: from the gradient at the Q-vectors, which
     :meth:`run` scatters into a buffer, every layer's gradient into the given views of the
-    flat gradient buffer, in grads.py's order (its ``_backward_head`` and
+    flat gradient buffer, in manual_passes.py's order (its ``_backward_head`` and
     ``_backward_trunk`` are the reference, for every other kind of network).
 
     ``slots``: per trunk layer and for the first layer the folded weight's gradient, per
@@ -157,40 +157,40 @@ class FixedBackward:
             w = weights.layers[i][0]
             h = fwd.mid(i - 1)[:, :b] if i else first_bmh.transpose(0, 1)
             gw, gb = layer_slots[i]
-            steps.append(_call(torch.bmm, h.transpose(1, 2), dz, out=gw))
-            steps.append(_call(torch.sum, dz, 1, keepdim=True, out=gb))
+            steps.append(bound(torch.bmm, h.transpose(1, 2), dz, out=gw))
+            steps.append(bound(torch.sum, dz, 1, keepdim=True, out=gb))
             dh = empty(m, b, w.shape[1])
-            steps.append(_call(torch.bmm, dz, w.transpose(1, 2), out=dh))
+            steps.append(bound(torch.bmm, dz, w.transpose(1, 2), out=dh))
             if i:
                 dz = empty(m, b, w.shape[1])
-                steps.append(_call(_relu_grad_into, dh, h, 0, grad_input=dz))
+                steps.append(bound(_relu_grad_into, dh, h, 0, grad_input=dz))
             else:  # into the wide layout (B, M*H) the first layer's product takes
                 wide = empty(b, m, w.shape[1])
                 steps.append(
-                    _call(_relu_grad_into, dh.transpose(0, 1), first_bmh, 0, grad_input=wide)
+                    bound(_relu_grad_into, dh.transpose(0, 1), first_bmh, 0, grad_input=wide)
                 )
                 dz = wide.view(b, -1)
         if not weights.layers:  # no hidden layer: the Q-vectors are the wide first layer
             wide = empty(b, m * k)
-            steps.append(_call(wide.view(b, m, k).copy_, dz.transpose(0, 1)))
+            steps.append(bound(wide.view(b, m, k).copy_, dz.transpose(0, 1)))
             dz = wide
-        steps.append(_call(torch.mm, fwd.trunk_out[:b].t(), dz, out=first_slot))
+        steps.append(bound(torch.mm, fwd.trunk_out[:b].t(), dz, out=first_slot))
         offsets = zip(net.level_offsets[1:], fwd.softs, reads_slots, strict=True)
         for off, soft, gw in offsets:  # the rows through which the modules below read
-            steps.append(_call(torch.mm, soft[:b].t(), dz[:, off * width :], out=gw))
+            steps.append(bound(torch.mm, soft[:b].t(), dz[:, off * width :], out=gw))
         w_first = weights.first[0]
         dh = empty(b, w_first.shape[0] - 1)
-        steps.append(_call(torch.mm, dz, w_first[:-1].t(), out=dh))
+        steps.append(bound(torch.mm, dz, w_first[:-1].t(), out=dh))
         outputs = [*fwd.trunk_inputs[1:], fwd.trunk_out]
         for i in range(len(weights.trunk) - 1, -1, -1):
             out = outputs[i][:b, :-1]  # its column of ones is no unit's: no gradient
             dz = empty(*out.shape)
-            steps.append(_call(_relu_grad_into, dh, out, 0, grad_input=dz))
-            steps.append(_call(torch.mm, fwd.trunk_inputs[i][:b].t(), dz, out=trunk_slots[i]))
+            steps.append(bound(_relu_grad_into, dh, out, 0, grad_input=dz))
+            steps.append(bound(torch.mm, fwd.trunk_inputs[i][:b].t(), dz, out=trunk_slots[i]))
             if i:
                 w = weights.trunk[i][0]
                 dh = empty(b, w.shape[0] - 1)
-                steps.append(_call(torch.mm, dz, w[:-1].t(), out=dh))
+                steps.append(bound(torch.mm, dz, w[:-1].t(), out=dh))
         self._steps = steps
 
     def run(self, a_MB1: torch.Tensor, d_qsa: torch.Tensor) -> None:

@@ -15,7 +15,7 @@ rather than kept per level, because most of a module's work does not depend on i
 A pass is then one product for the trunk's part of every first layer, and per level one
 ``baddbmm`` per further layer on its rows (views) and, above the last, one product that adds
 its softmax to the first layers of every module below. The hand-written backward pass
-(grads.py) runs every layer for all modules at once.
+(manual_passes.py) runs every layer for all modules at once.
 """
 
 from __future__ import annotations

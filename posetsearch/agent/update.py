@@ -4,7 +4,7 @@
   ``torch.optim.Adam`` (fused where the device has the kernel), global-norm clipping by
   ``clip_grad_norm_``. Every network option works here; it is the reference the manual path
   is tested against (tests/test_update.py).
-- :class:`ManualUpdate`: the hand-written forward and backward passes (``grads.py``,
+- :class:`ManualUpdate`: the hand-written forward and backward passes (``manual_passes.py``,
   ``fixed_pass.py``) and the fused Adam kernel called directly (``adam.py``): faster on CPU
   at the paper's sizes (``benchmarks/bench_train.py``), for the networks it covers.
 
@@ -162,7 +162,7 @@ class ManualUpdate:
         grad_clip: float | None,
     ) -> None:
         from .adam import FastAdam, as_views_of_one_tensor
-        from .grads import HandWrittenUpdate
+        from .manual_passes import ManualPasses
 
         reason = manual_supports(online)
         if reason is not None:
@@ -173,9 +173,9 @@ class ManualUpdate:
         # into one flat tensor
         self.adam = FastAdam(list(online.parameters()), lr)
         # the target's parameters laid out the same way, so the update can read a layer's
-        # weight and bias as one matrix in both networks (grads.py)
+        # weight and bias as one matrix in both networks (manual_passes.py)
         as_views_of_one_tensor(list(target.parameters()))
-        self.passes = HandWrittenUpdate(online, target, gamma, loss, reduction)
+        self.passes = ManualPasses(online, target, gamma, loss, reduction)
 
     def begin(self, batch: ReplaySamples) -> Acting:
         # the hand-written passes need no autograd: inference mode skips its dispatch work

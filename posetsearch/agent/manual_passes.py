@@ -16,7 +16,7 @@ weight as one more row, against a column of ones after the layer's input: no pro
 pass over its output adding the bias, and no bias gradient needs a sum of its own. The forward
 pass is the network's own (:func:`~posetsearch.agent.network.forward_pass`, given detached
 weights); with the biases folded, the passes and the backward run from buffers made once per
-row count (fixed_pass.py). ``tests/test_grads.py`` checks loss and gradients against
+row count (fixed_pass.py). ``tests/test_manual_passes.py`` checks loss and gradients against
 autograd through the network: every structure kind, noisy layers, unequal bins, no trunk,
 none or two module hidden layers, both losses and both target reductions, in both parameter
 layouts.
@@ -74,7 +74,7 @@ def _input_grad(dz: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return torch.bmm(dz, w.transpose(1, 2)) if w.dim() == 3 else dz @ w.t()
 
 
-class HandWrittenUpdate:
+class ManualPasses:
     """``forward`` then ``backward`` give the loss and every gradient of ``online``'s
     parameters, as views into :attr:`flat` in ``online.parameters()`` order; the agent can
     act between the two phases."""
