@@ -174,6 +174,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("runs/table5"))
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument(
+        "--executor",
+        choices=["local", "ray"],
+        default=None,
+        help="where each inference's runs go (default: the spec's; ray: RAY_ADDRESS or local)",
+    )
+    parser.add_argument(
         "--set",
         dest="sets",
         action="append",
@@ -192,6 +198,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
+    if args.executor is not None:
+        args.sets.append(f"executor={args.executor}")
 
     from posetsearch.errors import PosetsearchError
     from posetsearch.runs import atomic_write_text
