@@ -165,7 +165,7 @@ def train_run(
         stats.eval_seconds += time.perf_counter() - t_eval
         stats.evaluations.append((trainer.episode, trainer.step, final))
         for logger in loggers:
-            logger.writer.add_scalar("eval/return", final, trainer.step)
+            logger.log_eval(final, trainer.step)
     finally:
         for logger in loggers:
             logger.close()

@@ -90,6 +90,10 @@ class TensorBoardLogger:
             self._last = (info.step, time.perf_counter())
         return False
 
+    def log_eval(self, eval_return: float, step: int) -> None:
+        """An evaluation made outside the loop (a run's final one)."""
+        self.writer.add_scalar("eval/return", eval_return, step)
+
     def close(self) -> None:
         self.writer.flush()
         self.writer.close()

@@ -17,7 +17,7 @@ manual path where it supports the network, else autograd (:func:`make_update`).
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from typing import Any, Protocol
 
 import torch
 import torch.nn.functional as F
@@ -48,7 +48,20 @@ def manual_supports(net: BranchingQNetwork) -> str | None:
     return None
 
 
-class AutogradUpdate:
+class _Optimised:
+    """What both updates share: their optimiser (``torch.optim.Adam`` or ``FastAdam``, the
+    same ``state_dict``) is saved and restored through it."""
+
+    optimizer: Any
+
+    def optimizer_state(self) -> dict:
+        return self.optimizer.state_dict()
+
+    def load_optimizer_state(self, state: dict) -> None:
+        self.optimizer.load_state_dict(state)
+
+
+class AutogradUpdate(_Optimised):
     """The update as a user would write it with autograd: the reference implementation."""
 
     name = "autograd"
@@ -139,14 +152,8 @@ class AutogradUpdate:
         self.optimizer.step()
         return loss.detach()
 
-    def optimizer_state(self) -> dict:
-        return self.optimizer.state_dict()
 
-    def load_optimizer_state(self, state: dict) -> None:
-        self.optimizer.load_state_dict(state)
-
-
-class ManualUpdate:
+class ManualUpdate(_Optimised):
     """The hand-written passes and the fused Adam kernel (see the module docstring)."""
 
     name = "manual"
@@ -171,7 +178,7 @@ class ManualUpdate:
         self._on_cpu = next(online.parameters()).device.type == "cpu"
         # made before the passes below cache views of the parameters: FastAdam moves them
         # into one flat tensor
-        self.adam = FastAdam(list(online.parameters()), lr)
+        self.optimizer = FastAdam(list(online.parameters()), lr)
         # the target's parameters laid out the same way, so the update can read a layer's
         # weight and bias as one matrix in both networks (manual_passes.py)
         as_views_of_one_tensor(list(target.parameters()))
@@ -191,7 +198,7 @@ class ManualUpdate:
             loss, grads = self.passes.backward()
         if self.grad_clip is not None:
             self._clip(self.passes.flat, self.grad_clip)
-        self.adam.step(grads, self.passes.flat)
+        self.optimizer.step(grads, self.passes.flat)
         return loss
 
     def _clip(self, flat: torch.Tensor, max_norm: float) -> None:
@@ -206,12 +213,6 @@ class ManualUpdate:
         else:  # no host sync on accelerators
             total = torch.linalg.vector_norm(flat)
             flat.mul_(torch.clamp(max_norm / (total + 1e-6), max=1.0))
-
-    def optimizer_state(self) -> dict:
-        return self.adam.state_dict()
-
-    def load_optimizer_state(self, state: dict) -> None:
-        self.adam.load_state_dict(state)
 
 
 def resolve_engine(engine: str, net: BranchingQNetwork) -> str:
