@@ -362,7 +362,7 @@ def _run_all(
     executor = make_executor(
         spec.executor,
         workers,
-        quiet=True,  # one line per finished run instead of a bar per run
+        quiet=quiet,  # a bar per run, and a line as each run finishes
         address=spec.ray_address,
         threads=threads,
         device=spec.device,

@@ -54,10 +54,14 @@ class Executor(Protocol):
     kind: str
 
     def run(
-        self, jobs: Sequence[Job], on_done: Callable[[Job, Any], None] | None = None
+        self,
+        jobs: Sequence[Job],
+        on_done: Callable[[Job, Any], None] | None = None,
+        poll: Callable[[], None] | None = None,
     ) -> list[Any]:
-        """Run every job; ``on_done`` is called as each finishes (any order); the results
-        come back in job order."""
+        """Run every job; ``on_done`` is called as each finishes (any order), ``poll`` about
+        every half second while they run (a driver's own progress); the results come back in
+        job order."""
         ...
 
 
@@ -134,19 +138,26 @@ def _local_entry(job: Job, q: Any, index: int) -> Any:
 
 class LocalExecutor:
     """Worker processes on this machine (spawned; each dies with the driver); one worker
-    runs the jobs in this process."""
+    runs the jobs in this process unless ``processes`` (a job that must not share the
+    driver's process, e.g. a tune worker the driver watches and can interrupt)."""
 
     kind = "local"
 
-    def __init__(self, workers: int, quiet: bool = False, where: str = "--out") -> None:
+    def __init__(
+        self, workers: int, quiet: bool = False, where: str = "--out", processes: bool = False
+    ) -> None:
         self.workers, self.quiet, self.where = max(1, int(workers)), quiet, where
+        self.processes = processes
 
     def run(
-        self, jobs: Sequence[Job], on_done: Callable[[Job, Any], None] | None = None
+        self,
+        jobs: Sequence[Job],
+        on_done: Callable[[Job, Any], None] | None = None,
+        poll: Callable[[], None] | None = None,
     ) -> list[Any]:
         if not jobs:
             return []
-        if self.workers == 1:
+        if self.workers == 1 and not self.processes:
             return self._in_process(jobs, on_done)
         from multiprocessing.managers import SyncManager
 
@@ -166,14 +177,16 @@ class LocalExecutor:
         )
         results: list[Any] = [None] * len(jobs)
         try:
-            with _Bars(jobs, self.quiet) as bars, pool_ as pool:
+            with _Bars(jobs, self.quiet) as bars, _stopped_on_interrupt(pool_) as pool:
                 futures = {pool.submit(_local_entry, job, q, i): i for i, job in enumerate(jobs)}
                 pending = set(futures)
                 while pending:
                     if q is not None:
                         bars.drain(lambda t: q.get(timeout=t), 0.5)
                     else:
-                        time.sleep(0.2)
+                        time.sleep(0.2 if poll is None else 0.5)
+                    if poll is not None:
+                        poll()
                     for future in [f for f in pending if f.done()]:
                         pending.discard(future)
                         i = futures[future]
@@ -204,6 +217,24 @@ class LocalExecutor:
                 if on_done is not None:
                     on_done(job, results[-1])
         return results
+
+
+@contextlib.contextmanager
+def _stopped_on_interrupt(pool: ProcessPoolExecutor):
+    """The pool, shut down on the way out; on Ctrl-C or an error its running jobs are
+    terminated instead of awaited (``concurrent.futures`` joins its workers at exit, so a
+    job that hangs would hold the command open). The pool's workers are the children this
+    process starts after entering (``multiprocessing.active_children`` is public; the
+    pool's own list of processes is not)."""
+    before = set(mp.active_children())
+    try:
+        yield pool
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for child in set(mp.active_children()) - before:
+            child.terminate()
+        raise
+    pool.shutdown(wait=True)
 
 
 # --- Ray ---------------------------------------------------------------------------------------
@@ -298,7 +329,10 @@ class RayExecutor:
             ray.shutdown()
 
     def run(
-        self, jobs: Sequence[Job], on_done: Callable[[Job, Any], None] | None = None
+        self,
+        jobs: Sequence[Job],
+        on_done: Callable[[Job, Any], None] | None = None,
+        poll: Callable[[], None] | None = None,
     ) -> list[Any]:
         if not jobs:
             return []
@@ -328,6 +362,8 @@ class RayExecutor:
                         done, pending = ray.wait(pending, num_returns=1, timeout=0.5)
                         if q is not None:
                             bars.drain(lambda t: q.get(block=True, timeout=max(t, 1e-3)), 0.0)
+                        if poll is not None:
+                            poll()
                         for ref in done:
                             i = index[ref]
                             results[i] = self._collect(jobs[i], ray.get(ref))
@@ -377,11 +413,13 @@ def make_executor(
     threads: int = 1,
     device: str = "cpu",
     where: str = "--out",
+    processes: bool = False,
 ) -> Executor:
-    """The executor ``--executor`` names: ``local`` (``workers`` processes) or ``ray``
-    (each job asks for ``threads`` CPUs, and a GPU when ``device`` is CUDA)."""
+    """The executor ``--executor`` names: ``local`` (``workers`` processes; with one worker
+    in this process unless ``processes``) or ``ray`` (each job asks for ``threads`` CPUs,
+    and a GPU when ``device`` is CUDA)."""
     if kind == "local":
-        return LocalExecutor(workers, quiet, where)
+        return LocalExecutor(workers, quiet, where, processes)
     if kind == "ray":
         gpus = 1.0 if device == "cuda" else 0.0
         return RayExecutor(address, threads, gpus, quiet, where)

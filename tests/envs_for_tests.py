@@ -100,6 +100,6 @@ class HangingToyEnv(ToyOrderEnv):
         HangingToyEnv.steps_in_process += 1
         worker = multiprocessing.parent_process() is not None
         if marker and worker and HangingToyEnv.steps_in_process >= self.after:
-            Path(marker).touch()
+            Path(marker).write_text(str(os.getpid()))  # the worker a test may watch end
             time.sleep(600)
         return super().step(action)

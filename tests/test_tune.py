@@ -97,6 +97,60 @@ def _kill_mid_trial(spec, out) -> optuna.trial.FrozenTrial:
     return running[0]
 
 
+def test_ctrl_c_fails_this_commands_trial_and_ends_its_worker(tmp_path):
+    spec = write_spec(
+        tmp_path,
+        GRID_SPEC.replace("posetsearch.envs.toy:ToyOrderEnv", "envs_for_tests:HangingToyEnv"),
+    )
+    out, marker = tmp_path / "study", tmp_path / "hanging"
+    path = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH")) if p)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "posetsearch", "tune", str(spec), "--out", str(out), "-q"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        env={**os.environ, "HANG_MARKER": str(marker), "PYTHONPATH": path},
+    )
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and proc.poll() is None and not marker.exists():
+        time.sleep(0.1)
+    time.sleep(0.2)  # the pid is written
+    try:
+        assert marker.exists(), proc.stderr.read()[-2000:] if proc.poll() is not None else ""
+        worker = int(marker.read_text())
+        os.kill(proc.pid, signal.SIGINT)  # the driver only, as Ctrl-C in a terminal would not
+        _, err = proc.communicate(timeout=60)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    study = optuna.load_study(study_name="tunetoy", storage=f"sqlite:///{out / 'study.db'}")
+    (trial,) = [t for t in study.get_trials() if "driver" in t.user_attrs]
+    assert trial.state == optuna.trial.TrialState.FAIL
+    assert trial.user_attrs["fail_reason"] == "interrupted (Ctrl-C)"
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and Path(f"/proc/{worker}").exists():
+        time.sleep(0.1)
+    assert not Path(f"/proc/{worker}").exists()  # the hanging worker ended with the driver
+
+
+def test_ctrl_c_leaves_other_machines_trials_running(tmp_path):
+    from posetsearch.tuning.study import fail_running
+
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    study = optuna.create_study(study_name="s", storage=url)
+    mine, theirs = study.ask(), study.ask()
+    mine.set_user_attr("driver", "me")
+    theirs.set_user_attr("driver", "another machine")
+    fail_running(study._storage, "s", "interrupted (Ctrl-C)", "me")
+    states = {t.number: t.state for t in optuna.load_study(study_name="s", storage=url).trials}
+    assert states == {
+        mine.number: optuna.trial.TrialState.FAIL,
+        theirs.number: optuna.trial.TrialState.RUNNING,
+    }
+
+
 def test_a_killed_study_resumes_to_completion(tmp_path, capsys):
     spec = write_spec(
         tmp_path,

@@ -102,6 +102,7 @@ def objective(trial: Any, ctx: dict[str, Any]) -> Any:
     spec: Spec = ctx["spec"]
     search = spec.search
     mark_started(trial)
+    trial.set_user_attr("driver", ctx.get("driver", ""))  # the command that runs it (Ctrl-C)
     fail_silent_trials(trial.study, 2 * search.heartbeat)
     if not admitted(trial, search.trials):
         trial.set_user_attr("skipped", "the study already has its trials")

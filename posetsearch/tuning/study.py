@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
-import time
+import secrets
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -17,7 +16,7 @@ from ..spec import (
 from .outputs import TuneResult, write_outputs
 from .reference import study_reference
 from .storage import directions, open_storage
-from .workers import run_on_ray, study_worker
+from .workers import run_workers
 
 
 def run_tune(
@@ -30,7 +29,8 @@ def run_tune(
     quiet: bool = False,
     argv: Sequence[str] | None = None,
 ) -> TuneResult:
-    """Create or resume the study, run ``workers`` local processes, write the outputs."""
+    """Create or resume the study, run ``workers`` workers (local processes or Ray tasks),
+    write the outputs."""
     import optuna
 
     from ..planner import make_plan
@@ -70,6 +70,9 @@ def run_tune(
         if search.objective == "stability"
         else None
     )
+    # this command's token on each trial its workers run: Ctrl-C fails those trials only,
+    # not the ones other machines are running on the same storage
+    driver = secrets.token_hex(8)
     payloads = [
         {
             "spec": spec.model_dump(mode="json"),
@@ -77,33 +80,24 @@ def run_tune(
             "url": url,
             "study": name,
             "reference": reference,
+            "driver": driver,
         }
         for _ in range(workers)
     ]
-    if spec.executor == "ray":
-        run_on_ray(spec, payloads, quiet)
-        return write_outputs(spec, store, url, name, out_dir)
-    ctx = mp.get_context("spawn")
-    for p in payloads:  # each worker ends with this process (processes.die_with_parent)
-        p["parent_pid"] = os.getpid()
-    procs = [ctx.Process(target=study_worker, args=(p,)) for p in payloads]
-    for proc in procs:
-        proc.start()
-    shown = ""
+    if not quiet:
+        where = "on Ray" if spec.executor == "ray" else "in local processes"
+        sys.stderr.write(f"posetsearch tune: {workers} worker(s) {where}\n")
+    shown = [""]
+
+    def poll() -> None:
+        if not quiet:
+            shown[0] = print_progress(store, name, search.trials, shown[0])
+
     try:
-        while any(p.is_alive() for p in procs):
-            time.sleep(1.0)
-            if not quiet:
-                shown = print_progress(store, name, search.trials, shown)
+        run_workers(spec, payloads, poll)
     except KeyboardInterrupt:
-        for proc in procs:
-            proc.terminate()
-        for proc in procs:
-            proc.join()
-        fail_running(store, name, "interrupted (Ctrl-C)")
+        fail_running(store, name, "interrupted (Ctrl-C)", driver)
         raise
-    for proc in procs:
-        proc.join()
     return write_outputs(spec, store, url, name, out_dir)
 
 
@@ -123,12 +117,15 @@ def print_progress(store: Any, name: str, total: int, shown: str) -> str:
     return line
 
 
-def fail_running(store: Any, name: str, reason: str) -> None:
-    """Ctrl-C: the trials this process ran are failed, so the storage stays consistent."""
+def fail_running(store: Any, name: str, reason: str, driver: str) -> None:
+    """Ctrl-C: the running trials of this command's workers (``driver`` token) are failed,
+    so the storage stays consistent; other machines' trials are left running."""
     import optuna
     from optuna.trial import TrialState
 
     s = optuna.load_study(study_name=name, storage=store)
     for t in s.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        if t.user_attrs.get("driver") != driver:
+            continue
         store.set_trial_user_attr(t._trial_id, "fail_reason", reason)
         store.set_trial_state_values(t._trial_id, TrialState.FAIL)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -14,14 +15,11 @@ from .objective import NotFiniteObjective, SkippedTrial, objective
 from .storage import make_sampler, open_storage, process_id
 
 
-def study_worker(payload: dict[str, Any]) -> None:
-    """One local worker process: optimise until the study has its trials."""
+def study_worker(payload: dict[str, Any], progress: Any = None) -> None:
+    """Executor entry point (a local worker process or a Ray task): optimise until the study
+    has its trials. ``progress`` is not used: the driver reads the count from the storage."""
     import optuna
 
-    from ..processes import die_with_parent
-
-    if payload.get("parent_pid"):
-        die_with_parent(payload["parent_pid"])
     warnings.filterwarnings("ignore")
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # reasons go to user_attrs instead
     spec = Spec.model_validate(payload["spec"])
@@ -42,6 +40,7 @@ def study_worker(payload: dict[str, Any]) -> None:
         "out": payload["out"],
         "reference": payload["reference"],
         "process": me,
+        "driver": payload.get("driver", ""),
     }
     # Optuna's GridSampler stops the study once every grid point has a finished trial, and
     # FAIL counts as finished: after a killed trial it stops before that point's retry (a
@@ -56,31 +55,27 @@ def study_worker(payload: dict[str, Any]) -> None:
             break
 
 
-def tune_worker_job(payload: dict[str, Any], progress: Any = None) -> None:
-    """Executor entry point: one study worker (``study_worker``) as a Ray task."""
-    payload = {k: v for k, v in payload.items() if k != "resume"}
-    study_worker(payload)
-
-
-def run_on_ray(spec: Spec, payloads: list[dict[str, Any]], quiet: bool) -> None:
-    """``--workers`` study workers as Ray tasks (each asks for train.threads CPUs, 1 by
-    default); they share the study through its storage."""
-    import sys
-
+def run_workers(
+    spec: Spec, payloads: list[dict[str, Any]], poll: Callable[[], None] | None = None
+) -> None:
+    """The study's workers through the spec's executor: local processes (even one, so that
+    the driver can watch the study and stop them on Ctrl-C) or Ray tasks (each asks for
+    train.threads CPUs, 1 by default, and a GPU on CUDA). They share the study through its
+    storage; ``poll`` runs in the driver while they work."""
     from ..executors import Job, make_executor
 
-    if not quiet:
-        sys.stderr.write(f"posetsearch tune: {len(payloads)} worker(s) on Ray\n")
     executor = make_executor(
-        "ray",
+        spec.executor,
         len(payloads),
         quiet=True,
         address=spec.ray_address,
         threads=spec.train.threads or 1,
         device=spec.device,
         where="--executor",
+        processes=True,
     )
-    executor.run([Job(f"worker {i}", tune_worker_job, p) for i, p in enumerate(payloads)])
+    jobs = [Job(f"worker {i}", study_worker, p) for i, p in enumerate(payloads)]
+    executor.run(jobs, poll=poll)
 
 
 def retry_pending(study: Any, n_trials: int) -> bool:
