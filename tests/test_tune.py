@@ -250,16 +250,29 @@ def test_a_trial_killed_before_its_first_heartbeat_is_failed_and_retried(tmp_pat
     assert killed.user_attrs["fail_reason"] == "killed before its first heartbeat"
 
 
-def test_two_machines_on_one_study_share_the_reference_and_every_structure(tmp_path):
+POSTGRES = pytest.param(
+    "postgresql",
+    marks=pytest.mark.skipif(
+        not os.environ.get("POSETSEARCH_TEST_POSTGRES"),
+        reason="set POSETSEARCH_TEST_POSTGRES to a PostgreSQL URL (.ci/run does)",
+    ),
+)
+
+
+@pytest.mark.parametrize("backend", ["sqlite", POSTGRES])
+def test_two_machines_on_one_study_share_the_reference_and_every_structure(tmp_path, backend):
     """Two `tune` commands (as on two machines: each its own out folder) on one storage:
     distinct process numbers and sampler seeds, one reference inferred for both, and each
     machine's best/ holds every best trial's structure, whoever ran it."""
     spec = write_spec(tmp_path, TUNE_SPEC.replace("trials: 3", "trials: 4"))
-    url = f"sqlite:///{tmp_path / 'shared.db'}"
+    if backend == "sqlite":
+        url, name = f"sqlite:///{tmp_path / 'shared.db'}", "tunetoy"
+    else:  # a fresh study on the shared server
+        url, name = os.environ["POSETSEARCH_TEST_POSTGRES"], f"two{os.getpid()}{time.time_ns()}"
     procs = [
         subprocess.Popen(
             [sys.executable, "-m", "posetsearch", "tune", str(spec), "--storage", url]
-            + ["--out", str(tmp_path / machine), "-q"],
+            + ["--study", name, "--out", str(tmp_path / machine), "-q"],
             stderr=subprocess.PIPE,
             text=True,
         )
@@ -268,19 +281,19 @@ def test_two_machines_on_one_study_share_the_reference_and_every_structure(tmp_p
     for proc in procs:
         _, err = proc.communicate(timeout=600)
         assert proc.returncode == 0, err
-    done = finished(url)
+    done = finished(url, name)
     assert len(done) == 4
     processes = {t.user_attrs["process"] for t in done}
     seeds = {t.user_attrs["process"]: t.user_attrs["sampler_seed"] for t in done}
     assert len(set(seeds.values())) == len(seeds)  # one seed per process
     points = [(t.params["k"], t.params["agent.lr"]) for t in done]
     assert len(set(points)) == len(points)  # no two processes proposed the same point
-    claims = optuna.load_study(study_name="tunetoy:reference", storage=url).get_trials()
+    claims = optuna.load_study(study_name=f"{name}:reference", storage=url).get_trials()
     computed = [c for c in claims if c.state == optuna.trial.TrialState.COMPLETE]
     assert len(claims) == 2 and computed  # both asked; one inferred it, the other read it
     assert sum((tmp_path / m / "reference" / "structure.json").exists() for m in "ab") == 1
     assert processes <= {0, 1, 2, 3}
-    best = optuna.load_study(study_name="tunetoy", storage=url).best_trials
+    best = optuna.load_study(study_name=name, storage=url).best_trials
     for machine in ("a", "b"):
         names = {p.name for p in (tmp_path / machine / "best").glob("trial_*.json")}
         assert names == {f"trial_{t.number}.json" for t in best}
