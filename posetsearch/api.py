@@ -17,6 +17,7 @@ from .planner import Plan, make_plan
 from .spec import Spec
 from .structure import Structure, read_structure_file
 from .structure import load_structure as load_structure_file
+from .summaries import TrainSummary
 
 if TYPE_CHECKING:
     from .comparison import CompareResult
@@ -76,17 +77,17 @@ def plan(spec: SpecLike, overrides: Sequence[str] = (), out: Path | None = None)
 class TrainResult:
     out_dir: Path
     structure: Structure
-    summary: dict[str, Any]
+    summary: TrainSummary
 
     def render(self) -> str:
         s = self.summary
-        best = s["best_eval_return"]
+        best = s.best_eval_return
         return "\n".join(
             [
-                f"trained {s['structure']['description']} for {s['steps']:,} steps "
-                f"({s['episodes']} episodes) in {s['wall_seconds']:.0f} s "
-                f"({s['steps_per_second']:.0f} training steps/s)",
-                f"  evaluation return: final {s['final_eval_return']:.1f}, best "
+                f"trained {s.structure.description} for {s.steps:,} steps "
+                f"({s.episodes} episodes) in {s.wall_seconds:.0f} s "
+                f"({s.steps_per_second:.0f} training steps/s)",
+                f"  evaluation return: final {s.final_eval_return:.1f}, best "
                 + (f"{best:.1f}" if best is not None else "n/a"),
                 f"  outputs in {self.out_dir}: curve.csv, summary.json, checkpoint.pt (last), "
                 "best.pt (best evaluation)",

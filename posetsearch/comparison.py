@@ -16,7 +16,6 @@ with the same out folder, and an interrupted one (killed, crashed) continues fro
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from collections.abc import Sequence
@@ -31,6 +30,7 @@ from .errors import PosetsearchError
 from .planner import Plan, make_plan
 from .spec import Spec
 from .structure import Structure, load_structure
+from .summaries import Evaluation, TrainedStructure, TrainSummary
 
 DEFAULT = ("parallel", "sequential", "independent", "inferred", "inverse")
 
@@ -74,7 +74,7 @@ def resolve_structures(
     return out
 
 
-def _ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> dict[str, Any]:
+def _ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> TrainSummary:
     """DDPG from stable-baselines3 on the continuous env, recorded like our runs."""
     from stable_baselines3 import DDPG
     from stable_baselines3.common.callbacks import BaseCallback
@@ -145,24 +145,24 @@ def _ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> dict[str, Any
     final = evaluate(model)
     evals.append((len(rows), steps, final))
     atomic_write_csv(out_dir / "curve.csv", CURVE_HEADER, rows)
-    summary = {
-        "steps": steps,
-        "episodes": len(rows),
-        "wall_seconds": round(time.perf_counter() - started, 3),
-        "eval_seconds": round(clock["eval"], 3),
-        "steps_per_second": round(steps / max(wall - clock["eval"], 1e-9), 2),
-        "final_eval_return": final,
-        "best_eval_return": max(e[2] for e in evals),
-        "evaluations": [{"episode": e, "step": s, "return": r} for e, s, r in evals],
-        "structure": {"description": "DDPG (stable-baselines3)", "label": "ddpg", "levels": []},
-        "seed": seed,
-        "spec": spec.model_dump(mode="json"),
-    }
-    atomic_write_json(out_dir / "summary.json", summary)
+    summary = TrainSummary(
+        steps=steps,
+        episodes=len(rows),
+        wall_seconds=round(time.perf_counter() - started, 3),
+        eval_seconds=round(clock["eval"], 3),
+        steps_per_second=round(steps / max(wall - clock["eval"], 1e-9), 2),
+        final_eval_return=final,
+        best_eval_return=max(e[2] for e in evals),
+        evaluations=[Evaluation(episode=e, step=s, ret=r) for e, s, r in evals],
+        structure=TrainedStructure(description="DDPG (stable-baselines3)", label="ddpg"),
+        seed=seed,
+        spec=spec.model_dump(mode="json"),
+    )
+    atomic_write_json(out_dir / "summary.json", summary.to_json())
     return summary
 
 
-def compare_job(payload: dict[str, Any], progress: Any = None) -> tuple[str, int, dict[str, Any]]:
+def compare_job(payload: dict[str, Any], progress: Any = None) -> tuple[str, int, TrainSummary]:
     """Executor entry point: one (structure, seed) run into its folder (plain-data
     arguments)."""
     from .stage2 import train_run
@@ -218,12 +218,12 @@ class CompareResult:
         return "\n".join(lines)
 
 
-def aggregate(labels: Sequence[str], summaries: dict[tuple[str, int], dict]) -> list[dict]:
+def aggregate(labels: Sequence[str], summaries: dict[tuple[str, int], TrainSummary]) -> list[dict]:
     """Paper Table 2: per structure, the maximum over evaluation points of the mean over seeds."""
     table = []
     for label in labels:
         runs = [s for (lab, _), s in sorted(summaries.items()) if lab == label]
-        per_seed = [[e["return"] for e in s["evaluations"]] for s in runs]
+        per_seed = [[e.ret for e in s.evaluations] for s in runs]
         n = min(len(p) for p in per_seed)
         grid = np.array([p[:n] for p in per_seed])  # seeds x evaluation points
         mean, std = grid.mean(axis=0), grid.std(axis=0)
@@ -231,13 +231,13 @@ def aggregate(labels: Sequence[str], summaries: dict[tuple[str, int], dict]) -> 
         table.append(
             {
                 "structure": label,
-                "description": runs[0]["structure"]["description"],
+                "description": runs[0].structure.description,
                 "seeds": len(runs),
                 "max_mean_eval_return": float(mean[k]),
                 "std_at_max": float(std[k]),
-                "final_mean_eval_return": float(np.mean([s["final_eval_return"] for s in runs])),
-                "mean_steps_per_second": float(np.mean([s["steps_per_second"] for s in runs])),
-                "mean_wall_seconds": float(np.mean([s["wall_seconds"] for s in runs])),
+                "final_mean_eval_return": float(np.mean([s.final_eval_return for s in runs])),
+                "mean_steps_per_second": float(np.mean([s.steps_per_second for s in runs])),
+                "mean_wall_seconds": float(np.mean([s.wall_seconds for s in runs])),
             }
         )
     return table
@@ -302,7 +302,7 @@ def run_compare(
                 run_dirs[(label, seed)] = run_dir
                 done = run_dir / "summary.json"
                 if done.exists():
-                    summaries[(label, seed)] = json.loads(done.read_text(encoding="utf-8"))
+                    summaries[(label, seed)] = TrainSummary.read(done)
                     continue
                 jobs.append(
                     {
@@ -344,13 +344,13 @@ def _run_all(
 
     from .executors import Job, make_executor
 
-    def report(_job: Job, result: tuple[str, int, dict]) -> None:
+    def report(_job: Job, result: tuple[str, int, TrainSummary]) -> None:
         label, seed, s = result
         summaries[(label, seed)] = s
         if not quiet:
             sys.stderr.write(
-                f"  done {label} seed {seed}: best eval {s['best_eval_return']:.1f}, "
-                f"{s['steps_per_second']:.0f} steps/s, {s['wall_seconds']:.0f} s "
+                f"  done {label} seed {seed}: best eval {s.best_eval_return:.1f}, "
+                f"{s.steps_per_second:.0f} steps/s, {s.wall_seconds:.0f} s "
                 f"({len(summaries)} runs finished)\n"
             )
 

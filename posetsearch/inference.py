@@ -33,6 +33,7 @@ from .planner import Plan, make_plan
 from .spec import Spec
 from .stage1 import read_series, stage1_job, stage1_payload, stage1_report
 from .structure import Structure, StructureFile, build_file
+from .summaries import ProbeRunSummary
 
 
 def _fmt(value: float | None) -> str:
@@ -44,7 +45,7 @@ class InferResult:
     out_dir: Path
     structure: Structure
     file: StructureFile
-    runs: list[dict[str, Any]]
+    runs: list[ProbeRunSummary]
     wall_seconds: float
     cluster_seconds: float
 
@@ -55,24 +56,22 @@ class InferResult:
             vals = ", ".join(f"{n} ({unc.per_module[n]:.4g})" for n in level)
             lines.append(f"  L{j}: {vals}")
         for r in self.runs:
-            is_ = r["initial_score"]
-            s = r["target_score"]
             flag = {
                 "score": "reached S",
                 "settled": "structure settled",
                 "episodes": "ran its probe.episodes"
-                + ("" if r.get("reached_target") else " (S not reached)"),
+                + ("" if r.reached_target else " (S not reached)"),
                 "budget": "HIT THE STEP BUDGET before the stop rule ended it",
-            }[r["stopped_by"]]
+            }[r.stopped_by]
             lines.append(
-                f"  run {r['run']} (seed {r['seed']}): IS {_fmt(is_)}, S {_fmt(s)}, "
-                f"{r['steps']:,} steps, {r['episodes']} episodes, {r['wall_seconds']:.0f} s, {flag}"
+                f"  run {r.run} (seed {r.seed}): IS {_fmt(r.initial_score)}, "
+                f"S {_fmt(r.target_score)}, {r.steps:,} steps, {r.episodes} episodes, "
+                f"{r.wall_seconds:.0f} s, {flag}"
             )
         extra = self.file.model_dump(mode="json", exclude_none=True)
         clustering = extra.get("clustering", {})
-        stage1 = extra.get("stage1", {})
-        if stage1.get("warning"):
-            lines.append(f"  WARNING: {stage1['warning']}")
+        if self.file.stage1 is not None and self.file.stage1.warning:
+            lines.append(f"  WARNING: {self.file.stage1.warning}")
         lines += [
             f"  elbow: {clustering.get('rule', '')}",
             f"  confidence: {extra.get('confidence', {}).get('verdict', 'n/a')}",
@@ -119,7 +118,7 @@ def _check_lines(confidence: dict[str, Any]) -> list[str]:
 
 def _run_stage1(
     plan: Plan, out_dir: Path, executor: Any, threads: int, resume: bool
-) -> list[dict[str, Any]]:
+) -> list[ProbeRunSummary]:
     """Every probe job through the executor; results in run order."""
     from .executors import Job
 
@@ -222,10 +221,10 @@ def _infer_locked(
     names = plan.names
     series = []
     for r in runs:
-        u_ME = read_series(out_dir / "traces" / f"run_{r['run']}" / "series.csv", names)
+        u_ME = read_series(out_dir / "traces" / f"run_{r.run}" / "series.csv", names)
         if u_ME.shape[1] < 2:
             raise PosetsearchError(
-                f"run {r['run']} finished {u_ME.shape[1]} episode(s) within probe.max_steps "
+                f"run {r.run} finished {u_ME.shape[1]} episode(s) within probe.max_steps "
                 f"({spec.probe.max_steps}); at least 2 are needed to cluster a series",
                 where=spec.where("probe.max_steps"),
             )
@@ -271,7 +270,7 @@ def _infer_locked(
         confidence,
         subsets,
         settled,
-        stage1["runs_at_step_guard"],
+        stage1.runs_at_step_guard,
         names,
     )
     structure = Structure(
@@ -286,7 +285,7 @@ def _infer_locked(
         seeds=[j.seed for j in plan.probe_jobs],
         k=spec.probe.k,
         n=n,
-        runs=runs,
+        runs=[r.to_json() for r in runs],
         wall_seconds=round(time.perf_counter() - started, 3),
         stage1_wall_seconds=round(stage1_seconds, 3),
     )
@@ -323,7 +322,7 @@ def _infer_locked(
         "order": "highest u on top" if top_high else "lowest u on top",
         "seconds": round(cluster_seconds, 3),
     }
-    file_data["stage1"] = stage1
+    file_data["stage1"] = stage1.model_dump(mode="json")
     file_data["confidence"] = assessment.to_json(names)
     file_data["settling"] = [
         {"episodes": t, "agreement": a, "levels": [[names[i] for i in lv] for lv in levels]}

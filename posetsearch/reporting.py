@@ -20,6 +20,7 @@ import numpy as np  # noqa: E402
 from .runs import atomic_write_bytes  # noqa: E402
 from .spec import Spec  # noqa: E402
 from .structure import Structure  # noqa: E402
+from .summaries import TrainSummary  # noqa: E402
 
 
 def save_figure(fig, path: Path) -> None:
@@ -186,7 +187,7 @@ def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
 def plot_curves(
     labels: Sequence[str],
     run_dirs: dict[tuple[str, int], Path],
-    summaries: dict[tuple[str, int], dict],
+    summaries: dict[tuple[str, int], TrainSummary],
     steps: int,
     path: Path,
 ) -> None:
@@ -210,10 +211,10 @@ def plot_curves(
                 mean, std = np.nanmean(c, axis=0), np.nanstd(c, axis=0)
             line = ax1.plot(grid, mean, label=label)[0]
             ax1.fill_between(grid, mean - std, mean + std, alpha=0.2, color=line.get_color())
-        evals = [summaries[k]["evaluations"] for k in keys]
+        evals = [summaries[k].evaluations for k in keys]
         n = min(len(e) for e in evals)
-        xs = np.mean([[p["step"] for p in e[:n]] for e in evals], axis=0)
-        ys = np.array([[p["return"] for p in e[:n]] for e in evals])
+        xs = np.mean([[p.step for p in e[:n]] for e in evals], axis=0)
+        ys = np.array([[p.ret for p in e[:n]] for e in evals])
         line = ax2.plot(xs, ys.mean(axis=0), "o-", ms=3, label=label)[0]
         ax2.fill_between(
             xs, ys.mean(0) - ys.std(0), ys.mean(0) + ys.std(0), alpha=0.2, color=line.get_color()
@@ -233,7 +234,7 @@ def write_report(
     spec: Spec,
     table: list[dict],
     structures: dict,
-    summaries: dict,
+    summaries: dict[tuple[str, int], TrainSummary],
     steps: int,
     seeds: list[int],
     argv: Sequence[str] | None,
@@ -271,7 +272,7 @@ def write_report(
     ]
     for (label, seed), s in sorted(summaries.items()):
         lines.append(
-            f"| {label} | {seed} | {s['steps']:,} | {s['wall_seconds']:.0f} | "
-            f"{s['steps_per_second']:.0f} | {s['best_eval_return']:.1f} |"
+            f"| {label} | {seed} | {s.steps:,} | {s.wall_seconds:.0f} | "
+            f"{s.steps_per_second:.0f} | {s.best_eval_return:.1f} |"
         )
     atomic_write_text(out_dir / "report.md", "\n".join(lines) + "\n")

@@ -8,7 +8,6 @@ stop rule attached, its series streamed to ``traces/run_<i>/`` (METHOD.md sectio
 from __future__ import annotations
 
 import csv
-import json
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,6 +20,8 @@ from .errors import PosetsearchError
 from .planner import Plan, ProbeJob
 from .spec import Spec
 from .structure import parallel
+from .structure.file_model import FileStage1
+from .summaries import ProbeRunSummary
 
 
 def probe_run(
@@ -31,7 +32,7 @@ def probe_run(
     threads: int | None,
     progress: Any = None,
     resume: bool = False,
-) -> dict[str, Any]:
+) -> ProbeRunSummary:
     """One stage-1 run on the parallel structure; series go to ``traces/run_<i>/``.
 
     With ``resume``, a finished run (its ``summary.json`` exists) is returned as it is, and an
@@ -52,7 +53,7 @@ def probe_run(
     summary_path = run_dir / "summary.json"
     ckpt_path = run_dir / "checkpoint.pt"
     if resume and summary_path.exists():
-        return json.loads(summary_path.read_text(encoding="utf-8"))
+        return ProbeRunSummary.read(summary_path)
     run_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     trainer = Trainer(
@@ -114,32 +115,32 @@ def probe_run(
             logger.close()
     stop_rule = rules.get(spec.probe.stop, score)
     stopped_by = spec.probe.stop if stop_rule.reached else "budget"
-    summary = {
-        "run": job.run,
-        "seed": job.seed,
-        "steps": stats.steps,
-        "episodes": stats.episodes,
-        "wall_seconds": round(time.perf_counter() - started, 3),
-        "steps_per_second": round(stats.steps_per_second, 1),
-        "engine": trainer.learner.engine,
-        "initial_score": score.initial_score,
-        "target_score": score.target,
-        "final_score": score.score,
-        "reached_target": score.reached,
-        "stop_rule": spec.probe.stop,
-        "stopped_by": stopped_by,
-        "hit_budget": stopped_by == "budget",
-        "resumed_from_step": int(state["step"]) if state else None,
-        "note": "; ".join([score.note, *notes]).strip("; "),
-    }
-    atomic_write_json(summary_path, summary)
+    summary = ProbeRunSummary(
+        run=job.run,
+        seed=job.seed,
+        steps=stats.steps,
+        episodes=stats.episodes,
+        wall_seconds=round(time.perf_counter() - started, 3),
+        steps_per_second=round(stats.steps_per_second, 1),
+        engine=trainer.learner.engine,
+        initial_score=score.initial_score,
+        target_score=score.target,
+        final_score=score.score,
+        reached_target=score.reached,
+        stop_rule=spec.probe.stop,
+        stopped_by=stopped_by,
+        hit_budget=stopped_by == "budget",
+        resumed_from_step=int(state["step"]) if state else None,
+        note="; ".join([score.note, *notes]).strip("; "),
+    )
+    atomic_write_json(summary_path, summary.to_json())
     # a finished run is never resumed: its checkpoints (replay included) only cost disk
     for leftover in run_dir.glob("checkpoint.pt*"):
         leftover.unlink(missing_ok=True)
     return summary
 
 
-def stage1_job(payload: dict[str, Any], progress: Any = None) -> dict[str, Any]:
+def stage1_job(payload: dict[str, Any], progress: Any = None) -> ProbeRunSummary:
     """Executor entry point: one stage-1 run from plain data (``stage1_payload``)."""
     spec = Spec.model_validate(payload["spec"])
     modules = [ModuleInfo(**m) for m in payload["modules"]]
@@ -170,29 +171,29 @@ def read_series(path: Path, names: Sequence[str]) -> np.ndarray:
     return np.array(rows, dtype=np.float64).T.reshape(len(names), -1)
 
 
-def stage1_report(spec: Spec, runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+def stage1_report(spec: Spec, runs: Sequence[ProbeRunSummary]) -> FileStage1:
     """How stage 1's runs ended: by the stop rule, or at the step guard (``probe.max_steps``)
     before it; written into ``structure.json`` and shown by ``infer``."""
-    at_guard = [r["run"] for r in runs if r["stopped_by"] == "budget"]
-    report: dict[str, Any] = {
-        "stop_rule": spec.probe.stop,
-        "max_steps": spec.probe.max_steps,
-        "runs": len(runs),
-        "ended_by_stop_rule": len(runs) - len(at_guard),
-        "runs_at_step_guard": at_guard,
-        "reached_target": sum(bool(r.get("reached_target")) for r in runs),
-        "warning": None,
-    }
+    at_guard = [r.run for r in runs if r.stopped_by == "budget"]
+    warning = None
     if at_guard and len(at_guard) == len(runs):
-        report["warning"] = (
+        warning = (
             f"every run ({len(runs)}) ended at the step guard probe.max_steps "
             f"({spec.probe.max_steps:,}) before the stop rule '{spec.probe.stop}' ended it: "
             "this structure comes from a stage 1 the stop rule never ended"
         )
     elif at_guard:
-        report["warning"] = (
+        warning = (
             f"{len(at_guard)} of {len(runs)} runs (run {', '.join(map(str, at_guard))}) ended "
             f"at the step guard probe.max_steps ({spec.probe.max_steps:,}) before the stop rule "
             f"'{spec.probe.stop}' ended them"
         )
-    return report
+    return FileStage1(
+        stop_rule=spec.probe.stop,
+        max_steps=spec.probe.max_steps,
+        runs=len(runs),
+        ended_by_stop_rule=len(runs) - len(at_guard),
+        runs_at_step_guard=at_guard,
+        reached_target=sum(r.reached_target for r in runs),
+        warning=warning,
+    )

@@ -15,6 +15,7 @@ from .agent.trainer import PeriodicCheckpoint
 from .envs.make import ModuleInfo
 from .spec import Spec
 from .structure import Structure
+from .summaries import Evaluation, TrainedStructure, TrainSummary
 
 CURVE_HEADER = ["episode", "step", "return", "length", "eval_return"]
 RESUME_FILE = "resume.pt"  # the resumable state of an unfinished run
@@ -111,20 +112,18 @@ def train_run(
     threads: int | None = None,
     callbacks: Sequence[Any] = (),
     resume: bool = False,
-) -> dict[str, Any]:
+) -> TrainSummary:
     """Train ``structure`` for ``steps`` env steps with ``seed``; write the run's files.
 
     With ``resume``, a finished run (``summary.json``) is returned as it is and an unfinished
     one continues from its ``resume.pt``: same curve, same final weights as without the crash.
     """
-    import json
-
     from .agent.trainer import Trainer
     from .runs import atomic_write_csv, atomic_write_json, has_checkpoint, load_checkpoint
 
     out_dir = Path(out_dir)
     if resume and (out_dir / "summary.json").exists():
-        return json.loads((out_dir / "summary.json").read_text(encoding="utf-8"))
+        return TrainSummary.read(out_dir / "summary.json")
     started = time.perf_counter()
     trainer = Trainer(spec, modules, structure, seed=seed, threads=threads or spec.train.threads)
     recorder = CurveRecorder()
@@ -175,29 +174,29 @@ def train_run(
     evaluations = [tuple(e) for e in prior["evaluations"]] + stats.evaluations
     evals = [e[2] for e in evaluations]
     train_seconds = prior["train_seconds"] + stats.train_seconds
-    summary = {
-        "steps": stats.steps,
-        "episodes": stats.episodes,
-        "wall_seconds": round(time.perf_counter() - started, 3),
-        "train_seconds": round(train_seconds, 3),
-        "eval_seconds": round(prior["eval_seconds"] + stats.eval_seconds, 3),
-        "steps_per_second": round(stats.steps / train_seconds, 2) if train_seconds else 0.0,
-        "final_eval_return": final,
-        "best_eval_return": max(evals),
-        "evaluations": [{"episode": e, "step": s, "return": r} for e, s, r in evaluations],
-        "structure": {
-            "description": structure.describe(),
-            "label": structure.label,
-            "levels": [list(level) for level in structure.levels],
-            "independent": structure.independent,
-        },
-        "seed": seed,
-        "device": str(trainer.device),
-        "engine": trainer.learner.engine,
-        "resumed_from_step": resumed_from,
-        "spec": spec.model_dump(mode="json"),
-    }
-    atomic_write_json(out_dir / "summary.json", summary)
+    summary = TrainSummary(
+        steps=stats.steps,
+        episodes=stats.episodes,
+        wall_seconds=round(time.perf_counter() - started, 3),
+        train_seconds=round(train_seconds, 3),
+        eval_seconds=round(prior["eval_seconds"] + stats.eval_seconds, 3),
+        steps_per_second=round(stats.steps / train_seconds, 2) if train_seconds else 0.0,
+        final_eval_return=final,
+        best_eval_return=max(evals),
+        evaluations=[Evaluation(episode=e, step=s, ret=r) for e, s, r in evaluations],
+        structure=TrainedStructure(
+            description=structure.describe(),
+            label=structure.label,
+            levels=[list(level) for level in structure.levels],
+            independent=structure.independent,
+        ),
+        seed=seed,
+        device=str(trainer.device),
+        engine=trainer.learner.engine,
+        resumed_from_step=resumed_from,
+        spec=spec.model_dump(mode="json"),
+    )
+    atomic_write_json(out_dir / "summary.json", summary.to_json())
     # a finished run is never resumed: its replay copy only costs disk
     for leftover in out_dir.glob(RESUME_FILE + "*"):
         leftover.unlink(missing_ok=True)

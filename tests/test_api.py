@@ -55,7 +55,7 @@ def test_infer_then_train_from_python_on_a_tiny_spec(tmp_path):
         steps=300,
         quiet=True,
     )
-    assert trained.summary["steps"] == 300 and trained.structure.levels[0] == ("lead",)
+    assert trained.summary.steps == 300 and trained.structure.levels[0] == ("lead",)
     score = posetsearch.evaluate(tmp_path / "t", episodes=2, checkpoint="last")
     assert len(score.returns) == 2 and score.mean == sum(score.returns) / 2
     exported = posetsearch.export(tmp_path / "t", tmp_path / "policy.pt")

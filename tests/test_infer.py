@@ -159,7 +159,7 @@ def test_resume_of_a_finished_inference_clusters_it_again_with_new_options(tmp_p
     data = json.loads((out / "structure.json").read_text())
     assert data["clustering"]["align"] == "truncate" and data["clustering"]["elbow"] == "explained"
     assert (out / "traces/run_0/series.csv").read_text() == series  # stage 1 not repeated
-    assert [r["steps"] for r in second.runs] == [r["steps"] for r in first.runs]
+    assert [r.steps for r in second.runs] == [r.steps for r in first.runs]
     # a change stage 1 depends on is still refused
     other = load_spec(write_spec(tmp_path, TOY_SPEC), ["agent.lr=0.01"])
     with pytest.raises(Exception, match="agent"):
@@ -180,6 +180,6 @@ def test_a_fixed_episode_count_ends_every_run_there(tmp_path):
         ["probe.stop=episodes", "probe.episodes=30", "cluster.bootstrap=0", "cluster.settling=0"],
     )
     result = infer(spec, out=tmp_path / "e", workers=1, quiet=True)
-    assert [r["episodes"] for r in result.runs] == [30, 30]
-    assert all(r["stopped_by"] == "episodes" for r in result.runs)
+    assert [r.episodes for r in result.runs] == [30, 30]
+    assert all(r.stopped_by == "episodes" for r in result.runs)
     assert result.file.stage1.runs_at_step_guard == []

@@ -48,8 +48,8 @@ def random_return(episodes: int = 30, seed: int = 0) -> float:
 def test_branching_ddqn_beats_random_on_hopper(tmp_path, structure, engine):
     spec = load_spec(write_spec(tmp_path, LEARN), [f"agent.engine={engine}"])
     result = train(spec, structure, out=tmp_path / "out", quiet=True)
-    assert result.summary["engine"] == ("autograd" if engine == "autograd" else "manual")
+    assert result.summary.engine == ("autograd" if engine == "autograd" else "manual")
     baseline = random_return()
-    final = result.summary["final_eval_return"]
+    final = result.summary.final_eval_return
     assert final > baseline + 50, (final, baseline)  # random is about 17
-    assert result.summary["steps"] == 10000
+    assert result.summary.steps == 10000

@@ -140,6 +140,9 @@ class FileStage1(_FileModel):
     runs_at_step_guard: list[int] = Field(
         default_factory=list, description="Runs the step guard ended before the stop rule."
     )
+    ended_by_stop_rule: int | None = Field(default=None, ge=0)
+    reached_target: int | None = Field(default=None, ge=0, description="Runs that reached S.")
+    warning: str | None = Field(default=None, description="Runs the stop rule never ended.")
 
 
 class FileProvenance(_FileModel):

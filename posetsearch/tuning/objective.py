@@ -128,7 +128,7 @@ def objective(trial: Any, ctx: dict[str, Any]) -> Any:
             agree.append(agreement(res.structure.levels, ctx["reference"]))
             if r == 0:  # in the study, so that best/ is complete on any machine
                 trial.set_user_attr("structure", res.file.model_dump(mode="json"))
-            steps.append(sum(run["steps"] for run in res.runs))
+            steps.append(sum(run.steps for run in res.runs))
         trial.set_user_attr("levels", levels)
         trial.set_user_attr("agreements", agree)
         values = (float(np.mean(agree)), float(np.mean(steps)))
@@ -150,7 +150,7 @@ def objective(trial: Any, ctx: dict[str, Any]) -> Any:
             train_dir,
             callbacks=[PruningCallback(trial)],
         )
-        values = (float(summary["final_eval_return"]),)
+        values = (float(summary.final_eval_return),)
     if not all(math.isfinite(v) for v in values):
         trial.set_user_attr("fail_reason", f"objective is not finite: {values}")
         raise NotFiniteObjective(values)

@@ -1,0 +1,78 @@
+"""What one run reports when it ends: the ``summary.json`` of a stage-1 run and of a training
+run, as typed values (each stage reads the fields it needs by name, and a summary written by
+an older build is read with its missing fields at their defaults)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Summary = TypeVar("Summary", bound="_Summary")
+
+
+class _Summary(BaseModel):
+    # extra="allow": a summary written by a newer build keeps its fields when read here
+    model_config = ConfigDict(extra="allow", frozen=True, populate_by_name=True)
+
+    def to_json(self) -> dict[str, Any]:
+        return self.model_dump(mode="json", by_alias=True)
+
+    @classmethod
+    def read(cls: type[Summary], path: Path) -> Summary:
+        return cls.model_validate_json(Path(path).read_text(encoding="utf-8"))
+
+
+class ProbeRunSummary(_Summary):
+    """A stage-1 run (``traces/run_<i>/summary.json``)."""
+
+    run: int
+    seed: int
+    steps: int
+    episodes: int
+    wall_seconds: float
+    steps_per_second: float
+    engine: str | None = None
+    initial_score: float | None = None
+    target_score: float | None = None
+    final_score: float | None = None
+    reached_target: bool = False
+    stop_rule: str = "score"
+    stopped_by: str = "score"  # the stop rule's name, or "budget" (the step guard)
+    hit_budget: bool = False
+    resumed_from_step: int | None = None
+    note: str = ""
+
+
+class Evaluation(_Summary):
+    episode: int
+    step: int
+    ret: float | None = Field(alias="return")  # "return" is a Python keyword
+
+
+class TrainedStructure(_Summary):
+    description: str
+    label: str | None = None
+    levels: list[list[str]] = []
+    independent: bool = False
+
+
+class TrainSummary(_Summary):
+    """A training run (``train``'s and each ``compare`` run's ``summary.json``)."""
+
+    steps: int
+    episodes: int
+    wall_seconds: float
+    train_seconds: float | None = None
+    eval_seconds: float = 0.0
+    steps_per_second: float
+    final_eval_return: float | None
+    best_eval_return: float | None
+    evaluations: list[Evaluation] = []
+    structure: TrainedStructure
+    seed: int
+    device: str | None = None
+    engine: str | None = None
+    resumed_from_step: int | None = None
+    spec: dict[str, Any] = {}
