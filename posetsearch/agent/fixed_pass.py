@@ -151,23 +151,23 @@ class FixedBackward:
         m, k, width = net.m, net.k, net.first_width
         self.dz = dz = empty(m, b, k)  # the gradient at every module's Q-vectors
         steps: list[Callable[[], object]] = []
-        first = fwd.first_all[:b]
-        first_bmh = first.view(b, m, -1)
+        first_BF = fwd.first_all[:b]
+        first_BMH = first_BF.view(b, m, -1)
         for i in range(len(weights.layers) - 1, -1, -1):
             w = weights.layers[i][0]
-            h = fwd.mid(i - 1)[:, :b] if i else first_bmh.transpose(0, 1)
+            h_MBH = fwd.mid(i - 1)[:, :b] if i else first_BMH.transpose(0, 1)
             gw, gb = layer_slots[i]
-            steps.append(bound(torch.bmm, h.transpose(1, 2), dz, out=gw))
+            steps.append(bound(torch.bmm, h_MBH.transpose(1, 2), dz, out=gw))
             steps.append(bound(torch.sum, dz, 1, keepdim=True, out=gb))
             dh = empty(m, b, w.shape[1])
             steps.append(bound(torch.bmm, dz, w.transpose(1, 2), out=dh))
             if i:
                 dz = empty(m, b, w.shape[1])
-                steps.append(bound(_relu_grad_into, dh, h, 0, grad_input=dz))
+                steps.append(bound(_relu_grad_into, dh, h_MBH, 0, grad_input=dz))
             else:  # into the wide layout (B, M*H) the first layer's product takes
                 wide = empty(b, m, w.shape[1])
                 steps.append(
-                    bound(_relu_grad_into, dh.transpose(0, 1), first_bmh, 0, grad_input=wide)
+                    bound(_relu_grad_into, dh.transpose(0, 1), first_BMH, 0, grad_input=wide)
                 )
                 dz = wide.view(b, -1)
         if not weights.layers:  # no hidden layer: the Q-vectors are the wide first layer

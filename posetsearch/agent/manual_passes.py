@@ -323,24 +323,24 @@ class ManualPasses:
         n_layers = len(weights.layers)
         for i in range(n_layers - 1, -1, -1):
             if i:
-                h = on.mid(i - 1)[:, :b]
+                h_MBH = on.mid(i - 1)[:, :b]
             elif wide:
-                h_wide = first[:b]
-                h = h_wide.view(b, online.m, -1).transpose(0, 1)
+                h_BF = first[:b]
+                h_MBH = h_BF.view(b, online.m, -1).transpose(0, 1)
             else:
-                h = first[:, :b]
-            _layer_grads(h, dz, self._layer_slots[i][0])
+                h_MBH = first[:, :b]
+            _layer_grads(h_MBH, dz, self._layer_slots[i][0])
             dh = _input_grad(dz, weights.layers[i][0])
             if i == 0 and wide:  # ReLU's backward into the contiguous wide layout (B, M*H):
-                # its output takes h_wide's layout, so the transpose costs no copy
-                h_bmh = h_wide.view(b, online.m, -1)
-                dz = _threshold_backward(dh.transpose(0, 1), h_bmh, 0).reshape(b, -1)
+                # its output takes h_BF's layout, so the transpose costs no copy
+                h_BMH = h_BF.view(b, online.m, -1)
+                dz = _threshold_backward(dh.transpose(0, 1), h_BMH, 0).reshape(b, -1)
             else:
-                dz = _threshold_backward(dh, h, 0)
+                dz = _threshold_backward(dh, h_MBH, 0)
         if wide and not n_layers:  # no hidden layer: the Q-vectors are the wide first layer
             dz = dz.transpose(0, 1).reshape(b, -1)
-        x = on.trunk_out[:b] if wide else on.trunk_out[:, :b]
-        _layer_grads(x, dz, self._first_slots[0])
+        trunk_BH = on.trunk_out[:b] if wide else on.trunk_out[:, :b]
+        _layer_grads(trunk_BH, dz, self._first_slots[0])
         width = online.first_width
         below = zip(online.level_offsets[1:], on.softs, self._reads_slots, strict=True)
         for off, soft, (gw, _) in below:  # the rows through which the modules below read
@@ -358,10 +358,10 @@ class ManualPasses:
         outputs = [*trunk_inputs[1:], trunk_output]
         grouped = self.online.independent
         for i in range(len(trunk_inputs) - 1, -1, -1):
-            out, x = outputs[i], trunk_inputs[i]
-            out, x = (out[:, :b], x[:, :b]) if grouped else (out[:b], x[:b])
-            dz = _threshold_backward(dh, out, 0)
-            _layer_grads(x, dz, self._trunk_slots[i][0])
+            out_BH, in_BH = outputs[i], trunk_inputs[i]
+            out_BH, in_BH = (out_BH[:, :b], in_BH[:, :b]) if grouped else (out_BH[:b], in_BH[:b])
+            dz = _threshold_backward(dh, out_BH, 0)
+            _layer_grads(in_BH, dz, self._trunk_slots[i][0])
             if i:
                 dh = _input_grad(dz, weights[i][0])
 

@@ -428,68 +428,71 @@ def forward_pass(
     those products and the Q-vectors into shared tensors instead of joining them at the end.
     ReLUs run in place on matmul outputs, which autograd does not keep. The update's passes
     run the same products from buffers made once (fixed_pass.py)."""
+    # suffixes: N rows, H a layer's width, M modules, F = M x W first-layer units (W each),
+    # K bins; with ``independent`` the trunk's h_NH is (M, N, H), one trunk per module
     n = obs.shape[0]
-    h = obs.unsqueeze(0).expand(net.m, *obs.shape) if net.independent else obs
+    h_NH = obs.unsqueeze(0).expand(net.m, *obs.shape) if net.independent else obs
     out = ForwardPass(mids=[[] for _ in weights.layers[1:]])
     for i, (w, bias) in enumerate(weights.trunk):
-        out.trunk_inputs.append(h)
-        h = _linear(h, w, bias).relu_()
+        out.trunk_inputs.append(h_NH)
+        h_NH = _linear(h_NH, w, bias).relu_()
         if net.layer_norm:
-            h = net.trunk_norms[i](h)
-    out.trunk_out = h
-    first = _linear(h, *weights.first)
+            h_NH = net.trunk_norms[i](h_NH)
+    out.trunk_out = h_NH
+    first_NF = _linear(h_NH, *weights.first)
     hidden = bool(weights.layers)
     n_levels = len(net.level_sizes)
     stacked = inplace and n_levels > 1
     if stacked:
-        out.first_all = first
-        out.q_all = q_all = torch.empty((net.m, n, net.k), device=obs.device, dtype=obs.dtype)
+        out.first_all = first_NF
+        out.q_all = q_MNK = torch.empty((net.m, n, net.k), device=obs.device, dtype=obs.dtype)
     width = net.first_width
-    rest = first  # the first layers of this level and every level below, so far
+    pre_NF = first_NF  # the first layers of this level and every level below, so far
     levels = zip(net.level_offsets, net.level_sizes, weights.level_layers, strict=True)
     for j, (off, m_j, level_layers) in enumerate(levels):
-        z = rest if n_levels == 1 else rest[:, : m_j * width]
+        first_NW = pre_NF if n_levels == 1 else pre_NF[:, : m_j * width]
         if hidden:
-            z = z.relu_()
-        out.firsts.append(z)
+            first_NW = first_NW.relu_()
+        out.firsts.append(first_NW)
         if level_layers and level_layers[0][0].dim() == 2:  # one module, one further layer
-            (w, bias), target = level_layers[0], q_all[off] if stacked else None
-            x = torch.addmm(bias, z, w, out=target) if stacked else torch.addmm(bias, z, w)
+            (w, bias), target = level_layers[0], q_MNK[off] if stacked else None
+            q_NK = torch.addmm(bias, first_NW, w, out=target)
             if net.level_padded[j]:
-                x = x.masked_fill_(net.pad_mask[off], float("-inf"))
-            out.level_qs.append(x if stacked else x.unsqueeze(0))
+                q_NK = q_NK.masked_fill_(net.pad_mask[off], float("-inf"))
+            out.level_qs.append(q_NK if stacked else q_NK.unsqueeze(0))
             if j < n_levels - 1:  # its softmax has the (N, K) layout the levels below read
-                soft = torch.softmax(x if stacked else x.detach(), dim=-1)
-                out.softs.append(soft)
-                below = rest[:, width:]
-                rest = (
-                    below.addmm_(soft, weights.reads[j])
+                soft_NK = torch.softmax(q_NK if stacked else q_NK.detach(), dim=-1)
+                out.softs.append(soft_NK)
+                below_NF = pre_NF[:, width:]
+                pre_NF = (
+                    below_NF.addmm_(soft_NK, weights.reads[j])
                     if stacked
-                    else torch.addmm(below, soft, weights.reads[j])
+                    else torch.addmm(below_NF, soft_NK, weights.reads[j])
                 )
             continue
-        x = z if net.independent else z.view(n, m_j, -1).transpose(0, 1)
+        x_MNH = first_NW if net.independent else first_NW.view(n, m_j, -1).transpose(0, 1)
         for i, (w, bias) in enumerate(level_layers):
             if i:
-                out.mids[i - 1].append(x)
+                out.mids[i - 1].append(x_MNH)
             if stacked and i == len(level_layers) - 1:
-                x = torch.baddbmm(bias, x, w, out=q_all[off : off + m_j])
+                x_MNH = torch.baddbmm(bias, x_MNH, w, out=q_MNK[off : off + m_j])
             else:
-                x = torch.baddbmm(bias, x, w)
+                x_MNH = torch.baddbmm(bias, x_MNH, w)
             if i < len(level_layers) - 1:
-                x = x.relu_()
+                x_MNH = x_MNH.relu_()
         if stacked and not level_layers:  # no hidden layer: the Q-vectors are `first`'s
-            x = q_all[off : off + m_j].copy_(x)
+            x_MNH = q_MNK[off : off + m_j].copy_(x_MNH)
         if net.level_padded[j]:
-            x = x.masked_fill_(net.pad_mask[off : off + m_j], float("-inf"))
-        out.level_qs.append(x)
+            x_MNH = x_MNH.masked_fill_(net.pad_mask[off : off + m_j], float("-inf"))
+        out.level_qs.append(x_MNH)
         if j < n_levels - 1:
-            # every level below reads the detached softmax of this level's Q-vectors
-            soft = torch.softmax(x.detach(), dim=-1).transpose(0, 1).reshape(n, -1)
-            out.softs.append(soft)
-            below = rest[:, m_j * width :]
+            # every level below reads the detached softmax of this level's Q-vectors, as
+            # (N, J x K) for this level's J modules
+            soft_NJK = torch.softmax(x_MNH.detach(), dim=-1).transpose(0, 1).reshape(n, -1)
+            out.softs.append(soft_NJK)
+            below_NF = pre_NF[:, m_j * width :]
             if stacked:
-                rest = below.addmm_(soft, weights.reads[j])
+                pre_NF = below_NF.addmm_(soft_NJK, weights.reads[j])
             else:
-                rest = torch.addmm(below, soft, weights.reads[j])
+                pre_NF = torch.addmm(below_NF, soft_NJK, weights.reads[j])
     return out
