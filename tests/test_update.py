@@ -7,7 +7,7 @@ import copy
 
 import pytest
 import torch
-from test_grads import NETWORKS
+from test_manual_passes import NETWORKS
 
 from posetsearch.agent.learner import DoubleDQNLearner
 from posetsearch.agent.network import BranchingQNetwork

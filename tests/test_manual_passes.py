@@ -1,4 +1,4 @@
-"""The hand-written update's loss and gradients equal autograd's on the same network."""
+"""The manual update's loss and gradients (ManualPasses) equal autograd's on the same network."""
 
 from __future__ import annotations
 
@@ -47,7 +47,7 @@ NETWORKS = {
 @pytest.mark.parametrize("flat", [False, True], ids=["own-tensors", "one-tensor"])
 @pytest.mark.parametrize("loss, reduction", [("mse", "module"), ("huber", "mean")])
 @pytest.mark.parametrize("name", list(NETWORKS))
-def test_hand_written_gradients_equal_autograd(name, loss, reduction, flat):
+def test_manual_gradients_equal_autograd(name, loss, reduction, flat):
     """``one-tensor``: the parameters as views of one tensor, as the learner lays them out,
     where the update folds the first trunk layer's bias into its weight."""
     levels, bins, independent, noisy, hidden, trunk = NETWORKS[name]
