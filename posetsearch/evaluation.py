@@ -84,10 +84,9 @@ def load_policy(run_dir: Path, which: Which = "best") -> LoadedPolicy:
         structure.check_partition([m.name for m in modules], where=str(path))
         env = DiscretiseActions(make_env(spec.env), modules)
         obs_dim = int(env.observation_space.shape[0])
-        agent = spec.agent
         weights = state["learner"]["online"]
-        if any("sigma" in k for k in weights):  # a noisy-ddqn run
-            agent = agent.model_copy(update={"algorithm": "noisy-ddqn"})
+        algorithm = state.get("algorithm", spec.agent.algorithm)  # recorded with the weights
+        agent = spec.agent.model_copy(update={"algorithm": algorithm})
         net = build_network(spec, agent, modules, structure, obs_dim)
         net.load_state_dict(weights)
     except (KeyError, TypeError, RuntimeError) as exc:

@@ -51,6 +51,20 @@ def test_evaluate_plays_the_checkpoint_it_is_asked_for(trained, capsys):
     assert code == 0 and "best.pt" in text and "mean return" in text
 
 
+def test_a_noisy_run_is_rebuilt_as_the_network_it_trained(tmp_path, capsys, tiny_hopper):
+    out = tmp_path / "noisy"
+    args = ["train", tiny_hopper, "--structure", "parallel", "--out", out, "--seed", "2", "-q"]
+    code, _, err = run_cli([*args, "--set", "agent.algorithm=noisy-ddqn"], capsys)
+    assert code == 0, err
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["algorithm"] == "noisy-ddqn"
+    from posetsearch.evaluation import load_policy
+
+    policy = load_policy(out, "last")
+    assert any("sigma" in name for name in policy.net.state_dict())  # not a plain network
+    code, text, err = run_cli(["evaluate", out, "-n", "1", "--checkpoint", "last"], capsys)
+    assert code == 0 and "mean return" in text, err
+
+
 def test_evaluate_refuses_a_folder_that_is_not_a_run(tmp_path, capsys):
     code, _, err = run_cli(["evaluate", tmp_path], capsys)
     assert code == 2 and "not a training run folder" in err and "Traceback" not in err

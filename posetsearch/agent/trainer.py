@@ -250,7 +250,7 @@ class Trainer:
     def choose(self, q_MK: torch.Tensor, greedy: list[int] | None = None) -> np.ndarray:
         """Bins to play given the online Q-values (or their argmax ``greedy``, when known),
         with the spec's exploration."""
-        if self.step < self.agent.learning_starts:
+        if self.warming_up:
             return self.rng.integers(0, self.bins)
         if greedy is None:
             greedy = q_MK.argmax(dim=-1).tolist()
@@ -264,7 +264,7 @@ class Trainer:
         # one draw for both: whether each module explores, and its uniform bin if it does;
         # the choice per module in plain Python, which at one decision of a few modules per
         # env step costs less than numpy's per-call overhead
-        m, eps = len(greedy), self._epsilon(self.step)
+        m, eps = len(greedy), self.epsilon
         u = self.rng.random(2 * m).tolist()
         return np.array(
             [
@@ -275,9 +275,14 @@ class Trainer:
         )
 
     @property
+    def warming_up(self) -> bool:
+        """Before learning starts every module plays a uniformly random bin."""
+        return self.step < self.agent.learning_starts
+
+    @property
     def epsilon(self) -> float:
-        """The per-module exploration probability now (1 before learning starts: random)."""
-        if self.step < self.agent.learning_starts:
+        """The per-module exploration probability now (1 while warming up: random)."""
+        if self.warming_up:
             return 1.0
         return 0.0 if self._epsilon is None else self._epsilon(self.step)
 
@@ -506,6 +511,9 @@ class Trainer:
             "structure": [list(level) for level in self.structure.levels],
             "independent": self.structure.independent,
             "modules": [m.name for m in self.modules],
+            # the agent the network was built for (a stage-1 u_sigma run is noisy-ddqn whatever
+            # agent.algorithm says): what a reader of the weights needs to rebuild it
+            "algorithm": self.agent.algorithm,
         }
         if replay:
             state["replay"] = self.buffer.state_dict()
