@@ -33,17 +33,7 @@ class DoubleDQNLearner:
         device = next(online.parameters()).device
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed)
-        self.update_impl = make_update(
-            agent.engine,
-            online,
-            self.target,
-            agent.gamma,
-            agent.loss,
-            agent.target_reduction,
-            agent.lr,
-            agent.grad_clip,
-            agent.compile,
-        )
+        self.update_impl = make_update(online, self.target, agent)
         self.engine = self.update_impl.name + (
             f"+{agent.compile}" if agent.compile != "none" else ""
         )

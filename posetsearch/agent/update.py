@@ -22,6 +22,7 @@ from typing import Any, Protocol
 import torch
 import torch.nn.functional as F
 
+from ..spec import AgentSpec
 from .network import BranchingQNetwork
 from .replay import ReplaySamples
 from .targets import targets_at_argmax
@@ -67,19 +68,15 @@ class AutogradUpdate(_Optimised):
     name = "autograd"
 
     def __init__(
-        self,
-        online: BranchingQNetwork,
-        target: BranchingQNetwork,
-        gamma: float,
-        loss: str,
-        reduction: str,
-        lr: float,
-        grad_clip: float | None,
-        compile: str = "none",
+        self, online: BranchingQNetwork, target: BranchingQNetwork, agent: AgentSpec
     ) -> None:
+        """The update ``agent`` describes (gamma, loss, target_reduction, lr, grad_clip,
+        compile)."""
+        compile, lr = agent.compile, agent.lr
         self.online, self.target = online, target
-        self.gamma, self.huber, self.reduction = gamma, loss == "huber", reduction
-        self.grad_clip = grad_clip
+        self.gamma, self.huber = agent.gamma, agent.loss == "huber"
+        self.reduction = agent.target_reduction
+        self.grad_clip = agent.grad_clip
         self.params = list(online.parameters())
         device = self.params[0].device
         self._passes = self._loss_and_acting
@@ -159,14 +156,7 @@ class ManualUpdate(_Optimised):
     name = "manual"
 
     def __init__(
-        self,
-        online: BranchingQNetwork,
-        target: BranchingQNetwork,
-        gamma: float,
-        loss: str,
-        reduction: str,
-        lr: float,
-        grad_clip: float | None,
+        self, online: BranchingQNetwork, target: BranchingQNetwork, agent: AgentSpec
     ) -> None:
         from .adam import FastAdam, as_views_of_one_tensor
         from .manual_passes import ManualPasses
@@ -174,15 +164,15 @@ class ManualUpdate(_Optimised):
         reason = manual_supports(online)
         if reason is not None:
             raise ValueError(f"agent.engine manual: {reason}; use autograd (or auto)")
-        self.grad_clip = grad_clip
+        self.grad_clip = agent.grad_clip
         self._on_cpu = next(online.parameters()).device.type == "cpu"
         # made before the passes below cache views of the parameters: FastAdam moves them
         # into one flat tensor
-        self.optimizer = FastAdam(list(online.parameters()), lr)
+        self.optimizer = FastAdam(list(online.parameters()), agent.lr)
         # the target's parameters laid out the same way, so the update can read a layer's
         # weight and bias as one matrix in both networks (manual_passes.py)
         as_views_of_one_tensor(list(target.parameters()))
-        self.passes = ManualPasses(online, target, gamma, loss, reduction)
+        self.passes = ManualPasses(online, target, agent.gamma, agent.loss, agent.target_reduction)
 
     def begin(self, batch: ReplaySamples) -> Acting:
         # the hand-written passes need no autograd: inference mode skips its dispatch work
@@ -222,20 +212,10 @@ def resolve_engine(engine: str, net: BranchingQNetwork) -> str:
     return engine
 
 
-def make_update(
-    engine: str,
-    online: BranchingQNetwork,
-    target: BranchingQNetwork,
-    gamma: float,
-    loss: str,
-    reduction: str,
-    lr: float,
-    grad_clip: float | None,
-    compile: str = "none",
-) -> Update:
+def make_update(online: BranchingQNetwork, target: BranchingQNetwork, agent: AgentSpec) -> Update:
     """The update ``agent.engine`` names (``auto`` resolved by :func:`resolve_engine`);
-    ``compile`` (``agent.compile``) is the autograd update's."""
-    name = "autograd" if compile != "none" else resolve_engine(engine, online)
+    ``agent.compile`` is the autograd update's."""
+    name = "autograd" if agent.compile != "none" else resolve_engine(agent.engine, online)
     if name == "autograd":
-        return AutogradUpdate(online, target, gamma, loss, reduction, lr, grad_clip, compile)
-    return ManualUpdate(online, target, gamma, loss, reduction, lr, grad_clip)
+        return AutogradUpdate(online, target, agent)
+    return ManualUpdate(online, target, agent)
