@@ -5,10 +5,11 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import jsonschema
 import pytest
-from conftest import ROOT, TOY_SPEC, run_cli, write_spec
+from conftest import ROOT, TINY_HOPPER, TOY_SPEC, run_cli, run_cli_once, write_spec
 
 from posetsearch import load_structure
 from posetsearch.api import infer
@@ -29,58 +30,79 @@ def test_toy_inference_recovers_the_known_top_level(tmp_path):
     assert hits >= 4, tops
 
 
-def test_hopper_inference_end_to_end(tmp_path, capsys, tiny_hopper):
-    out = tmp_path / "a"
-    code, stdout, err = run_cli(
-        ["infer", tiny_hopper, "--out", out, "--workers", "2", "--set", "train.threads=1"], capsys
-    )
+@pytest.fixture(scope="module")
+def hopper(tmp_path_factory):
+    """One tiny Hopper-v5 inference (two runs on two workers) that the tests below read."""
+    root = tmp_path_factory.mktemp("hopper")
+    spec = write_spec(root, TINY_HOPPER, "tiny.yaml")
+    out = root / "a"
+    args = ["infer", spec, "--out", out, "--workers", "2", "--set", "train.threads=1"]
+    code, stdout, err = run_cli_once(args)
     assert code == 0, err
-    assert "inferred structure" in stdout
     data = json.loads((out / "structure.json").read_text())
-    jsonschema.validate(data, structure_json_schema())
-    structure = load_structure(out / "structure.json", env=make_env(EnvSpec(id="Hopper-v5")))
+    return SimpleNamespace(spec=spec, out=out, stdout=stdout, data=data, root=root)
+
+
+def test_inference_writes_a_valid_structure_file_of_hoppers_joints(hopper):
+    assert "inferred structure" in hopper.stdout
+    jsonschema.validate(hopper.data, structure_json_schema())
+    structure = load_structure(hopper.out / "structure.json", env=make_env(EnvSpec(id="Hopper-v5")))
     assert sorted(structure.names) == sorted(["thigh_joint", "leg_joint", "foot_joint"])
-    prov = data["provenance"]
+    assert set(hopper.data["uncertainty"]["per_module"]) == set(structure.names)
+    assert hopper.data["uncertainty"]["estimator"] == "q"
+
+
+def test_provenance_records_every_run_and_the_spec(hopper):
+    prov = hopper.data["provenance"]
     assert prov["n"] == 2 and prov["k"] == 1.5 and len(prov["runs"]) == 2
     assert all(r["steps"] <= 600 and r["wall_seconds"] > 0 for r in prov["runs"])
-    for r in prov["runs"]:
+    assert prov["resolved_spec"]["name"] == "tiny-hopper" and prov["posetsearch_version"]
+
+
+def test_runs_the_step_guard_ended_are_reported(hopper):
+    runs, stage1, stdout = hopper.data["provenance"]["runs"], hopper.data["stage1"], hopper.stdout
+    for r in runs:
         assert r["hit_budget"] == (r["stopped_by"] == "budget") == (not r["reached_target"])
-    assert ("HIT THE STEP BUDGET" in stdout) == any(r["hit_budget"] for r in prov["runs"])
-    at_guard = [r["run"] for r in prov["runs"] if r["hit_budget"]]
-    assert data["stage1"]["runs_at_step_guard"] == at_guard
-    assert data["stage1"]["ended_by_stop_rule"] == 2 - len(at_guard)
-    assert (data["stage1"]["warning"] is not None) == bool(at_guard)
-    assert ("WARNING:" in stdout) == bool(at_guard)
+    at_guard = [r["run"] for r in runs if r["hit_budget"]]
+    assert ("HIT THE STEP BUDGET" in stdout) == bool(at_guard)
+    assert stage1["runs_at_step_guard"] == at_guard
+    assert stage1["ended_by_stop_rule"] == 2 - len(at_guard)
+    assert (stage1["warning"] is not None) == bool(at_guard) == ("WARNING:" in stdout)
     if len(at_guard) == 2:
         assert "comes from a stage 1 the stop rule never ended" in stdout
-    assert prov["resolved_spec"]["name"] == "tiny-hopper" and prov["posetsearch_version"]
-    assert data["uncertainty"]["estimator"] == "q"
-    # what a consumer needs to rebuild the agent travels with the file
-    spec = load_spec(tiny_hopper)
-    assert data["network"]["trunk"] == spec.network.trunk
-    assert data["network"]["module_hidden"] == spec.network.module_hidden
-    assert data["network"]["algorithm"] == "ddqn"
-    assert data["env"]["kwargs"] == spec.env.kwargs
-    assert set(data["uncertainty"]["per_module"]) == set(structure.names)
-    assert data["confidence"]["resamples"] == 30 and data["confidence"]["verdict"]
-    assert data["settling"][-1]["agreement"] == 1.0
+
+
+def test_the_file_carries_what_rebuilds_the_agent(hopper):
+    spec, network = load_spec(hopper.spec), hopper.data["network"]
+    assert network["trunk"] == spec.network.trunk
+    assert network["module_hidden"] == spec.network.module_hidden
+    assert network["algorithm"] == "ddqn"
+    assert hopper.data["env"]["kwargs"] == spec.env.kwargs
+
+
+def test_confidence_and_settling_are_recorded(hopper):
+    assert hopper.data["confidence"]["resamples"] == 30 and hopper.data["confidence"]["verdict"]
+    assert hopper.data["settling"][-1]["agreement"] == 1.0  # all the episodes: the answer
+
+
+def test_figures_and_every_runs_series_are_written(hopper):
     for name in ("uncertainty.png", "elbow.png", "structure.png", "confidence.png", "settling.png"):
-        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (hopper.out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for run in (0, 1):
-        lines = (out / "traces" / f"run_{run}" / "series.csv").read_text().splitlines()
+        lines = (hopper.out / "traces" / f"run_{run}" / "series.csv").read_text().splitlines()
         assert lines[0] == "episode,step,return,thigh_joint,leg_joint,foot_joint"
         assert len(lines) > 3
-    # the same seed gives the same levels (and the same series), in-process with one worker
-    again = tmp_path / "b"
-    code, _, err = run_cli(
-        ["infer", tiny_hopper, "--out", again, "--workers", "1", "--set", "train.threads=1", "-q"],
-        capsys,
+
+
+def test_the_same_seed_gives_the_same_series_and_levels_in_process(hopper):
+    again = hopper.root / "b"
+    code, _, err = run_cli_once(
+        ["infer", hopper.spec, "--out", again, "--workers", "1", "--set", "train.threads=1", "-q"]
     )
     assert code == 0, err
-    assert json.loads((again / "structure.json").read_text())["levels"] == data["levels"]
-    assert (again / "traces/run_1/series.csv").read_text() == (
-        out / "traces/run_1/series.csv"
-    ).read_text()
+    assert json.loads((again / "structure.json").read_text())["levels"] == hopper.data["levels"]
+    series = "traces/run_1/series.csv"
+    assert (again / series).read_text() == (hopper.out / series).read_text()
 
 
 def test_sigma_estimator_runs_noisy_ddqn(tmp_path, capsys, tiny_hopper):
