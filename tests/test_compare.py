@@ -4,55 +4,59 @@ from __future__ import annotations
 
 import csv
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import ROOT, run_cli, write_spec
+from conftest import ROOT, TINY_HOPPER, run_cli, run_cli_once, write_spec
 
 from examples.sailing import SailingEnv
 
 pytestmark = pytest.mark.slow  # every test trains structures on a real env
 
 
-def test_compare_two_structures_two_seeds(tmp_path, capsys, tiny_hopper):
-    out = tmp_path / "cmp"
-    args = [
-        "compare",
-        tiny_hopper,
-        "--structures",
-        "parallel,sequential",
-        "--seeds",
-        "2",
-        "--steps",
-        "300",
-        "--out",
-        out,
-        "--workers",
-        "1",
-        "-q",
-    ]
-    code, stdout, err = run_cli(args, capsys)
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory):
+    """One comparison (parallel and sequential, two seeds, 300 steps) the tests below read."""
+    root = tmp_path_factory.mktemp("compare")
+    out = root / "cmp"
+    args = ["compare", write_spec(root, TINY_HOPPER, "tiny.yaml"), "--structures"]
+    args += ["parallel,sequential", "--seeds", "2", "--steps", "300", "--out", out]
+    args += ["--workers", "1", "-q"]
+    code, stdout, err = run_cli_once(args)
     assert code == 0, err
     rows = list(csv.DictReader((out / "table.csv").open()))
-    assert [r["structure"] for r in rows] == ["parallel", "sequential"]
-    for r in rows:
+    return SimpleNamespace(out=out, args=args, rows=rows)
+
+
+def test_compare_tables_every_structure_over_its_seeds(compared):
+    assert [r["structure"] for r in compared.rows] == ["parallel", "sequential"]
+    for r in compared.rows:
         assert int(r["seeds"]) == 2 and np.isfinite(float(r["max_mean_eval_return"]))
         assert float(r["max_mean_eval_return"]) >= float(r["final_mean_eval_return"]) - 1e-9
-    # the table's figure is the max over evaluation points of the mean over seeds
-    runs = sorted((out / "runs" / "parallel").glob("seed_*/summary.json"))
-    evals = np.array(
-        [[e["return"] for e in json.loads(p.read_text())["evaluations"]] for p in runs]
-    )
+
+
+def test_the_tables_figure_is_the_best_mean_over_seeds(compared):
+    # the paper's Table 2: the max over evaluation points of the mean over seeds
+    runs = sorted((compared.out / "runs" / "parallel").glob("seed_*/summary.json"))
+    evals = [[e["return"] for e in json.loads(p.read_text())["evaluations"]] for p in runs]
     n = min(len(e) for e in evals)
-    assert float(rows[0]["max_mean_eval_return"]) == pytest.approx(evals[:, :n].mean(0).max())
-    report = (out / "report.md").read_text()
+    best = np.array([e[:n] for e in evals]).mean(0).max()
+    assert float(compared.rows[0]["max_mean_eval_return"]) == pytest.approx(best)
+
+
+def test_compare_writes_its_report_and_curves(compared):
+    report = (compared.out / "report.md").read_text()
     assert "| parallel |" in report and "| sequential |" in report and "curves.png" in report
-    assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert (out / "curves.png").stat().st_size > 10_000
-    stamps = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/*/summary.json")}
+    assert (compared.out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (compared.out / "curves.png").stat().st_size > 10_000
+
+
+def test_compare_run_again_reuses_every_finished_run(compared):
+    stamps = {p: p.stat().st_mtime_ns for p in compared.out.glob("runs/*/*/summary.json")}
     assert len(stamps) == 4
-    code, stdout, err = run_cli(args, capsys)
-    assert code == 0 and "0 runs trained, 4 reused" in stdout
+    code, stdout, err = run_cli_once(compared.args)
+    assert code == 0 and "0 runs trained, 4 reused" in stdout, err
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps  # nothing was repeated
 
 
