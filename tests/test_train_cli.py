@@ -7,7 +7,7 @@ import json
 
 import pytest
 import torch
-from conftest import run_cli
+from conftest import TINY_HOPPER, run_cli, run_cli_once, write_spec
 
 from posetsearch.envs import make_env, resolve_modules
 from posetsearch.spec import ActionsSpec, EnvSpec
@@ -25,7 +25,7 @@ def hand_written_structure(tmp_path):
 
 
 @pytest.mark.parametrize("structure", ["parallel", "sequential", "independent", "file", "inverse"])
-def test_train_writes_curve_summary_and_checkpoint(structure, tmp_path, capsys, tiny_hopper):
+def test_train_trains_the_structure_it_is_given(structure, tmp_path, capsys, tiny_hopper):
     arg = {
         "file": str(hand_written_structure(tmp_path)),
         "inverse": "inverse:" + str(hand_written_structure(tmp_path)),
@@ -34,11 +34,8 @@ def test_train_writes_curve_summary_and_checkpoint(structure, tmp_path, capsys, 
     code, stdout, err = run_cli(
         ["train", tiny_hopper, "--structure", arg, "--out", out, "--seed", "3", "-q"], capsys
     )
-    assert code == 0, err
+    assert code == 0 and "trained" in stdout, err
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["steps"] == 400 and summary["seed"] == 3
-    assert summary["steps_per_second"] > 0 and summary["final_eval_return"] is not None
-    levels = summary["structure"]["levels"]
     expected = {
         "parallel": [["thigh_joint", "leg_joint", "foot_joint"]],
         "sequential": [["thigh_joint"], ["leg_joint"], ["foot_joint"]],
@@ -46,16 +43,40 @@ def test_train_writes_curve_summary_and_checkpoint(structure, tmp_path, capsys, 
         "file": [["foot_joint"], ["thigh_joint", "leg_joint"]],
         "inverse": [["thigh_joint", "leg_joint"], ["foot_joint"]],
     }[structure]
-    assert levels == expected
+    assert summary["structure"]["levels"] == expected
     assert summary["structure"]["independent"] == (structure == "independent")
-    rows = list(csv.DictReader((out / "curve.csv").open()))
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert ckpt["structure"] == expected and ckpt["step"] == 400
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """One 400-step training run (seed 3) that the tests below read."""
+    root = tmp_path_factory.mktemp("train")
+    out = root / "out"
+    spec = write_spec(root, TINY_HOPPER, "tiny.yaml")
+    code, _, err = run_cli_once(["train", spec, "--out", out, "--seed", "3", "-q"])
+    assert code == 0, err
+    return out
+
+
+def test_train_summarises_the_run(trained):
+    summary = json.loads((trained / "summary.json").read_text())
+    assert summary["steps"] == 400 and summary["seed"] == 3
+    assert summary["steps_per_second"] > 0 and summary["final_eval_return"] is not None
+
+
+def test_train_writes_the_learning_curve_with_its_evaluations(trained):
+    rows = list(csv.DictReader((trained / "curve.csv").open()))
     assert rows and set(rows[0]) == {"episode", "step", "return", "length", "eval_return"}
     assert int(rows[-1]["step"]) <= 400
     assert any(r["eval_return"] for r in rows)  # evaluated every 10 episodes
-    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
+
+
+def test_train_writes_its_checkpoint_spec_and_provenance(trained):
+    ckpt = torch.load(trained / "checkpoint.pt", weights_only=True)
     assert ckpt["step"] == 400 and "online" in ckpt["learner"]
-    assert (out / "spec.resolved.yaml").exists() and (out / "provenance.json").exists()
-    assert "trained" in stdout
+    assert (trained / "spec.resolved.yaml").exists() and (trained / "provenance.json").exists()
 
 
 def test_same_seed_same_curve(tmp_path, capsys, tiny_hopper):
