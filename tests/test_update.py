@@ -16,7 +16,7 @@ from posetsearch.agent.update import resolve_engine
 from posetsearch.spec import AgentSpec
 
 
-def _network(name: str, layer_norm: bool = False) -> BranchingQNetwork:
+def _network(name: str, layer_norm: bool = False, dueling: bool = False) -> BranchingQNetwork:
     levels, bins, independent, noisy, hidden, trunk = NETWORKS[name]
     torch.manual_seed(0)
     return BranchingQNetwork(
@@ -30,6 +30,7 @@ def _network(name: str, layer_norm: bool = False) -> BranchingQNetwork:
         noisy_trunk=noisy is True,
         noisy_bias=noisy is True,
         layer_norm=layer_norm,
+        dueling=dueling,
     )
 
 
@@ -97,6 +98,61 @@ def test_layer_norm_trains_under_autograd(name):
     assert losses[-1] < 0.5 * losses[0]
 
 
+def test_auto_trains_a_dueling_network_with_autograd_and_manual_refuses_it():
+    assert resolve_engine("auto", _network("parallel", dueling=True)) == "autograd"
+    with pytest.raises(ValueError, match="dueling"):
+        DoubleDQNLearner(_network("parallel", dueling=True), _agent("manual", False), seed=0)
+
+
+DUELING_KINDS = [
+    "parallel",
+    "two-levels-unequal-bins",
+    "independent",
+    "three-levels-two-hidden",
+]
+
+
+@pytest.mark.parametrize("name", DUELING_KINDS)
+def test_a_dueling_value_moves_every_bin_of_its_module_alike(name):
+    """Q = V + A - mean(A): raising one module's value bias raises each of its real bins' Q
+    by as much, leaves the other modules' Q and its padding bins (-inf) as they were."""
+    net = _network(name, dueling=True).eval()
+    obs = torch.randn(5, 7)
+    with torch.no_grad():
+        before = net(obs)
+        p = 1  # the module in level-order position 1
+        net.value.bias[p] += 0.75
+        after = net(obs)
+    module = net.order[p]
+    bins = NETWORKS[name][1][module]
+    torch.testing.assert_close(after[:, module, :bins], before[:, module, :bins] + 0.75)
+    assert torch.isneginf(after[:, module, bins:]).all()
+    others = [i for i in range(net.m) if i != module]
+    torch.testing.assert_close(after[:, others], before[:, others])
+
+
+@pytest.mark.parametrize("name", DUELING_KINDS)
+def test_a_dueling_network_trains_under_autograd(name):
+    """It fits a fixed batch (the loss falls), value stream included."""
+    learner = DoubleDQNLearner(_network(name, dueling=True), _agent("auto", False), seed=0)
+    assert learner.engine == "autograd"
+    start = learner.online.value.weight.detach().clone()
+    batch = _batches(NETWORKS[name][1], 1)[0]
+    learner.target.load_state_dict(learner.online.state_dict())
+    learner.target.requires_grad_(False)
+    losses = [float(learner.update(batch, step)) for step in range(120)]
+    assert losses[-1] < 0.5 * losses[0]
+    assert not torch.equal(learner.online.value.weight, start)
+
+
+def test_dueling_without_a_module_hidden_layer_is_a_clear_error(tmp_path, capsys, tiny_hopper):
+    from conftest import run_cli
+
+    args = ["validate", tiny_hopper, "--set", "network.dueling=true"]
+    code, _, err = run_cli([*args, "--set", "network.module_hidden=[]"], capsys)
+    assert code == 2 and "network.dueling" in err and "Traceback" not in err
+
+
 @pytest.mark.slow
 def test_the_run_summary_says_which_engine_ran(tmp_path, capsys, tiny_hopper):
     import json
@@ -114,6 +170,25 @@ def test_the_run_summary_says_which_engine_ran(tmp_path, capsys, tiny_hopper):
         code, _, err = run_cli(args, capsys)
         assert code == 0, err
         assert json.loads((out / "summary.json").read_text())["engine"] == expected
+
+
+@pytest.mark.slow
+def test_a_dueling_run_trains_evaluates_and_exports(tmp_path, capsys, tiny_hopper):
+    import json
+
+    from conftest import run_cli
+
+    out = tmp_path / "duel"
+    args = ["train", tiny_hopper, "--out", out, "--steps", "300", "-q"]
+    code, _, err = run_cli([*args, "--set", "network.dueling=true"], capsys)
+    assert code == 0, err
+    assert json.loads((out / "summary.json").read_text())["engine"] == "autograd"
+    code, text, err = run_cli(["evaluate", out, "-n", "1", "--checkpoint", "last"], capsys)
+    assert code == 0 and "mean return" in text, err
+    code, _, err = run_cli(
+        ["export", out, "--out", tmp_path / "p.pt", "--checkpoint", "last"], capsys
+    )
+    assert code == 0 and (tmp_path / "p.pt").exists(), err
 
 
 def test_manual_on_a_network_it_does_not_cover_is_a_clear_error(tmp_path, capsys, tiny_hopper):

@@ -85,6 +85,24 @@ class Dense(nn.Module):
             self.register_buffer("eps_in", torch.zeros(in_shape), persistent=False)
             self.register_buffer("eps_out", torch.zeros(out_shape), persistent=False)
 
+    def _duel(self, fp: ForwardPass) -> torch.Tensor:
+        """Dueling heads: the Q-vectors the pass computed are each module's advantages A;
+        Q = V + A - mean(A) over the module's own bins (padding bins stay -inf)."""
+        a_MNK = fp.q()
+        if len(self.layers) > 1:
+            h_MNH = fp.mid(len(self.layers) - 2)
+        elif self.independent:
+            h_MNH = fp.first_out()
+        else:
+            first_NF = fp.first_out()
+            h_MNH = first_NF.view(first_NF.shape[0], self.m, -1).transpose(0, 1)
+        v_MN1 = _linear(h_MNH, *self.value.effective())
+        valid_M1K = ~self.pad_mask
+        mean_MN1 = a_MNK.masked_fill(self.pad_mask, 0.0).sum(-1, keepdim=True) / valid_M1K.sum(
+            -1, keepdim=True
+        )
+        return v_MN1 + (a_MNK - mean_MN1)
+
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
         if self.noisy:
             dev = self.weight.device
@@ -133,6 +151,24 @@ class SoftmaxRows(nn.Module):
         if noisy:
             self.sigma_weight = nn.Parameter((sigma0 * bounds).expand(rows, -1).clone())
             self.register_buffer("eps_in", torch.zeros(rows, m, 1), persistent=False)
+
+    def _duel(self, fp: ForwardPass) -> torch.Tensor:
+        """Dueling heads: the Q-vectors the pass computed are each module's advantages A;
+        Q = V + A - mean(A) over the module's own bins (padding bins stay -inf)."""
+        a_MNK = fp.q()
+        if len(self.layers) > 1:
+            h_MNH = fp.mid(len(self.layers) - 2)
+        elif self.independent:
+            h_MNH = fp.first_out()
+        else:
+            first_NF = fp.first_out()
+            h_MNH = first_NF.view(first_NF.shape[0], self.m, -1).transpose(0, 1)
+        v_MN1 = _linear(h_MNH, *self.value.effective())
+        valid_M1K = ~self.pad_mask
+        mean_MN1 = a_MNK.masked_fill(self.pad_mask, 0.0).sum(-1, keepdim=True) / valid_M1K.sum(
+            -1, keepdim=True
+        )
+        return v_MN1 + (a_MNK - mean_MN1)
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
         if self.noisy:
@@ -198,8 +234,11 @@ class BranchingQNetwork(nn.Module):
         noisy_trunk: bool = False,
         noisy_bias: bool = False,
         layer_norm: bool = False,
+        dueling: bool = False,
     ) -> None:
         super().__init__()
+        if dueling and not module_hidden:
+            raise ValueError("a dueling head needs a hidden layer in each module")
         flat = [i for level in levels for i in level]
         if sorted(flat) != list(range(len(bins))):
             raise ValueError(f"levels {levels} must partition modules 0..{len(bins) - 1}")
@@ -270,6 +309,9 @@ class BranchingQNetwork(nn.Module):
         self.trunk_norms = nn.ModuleList(
             TrunkNorm(b, self.m if independent else 0) for b in (trunk if layer_norm else ())
         )
+        # a plain (not noisy) value stream per module from its last hidden layer, level order
+        self.dueling = dueling
+        self.value = Dense(module_hidden[-1], 1, groups=self.m) if dueling else None
 
     def _levels(self) -> Iterator[tuple[int, int]]:
         """(offset, size) of each level in the stacking order."""
@@ -310,10 +352,29 @@ class BranchingQNetwork(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         inplace = not torch.is_grad_enabled()  # acting and evaluation: no autograd to keep
-        q_mbk = forward_pass(self, self.layer_weights(), obs, inplace).q()
+        fp = forward_pass(self, self.layer_weights(), obs, inplace)
+        q_mbk = self._duel(fp) if self.dueling else fp.q()
         if not self.identity_order:
             q_mbk = q_mbk.index_select(0, self.to_index)
         return q_mbk.transpose(0, 1)  # (B, M, K)
+
+    def _duel(self, fp: ForwardPass) -> torch.Tensor:
+        """Dueling heads: the Q-vectors the pass computed are each module's advantages A;
+        Q = V + A - mean(A) over the module's own bins (padding bins stay -inf)."""
+        a_MNK = fp.q()
+        if len(self.layers) > 1:
+            h_MNH = fp.mid(len(self.layers) - 2)
+        elif self.independent:
+            h_MNH = fp.first_out()
+        else:
+            first_NF = fp.first_out()
+            h_MNH = first_NF.view(first_NF.shape[0], self.m, -1).transpose(0, 1)
+        v_MN1 = _linear(h_MNH, *self.value.effective())
+        valid_M1K = ~self.pad_mask
+        mean_MN1 = a_MNK.masked_fill(self.pad_mask, 0.0).sum(-1, keepdim=True) / valid_M1K.sum(
+            -1, keepdim=True
+        )
+        return v_MN1 + (a_MNK - mean_MN1)
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
         for module in self.modules():

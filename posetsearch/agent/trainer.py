@@ -181,6 +181,7 @@ def build_network(
         noisy_trunk=spec.network.noisy_trunk,
         noisy_bias=spec.network.noisy_bias,
         layer_norm=spec.network.layer_norm,
+        dueling=spec.network.dueling,
     )
 
 

@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 
 from ..spec import AgentSpec
+from ..spec.learning import AUTOGRAD_ONLY
 from .network import BranchingQNetwork
 from .replay import ReplaySamples
 from .targets import targets_at_argmax
@@ -44,8 +45,9 @@ class Update(Protocol):
 
 def manual_supports(net: BranchingQNetwork) -> str | None:
     """Why the hand-written update cannot train ``net`` (None when it can)."""
-    if getattr(net, "layer_norm", False):
-        return "network.layer_norm has no hand-written derivative"
+    missing = [f"network.{name}" for name in AUTOGRAD_ONLY if getattr(net, name, False)]
+    if missing:
+        return f"{' and '.join(missing)} has no hand-written derivative"
     return None
 
 

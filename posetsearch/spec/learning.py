@@ -11,6 +11,9 @@ from pydantic import (
 
 from .base import Float, Int, PosInt, Section
 
+# network options only the autograd update trains (see NetworkSpec.autograd_only)
+AUTOGRAD_ONLY: tuple[str, ...] = ("layer_norm", "dueling")
+
 
 class NetworkSpec(Section):
     """The branching Q-network (METHOD.md section 2)."""
@@ -44,6 +47,17 @@ class NetworkSpec(Section):
         description="A LayerNorm after every trunk layer's ReLU (not in the paper). Only "
         "agent.engine autograd trains it; auto picks autograd.",
     )
+    dueling: bool = Field(
+        default=False,
+        description="A dueling head per module (Wang et al. 2016; not in the paper): Q = V + "
+        "A - mean(A), V from the module's last hidden layer. Needs module_hidden. Only "
+        "agent.engine autograd trains it; auto picks autograd.",
+    )
+
+    def autograd_only(self) -> list[str]:
+        """The options set here that only the autograd update trains (no hand-written
+        derivative); ``agent.engine: manual`` refuses them, ``auto`` picks autograd."""
+        return [f"network.{name}" for name in AUTOGRAD_ONLY if getattr(self, name)]
 
 
 class EpsilonSpec(Section):

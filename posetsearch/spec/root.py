@@ -101,10 +101,16 @@ class Spec(Section):
             )
         if self.agent.compile == "cudagraph" and self.device == "cpu":
             raise ValueError("agent.compile 'cudagraph' needs CUDA (device cpu given)")
-        if self.agent.engine == "manual" and self.network.layer_norm:
+        autograd_only = self.network.autograd_only()
+        if self.agent.engine == "manual" and autograd_only:
             raise ValueError(
-                "agent.engine 'manual' has no hand-written derivative for network.layer_norm; "
-                "use agent.engine autograd or auto"
+                f"agent.engine 'manual' has no hand-written derivative for "
+                f"{' and '.join(autograd_only)}; use agent.engine autograd or auto"
+            )
+        if self.network.dueling and not self.network.module_hidden:
+            raise ValueError(
+                "network.dueling needs a hidden layer in each module (network.module_hidden) "
+                "for its value stream"
             )
         for name in ("epsilon", "noisy_epsilon"):
             eps = getattr(self.agent, name)
@@ -129,6 +135,8 @@ class Spec(Section):
             "noisy_trunk": self.network.noisy_trunk if noisy else None,
             "noisy_bias": self.network.noisy_bias if noisy else None,
             "noisy_sigma0": self.network.noisy_sigma0 if noisy else None,
+            "layer_norm": self.network.layer_norm,
+            "dueling": self.network.dueling,
         }
 
     def probe_agent(self) -> AgentSpec:
