@@ -85,24 +85,6 @@ class Dense(nn.Module):
             self.register_buffer("eps_in", torch.zeros(in_shape), persistent=False)
             self.register_buffer("eps_out", torch.zeros(out_shape), persistent=False)
 
-    def _duel(self, fp: ForwardPass) -> torch.Tensor:
-        """Dueling heads: the Q-vectors the pass computed are each module's advantages A;
-        Q = V + A - mean(A) over the module's own bins (padding bins stay -inf)."""
-        a_MNK = fp.q()
-        if len(self.layers) > 1:
-            h_MNH = fp.mid(len(self.layers) - 2)
-        elif self.independent:
-            h_MNH = fp.first_out()
-        else:
-            first_NF = fp.first_out()
-            h_MNH = first_NF.view(first_NF.shape[0], self.m, -1).transpose(0, 1)
-        v_MN1 = _linear(h_MNH, *self.value.effective())
-        valid_M1K = ~self.pad_mask
-        mean_MN1 = a_MNK.masked_fill(self.pad_mask, 0.0).sum(-1, keepdim=True) / valid_M1K.sum(
-            -1, keepdim=True
-        )
-        return v_MN1 + (a_MNK - mean_MN1)
-
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
         if self.noisy:
             dev = self.weight.device
@@ -151,24 +133,6 @@ class SoftmaxRows(nn.Module):
         if noisy:
             self.sigma_weight = nn.Parameter((sigma0 * bounds).expand(rows, -1).clone())
             self.register_buffer("eps_in", torch.zeros(rows, m, 1), persistent=False)
-
-    def _duel(self, fp: ForwardPass) -> torch.Tensor:
-        """Dueling heads: the Q-vectors the pass computed are each module's advantages A;
-        Q = V + A - mean(A) over the module's own bins (padding bins stay -inf)."""
-        a_MNK = fp.q()
-        if len(self.layers) > 1:
-            h_MNH = fp.mid(len(self.layers) - 2)
-        elif self.independent:
-            h_MNH = fp.first_out()
-        else:
-            first_NF = fp.first_out()
-            h_MNH = first_NF.view(first_NF.shape[0], self.m, -1).transpose(0, 1)
-        v_MN1 = _linear(h_MNH, *self.value.effective())
-        valid_M1K = ~self.pad_mask
-        mean_MN1 = a_MNK.masked_fill(self.pad_mask, 0.0).sum(-1, keepdim=True) / valid_M1K.sum(
-            -1, keepdim=True
-        )
-        return v_MN1 + (a_MNK - mean_MN1)
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
         if self.noisy:
