@@ -48,6 +48,29 @@ def test_fixed_pass_equals_forward_pass_and_refills_its_buffers(name):
                 torch.testing.assert_close(got.mid(i), ref.mid(i), **close)
 
 
+@pytest.mark.parametrize("every", [False, True], ids=["modules-noisy", "every-layer-noisy"])
+def test_a_noisy_networks_refreshed_weights_pass_as_its_own_forward_pass(every):
+    """NoisyWeights' buffers, refreshed after each new draw of the noise, give a fixed pass
+    the same Q-values as the network's own pass with the noise applied."""
+    from posetsearch.agent.adam import as_views_of_one_tensor
+    from posetsearch.agent.noisy_weights import NoisyWeights
+
+    torch.manual_seed(2)
+    net = BranchingQNetwork(
+        7, [4, 6, 5], [[1], [0, 2]], (12,), (8,), noisy=True, noisy_trunk=every, noisy_bias=every
+    )
+    as_views_of_one_tensor(list(net.parameters()))  # plain trunk layers fold as views
+    noisy = NoisyWeights(net)
+    with torch.no_grad():
+        fixed = FixedPass(net, noisy.folded, 5, 7, torch.device("cpu"))
+        for _ in range(2):
+            net.reset_noise()
+            noisy.refresh()
+            obs = torch.randn(5, 7)
+            ref = forward_pass(net, net.layer_weights(), obs, inplace=True).q()
+            torch.testing.assert_close(fixed.run(obs).q(), ref, rtol=1e-5, atol=1e-6)
+
+
 def test_a_pass_on_another_pass_inputs_reads_them_in_place():
     """The target pass reads the online pass's ``s'`` rows: a view, refilled by the online
     pass's run."""
@@ -65,13 +88,13 @@ def test_a_pass_on_another_pass_inputs_reads_them_in_place():
         torch.testing.assert_close(target.run().q(), ref, rtol=1e-5, atol=1e-6)
 
 
-def test_a_fixed_pass_refuses_unfolded_or_noisy_weights_and_misshaped_inputs():
+def test_a_fixed_pass_refuses_unfolded_or_unshared_trunks_and_misshaped_inputs():
     net = BranchingQNetwork(7, [5, 5], [[0, 1]], (12,), (8,))
     with pytest.raises(ValueError, match="folded"):
         FixedPass(net, net.layer_weights(), 4, 7, torch.device("cpu"))
-    noisy = BranchingQNetwork(7, [5, 5], [[0, 1]], (12,), (8,), noisy=True)
-    with pytest.raises(ValueError, match="plain network"):
-        FixedPass(noisy, folded(noisy.layer_weights()), 4, 7, torch.device("cpu"))
+    own = BranchingQNetwork(7, [5, 5], [[0, 1]], (12,), (8,), independent=True)
+    with pytest.raises(ValueError, match="shared trunk"):
+        FixedPass(own, own.layer_weights(), 4, 7, torch.device("cpu"))
     with pytest.raises(ValueError, match="expected"):
         FixedPass(
             net, folded(net.layer_weights()), 4, 7, torch.device("cpu"), inputs=torch.ones(3, 8)

@@ -83,7 +83,9 @@ def test_manual_gradients_equal_autograd(name, loss, reduction, flat):
         as_views_of_one_tensor(list(online.parameters()))
         as_views_of_one_tensor(list(target.parameters()))
     update = ManualPasses(online, target, 0.9, loss, reduction)
-    assert update._fold == (flat and not noisy and bool(trunk) and not independent)
+    # folded: every trunk and first layer's bias rides in its weight, from the parameters'
+    # one-tensor layout (plain layers) or from the effective-weight buffers (noisy layers)
+    assert update._fold == ((flat or noisy is True) and bool(trunk) and not independent)
     assert len(update.grads) == len(list(online.parameters()))
     assert_equal_to_autograd(update, online, target, batch, loss, reduction)
     # the update keeps reading the live weights after a target sync and an optimiser step

@@ -9,7 +9,8 @@ the same products, in the same order, into buffers that stay. What the backward 
 lives in those buffers until the next pass overwrites them, so a pass must finish its
 backward before it runs again (the update's order).
 
-For weights whose biases ride in their last row (manual_passes.py's fold): the input and every trunk
+For weights whose biases ride in their last row (manual_passes.py's fold; a noisy network's
+effective weights are such buffers, noisy_weights.py): the input and every trunk
 layer's output end in a column of ones. :func:`~posetsearch.agent.network.forward_pass` and
 manual_passes.py's general backward are the references: ``tests/test_fixed_pass.py`` checks every
 output of a pass equals forward_pass's (to rounding: the folded biases are summed in another
@@ -41,8 +42,8 @@ class FixedPass:
         dtype: torch.dtype = torch.float32,
         inputs: torch.Tensor | None = None,
     ) -> None:
-        if net.independent or net.noisy or not weights.trunk:
-            raise ValueError("a fixed pass needs a plain network with a trunk")
+        if net.independent or not weights.trunk:
+            raise ValueError("a fixed pass needs one shared trunk")
         if any(bias is not None for _, bias in [*weights.trunk, weights.first]):
             raise ValueError("a fixed pass needs the biases folded into the weights")
 

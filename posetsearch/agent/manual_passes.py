@@ -31,6 +31,7 @@ import torch.nn.functional as F
 
 from .fixed_pass import FixedBackward, FixedPass
 from .network import BranchingQNetwork, Dense, ForwardPass, Pair, Weights, forward_pass
+from .noisy_weights import NoisyWeights
 from .targets import targets_at_argmax
 
 _threshold_backward = torch.ops.aten.threshold_backward  # ReLU's backward, as autograd's
@@ -123,12 +124,14 @@ class ManualPasses:
         # buffers, fixed_pass.py): addmm spends a pass over its output putting the bias there
         # first, which with few inputs costs more than the product itself, and the bias
         # gradients come with the weights'.
+        # a noisy network's effective weights live in buffers refreshed in place
+        self._noisy = {id(net): NoisyWeights(net) for net in (online, target)} if self.noisy else {}
         self._fold = (
-            not self.noisy
-            and self.has_trunk
+            self.has_trunk
             and not online.independent
+            and all(nw.folded is not None for nw in self._noisy.values())
             and all(
-                _folded(*layer.effective()) is not None
+                layer.noisy or _folded(layer.weight, layer.bias) is not None
                 for net in (online, target)
                 for layer in (*net.trunk, net.first)
             )
@@ -154,17 +157,18 @@ class ManualPasses:
     def _weights(self, net: BranchingQNetwork) -> Weights:
         """``net``'s effective weights (noise applied). Without noise they are detached views
         of the parameters, made once (optimiser steps and ``load_state_dict`` write the
-        parameters in place)."""
+        parameters in place); with noise, buffers made once and refreshed here for the
+        current noise (noisy_weights.py)."""
         cached = self._fixed.get(id(net))
         if cached is not None:
             return cached
+        noisy = self._noisy.get(id(net))
+        if noisy is not None:
+            noisy.refresh()
+            return noisy.folded if self._fold else noisy.plain
         with torch.no_grad():  # the noisy weights, as plain tensors: no autograd records
             w = net.layer_weights()
         layers = [_detached(p) for p in w.layers]
-        if self.noisy:  # its plain layers (the trunk, by default) are the parameters: detach
-            trunk = [_detached(p) for p in w.trunk]
-            reads = [r.detach() for r in w.reads]
-            return Weights(trunk, _detached(w.first), reads, layers, net.by_level(layers))
         trunk, first = [_detached(p) for p in w.trunk], _detached(w.first)
         if self._fold:
             trunk = [(_folded(*p), None) for p in trunk]
@@ -203,6 +207,8 @@ class ManualPasses:
         if self._fold:  # the passes made once per row count (fixed_pass.py); the target's
             # inputs are the online pass's s' rows
             on_pass, tg_pass, _ = self._fixed_passes(rows.shape[0], b)
+            if self.noisy:  # the target's noisy weights for its current noise
+                self._weights(self.target)
             self._on, tg = on_pass.run(rows), tg_pass.run()
         else:
             self._on = forward_pass(self.online, self._w_on, rows, inplace=True)
@@ -303,6 +309,7 @@ class ManualPasses:
         online, b, on, q_on = self.online, self._b, self._on, self._q_on
         if self._fold:  # made once per row count, like the passes (fixed_pass.py)
             self._passes[q_on.shape[1]][2].run(a_MB1, d_qsa)
+            self._sigma_grads()
         else:
             dz = torch.zeros((online.m, b, online.k), device=q_on.device)
             dz.scatter_(-1, a_MB1, d_qsa)
@@ -369,12 +376,14 @@ class ManualPasses:
         """Noisy layers: d(mu + sigma eps)/d sigma = eps."""
         if not self.noisy:
             return
+        eps = self._noisy[id(self.online)].eps  # the noise this update's passes used
         for layer, ((gw, gb), sigma) in self._dense:
             if sigma is None:  # a plain layer of a noisy network (the trunk, by default)
                 continue
-            eps_w, eps_b = layer.noise()
-            torch.mul(gw, eps_w, out=sigma[0])
+            if gb is None:  # folded: the bias gradient is the weight gradient's last row
+                gw, gb = gw[:-1], gw[-1]
+            torch.mul(gw, eps[id(layer)], out=sigma[0])
             if sigma[1] is not None:
-                torch.mul(gb, eps_b, out=sigma[1])
-        for j, (gw, sigma_w) in enumerate(self._reads_slots):
-            torch.mul(gw, self.online.reads_noise(j), out=sigma_w)
+                torch.mul(gb, layer.eps_out.view(gb.shape), out=sigma[1])
+        for reads, (gw, sigma_w) in zip(self.online.reads, self._reads_slots, strict=True):
+            torch.mul(gw, eps[id(reads)], out=sigma_w)
