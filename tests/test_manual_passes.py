@@ -44,16 +44,12 @@ NETWORKS = {
 }
 
 
-@pytest.mark.parametrize("flat", [False, True], ids=["own-tensors", "one-tensor"])
-@pytest.mark.parametrize("loss, reduction", [("mse", "module"), ("huber", "mean")])
-@pytest.mark.parametrize("name", list(NETWORKS))
-def test_manual_gradients_equal_autograd(name, loss, reduction, flat):
-    """``one-tensor``: the parameters as views of one tensor, as the learner lays them out,
-    where the update folds the first trunk layer's bias into its weight."""
+def network(name: str, **options: bool) -> BranchingQNetwork:
+    """``NETWORKS[name]`` over 7 observations, seeded; ``options`` (e.g. ``dueling``) on top."""
     levels, bins, independent, noisy, hidden, trunk = NETWORKS[name]
     torch.manual_seed(0)
     every = noisy is True  # True: every layer and bias noisy; "modules": the authors' layout
-    online = BranchingQNetwork(
+    return BranchingQNetwork(
         7,
         bins,
         levels,
@@ -63,7 +59,18 @@ def test_manual_gradients_equal_autograd(name, loss, reduction, flat):
         independent=independent,
         noisy_trunk=every,
         noisy_bias=every,
+        **options,
     )
+
+
+@pytest.mark.parametrize("flat", [False, True], ids=["own-tensors", "one-tensor"])
+@pytest.mark.parametrize("loss, reduction", [("mse", "module"), ("huber", "mean")])
+@pytest.mark.parametrize("name", list(NETWORKS))
+def test_manual_gradients_equal_autograd(name, loss, reduction, flat):
+    """``one-tensor``: the parameters as views of one tensor, as the learner lays them out,
+    where the update folds the first trunk layer's bias into its weight."""
+    levels, bins, independent, noisy, hidden, trunk = NETWORKS[name]
+    online = network(name)
     target = copy.deepcopy(online)
     with torch.no_grad():
         for p in target.parameters():

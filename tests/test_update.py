@@ -7,7 +7,7 @@ import copy
 
 import pytest
 import torch
-from test_manual_passes import NETWORKS
+from test_manual_passes import NETWORKS, network
 
 from posetsearch.agent.learner import DoubleDQNLearner
 from posetsearch.agent.network import BranchingQNetwork
@@ -17,21 +17,7 @@ from posetsearch.spec import AgentSpec
 
 
 def _network(name: str, layer_norm: bool = False, dueling: bool = False) -> BranchingQNetwork:
-    levels, bins, independent, noisy, hidden, trunk = NETWORKS[name]
-    torch.manual_seed(0)
-    return BranchingQNetwork(
-        7,
-        bins,
-        levels,
-        trunk,
-        hidden,
-        noisy=bool(noisy),
-        independent=independent,
-        noisy_trunk=noisy is True,
-        noisy_bias=noisy is True,
-        layer_norm=layer_norm,
-        dueling=dueling,
-    )
+    return network(name, layer_norm=layer_norm, dueling=dueling)
 
 
 def _batches(bins: list[int], n: int, b: int = 16) -> list[ReplaySamples]:
