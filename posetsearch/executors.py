@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import os
-import queue as queue_mod
 import secrets
 import tempfile
 import time
@@ -34,6 +33,7 @@ from pathlib import Path
 from typing import Any, Literal, Protocol
 
 from .errors import PosetsearchError
+from .job_progress import Bars, QueueProgress
 
 ExecutorKind = Literal["local", "ray"]
 KINDS: tuple[str, ...] = ("local", "ray")
@@ -65,66 +65,6 @@ class Executor(Protocol):
         ...
 
 
-# --- progress --------------------------------------------------------------------------------
-
-
-class _Episode:
-    def __init__(self, ret: float) -> None:
-        self.ret = ret
-
-
-class _QueueProgress:
-    """A job's progress sent to the driver through a queue (``put((index, step, ret))``)."""
-
-    def __init__(self, q: Any, index: int) -> None:
-        self.q, self.index = q, index
-
-    def update(self, step: int, episode: Any) -> None:
-        self.q.put((self.index, step, None if episode is None else float(episode.ret)))
-
-
-class _Bars:
-    """The driver's progress bars, one per job, fed by ``(index, step, ret)`` updates."""
-
-    def __init__(self, jobs: Sequence[Job], quiet: bool) -> None:
-        self.progress = None
-        self.bars: dict[int, Any] = {}
-        if quiet:
-            return
-        from .progress import TaskProgress, make_progress
-
-        self.progress = make_progress()
-        self.bars = {
-            i: TaskProgress(self.progress, job.label, job.total)
-            for i, job in enumerate(jobs)
-            if job.total
-        }
-
-    def __enter__(self) -> _Bars:
-        if self.progress is not None:
-            self.progress.__enter__()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self.progress is not None:
-            self.progress.__exit__(*exc)
-
-    def update(self, index: int, step: int, ret: float | None) -> None:
-        if index in self.bars:
-            self.bars[index].update(step, None if ret is None else _Episode(ret))
-
-    def drain(self, get: Callable[[float], Any], timeout: float) -> None:
-        """Apply every update ``get`` yields until it raises ``queue.Empty`` (or the wait
-        ``timeout`` ends)."""
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                index, step, ret = get(max(0.0, deadline - time.monotonic()))
-            except (queue_mod.Empty, EOFError, OSError):
-                return
-            self.update(index, step, ret)
-
-
 # --- local -------------------------------------------------------------------------------------
 
 
@@ -133,7 +73,7 @@ def _local_entry(job: Job, q: Any, index: int) -> Any:
     import warnings
 
     warnings.filterwarnings("ignore")
-    return job.fn(job.payload, _QueueProgress(q, index) if q is not None else None)
+    return job.fn(job.payload, QueueProgress(q, index) if q is not None else None)
 
 
 class LocalExecutor:
@@ -177,7 +117,7 @@ class LocalExecutor:
         )
         results: list[Any] = [None] * len(jobs)
         try:
-            with _Bars(jobs, self.quiet) as bars, _stopped_on_interrupt(pool_) as pool:
+            with Bars(jobs, self.quiet) as bars, _stopped_on_interrupt(pool_) as pool:
                 futures = {pool.submit(_local_entry, job, q, i): i for i, job in enumerate(jobs)}
                 pending = set(futures)
                 while pending:
@@ -210,7 +150,7 @@ class LocalExecutor:
         self, jobs: Sequence[Job], on_done: Callable[[Job, Any], None] | None
     ) -> list[Any]:
         results = []
-        with _Bars(jobs, self.quiet) as bars:
+        with Bars(jobs, self.quiet) as bars:
             for i, job in enumerate(jobs):
                 bar = bars.bars.get(i)
                 results.append(job.fn(job.payload, bar))
@@ -250,7 +190,7 @@ def _ray_entry(job: Job, q: Any, index: int, marker: str | None) -> dict[str, An
     out = Path(payload["out"]) if "out" in payload else None
     shared = out is None or marker is None or (out.parent / marker).exists()
     payload["resume"] = True  # a retried task continues from its last checkpoint
-    progress = _QueueProgress(q, index) if q is not None else None
+    progress = QueueProgress(q, index) if q is not None else None
     if shared:
         return {"result": job.fn(payload, progress), "files": None}
     with tempfile.TemporaryDirectory(prefix="posetsearch-") as tmp:
@@ -357,7 +297,7 @@ class RayExecutor:
             results: list[Any] = [None] * len(jobs)
             pending = list(refs)
             try:
-                with _Bars(jobs, self.quiet) as bars:
+                with Bars(jobs, self.quiet) as bars:
                     while pending:
                         done, pending = ray.wait(pending, num_returns=1, timeout=0.5)
                         if q is not None:
