@@ -14,6 +14,12 @@ import torch.nn.functional as F
 from posetsearch.agent.targets import double_dqn_targets
 from posetsearch.cli import main
 
+# The tests' own small networks run on one thread: on a loaded 2-core machine torch's
+# default two threads spin against each other (measured: 127 ms an update of a tiny
+# network instead of 1 ms). Runs the tests start set their threads from the spec as users'
+# runs do.
+torch.set_num_threads(1)
+
 ROOT = Path(__file__).resolve().parents[1]
 SPECS = ROOT / "specs"
 
