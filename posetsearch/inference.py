@@ -176,7 +176,8 @@ def _infer_locked(
     # interrupted stage 1 can be clustered again with other cluster options
     free = {"reference_structures", "search", "train"}
     if spec.probe.stop != "settled":
-        free.add("cluster")
+        # which end of u_sigma goes on top is read only when the levels are ordered
+        free |= {"cluster", "probe.sigma_orientation"}
     check_resumable(
         spec, out_dir, resume, started=has_runs, what="inference", may_differ=frozenset(free)
     )

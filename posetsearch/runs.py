@@ -178,7 +178,8 @@ def check_resumable(
 ) -> None:
     """Refuse to overwrite an earlier run (``started``), or to resume one made from another
     spec; ``what`` names the kind of run in the messages. ``may_differ`` names the top-level
-    spec sections the resumed work does not depend on (an inference's clustering, say)."""
+    spec sections (or ``section.field``) the resumed work does not depend on (an inference's
+    clustering, say)."""
     saved = out_dir / "spec.resolved.yaml"
     if not resume:
         if started:
@@ -204,6 +205,11 @@ def check_resumable(
     before = before.model_dump(mode="json")
     now = spec.model_dump(mode="json")
     free = may_differ | {"log", "executor", "ray_address"}  # where or how logged: same result
+    for path in (f for f in free if "." in f):  # a field of a section ("probe.x")
+        section, field = path.split(".", 1)
+        for dumped in (before, now):
+            if isinstance(dumped.get(section), dict):
+                dumped[section].pop(field, None)
     changed = sorted(
         k for k in set(before) | set(now) if before.get(k) != now.get(k) and k not in free
     )

@@ -188,6 +188,26 @@ def test_resume_of_a_finished_inference_clusters_it_again_with_new_options(tmp_p
         infer(other, out=out, workers=1, quiet=True, resume=True)
 
 
+def test_resume_orders_a_finished_sigma_inference_the_other_way(tmp_path, capsys, tiny_hopper):
+    """probe.sigma_orientation is read only when the levels are ordered: a finished u_sigma
+    inference takes the other orientation on --resume, without a new stage 1."""
+    out = tmp_path / "s"
+    args = ["infer", tiny_hopper, "--out", out, "--workers", "1", "-q"]
+    args += ["--set", "probe.estimator=sigma", "--set", "cluster.min_spread=0"]
+    code, _, err = run_cli(args, capsys)
+    assert code == 0, err
+    first = json.loads((out / "structure.json").read_text())
+    series = (out / "traces/run_0/series.csv").read_text()
+    flipped = [*args, "--resume", "--set", "probe.sigma_orientation=lowest-on-top"]
+    code, _, err = run_cli(flipped, capsys)
+    assert code == 0, err
+    second = json.loads((out / "structure.json").read_text())
+    assert (out / "traces/run_0/series.csv").read_text() == series  # stage 1 not repeated
+    assert second["clustering"]["order"] == "lowest u on top"
+    assert len(first["levels"]) > 1  # (this seed's series split; one level cannot flip)
+    assert second["levels"] == first["levels"][::-1]  # the same clusters, the other way up
+
+
 def test_validate_notes_a_warm_up_that_may_not_fit_the_step_guard(tmp_path, capsys):
     path = write_spec(tmp_path, "env: {id: Hopper-v5}\nprobe: {warmup_episodes: 350}\n")
     code, _, err = run_cli(["validate", path, "--set", "probe.max_steps=200000"], capsys)
