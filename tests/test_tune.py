@@ -69,22 +69,31 @@ GRID_SPEC = TUNE_SPEC.replace("trials: 3", "trials: 2\n  grid: true").replace(
 TESTS = Path(__file__).parent
 
 
+def _start_until_it_hangs(spec, out, marker, stderr) -> subprocess.Popen:
+    """`tune` in its own session on an env that hangs mid-trial once ``marker`` is set;
+    returns when a worker has created ``marker`` (hanging there), the command ended, or 180 s
+    passed."""
+    path = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH")) if p)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "posetsearch", "tune", str(spec), "--out", str(out), "-q"],
+        stdout=subprocess.DEVNULL,
+        stderr=stderr,
+        text=True,
+        start_new_session=True,
+        env={**os.environ, "HANG_MARKER": str(marker), "PYTHONPATH": path},
+    )
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and proc.poll() is None and not marker.exists():
+        time.sleep(0.1)
+    return proc
+
+
 def _kill_mid_trial(spec, out) -> optuna.trial.FrozenTrial:
     """Start `tune` on an env that hangs mid-trial once ``HANG_MARKER`` is set, kill it
     (coordinator and worker) there, and return the trial left RUNNING in the storage."""
     marker, log = out.parent / f"{out.name}.hanging", out.parent / f"{out.name}.stderr"
-    path = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH")) if p)
     with log.open("w") as stderr:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "posetsearch", "tune", str(spec), "--out", str(out), "-q"],
-            stdout=subprocess.DEVNULL,
-            stderr=stderr,
-            start_new_session=True,
-            env={**os.environ, "HANG_MARKER": str(marker), "PYTHONPATH": path},
-        )
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline and proc.poll() is None and not marker.exists():
-        time.sleep(0.1)
+        proc = _start_until_it_hangs(spec, out, marker, stderr)
     if not marker.exists():
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
@@ -103,18 +112,7 @@ def test_ctrl_c_fails_this_commands_trial_and_ends_its_worker(tmp_path):
         GRID_SPEC.replace("posetsearch.envs.toy:ToyOrderEnv", "envs_for_tests:HangingToyEnv"),
     )
     out, marker = tmp_path / "study", tmp_path / "hanging"
-    path = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH")) if p)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "posetsearch", "tune", str(spec), "--out", str(out), "-q"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-        env={**os.environ, "HANG_MARKER": str(marker), "PYTHONPATH": path},
-    )
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline and proc.poll() is None and not marker.exists():
-        time.sleep(0.1)
+    proc = _start_until_it_hangs(spec, out, marker, subprocess.PIPE)
     time.sleep(0.2)  # the pid is written
     try:
         assert marker.exists(), proc.stderr.read()[-2000:] if proc.poll() is not None else ""
