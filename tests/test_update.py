@@ -10,14 +10,9 @@ import torch
 from test_manual_passes import NETWORKS, network
 
 from posetsearch.agent.learner import DoubleDQNLearner
-from posetsearch.agent.network import BranchingQNetwork
 from posetsearch.agent.replay import ReplaySamples
 from posetsearch.agent.update import resolve_engine
 from posetsearch.spec import AgentSpec
-
-
-def _network(name: str, layer_norm: bool = False, dueling: bool = False) -> BranchingQNetwork:
-    return network(name, layer_norm=layer_norm, dueling=dueling)
 
 
 def _batches(bins: list[int], n: int, b: int = 16) -> list[ReplaySamples]:
@@ -43,38 +38,42 @@ def _agent(engine: str, noisy: bool, loss: str = "mse") -> AgentSpec:
     return AgentSpec(engine=engine, algorithm=algorithm, lr=1e-3, grad_clip=1.0, loss=loss)
 
 
+def train_side_by_side(a, b, batches, rtol: float, atol: float) -> None:
+    """Two learners take the same updates in lockstep: after each, the acting Q-values, the
+    greedy bins and the loss agree; at the end every weight agrees to ``rtol``/``atol``."""
+    for batch in batches:
+        (q_a, greedy_a), (q_b, greedy_b) = a.begin_update(batch), b.begin_update(batch)
+        torch.testing.assert_close(q_a, q_b, rtol=1e-4, atol=1e-5)
+        assert greedy_a == greedy_b
+        torch.testing.assert_close(a.finish_update(), b.finish_update(), rtol=1e-4, atol=1e-6)
+    for p_a, p_b in zip(a.online.parameters(), b.online.parameters(), strict=True):
+        torch.testing.assert_close(p_a, p_b, rtol=rtol, atol=atol)
+
+
 @pytest.mark.parametrize("loss", ["mse", "huber"])
 @pytest.mark.parametrize("name", list(NETWORKS))
 def test_manual_trains_as_autograd_does(name, loss):
     """Same start, same batches, same noise: after every update the acting Q-values, the
     greedy bins, the loss and (at the end) every weight agree with the autograd reference."""
-    net = _network(name)
+    net = network(name)
     noisy = bool(NETWORKS[name][3])
     manual = DoubleDQNLearner(copy.deepcopy(net), _agent("manual", noisy, loss), seed=3)
     reference = DoubleDQNLearner(copy.deepcopy(net), _agent("autograd", noisy, loss), seed=3)
     assert (manual.engine, reference.engine) == ("manual", "autograd")
-    for batch in _batches(NETWORKS[name][1], 6):
-        (q_m, greedy_m), (q_a, greedy_a) = manual.begin_update(batch), reference.begin_update(batch)
-        torch.testing.assert_close(q_m, q_a, rtol=1e-4, atol=1e-5)
-        assert greedy_m == greedy_a
-        torch.testing.assert_close(
-            manual.finish_update(), reference.finish_update(), rtol=1e-4, atol=1e-6
-        )
-    for p_m, p_a in zip(manual.online.parameters(), reference.online.parameters(), strict=True):
-        torch.testing.assert_close(p_m, p_a, rtol=1e-3, atol=1e-5)
+    train_side_by_side(manual, reference, _batches(NETWORKS[name][1], 6), rtol=1e-3, atol=1e-5)
 
 
 def test_auto_takes_manual_where_it_covers_the_network_else_autograd():
-    assert resolve_engine("auto", _network("parallel")) == "manual"
-    assert resolve_engine("auto", _network("parallel", layer_norm=True)) == "autograd"
+    assert resolve_engine("auto", network("parallel")) == "manual"
+    assert resolve_engine("auto", network("parallel", layer_norm=True)) == "autograd"
     with pytest.raises(ValueError, match="layer_norm"):
-        DoubleDQNLearner(_network("parallel", layer_norm=True), _agent("manual", False), seed=0)
+        DoubleDQNLearner(network("parallel", layer_norm=True), _agent("manual", False), seed=0)
 
 
 @pytest.mark.parametrize("name", ["parallel", "independent", "three-levels-two-hidden"])
 def test_layer_norm_trains_under_autograd(name):
     """An option only the autograd path has: it fits a fixed batch (the loss falls)."""
-    learner = DoubleDQNLearner(_network(name, layer_norm=True), _agent("auto", False), seed=0)
+    learner = DoubleDQNLearner(network(name, layer_norm=True), _agent("auto", False), seed=0)
     assert learner.engine == "autograd"
     assert any("trunk_norms" in k for k in learner.online.state_dict())
     batch = _batches(NETWORKS[name][1], 1)[0]
@@ -85,9 +84,9 @@ def test_layer_norm_trains_under_autograd(name):
 
 
 def test_auto_trains_a_dueling_network_with_autograd_and_manual_refuses_it():
-    assert resolve_engine("auto", _network("parallel", dueling=True)) == "autograd"
+    assert resolve_engine("auto", network("parallel", dueling=True)) == "autograd"
     with pytest.raises(ValueError, match="dueling"):
-        DoubleDQNLearner(_network("parallel", dueling=True), _agent("manual", False), seed=0)
+        DoubleDQNLearner(network("parallel", dueling=True), _agent("manual", False), seed=0)
 
 
 DUELING_KINDS = [
@@ -102,7 +101,7 @@ DUELING_KINDS = [
 def test_a_dueling_value_moves_every_bin_of_its_module_alike(name):
     """Q = V + A - mean(A): raising one module's value bias raises each of its real bins' Q
     by as much, leaves the other modules' Q and its padding bins (-inf) as they were."""
-    net = _network(name, dueling=True).eval()
+    net = network(name, dueling=True).eval()
     obs = torch.randn(5, 7)
     with torch.no_grad():
         before = net(obs)
@@ -120,7 +119,7 @@ def test_a_dueling_value_moves_every_bin_of_its_module_alike(name):
 @pytest.mark.parametrize("name", DUELING_KINDS)
 def test_a_dueling_network_trains_under_autograd(name):
     """It fits a fixed batch (the loss falls), value stream included."""
-    learner = DoubleDQNLearner(_network(name, dueling=True), _agent("auto", False), seed=0)
+    learner = DoubleDQNLearner(network(name, dueling=True), _agent("auto", False), seed=0)
     assert learner.engine == "autograd"
     start = learner.online.value.weight.detach().clone()
     batch = _batches(NETWORKS[name][1], 1)[0]
@@ -188,20 +187,13 @@ def test_manual_on_a_network_it_does_not_cover_is_a_clear_error(tmp_path, capsys
 
 @pytest.mark.slow  # torch.compile takes tens of seconds
 def test_the_compiled_update_trains_as_the_uncompiled_one():
-    net = _network("two-levels-unequal-bins")
+    net = network("two-levels-unequal-bins")
     eager = DoubleDQNLearner(copy.deepcopy(net), _agent("autograd", False), seed=3)
     agent = _agent("autograd", False).model_copy(update={"compile": "inductor"})
     compiled = DoubleDQNLearner(copy.deepcopy(net), agent, seed=3)
     assert compiled.engine == "autograd+inductor"
-    for batch in _batches(NETWORKS["two-levels-unequal-bins"][1], 3):
-        (q_e, g_e), (q_c, g_c) = eager.begin_update(batch), compiled.begin_update(batch)
-        torch.testing.assert_close(q_c, q_e, rtol=1e-4, atol=1e-5)
-        assert g_c == g_e
-        torch.testing.assert_close(
-            compiled.finish_update(), eager.finish_update(), rtol=1e-4, atol=1e-6
-        )
-    for p_c, p_e in zip(compiled.online.parameters(), eager.online.parameters(), strict=True):
-        torch.testing.assert_close(p_c, p_e, rtol=1e-4, atol=1e-6)
+    batches = _batches(NETWORKS["two-levels-unequal-bins"][1], 3)
+    train_side_by_side(compiled, eager, batches, rtol=1e-4, atol=1e-6)
 
 
 def test_compile_options_that_cannot_run_are_refused_by_the_spec(tmp_path, capsys, tiny_hopper):
@@ -219,7 +211,7 @@ def test_compile_options_that_cannot_run_are_refused_by_the_spec(tmp_path, capsy
 
 
 def test_after_100_updates_both_engines_give_the_same_q_values():
-    net = _network("three-levels-two-hidden")
+    net = network("three-levels-two-hidden")
     manual = DoubleDQNLearner(copy.deepcopy(net), _agent("manual", False), seed=3)
     reference = DoubleDQNLearner(copy.deepcopy(net), _agent("autograd", False), seed=3)
     batches = _batches(NETWORKS["three-levels-two-hidden"][1], 100)
@@ -236,7 +228,7 @@ def test_after_100_updates_both_engines_give_the_same_q_values():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="runs only where CUDA exists")
 @pytest.mark.parametrize("compile", ["none", "cudagraph"])
 def test_the_autograd_update_on_cuda(compile):
-    net = _network("parallel").cuda()
+    net = network("parallel").cuda()
     agent = _agent("autograd", False).model_copy(update={"compile": compile})
     learner = DoubleDQNLearner(net, agent, seed=0)
     batch = ReplaySamples(*[t.cuda() if t is not None else None for t in _batches([17] * 3, 1)[0]])

@@ -27,6 +27,18 @@ import torch
 from .network import BranchingQNetwork, ForwardPass, Weights
 
 
+def folded(w: torch.Tensor, b: torch.Tensor) -> torch.Tensor | None:
+    """``w`` ``(I, O)`` with ``b`` as one more row, ``(I + 1, O)``, as a view: possible when ``b``
+    follows ``w`` in memory (the flat gradient buffer; parameters FastAdam made views of one
+    tensor). None otherwise."""
+    if w.dim() != 2 or not (w.is_contiguous() and b.is_contiguous()):
+        return None
+    same = w.untyped_storage().data_ptr() == b.untyped_storage().data_ptr()
+    if not same or b.storage_offset() != w.storage_offset() + w.numel():
+        return None
+    return w.as_strided((w.shape[0] + 1, w.shape[1]), (w.shape[1], 1))
+
+
 class FixedPass:
     """``net``'s pass with ``weights`` over the rows of :attr:`inputs` ``(N, I + 1)`` (the
     observations, then a column of ones; give ``inputs`` to share another pass's buffer).

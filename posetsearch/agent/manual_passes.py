@@ -29,7 +29,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .fixed_pass import FixedBackward, FixedPass
+from .fixed_pass import FixedBackward, FixedPass, folded
 from .network import BranchingQNetwork, Dense, ForwardPass, Pair, Weights, forward_pass
 from .noisy_weights import NoisyWeights
 from .targets import targets_at_argmax
@@ -57,18 +57,6 @@ def _own_parameters(layer: torch.nn.Module) -> list[torch.nn.Parameter]:
     """A layer's parameters in registration order (weight, bias, then the sigmas)."""
     names = ("weight", "bias", "sigma_weight", "sigma_bias")
     return [p for n in names if isinstance(p := getattr(layer, n, None), torch.nn.Parameter)]
-
-
-def _folded(w: torch.Tensor, b: torch.Tensor) -> torch.Tensor | None:
-    """``w`` ``(I, O)`` with ``b`` as one more row, ``(I + 1, O)``, as a view: possible when ``b``
-    follows ``w`` in memory (the flat gradient buffer; parameters FastAdam made views of one
-    tensor). None otherwise."""
-    if w.dim() != 2 or not (w.is_contiguous() and b.is_contiguous()):
-        return None
-    same = w.untyped_storage().data_ptr() == b.untyped_storage().data_ptr()
-    if not same or b.storage_offset() != w.storage_offset() + w.numel():
-        return None
-    return w.as_strided((w.shape[0] + 1, w.shape[1]), (w.shape[1], 1))
 
 
 def _input_grad(dz: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -131,7 +119,7 @@ class ManualPasses:
             and not online.independent
             and all(nw.folded is not None for nw in self._noisy.values())
             and all(
-                layer.noisy or _folded(layer.weight, layer.bias) is not None
+                layer.noisy or folded(layer.weight, layer.bias) is not None
                 for net in (online, target)
                 for layer in (*net.trunk, net.first)
             )
@@ -142,7 +130,7 @@ class ManualPasses:
         if self._fold:  # the weight gradient's view then holds the bias gradient too
 
             def folded_slot(slot: tuple[Pair, Pair | None]) -> tuple[Pair, Pair | None]:
-                return (_folded(*slot[0]), None), slot[1]
+                return (folded(*slot[0]), None), slot[1]
 
             self._trunk_slots = [folded_slot(slot) for slot in self._trunk_slots]
             self._first_slots = folded_slot(self._first_slots)
@@ -171,8 +159,8 @@ class ManualPasses:
         layers = [_detached(p) for p in w.layers]
         trunk, first = [_detached(p) for p in w.trunk], _detached(w.first)
         if self._fold:
-            trunk = [(_folded(*p), None) for p in trunk]
-            first = (_folded(*first), None)
+            trunk = [(folded(*p), None) for p in trunk]
+            first = (folded(*first), None)
         return Weights(
             trunk,
             first,

@@ -15,6 +15,7 @@ from collections.abc import Callable
 
 import torch
 
+from .fixed_pass import folded
 from .network import BranchingQNetwork, Dense, Pair, SoftmaxRows, Weights
 
 
@@ -77,9 +78,7 @@ class NoisyWeights:
         if layer.groups:  # one trunk per module (independent): stacked, never folded
             return self._grouped(layer), None
         if not layer.noisy:
-            from .manual_passes import _folded
-
-            return (w, b), _folded(w, b)
+            return (w, b), folded(w, b)
         buf = torch.empty((w.shape[0] + 1, w.shape[1]), device=w.device, dtype=w.dtype)
         w_eff, b_eff = buf[:-1], buf[-1]
         eps = self._noise_into(layer, layer.eps_out)
