@@ -23,7 +23,9 @@ import contextlib
 import multiprocessing as mp
 import os
 import secrets
+import signal
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -117,7 +119,11 @@ class LocalExecutor:
         )
         results: list[Any] = [None] * len(jobs)
         try:
-            with Bars(jobs, self.quiet) as bars, _stopped_on_interrupt(pool_) as pool:
+            with (
+                Bars(jobs, self.quiet) as bars,
+                _stopped_on_interrupt(pool_) as pool,
+                interrupt_as_flag() as interrupted,
+            ):
                 futures = {pool.submit(_local_entry, job, q, i): i for i, job in enumerate(jobs)}
                 pending = set(futures)
                 while pending:
@@ -125,6 +131,8 @@ class LocalExecutor:
                         bars.drain(lambda t: q.get(timeout=t), 0.5)
                     else:
                         time.sleep(0.2 if poll is None else 0.5)
+                    if interrupted():
+                        raise KeyboardInterrupt
                     if poll is not None:
                         poll()
                     for future in [f for f in pending if f.done()]:
@@ -157,6 +165,24 @@ class LocalExecutor:
                 if on_done is not None:
                     on_done(job, results[-1])
         return results
+
+
+@contextlib.contextmanager
+def interrupt_as_flag():
+    """While the driver waits for its jobs, Ctrl-C sets a flag that its loop turns into
+    KeyboardInterrupt at a safe point: raised wherever the signal lands, it can land inside
+    ``concurrent.futures`` while the main thread holds a future's lock, and the pool's thread
+    then waits on that lock at exit for ever (seen once in the suite as a ``tune`` that never
+    ended). Outside the main thread (no signals there) Ctrl-C is left as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+    seen: list[bool] = []
+    previous = signal.signal(signal.SIGINT, lambda *_: seen.append(True))
+    try:
+        yield lambda: bool(seen)
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 @contextlib.contextmanager
@@ -297,11 +323,13 @@ class RayExecutor:
             results: list[Any] = [None] * len(jobs)
             pending = list(refs)
             try:
-                with Bars(jobs, self.quiet) as bars:
+                with Bars(jobs, self.quiet) as bars, interrupt_as_flag() as interrupted:
                     while pending:
                         done, pending = ray.wait(pending, num_returns=1, timeout=0.5)
                         if q is not None:
                             bars.drain(lambda t: q.get(block=True, timeout=max(t, 1e-3)), 0.0)
+                        if interrupted():
+                            raise KeyboardInterrupt
                         if poll is not None:
                             poll()
                         for ref in done:

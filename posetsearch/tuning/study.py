@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import contextlib
 import secrets
-import signal
 import sys
-import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -92,38 +89,16 @@ def run_tune(
         sys.stderr.write(f"posetsearch tune: {workers} worker(s) {where}\n")
     shown = [""]
 
-    with interrupt_at_poll() as interrupted:
+    def poll() -> None:
+        if not quiet:
+            shown[0] = print_progress(store, name, search.trials, shown[0])
 
-        def poll() -> None:
-            if interrupted():
-                raise KeyboardInterrupt
-            if not quiet:
-                shown[0] = print_progress(store, name, search.trials, shown[0])
-
-        try:
-            run_workers(spec, payloads, poll)
-        except KeyboardInterrupt:
-            fail_running(store, name, "interrupted (Ctrl-C)", driver)
-            raise
+    try:  # Ctrl-C reaches here from the executor's loop (executors.interrupt_as_flag)
+        run_workers(spec, payloads, poll)
+    except KeyboardInterrupt:
+        fail_running(store, name, "interrupted (Ctrl-C)", driver)
+        raise
     return write_outputs(spec, store, url, name, out_dir)
-
-
-@contextlib.contextmanager
-def interrupt_at_poll():
-    """Ctrl-C as a flag the driver's poll turns into KeyboardInterrupt: raised wherever the
-    signal lands, it can land inside ``concurrent.futures`` while the main thread holds a
-    future's lock, and the pool's thread then waits on that lock at exit for ever (seen once
-    in the suite as a command that never ended). Outside the main thread (no signals there)
-    Ctrl-C is left as it is."""
-    if threading.current_thread() is not threading.main_thread():
-        yield lambda: False
-        return
-    seen: list[bool] = []
-    previous = signal.signal(signal.SIGINT, lambda *_: seen.append(True))
-    try:
-        yield lambda: bool(seen)
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 def print_progress(store: Any, name: str, total: int, shown: str) -> str:
