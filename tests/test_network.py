@@ -47,7 +47,9 @@ def test_level_batched_equals_module_by_module(module_hidden):
     obs = torch.randn(9, 7)
     q_BMK = net(obs)
     with torch.no_grad():  # the pass that writes in place, for acting and evaluation
-        torch.testing.assert_close(net(obs), q_BMK, rtol=0, atol=0)
+        # same products, but MKL picks its kernel by the output's layout (a view written in
+        # place against a new tensor): bit for bit on some CPUs, one rounding apart on others
+        torch.testing.assert_close(net(obs), q_BMK, rtol=1e-6, atol=1e-7)
     ref = module_by_module(net, obs)
     for i, b in enumerate(net.bins):
         torch.testing.assert_close(q_BMK[:, i, :b], ref[i], rtol=1e-5, atol=1e-5)
