@@ -14,7 +14,11 @@ flipping between runs, so every inference reports one.
   record the agreement with the final structure; the last quarter of that curve must agree.
 - **Stop rule**: whether the stop rule ended every run, or the step guard cut some short.
 
-The verdict is "firm" only when all four hold (:func:`assess`); otherwise it names the
+- **Separation**: whether the clustering found an order at all. One level (the series
+  alike, or no knee) is the fallback when nothing separates the modules, not evidence for a
+  flat structure, so it is never "firm"; every seed then "agrees" on it for the same reason.
+
+The verdict is "firm" only when all five hold (:func:`assess`); otherwise it names the
 checks that failed and the most likely alternatives.
 """
 
@@ -233,7 +237,7 @@ class Check:
 
 @dataclass(frozen=True)
 class Assessment:
-    """The verdict on an inferred structure and the four checks behind it."""
+    """The verdict on an inferred structure and the five checks behind it."""
 
     firm: bool
     verdict: str
@@ -283,14 +287,18 @@ def assess(
     runs_at_guard: Sequence[int],
     names: Sequence[str],
     firm: float = 0.9,
+    rule: str = "",
+    clear_knee: bool = True,
 ) -> Assessment:
-    """Combine the four signals into one verdict; "firm" needs every check to hold:
+    """Combine the five signals into one verdict; "firm" needs every check to hold:
 
     1. runs: every leave-one-out set of runs gives the structure in at least ``firm`` of the
        cases, and at least half the runs alone give it (n >= 2);
     2. bootstrap: at least ``firm`` of the resamples give it (its distinct count is reported);
     3. settling: every point of the last quarter of the settling curve agrees fully;
-    4. stop: the stop rule, not the step guard, ended every run.
+    4. stop: the stop rule, not the step guard, ended every run;
+    5. separation: the clustering ordered the modules (more than one level, with a clear
+       knee; ``rule`` and ``clear_knee`` are the clustering's own words and flag).
     """
     checks = []
     by_size = {s.size: s for s in subsets}
@@ -339,10 +347,11 @@ def assess(
             else f"{len(runs_at_guard)} of {n_runs} run(s) ended at the step guard",
         )
     )
+    checks.append(_separation(chosen, len(names), rule, clear_knee))
     runs_for_90 = next((s.size for s in subsets if s.exact >= firm), None)
     is_firm = all(c.ok for c in checks)
     if is_firm:
-        verdict = "firm: all four checks hold (runs, bootstrap, settling, stop)"
+        verdict = "firm: all five checks hold (runs, bootstrap, settling, stop, separation)"
     else:
         failed = ", ".join(c.name for c in checks if not c.ok)
         alternatives = _alternatives(chosen, boot, subsets, names)
@@ -350,6 +359,22 @@ def assess(
             f"; most likely alternatives: {alternatives}" if alternatives else ""
         )
     return Assessment(is_firm, verdict, tuple(checks), tuple(subsets), runs_for_90, boot)
+
+
+def _separation(chosen, m: int, rule: str, clear_knee: bool) -> Check:
+    how = f" ({rule})" if rule else ""
+    if m < 2:
+        return Check("separation", True, "one module: nothing to order")
+    if len(chosen) < 2:
+        return Check(
+            "separation",
+            False,
+            f"one level{how}: nothing separated the modules, so the flat structure is the "
+            "fallback, not a finding",
+        )
+    if not clear_knee:
+        return Check("separation", False, f"{len(chosen)} levels from a weak split{how}")
+    return Check("separation", True, f"{len(chosen)} levels{how}")
 
 
 def _alternatives(chosen, boot, subsets, names, top: int = 2) -> str:

@@ -273,6 +273,8 @@ def _infer_locked(
         settled,
         stage1.runs_at_step_guard,
         names,
+        rule=clustering.rule,
+        clear_knee=clustering.clear,
     )
     structure = Structure(
         tuple(tuple(names[i] for i in level) for level in clustering.levels), label="inferred"

@@ -122,7 +122,10 @@ class FileConfidence(_FileModel):
     """How sure the inference is (inferred files only)."""
 
     verdict: str = Field(description="'firm', or 'not firm (...)' with the failed checks.")
-    firm: bool | None = Field(default=None, description="All four checks held.")
+    firm: bool | None = Field(
+        default=None,
+        description="All five checks held (runs, bootstrap, settling, stop, separation).",
+    )
     resamples: int | None = Field(default=None, ge=0, description="Bootstrap resamples drawn.")
     distinct_resamples: int | None = Field(default=None, ge=0)
     exact: float | None = Field(
