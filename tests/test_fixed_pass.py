@@ -48,10 +48,13 @@ def test_fixed_pass_equals_forward_pass_and_refills_its_buffers(name):
                 torch.testing.assert_close(got.mid(i), ref.mid(i), **close)
 
 
+@pytest.mark.parametrize("moved", [False, True], ids=["built", "moved"])
 @pytest.mark.parametrize("every", [False, True], ids=["modules-noisy", "every-layer-noisy"])
-def test_a_noisy_networks_refreshed_weights_pass_as_its_own_forward_pass(every):
+def test_a_noisy_networks_refreshed_weights_pass_as_its_own_forward_pass(every, moved):
     """NoisyWeights' buffers, refreshed after each new draw of the noise, give a fixed pass
-    the same Q-values as the network's own pass with the noise applied."""
+    the same Q-values as the network's own pass with the noise applied; also on a moved
+    network (``moved``: every tensor replaced by a copy, as ``.to("cuda")`` does), whose
+    noise buffers must be joined again before NoisyWeights reads them."""
     from posetsearch.agent.adam import as_views_of_one_tensor
     from posetsearch.agent.noisy_weights import NoisyWeights
 
@@ -59,6 +62,8 @@ def test_a_noisy_networks_refreshed_weights_pass_as_its_own_forward_pass(every):
     net = BranchingQNetwork(
         7, [4, 6, 5], [[1], [0, 2]], (12,), (8,), noisy=True, noisy_trunk=every, noisy_bias=every
     )
+    if moved:
+        net._apply(torch.clone)  # what .to(device) does to every parameter and buffer
     as_views_of_one_tensor(list(net.parameters()))  # plain trunk layers fold as views
     noisy = NoisyWeights(net)
     with torch.no_grad():

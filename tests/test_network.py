@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -146,3 +148,44 @@ def test_noise_is_on_the_module_weights_only_by_default():
     h_train = net.trunk[0](obs)
     net.eval()
     assert torch.equal(h_train, net.trunk[0](obs))
+
+
+def _noise_buffers(net: BranchingQNetwork) -> list[torch.Tensor]:
+    return [b for name, b in net.named_buffers() if name.endswith(("eps_in", "eps_out"))]
+
+
+def test_one_draw_refreshes_every_noisy_layer_reproducibly_after_a_copy_or_a_move():
+    """The network draws all its layers' noise at once (one flat tensor behind the buffers):
+    every buffer must still get new noise, seeded alike, and a copy (the target network) or
+    a moved network (``.to``: its buffers become tensors of their own) must draw its own."""
+
+    def net() -> BranchingQNetwork:
+        torch.manual_seed(0)
+        return BranchingQNetwork(
+            4, [3, 3, 2], [[0], [1, 2]], (8,), (5,), noisy=True, noisy_trunk=True, noisy_bias=True
+        )
+
+    def drawn(n: BranchingQNetwork, seed: int) -> list[torch.Tensor]:
+        n.reset_noise(torch.Generator().manual_seed(seed))
+        return [b.clone() for b in _noise_buffers(n)]
+
+    online = net()
+    first = drawn(online, 1)
+    assert len(first) == 2 * 3 + 1  # trunk, first, further layer; the read rows' eps_in
+    assert all(b.abs().sum() > 0 for b in first)
+    again = drawn(online, 2)
+    assert all(not torch.equal(a, b) for a, b in zip(first, again, strict=True))
+    assert all(torch.equal(a, b) for a, b in zip(first, drawn(net(), 1), strict=True))
+    # f(x) = sign(x) sqrt(|x|) of a standard normal: E f^2 = E|x| = sqrt(2 / pi)
+    big = BranchingQNetwork(16, [17] * 3, [[0], [1], [2]], noisy=True)
+    values = torch.cat([b.flatten() for b in drawn(big, 3)])
+    assert values.pow(2).mean().item() == pytest.approx((2 / torch.pi) ** 0.5, rel=0.05)
+
+    target = copy.deepcopy(online)
+    before = [b.clone() for b in _noise_buffers(online)]
+    copied = drawn(target, 4)
+    assert all(torch.equal(a, b) for a, b in zip(before, _noise_buffers(online), strict=True))
+    assert all(not torch.equal(a, b) for a, b in zip(before, copied, strict=True))
+    moved = drawn(net().double(), 5)
+    assert all(b.dtype == torch.float64 and b.abs().sum() > 0 for b in moved)
+    assert all(torch.equal(a, b) for a, b in zip(moved, drawn(net().double(), 5), strict=True))

@@ -276,6 +276,18 @@ class BranchingQNetwork(nn.Module):
         # a plain (not noisy) value stream per module from its last hidden layer, level order
         self.dueling = dueling
         self.value = Dense(module_hidden[-1], 1, groups=self.m) if dueling else None
+        self._noise: tuple[torch.Tensor, list] | None = None
+        self._noise_flat()
+
+    def _apply(
+        self, fn: Callable[[torch.Tensor], torch.Tensor], recurse: bool = True
+    ) -> BranchingQNetwork:
+        """A move (``.to``, ``.double()``) gives every buffer a tensor of its own: join the
+        noise buffers again at once, before anything (NoisyWeights) keeps a reference."""
+        out = super()._apply(fn, recurse)
+        self._noise = None
+        self._noise_flat()
+        return out
 
     def _levels(self) -> Iterator[tuple[int, int]]:
         """(offset, size) of each level in the stacking order."""
@@ -341,9 +353,50 @@ class BranchingQNetwork(nn.Module):
         return v_MN1 + (a_MNK - mean_MN1)
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
-        for module in self.modules():
-            if isinstance(module, Dense | SoftmaxRows):
-                module.reset_noise(generator)
+        """New factorised noise for every noisy layer, in one draw: every layer's noise
+        buffers are views of one flat tensor, so the update pays for one ``randn`` and one
+        ``f(x) = sign(x) sqrt(|x|)`` instead of six small kernels per buffer (each layer's own
+        ``reset_noise``, which draws the same distribution, stays for a layer used alone)."""
+        flat = self._noise_flat()
+        if flat is None:
+            return
+        torch.randn(flat.shape, generator=generator, out=flat)
+        sign = torch.sign(flat)
+        flat.abs_().sqrt_().mul_(sign)
+
+    def _noise_flat(self) -> torch.Tensor | None:
+        """The one tensor behind every noise buffer, (re)made where a move (``.to``) or a
+        copy has replaced the buffers with tensors of their own."""
+        kept = self._noise
+        if kept is not None:
+            flat, views = kept
+            base = flat.untyped_storage().data_ptr()
+            if all(
+                mod._buffers[name] is v and v.untyped_storage().data_ptr() == base
+                for mod, name, v in views
+            ):
+                return flat
+        slots = [
+            (mod, name)
+            for mod in self.modules()
+            if isinstance(mod, Dense | SoftmaxRows) and mod.noisy
+            for name in ("eps_in", "eps_out")
+            if name in mod._buffers
+        ]
+        if not slots:
+            return None
+        first = slots[0][0]._buffers[slots[0][1]]
+        total = sum(mod._buffers[name].numel() for mod, name in slots)
+        flat = torch.empty(total, device=first.device, dtype=first.dtype)
+        views, at = [], 0
+        for mod, name in slots:
+            old = mod._buffers[name]
+            view = flat[at : at + old.numel()].view(old.shape).copy_(old)
+            mod._buffers[name] = view
+            views.append((mod, name, view))
+            at += old.numel()
+        self._noise = (flat, views)
+        return flat
 
     def module_views(
         self, index: int, of: Callable[[nn.Module], Sequence[torch.Tensor | None]] | None = None
