@@ -19,9 +19,10 @@ def steps_per_second(spec, modules, steps: int, log_dir: Path | None) -> float:
     from posetsearch.agent.trainer import Trainer
     from posetsearch.structure import parallel
     from posetsearch.tensorboard_log import TensorBoardLogger
+    from posetsearch.trainer_plan import plan_trainer
 
     names = [m.name for m in modules]
-    trainer = Trainer(spec, modules, parallel(names), seed=0, threads=1)
+    trainer = Trainer(plan_trainer(spec, modules, parallel(names), seed=0, threads=1))
     trainer.run(1500, [])  # past learning_starts: every measured step updates
     loggers = [] if log_dir is None else [TensorBoardLogger(log_dir, names, spec.log.every)]
     stats = trainer.run(steps, loggers)

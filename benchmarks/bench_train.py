@@ -128,6 +128,7 @@ class PlainAgent:
 # --- posetsearch ----------------------------------------------------------------------------
 def make_trainer(env_id: str, levels, engine: str = "manual", algorithm: str = "ddqn"):
     from posetsearch.agent.trainer import Trainer
+    from posetsearch.trainer_plan import plan_trainer
 
     spec = Spec.model_validate(
         {
@@ -146,7 +147,7 @@ def make_trainer(env_id: str, levels, engine: str = "manual", algorithm: str = "
     modules = resolve_modules(env, ActionsSpec())
     names = [m.name for m in modules]
     structure = parallel(names) if levels is None else from_levels(levels(names))
-    return Trainer(spec, modules, structure, seed=0)
+    return Trainer(plan_trainer(spec, modules, structure, seed=0))
 
 
 def posetsearch_rate(env_id, levels, steps, warm, engine="manual", algorithm="ddqn"):

@@ -86,8 +86,7 @@ def load_policy(run_dir: Path, which: Which = "best") -> LoadedPolicy:
         obs_dim = int(env.observation_space.shape[0])
         weights = state["learner"]["online"]
         algorithm = state.get("algorithm", spec.agent.algorithm)  # recorded with the weights
-        agent = spec.agent.model_copy(update={"algorithm": algorithm})
-        net = build_network(spec, agent, modules, structure, obs_dim)
+        net = build_network(spec.network, algorithm, modules, structure, obs_dim)
         net.load_state_dict(weights)
     except (KeyError, TypeError, RuntimeError) as exc:
         raise RunFolderError(

@@ -47,6 +47,7 @@ def probe_run(
         UncertaintyProbe,
     )
     from .runs import atomic_write_json, has_checkpoint, load_checkpoint
+    from .trainer_plan import plan_trainer
 
     names = [m.name for m in modules]
     run_dir = Path(out_dir) / "traces" / f"run_{job.run}"
@@ -57,7 +58,9 @@ def probe_run(
     run_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     trainer = Trainer(
-        spec, modules, parallel(names), seed=job.seed, agent=spec.probe_agent(), threads=threads
+        plan_trainer(
+            spec, modules, parallel(names), job.seed, agent=spec.probe_agent(), threads=threads
+        )
     )
     state = None
     notes: list[str] = []

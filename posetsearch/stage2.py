@@ -120,12 +120,15 @@ def train_run(
     """
     from .agent.trainer import Trainer
     from .runs import atomic_write_csv, atomic_write_json, has_checkpoint, load_checkpoint
+    from .trainer_plan import plan_trainer
 
     out_dir = Path(out_dir)
     if resume and (out_dir / "summary.json").exists():
         return TrainSummary.read(out_dir / "summary.json")
     started = time.perf_counter()
-    trainer = Trainer(spec, modules, structure, seed=seed, threads=threads or spec.train.threads)
+    trainer = Trainer(
+        plan_trainer(spec, modules, structure, seed, threads=threads or spec.train.threads)
+    )
     recorder = CurveRecorder()
     prior: dict[str, Any] = {"train_seconds": 0.0, "eval_seconds": 0.0, "evaluations": []}
     resumed_from = None

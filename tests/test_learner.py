@@ -12,6 +12,7 @@ from posetsearch.agent.targets import double_dqn_targets
 from posetsearch.agent.trainer import epsilon_at
 from posetsearch.envs import DiscretiseActions, make_env, resolve_modules
 from posetsearch.spec import ActionsSpec, AgentSpec, EnvSpec
+from posetsearch.trainer_plan import plan_trainer
 
 
 def test_double_dqn_target_by_hand_terminal_and_truncated():
@@ -125,7 +126,7 @@ def test_acting_rides_along_the_update_with_the_weights_it_starts_from():
     modules = resolve_modules(env, spec.actions)
     names = [m.name for m in modules]
     levels = [[names[2]], [names[0], names[1]]]  # not the index order
-    trainer = Trainer(spec, modules, from_levels(levels), seed=0)
+    trainer = Trainer(plan_trainer(spec, modules, from_levels(levels), seed=0))
     trainer.run(40)
     obs = trainer._obs
     for _ in range(3):
@@ -176,7 +177,7 @@ def test_a_time_limit_is_terminal_only_when_truncation_does_not_bootstrap(bootst
         }
     )
     modules = resolve_modules(make_env(spec.env), spec.actions)
-    trainer = Trainer(spec, modules, parallel([m.name for m in modules]), seed=0)
+    trainer = Trainer(plan_trainer(spec, modules, parallel([m.name for m in modules]), seed=0))
     trainer.run(20)
     assert trainer.episode == 4
     stored = trainer.buffer.state_dict()
@@ -201,7 +202,7 @@ def test_epsilon_greedy_explores_each_module_uniformly_with_probability_eps(eps)
     )
     env = make_env(spec.env)
     modules = resolve_modules(env, spec.actions)
-    trainer = Trainer(spec, modules, parallel([m.name for m in modules]), seed=0)
+    trainer = Trainer(plan_trainer(spec, modules, parallel([m.name for m in modules]), seed=0))
     q = torch.full((3, 17), -1.0)
     q[:, 2] = 1.0  # greedy bin 2 for every module
     picks = np.stack([trainer.choose(q) for _ in range(4000)])

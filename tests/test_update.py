@@ -13,6 +13,7 @@ from posetsearch.agent.learner import DoubleDQNLearner
 from posetsearch.agent.replay import ReplaySamples
 from posetsearch.agent.update import resolve_engine
 from posetsearch.spec import AgentSpec
+from posetsearch.spec.learning import AUTOGRAD_ONLY
 
 
 def _batches(bins: list[int], n: int, b: int = 16) -> list[ReplaySamples]:
@@ -68,6 +69,31 @@ def test_auto_takes_manual_where_it_covers_the_network_else_autograd():
     assert resolve_engine("auto", network("parallel", layer_norm=True)) == "autograd"
     with pytest.raises(ValueError, match="layer_norm"):
         DoubleDQNLearner(network("parallel", layer_norm=True), _agent("manual", False), seed=0)
+
+
+@pytest.mark.parametrize("option", [None, *AUTOGRAD_ONLY])
+def test_the_trainer_plan_resolves_the_engine_the_network_would(option):
+    """The plan picks the engine before any network exists (from the spec); the rule must
+    be the one the update applies to the built network, and the Trainer must run it."""
+    from posetsearch.agent.trainer import Trainer
+    from posetsearch.envs import make_env, resolve_modules
+    from posetsearch.spec import Spec
+    from posetsearch.structure import parallel
+    from posetsearch.trainer_plan import plan_trainer
+
+    network_spec = {"trunk": [16], "module_hidden": [8], **({option: True} if option else {})}
+    spec = Spec.model_validate(
+        {"name": "t", "env": {"id": "Hopper-v5"}, "network": network_spec, "device": "auto"}
+    )
+    modules = resolve_modules(make_env(spec.env), spec.actions)
+    plan = plan_trainer(spec, modules, parallel([m.name for m in modules]), seed=0)
+    expected = "manual" if option is None else "autograd"
+    assert plan.engine == expected and plan.device == (
+        "cuda" if torch.cuda.is_available() else "cpu"
+    )
+    assert plan.to_dict()["engine"] == expected
+    trainer = Trainer(plan)
+    assert trainer.learner.engine == resolve_engine("auto", trainer.net) == expected
 
 
 @pytest.mark.parametrize("name", ["parallel", "independent", "three-levels-two-hidden"])

@@ -19,8 +19,9 @@ import torch
 
 from ..envs.discretise import DiscretiseActions
 from ..envs.make import ModuleInfo, make_env
-from ..spec import AgentSpec, EpsilonSpec, Spec
+from ..spec import AgentSpec, EpsilonSpec, NetworkSpec
 from ..structure import Structure
+from ..trainer_plan import TrainerPlan
 from .learner import DoubleDQNLearner
 from .network import BranchingQNetwork
 from .replay import ReplayBuffer
@@ -121,16 +122,6 @@ class TrainStats:
         return self.steps / self.train_seconds if self.train_seconds > 0 else 0.0
 
 
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        from ..errors import PosetsearchError
-
-        raise PosetsearchError("device 'cuda' asked for but CUDA is not available", "device")
-    return torch.device(name)
-
-
 class EpsilonSchedule:
     """Per-module exploration probability by step (linear or piecewise-linear), with the
     spec's points read once: it is asked at every env step."""
@@ -160,55 +151,48 @@ def epsilon_at(agent: AgentSpec, step: int) -> float:
 
 
 def build_network(
-    spec: Spec,
-    agent: AgentSpec,
+    network: NetworkSpec,
+    algorithm: str,
     modules: Sequence[ModuleInfo],
     structure: Structure,
     obs_dim: int,
 ) -> BranchingQNetwork:
-    """The branching Q-network a run of ``spec`` trains (on CPU): what a checkpoint's
-    ``learner.online`` weights load into."""
+    """The branching Q-network ``network`` describes for ``algorithm`` (noisy layers for
+    noisy-ddqn), on CPU: what a checkpoint's ``learner.online`` weights load into."""
     index = {m.name: m.index for m in modules}
     return BranchingQNetwork(
         obs_dim,
         [m.bins for m in modules],
         [[index[n] for n in level] for level in structure.levels],
-        spec.network.trunk,
-        spec.network.module_hidden,
-        noisy=agent.algorithm == "noisy-ddqn",
-        sigma0=spec.network.noisy_sigma0,
+        network.trunk,
+        network.module_hidden,
+        noisy=algorithm == "noisy-ddqn",
+        sigma0=network.noisy_sigma0,
         independent=structure.independent,
-        noisy_trunk=spec.network.noisy_trunk,
-        noisy_bias=spec.network.noisy_bias,
-        layer_norm=spec.network.layer_norm,
-        dueling=spec.network.dueling,
+        noisy_trunk=network.noisy_trunk,
+        noisy_bias=network.noisy_bias,
+        layer_norm=network.layer_norm,
+        dueling=network.dueling,
     )
 
 
 class Trainer:
-    """A (Noisy) Double DQN agent with a given structure on the spec's environment."""
+    """A (Noisy) Double DQN agent with a given structure on an environment, as its
+    :class:`~posetsearch.trainer_plan.TrainerPlan` resolved them (``plan_trainer``)."""
 
-    def __init__(
-        self,
-        spec: Spec,
-        modules: Sequence[ModuleInfo],
-        structure: Structure,
-        seed: int,
-        agent: AgentSpec | None = None,
-        threads: int | None = None,
-    ) -> None:
-        self.spec = spec
-        self.agent = agent or spec.agent
-        self.modules = list(modules)
-        self.structure = structure
-        self.seed = int(seed)
-        if threads:
-            torch.set_num_threads(threads)
+    def __init__(self, plan: TrainerPlan) -> None:
+        self.plan = plan
+        self.agent = plan.agent
+        self.modules = list(plan.modules)
+        self.structure = structure = plan.structure
+        self.seed = plan.seed
+        if plan.threads:
+            torch.set_num_threads(plan.threads)
         torch.manual_seed(self.seed)
         random.seed(self.seed)
         self.rng = np.random.default_rng(self.seed)
-        self.device = resolve_device(spec.device)
-        self.env = DiscretiseActions(make_env(spec.env), self.modules)
+        self.device = torch.device(plan.device)
+        self.env = DiscretiseActions(make_env(plan.env), self.modules)
         self._eval_env: DiscretiseActions | None = None
         obs_dim = int(self.env.observation_space.shape[0])
         self._obs_shape = tuple(self.env.observation_space.shape)
@@ -220,7 +204,9 @@ class Trainer:
         # an episode end the target must not bootstrap through: termination, and also a time
         # limit when agent.bootstrap_truncation is off (the authors' code)
         self._truncation_ends_return = not self.agent.bootstrap_truncation
-        self.net = build_network(spec, self.agent, self.modules, structure, obs_dim).to(self.device)
+        self.net = build_network(
+            plan.network, self.agent.algorithm, self.modules, structure, obs_dim
+        ).to(self.device)
         self.learner = DoubleDQNLearner(self.net, self.agent, self.seed)
         self.buffer = ReplayBuffer(
             self.agent.buffer_size, obs_dim, len(self.modules), self.seed, str(self.device)
@@ -289,7 +275,7 @@ class Trainer:
 
     def _ensure_eval_env(self) -> DiscretiseActions:
         if self._eval_env is None:
-            self._eval_env = DiscretiseActions(make_env(self.spec.env), self.modules)
+            self._eval_env = DiscretiseActions(make_env(self.plan.env), self.modules)
             self._eval_env.reset(seed=self.seed + 1_000_003)
         return self._eval_env
 
@@ -421,7 +407,7 @@ class Trainer:
     def _env_error(self, what: str) -> Exception:
         from ..errors import EnvironmentSpecError
 
-        return EnvironmentSpecError(f"the environment {self.spec.env.id} {what}", where="env.id")
+        return EnvironmentSpecError(f"the environment {self.plan.env.id} {what}", where="env.id")
 
     def _checked_obs(self, obs: object, when: str) -> np.ndarray:
         """The env's observation, refused (naming the env and the step) when it has the wrong

@@ -1,0 +1,95 @@
+"""What one training run will do, resolved before it starts: the Trainer's only input.
+
+Why: the choices a run makes from a spec (which device ``auto`` means here, which update
+engine ``auto`` picks for this network, which agent a stage trains) used to be made inside
+the Trainer from the raw spec, so nothing could say in advance what a run would use. They
+are made here, once, and the run's provenance records them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from .envs.make import ModuleInfo
+from .errors import PosetsearchError
+from .spec import AgentSpec, EnvSpec, NetworkSpec, Spec
+from .structure import Structure
+
+
+@dataclass(frozen=True)
+class TrainerPlan:
+    """One run's environment, action modules, structure, network, agent (its ``engine``
+    resolved to ``manual`` or ``autograd``), device (resolved), seed and torch threads."""
+
+    env: EnvSpec
+    modules: tuple[ModuleInfo, ...]
+    structure: Structure
+    network: NetworkSpec
+    agent: AgentSpec
+    device: str
+    seed: int
+    threads: int | None = None
+
+    @property
+    def engine(self) -> str:
+        return self.agent.engine
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved choices, for a run's provenance."""
+        return {
+            "env": self.env.id,
+            "modules": [m.name for m in self.modules],
+            "levels": [list(level) for level in self.structure.levels],
+            "algorithm": self.agent.algorithm,
+            "engine": self.engine,
+            "compile": self.agent.compile,
+            "device": self.device,
+            "seed": self.seed,
+            "threads": self.threads,
+        }
+
+
+def resolve_device(name: str) -> str:
+    """``auto`` -> ``cuda`` where CUDA is available, else ``cpu``; ``cuda`` without CUDA is
+    refused, naming the spec field."""
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise PosetsearchError("device 'cuda' asked for but CUDA is not available", "device")
+    return name
+
+
+def resolve_engine(agent: AgentSpec, network: NetworkSpec) -> str:
+    """``auto`` -> ``manual`` unless the network has an option only autograd trains
+    (``spec.learning.AUTOGRAD_ONLY``) or the update is compiled; then ``autograd``."""
+    if agent.engine != "auto":
+        return agent.engine
+    return "autograd" if agent.compile != "none" or network.autograd_only() else "manual"
+
+
+def plan_trainer(
+    spec: Spec,
+    modules: Sequence[ModuleInfo],
+    structure: Structure,
+    seed: int,
+    agent: AgentSpec | None = None,
+    threads: int | None = None,
+) -> TrainerPlan:
+    """The plan of one run of ``spec`` training ``structure``; ``agent`` replaces the spec's
+    (stage 1 trains ``spec.probe_agent()``)."""
+    agent = agent or spec.agent
+    engine = resolve_engine(agent, spec.network)
+    return TrainerPlan(
+        env=spec.env,
+        modules=tuple(modules),
+        structure=structure,
+        network=spec.network,
+        agent=agent.model_copy(update={"engine": engine}),
+        device=resolve_device(spec.device),
+        seed=int(seed),
+        threads=threads,
+    )
