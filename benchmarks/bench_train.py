@@ -1,13 +1,14 @@
 """Training speed at the paper setting, measured side by side in one run.
 
-    python benchmarks/bench_train.py                 # Hopper-v5 and Humanoid-v5
+    python benchmarks/bench_train.py                 # Hopper-v5, Walker2d-v5, Humanoid-v5
     python benchmarks/bench_train.py --envs Hopper-v5 --steps 1500 --repeats 3
 
 For each environment (17 bins, trunk 512-256, module hidden 128, batch 64, one update per
 env step, 2 threads) it prints the median steps/s over repeats of:
 1. posetsearch's Trainer, parallel and a 3-level structure, with each update engine
    (``agent.engine``: manual, the hand-written passes; autograd, the reference) and the
-   noisy network (u_sigma's stage 1) with each;
+   noisy network (u_sigma's stage 1) with each, and the autograd update under
+   ``torch.compile`` (``agent.compile: inductor``; leave it out with ``--no-compile``);
 2. a plain reference a user would write by hand: an nn.ModuleList of heads looped in
    Python, a replay that stores next observations too, separate forward passes;
 3. the update-only rate of both against this CPU's compute limit (FLOPs per update over
@@ -126,7 +127,9 @@ class PlainAgent:
 
 
 # --- posetsearch ----------------------------------------------------------------------------
-def make_trainer(env_id: str, levels, engine: str = "manual", algorithm: str = "ddqn"):
+def make_trainer(
+    env_id: str, levels, engine: str = "manual", algorithm: str = "ddqn", compile: str = "none"
+):
     from posetsearch.agent.trainer import Trainer
     from posetsearch.trainer_plan import plan_trainer
 
@@ -140,6 +143,7 @@ def make_trainer(env_id: str, levels, engine: str = "manual", algorithm: str = "
                 "buffer_size": 100_000,
                 "engine": engine,
                 "algorithm": algorithm,
+                "compile": compile,
             },
         }
     )
@@ -150,8 +154,10 @@ def make_trainer(env_id: str, levels, engine: str = "manual", algorithm: str = "
     return Trainer(plan_trainer(spec, modules, structure, seed=0))
 
 
-def posetsearch_rate(env_id, levels, steps, warm, engine="manual", algorithm="ddqn"):
-    tr = make_trainer(env_id, levels, engine, algorithm)
+def posetsearch_rate(
+    env_id, levels, steps, warm, engine="manual", algorithm="ddqn", compile="none"
+):
+    tr = make_trainer(env_id, levels, engine, algorithm, compile)
     tr.run(warm)
     t0 = time.perf_counter()
     stats = tr.run(steps)
@@ -207,11 +213,16 @@ def matmul_flops() -> float:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--envs", nargs="+", default=["Hopper-v5", "Humanoid-v5"])
+    p.add_argument("--envs", nargs="+", default=["Hopper-v5", "Walker2d-v5", "Humanoid-v5"])
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--warm", type=int, default=500)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument(
+        "--no-compile",
+        action="store_true",
+        help="leave out the torch.compile row (its first update compiles for ~15 s)",
+    )
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     # posetsearch's Trainer flushes denormals (process-wide); set it for both sides so the
@@ -226,7 +237,7 @@ def main() -> None:
         f"{args.steps} measured steps after {args.warm} warm-up steps, median of {args.repeats}\n"
     )
     header = (
-        f"{'env':<13}{'implementation':<36}{'steps/s':>9}{'x plain':>9}{'range':>12}"
+        f"{'env':<13}{'implementation':<38}{'steps/s':>9}{'x plain':>9}{'range':>12}"
         f"{'upd/s':>8}{'% peak':>8}"
     )
     print(header)
@@ -236,13 +247,15 @@ def main() -> None:
         obs_dim, m = env.observation_space.shape[0], env.action_space.shape[0]
         fl = flops_per_update(obs_dim, m)
         variants = {
-            "parallel": (None, "manual", "ddqn"),
-            "parallel autograd": (None, "autograd", "ddqn"),
-            "3 levels": (three_levels, "manual", "ddqn"),
-            "3 levels autograd": (three_levels, "autograd", "ddqn"),
-            "noisy parallel": (None, "manual", "noisy-ddqn"),
-            "noisy parallel autograd": (None, "autograd", "noisy-ddqn"),
+            "parallel": (None, "manual", "ddqn", "none"),
+            "parallel autograd": (None, "autograd", "ddqn", "none"),
+            "3 levels": (three_levels, "manual", "ddqn", "none"),
+            "3 levels autograd": (three_levels, "autograd", "ddqn", "none"),
+            "noisy parallel": (None, "manual", "noisy-ddqn", "none"),
+            "noisy parallel autograd": (None, "autograd", "noisy-ddqn", "none"),
         }
+        if not args.no_compile:
+            variants["parallel autograd+inductor"] = (None, "autograd", "ddqn", "inductor")
         rates: dict[str, list[float]] = {"plain": [], **{k: [] for k in variants}}
         upd: dict[str, list[float]] = {"plain": [], **{k: [] for k in variants}}
         for _ in range(args.repeats):
@@ -250,9 +263,9 @@ def main() -> None:
             agent = PlainAgent(gym.make(env_id))
             rates["plain"].append(agent.run(args.steps, args.warm))
             upd["plain"].append(update_rate_plain(agent))
-            for label, (levels, engine, algorithm) in variants.items():
+            for label, (levels, engine, algorithm, compile) in variants.items():
                 rate, _, tr = posetsearch_rate(
-                    env_id, levels, args.steps, args.warm, engine, algorithm
+                    env_id, levels, args.steps, args.warm, engine, algorithm, compile
                 )
                 rates[label].append(rate)
                 upd[label].append(update_rate_posetsearch(tr))
@@ -266,7 +279,7 @@ def main() -> None:
             paired = [a / p for a, p in zip(rates[label], rates["plain"], strict=True)]
             spread = "" if label == "plain" else f"{min(paired):.2f}-{max(paired):.2f}"
             print(
-                f"{env_id:<13}{name:<36}{r:>9.0f}{r / base:>9.2f}{spread:>12}{u:>8.0f}"
+                f"{env_id:<13}{name:<38}{r:>9.0f}{r / base:>9.2f}{spread:>12}{u:>8.0f}"
                 f"{100 * u * fl / peak:>7.1f}%"
             )
     print("\nx plain: ratio of the medians; range: the lowest and highest ratio of one repeat")

@@ -127,18 +127,22 @@ class AutogradUpdate(_Optimised):
         """The passes and the loss (what ``agent.compile`` compiles); with ``acting``, the
         online Q and its argmax at the last row, the observation about to be acted on."""
         b = next_obs_BI.shape[0]
-        q_on = self.online(rows)  # (rows, M, K), with autograd
+        # autograd records the pass over s only: the loss reads no other row, and a pass
+        # over every row would make the backward's weight products twice as long for rows
+        # whose gradient is zero
+        q_on = self.online(rows[:b])  # (B, M, K)
         with torch.no_grad():
+            q_next = self.online(rows[b:])  # at s' (and acting's row)
             q_tg = self.target(next_obs_BI)
-            best = q_on[b:].detach().argmax(dim=-1, keepdim=True)  # at s' (and acting's row)
+            best = q_next.argmax(dim=-1, keepdim=True)
             y = targets_at_argmax(
                 best[:b], q_tg, rewards_B, terminated_B, self.gamma, self.reduction, module_dim=1
             )
-        q = q_on[:b].gather(-1, actions_BM.unsqueeze(-1)).squeeze(-1)
+        q = q_on.gather(-1, actions_BM.unsqueeze(-1)).squeeze(-1)
         loss = F.smooth_l1_loss(q, y) if self.huber else F.mse_loss(q, y)
         if not acting:
             return loss, q_on.new_empty(0), best.new_empty(0)
-        return loss, q_on[2 * b].detach(), best[b, :, 0]
+        return loss, q_next[b], best[b, :, 0]
 
     def finish(self) -> torch.Tensor:
         loss, self._loss = self._loss, None
