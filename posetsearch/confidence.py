@@ -366,11 +366,12 @@ def _separation(chosen, m: int, rule: str, clear_knee: bool) -> Check:
     if m < 2:
         return Check("separation", True, "one module: nothing to order")
     if len(chosen) < 2:
+        why = rule.removesuffix(": one level").removesuffix("; one level")
         return Check(
             "separation",
             False,
-            f"one level{how}: nothing separated the modules, so the flat structure is the "
-            "fallback, not a finding",
+            f"one level{f' ({why})' if why else ''}: nothing separated the modules, so the "
+            "flat structure is the fallback, not a finding",
         )
     if not clear_knee:
         return Check("separation", False, f"{len(chosen)} levels from a weak split{how}")
