@@ -367,6 +367,10 @@ def main() -> None:
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")
         sys.exit(130)
+    except SystemExit as exc:
+        if exc.code == 130:  # typer turns Ctrl-C inside a command into a silent exit 130
+            sys.stderr.write("interrupted\n")
+        raise
     except OSError as exc:
         # A full disk or a folder that became unwritable mid-run is the machine's state, not a
         # bug: say which file, and that what was written before stays valid (every artifact is

@@ -122,7 +122,7 @@ def test_ctrl_c_fails_this_commands_trial_and_ends_its_worker(tmp_path):
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 130, err
-    assert "Traceback" not in err
+    assert "Traceback" not in err and err.rstrip().endswith("interrupted")
     study = optuna.load_study(study_name="tunetoy", storage=f"sqlite:///{out / 'study.db'}")
     (trial,) = [t for t in study.get_trials() if "driver" in t.user_attrs]
     assert trial.state == optuna.trial.TrialState.FAIL
