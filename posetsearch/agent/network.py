@@ -276,7 +276,7 @@ class BranchingQNetwork(nn.Module):
         # a plain (not noisy) value stream per module from its last hidden layer, level order
         self.dueling = dueling
         self.value = Dense(module_hidden[-1], 1, groups=self.m) if dueling else None
-        self._noise: tuple[torch.Tensor, list] | None = None
+        self._noise: torch.Tensor | None = None
         self._noise_flat()
 
     def _apply(
@@ -365,17 +365,10 @@ class BranchingQNetwork(nn.Module):
         flat.abs_().sqrt_().mul_(sign)
 
     def _noise_flat(self) -> torch.Tensor | None:
-        """The one tensor behind every noise buffer, (re)made where a move (``.to``) or a
-        copy has replaced the buffers with tensors of their own."""
-        kept = self._noise
-        if kept is not None:
-            flat, views = kept
-            base = flat.untyped_storage().data_ptr()
-            if all(
-                mod._buffers[name] is v and v.untyped_storage().data_ptr() == base
-                for mod, name, v in views
-            ):
-                return flat
+        """The one tensor behind every noise buffer, made at construction and after a move
+        (``_apply``); ``copy.deepcopy`` keeps the buffers views of the copied tensor."""
+        if self._noise is not None:
+            return self._noise
         slots = [
             (mod, name)
             for mod in self.modules()
@@ -388,14 +381,12 @@ class BranchingQNetwork(nn.Module):
         first = slots[0][0]._buffers[slots[0][1]]
         total = sum(mod._buffers[name].numel() for mod, name in slots)
         flat = torch.empty(total, device=first.device, dtype=first.dtype)
-        views, at = [], 0
+        at = 0
         for mod, name in slots:
             old = mod._buffers[name]
-            view = flat[at : at + old.numel()].view(old.shape).copy_(old)
-            mod._buffers[name] = view
-            views.append((mod, name, view))
+            mod._buffers[name] = flat[at : at + old.numel()].view(old.shape).copy_(old)
             at += old.numel()
-        self._noise = (flat, views)
+        self._noise = flat
         return flat
 
     def module_views(
