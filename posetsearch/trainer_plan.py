@@ -3,14 +3,13 @@
 Why: the choices a run makes from a spec (which device ``auto`` means here, which update
 engine ``auto`` picks for this network, which agent a stage trains) used to be made inside
 the Trainer from the raw spec, so nothing could say in advance what a run would use. They
-are made here, once, and the run's provenance records them.
+are made here, once; the run's summary records the engine and device that ran.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 
@@ -37,20 +36,6 @@ class TrainerPlan:
     @property
     def engine(self) -> str:
         return self.agent.engine
-
-    def to_dict(self) -> dict[str, Any]:
-        """The resolved choices, for a run's provenance."""
-        return {
-            "env": self.env.id,
-            "modules": [m.name for m in self.modules],
-            "levels": [list(level) for level in self.structure.levels],
-            "algorithm": self.agent.algorithm,
-            "engine": self.engine,
-            "compile": self.agent.compile,
-            "device": self.device,
-            "seed": self.seed,
-            "threads": self.threads,
-        }
 
 
 def resolve_device(name: str) -> str:

@@ -91,7 +91,6 @@ def test_the_trainer_plan_resolves_the_engine_the_network_would(option):
     assert plan.engine == expected and plan.device == (
         "cuda" if torch.cuda.is_available() else "cpu"
     )
-    assert plan.to_dict()["engine"] == expected
     trainer = Trainer(plan)
     assert trainer.learner.engine == resolve_engine("auto", trainer.net) == expected
 
