@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
+from .agent.update import choose_engine
 from .envs.make import ModuleInfo
 from .errors import PosetsearchError
 from .spec import AgentSpec, EnvSpec, NetworkSpec, Spec
@@ -48,14 +49,6 @@ def resolve_device(name: str) -> str:
     return name
 
 
-def resolve_engine(agent: AgentSpec, network: NetworkSpec) -> str:
-    """``auto`` -> ``manual`` unless the network has an option only autograd trains
-    (``spec.learning.AUTOGRAD_ONLY``) or the update is compiled; then ``autograd``."""
-    if agent.engine != "auto":
-        return agent.engine
-    return "autograd" if agent.compile != "none" or network.autograd_only() else "manual"
-
-
 def plan_trainer(
     spec: Spec,
     modules: Sequence[ModuleInfo],
@@ -67,7 +60,7 @@ def plan_trainer(
     """The plan of one run of ``spec`` training ``structure``; ``agent`` replaces the spec's
     (stage 1 trains ``spec.probe_agent()``)."""
     agent = agent or spec.agent
-    engine = resolve_engine(agent, spec.network)
+    engine = choose_engine(agent.engine, agent.compile, spec.network.autograd_only())
     return TrainerPlan(
         env=spec.env,
         modules=tuple(modules),

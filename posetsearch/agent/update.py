@@ -17,6 +17,7 @@ manual path where it supports the network, else autograd (:func:`make_update`).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any, Protocol
 
 import torch
@@ -43,12 +44,28 @@ class Update(Protocol):
     def load_optimizer_state(self, state: dict) -> None: ...
 
 
+def autograd_only_options(net: BranchingQNetwork) -> list[str]:
+    """The options of ``net`` that only the autograd update trains (``AUTOGRAD_ONLY``)."""
+    return [f"network.{name}" for name in AUTOGRAD_ONLY if getattr(net, name, False)]
+
+
 def manual_supports(net: BranchingQNetwork) -> str | None:
     """Why the hand-written update cannot train ``net`` (None when it can)."""
-    missing = [f"network.{name}" for name in AUTOGRAD_ONLY if getattr(net, name, False)]
+    missing = autograd_only_options(net)
     if missing:
         return f"{' and '.join(missing)} has no hand-written derivative"
     return None
+
+
+def choose_engine(engine: str, compile: str, autograd_only: Sequence[str]) -> str:
+    """The one engine rule, for a spec (the run's plan) and for a built network alike: a
+    compiled update is autograd's; ``auto`` takes manual unless an option only autograd
+    trains is set."""
+    if compile != "none":
+        return "autograd"
+    if engine == "auto":
+        return "autograd" if autograd_only else "manual"
+    return engine
 
 
 class _Optimised:
@@ -213,15 +230,13 @@ class ManualUpdate(_Optimised):
 
 def resolve_engine(engine: str, net: BranchingQNetwork) -> str:
     """``auto`` -> ``manual`` where it supports ``net``, else ``autograd``."""
-    if engine == "auto":
-        return "manual" if manual_supports(net) is None else "autograd"
-    return engine
+    return choose_engine(engine, "none", autograd_only_options(net))
 
 
 def make_update(online: BranchingQNetwork, target: BranchingQNetwork, agent: AgentSpec) -> Update:
-    """The update ``agent.engine`` names (``auto`` resolved by :func:`resolve_engine`);
-    ``agent.compile`` is the autograd update's."""
-    name = "autograd" if agent.compile != "none" else resolve_engine(agent.engine, online)
+    """The update ``agent.engine`` names (:func:`choose_engine`); ``agent.compile`` is the
+    autograd update's."""
+    name = choose_engine(agent.engine, agent.compile, autograd_only_options(online))
     if name == "autograd":
         return AutogradUpdate(online, target, agent)
     return ManualUpdate(online, target, agent)
