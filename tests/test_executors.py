@@ -93,14 +93,20 @@ def test_a_killed_ray_worker_is_retried_and_the_structure_is_the_same(tmp_path, 
     killed = None
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and proc.poll() is None:
-        checkpoint = out / "traces" / "run_0" / "checkpoint.pt"
+        # Kill only while both runs hold a checkpoint and neither has finished: which task
+        # runs which run is not known, and a task killed before its run's first checkpoint
+        # starts over.
+        runs = [out / "traces" / f"run_{r}" for r in (0, 1)]
+        checkpointed = all(
+            (r / "checkpoint.pt").exists() and not (r / "summary.json").exists() for r in runs
+        )
         pids = _ray_task_pids()
-        if checkpoint.exists() and pids:
+        if checkpointed and pids:
             killed = pids[0]
             os.kill(killed, signal.SIGKILL)
             break
-        time.sleep(0.2)
-    assert killed is not None, "no Ray task was seen running after a checkpoint"
+        time.sleep(0.1)
+    assert killed is not None, "no Ray task was seen running after both runs checkpointed"
     _, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err
     assert _levels(out) == _levels(local)
