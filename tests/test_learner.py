@@ -136,6 +136,36 @@ def test_acting_rides_along_the_update_with_the_weights_it_starts_from():
         assert greedy == expected.argmax(dim=-1).tolist()
         trainer.learner.finish_update()
     assert not torch.allclose(trainer.q_values(obs), expected)  # the updates changed them
+    # the step interface the trainer drives: no update due, acting alone, nothing changes
+    before = trainer.learner.updates
+    q_MK, greedy = trainer.learner.begin_step(obs, trainer.buffer, updating=False)
+    assert greedy is None and trainer.learner.end_step(trainer.buffer) is None
+    torch.testing.assert_close(q_MK, trainer.q_values(obs))
+    # an update due: acting rides in it, with the weights before the update
+    expected = trainer.q_values(obs)
+    q_MK, greedy = trainer.learner.begin_step(obs, trainer.buffer, updating=True)
+    torch.testing.assert_close(q_MK, expected, rtol=1e-5, atol=1e-6)
+    assert greedy == expected.argmax(dim=-1).tolist()
+    assert trainer.learner.end_step(trainer.buffer) is not None
+    assert trainer.learner.updates == before + 1
+
+
+def test_the_first_update_on_an_empty_buffer_acts_first_and_updates_after_the_step():
+    """The one update that cannot carry acting: the buffer is empty when the step begins, so
+    acting is its own pass and the update samples once the step's transition is stored."""
+    from posetsearch.agent.learner import DoubleDQNLearner
+    from posetsearch.agent.network import BranchingQNetwork
+
+    net = BranchingQNetwork(3, [2, 2], [[0, 1]], [8], [4])
+    learner = DoubleDQNLearner(net, AgentSpec(batch_size=4, learning_starts=0), seed=0)
+    ring = ReplayBuffer(capacity=8, obs_dim=3, modules=2, seed=0)
+    obs = np.zeros(3, dtype=np.float32)
+    q_MK, greedy = learner.begin_step(obs, ring, updating=True)
+    assert greedy is None and q_MK.shape == (2, 2)
+    with pytest.raises(ValueError):  # nothing to sample yet
+        ring.sample(4)
+    ring.add(obs, np.array([0, 1]), 1.0, obs + 1, False, False)
+    assert learner.end_step(ring) is not None and learner.updates == 1
 
 
 def test_replay_memory_for_humanoid_at_one_million_fits_the_goal():

@@ -11,12 +11,13 @@ from __future__ import annotations
 import copy
 import math
 
+import numpy as np
 import torch
 
 from ..errors import TrainingError
 from ..spec import AgentSpec
 from .network import BranchingQNetwork
-from .replay import ReplaySamples
+from .replay import ReplayBuffer, ReplaySamples
 from .update import make_update
 
 
@@ -30,7 +31,8 @@ class DoubleDQNLearner:
         self.target.requires_grad_(False)
         self.agent = agent
         self.noisy = agent.algorithm == "noisy-ddqn"
-        device = next(online.parameters()).device
+        device = self._device = next(online.parameters()).device
+        self._pending = self._fused = False  # begin_step started an update / acting rode in it
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed)
         self.update_impl = make_update(online, self.target, agent)
@@ -65,6 +67,34 @@ class DoubleDQNLearner:
         loss = self.update_impl.finish()
         self.updates += 1
         return loss
+
+    def begin_step(
+        self, obs: np.ndarray, buffer: ReplayBuffer, updating: bool
+    ) -> tuple[torch.Tensor, list[int] | None]:
+        """The online Q ``(M, K)`` at ``obs`` to act on (and its argmax per module, when the
+        update computed it), and, when ``updating``, the start of the update that follows
+        this env step: its batch is drawn before the step's transition is stored, and acting
+        rides along in its forward pass, with the same weights a separate acting pass would
+        use. Only the very first update (the buffer still empty) cannot start here."""
+        self._pending = updating
+        self._fused = updating and buffer.holds_transition
+        if self._fused:
+            acting = self.begin_update(buffer.sample(self.agent.batch_size, act_obs=obs))
+            assert acting is not None  # the batch carried act_obs
+            return acting
+        with torch.inference_mode():
+            x = torch.as_tensor(obs, dtype=torch.float32, device=self._device).unsqueeze(0)
+            return self.online(x)[0], None
+
+    def end_step(self, buffer: ReplayBuffer) -> torch.Tensor | None:
+        """Finish what :meth:`begin_step` started, after the step's transition is stored:
+        the update's loss (a 0-dim tensor, not synced), or None when no update was due."""
+        if not self._pending:
+            return None
+        self._pending = False
+        if self._fused:
+            return self.finish_update()
+        return self.update(buffer.sample(self.agent.batch_size), 0)
 
     def check_finite(self, loss: torch.Tensor, step: int) -> None:
         """Stop with a clear error naming the step if the loss is NaN or infinite."""

@@ -336,19 +336,12 @@ class Trainer:
         end = self.step + int(steps)
         t0 = self._t0 = time.perf_counter()
         while self.step < end:
-            # The update that follows this env step (step + 1) starts first: its batch is
-            # drawn before this transition is stored, and acting rides along in its forward
-            # pass, with the same weights a separate acting pass would use.
+            # the update that follows this env step (step + 1) starts with acting; the
+            # learner decides whether acting rides in its forward pass (begin_step)
             upcoming = self.step + 1
             updating = upcoming >= agent.learning_starts and upcoming % agent.train_every == 0
-            fused = updating and self.buffer.holds_transition
-            if fused:
-                q_MK, greedy = self.learner.begin_update(
-                    self.buffer.sample(agent.batch_size, act_obs=obs)
-                )
-                action = self.choose(q_MK, greedy)
-            else:
-                action, q_MK = self.act(obs)
+            q_MK, greedy = self.learner.begin_step(obs, self.buffer, updating)
+            action = self.choose(q_MK, greedy)
             next_obs, reward, terminated, truncated = self._step(action)
             done = terminated or truncated
             ends_return = terminated or (truncated and self._truncation_ends_return)
@@ -358,14 +351,10 @@ class Trainer:
             ep_len += 1
             if done:
                 self._check_finite_q(q_MK, obs)
-            if updating:
-                if fused:
-                    loss = self.learner.finish_update()
-                else:  # the very first update: the buffer was empty before this step
-                    loss = self.learner.update(self.buffer.sample(agent.batch_size), self.step)
-                # a host sync: free on CPU, so every update; on accelerators every 100th
-                if self._check_every_update or self.learner.updates % 100 == 0:
-                    self.learner.check_finite(loss, self.step)
+            loss = self.learner.end_step(self.buffer)
+            # a host sync: free on CPU, so every update; on accelerators every 100th
+            if loss is not None and (self._check_every_update or self.learner.updates % 100 == 0):
+                self.learner.check_finite(loss, self.step)
             if self.step % agent.target_update == 0:
                 self.learner.sync_target()
             if callbacks:
