@@ -82,9 +82,13 @@ class DoubleDQNLearner:
             acting = self.begin_update(buffer.sample(self.agent.batch_size, act_obs=obs))
             assert acting is not None  # the batch carried act_obs
             return acting
-        with torch.inference_mode():
-            x = torch.as_tensor(obs, dtype=torch.float32, device=self._device).unsqueeze(0)
-            return self.online(x)[0], None
+        return self.q_values(obs), None
+
+    @torch.inference_mode()
+    def q_values(self, obs: np.ndarray) -> torch.Tensor:
+        """Online Q-values ``(M, K)`` at one observation (padding bins are -inf)."""
+        x = torch.as_tensor(obs, dtype=torch.float32, device=self._device).unsqueeze(0)
+        return self.online(x)[0]
 
     def end_step(self, buffer: ReplayBuffer) -> torch.Tensor | None:
         """Finish what :meth:`begin_step` started, after the step's transition is stored:

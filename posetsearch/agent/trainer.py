@@ -223,11 +223,9 @@ class Trainer:
 
     # -- acting -------------------------------------------------------------------------------
 
-    @torch.inference_mode()
     def q_values(self, obs: np.ndarray) -> torch.Tensor:
         """Online Q-values ``(M, K)`` at one observation (padding bins are -inf)."""
-        x = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
-        return self.net(x)[0]
+        return self.learner.q_values(obs)
 
     def act(self, obs: np.ndarray) -> tuple[np.ndarray, torch.Tensor]:
         """Bins to play and the Q-values they came from, with the spec's exploration."""
