@@ -96,9 +96,9 @@ def test_a_killed_ray_worker_is_retried_and_the_structure_is_the_same(tmp_path, 
         # Kill only while both runs hold a checkpoint and neither has finished: which task
         # runs which run is not known, and a task killed before its run's first checkpoint
         # starts over.
-        runs = [out / "traces" / f"run_{r}" for r in (0, 1)]
+        run_dirs = [out / "traces" / f"run_{r}" for r in (0, 1)]
         checkpointed = all(
-            (r / "checkpoint.pt").exists() and not (r / "summary.json").exists() for r in runs
+            (d / "checkpoint.pt").exists() and not (d / "summary.json").exists() for d in run_dirs
         )
         pids = _ray_task_pids()
         if checkpointed and pids:
