@@ -227,11 +227,6 @@ class Trainer:
         """Online Q-values ``(M, K)`` at one observation (padding bins are -inf)."""
         return self.learner.q_values(obs)
 
-    def act(self, obs: np.ndarray) -> tuple[np.ndarray, torch.Tensor]:
-        """Bins to play and the Q-values they came from, with the spec's exploration."""
-        q_MK = self.q_values(obs)
-        return self.choose(q_MK), q_MK
-
     def choose(self, q_MK: torch.Tensor, greedy: list[int] | None = None) -> np.ndarray:
         """Bins to play given the online Q-values (or their argmax ``greedy``, when known),
         with the spec's exploration."""
