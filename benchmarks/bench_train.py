@@ -4,7 +4,7 @@
     python benchmarks/bench_train.py --envs Hopper-v5 --steps 1500 --repeats 3
 
 For each environment (17 bins, trunk 512-256, module hidden 128, batch 64, one update per
-env step, 2 threads) it prints the median steps/s over repeats of:
+env step, 2 threads) it prints the median steps/s over blocks of:
 1. posetsearch's Trainer, parallel and a 3-level structure, with each update engine
    (``agent.engine``: manual, the hand-written passes; autograd, the reference) and the
    noisy network (u_sigma's stage 1) with each, and the autograd update under
@@ -13,8 +13,11 @@ env step, 2 threads) it prints the median steps/s over repeats of:
    Python, a replay that stores next observations too, separate forward passes;
 3. the update-only rate of both against this CPU's compute limit (FLOPs per update over
    measured matmul FLOP/s).
-Runs alternate between implementations so that machine noise hits both alike; the range
-column gives the lowest and highest ratio of one repeat's back-to-back runs.
+Every implementation is built once per repeat and then run in blocks (``--block`` steps), one
+block of each per round, the order rotated every round; "x plain" is the median over rounds
+of a block's rate over the plain reference's block of the same round, and the range column
+gives those ratios' quartiles. On a shared machine whose speed drifts by tens of percent
+within minutes, pairing blocks seconds apart keeps the drift out of the ratio.
 """
 
 from __future__ import annotations
@@ -108,22 +111,27 @@ class PlainAgent:
         nn.utils.clip_grad_norm_(self.q.parameters(), 10.0)
         self.opt.step()
 
-    def run(self, steps, warm):
-        env = self.env
-        o, _ = env.reset(seed=0)
-        for t in range(warm + steps):
-            if t == warm:
-                start = time.perf_counter()
+    def start(self) -> None:
+        self.obs, _ = self.env.reset(seed=0)
+        self.t = 0
+
+    def steps(self, n: int) -> float:
+        """``n`` more steps from where the last call stopped; returns their steps/s."""
+        env, o = self.env, self.obs
+        start = time.perf_counter()
+        for _ in range(n):
             a = self.act(o)
             cont = self.low + (self.high - self.low) * a / (BINS - 1)
             o2, r, term, trunc, _ = env.step(cont)
             self.buf.add(o, a, r, o2, float(term))
-            if t >= 200:
+            if self.t >= 200:
                 self.update()
+            self.t += 1
             o = o2
             if term or trunc:
                 o, _ = env.reset()
-        return steps / (time.perf_counter() - start)
+        self.obs = o
+        return n / (time.perf_counter() - start)
 
 
 # --- posetsearch ----------------------------------------------------------------------------
@@ -154,16 +162,6 @@ def make_trainer(
     return Trainer(plan_trainer(spec, modules, structure, seed=0))
 
 
-def posetsearch_rate(
-    env_id, levels, steps, warm, engine="manual", algorithm="ddqn", compile="none"
-):
-    tr = make_trainer(env_id, levels, engine, algorithm, compile)
-    tr.run(warm)
-    t0 = time.perf_counter()
-    stats = tr.run(steps)
-    return steps / (time.perf_counter() - t0), stats, tr
-
-
 def three_levels(names):
     k = len(names)
     return [
@@ -173,22 +171,51 @@ def three_levels(names):
     ]
 
 
-def update_rate_posetsearch(tr, n=300):
-    for _ in range(20):
-        tr.learner.update(tr.buffer.sample(BATCH), 0)
-    t0 = time.perf_counter()
-    for _ in range(n):
-        tr.learner.update(tr.buffer.sample(BATCH), 0)
-    return n / (time.perf_counter() - t0)
+class Implementation:
+    """One row of the table: a steps/s block and an update-only block, each continuing where
+    the last one stopped."""
+
+    def __init__(self, env_id: str, variant: tuple | None) -> None:
+        if variant is None:  # the plain reference
+            self.agent = PlainAgent(gym.make(env_id))
+            self.agent.start()
+        else:
+            levels, engine, algorithm, compile = variant
+            self.trainer = make_trainer(env_id, levels, engine, algorithm, compile)
+
+    def steps(self, n: int) -> float:
+        if hasattr(self, "agent"):
+            return self.agent.steps(n)
+        t0 = time.perf_counter()
+        self.trainer.run(n)
+        return n / (time.perf_counter() - t0)
+
+    def updates(self, n: int) -> float:
+        if hasattr(self, "agent"):
+            update = self.agent.update
+        else:
+            learner, buffer = self.trainer.learner, self.trainer.buffer
+
+            def update() -> None:
+                learner.update(buffer.sample(BATCH), 0)
+
+        t0 = time.perf_counter()
+        for _ in range(n):
+            update()
+        return n / (time.perf_counter() - t0)
 
 
-def update_rate_plain(agent, n=300):
-    for _ in range(20):
-        agent.update()
-    t0 = time.perf_counter()
-    for _ in range(n):
-        agent.update()
-    return n / (time.perf_counter() - t0)
+def interleaved(impls: dict, measure: str, n: int, rounds: int) -> dict[str, list[float]]:
+    """``rounds`` rounds of one ``n``-step (or ``n``-update) block per implementation, the
+    order rotated every round: a slow spell of the machine hits every implementation of a
+    round alike, so the ratio within a round measures the implementations, not the moment."""
+    rates: dict[str, list[float]] = {label: [] for label in impls}
+    labels = list(impls)
+    for r in range(rounds):
+        shift = r % len(labels)
+        for label in labels[shift:] + labels[:shift]:
+            rates[label].append(getattr(impls[label], measure)(n))
+    return rates
 
 
 def flops_per_update(obs_dim: int, m: int) -> float:
@@ -216,7 +243,10 @@ def main() -> None:
     p.add_argument("--envs", nargs="+", default=["Hopper-v5", "Walker2d-v5", "Humanoid-v5"])
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--warm", type=int, default=500)
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--repeats", type=int, default=3, help="fresh builds of every implementation")
+    p.add_argument(
+        "--block", type=int, default=250, help="steps per block; --steps is split into blocks"
+    )
     p.add_argument("--threads", type=int, default=2)
     p.add_argument(
         "--no-compile",
@@ -234,7 +264,8 @@ def main() -> None:
         f"matmul peak {peak / 1e9:.0f} GFLOP/s"
     )
     print(
-        f"{args.steps} measured steps after {args.warm} warm-up steps, median of {args.repeats}\n"
+        f"{args.steps} measured steps per repeat after {args.warm} warm-up steps, in blocks of "
+        f"{args.block}, {args.repeats} repeats\n"
     )
     header = (
         f"{'env':<13}{'implementation':<38}{'steps/s':>9}{'x plain':>9}{'range':>12}"
@@ -258,31 +289,39 @@ def main() -> None:
             variants["parallel autograd+inductor"] = (None, "autograd", "ddqn", "inductor")
         rates: dict[str, list[float]] = {"plain": [], **{k: [] for k in variants}}
         upd: dict[str, list[float]] = {"plain": [], **{k: [] for k in variants}}
+        paired: dict[str, list[float]] = {k: [] for k in variants}
         for _ in range(args.repeats):
             torch.manual_seed(0)
-            agent = PlainAgent(gym.make(env_id))
-            rates["plain"].append(agent.run(args.steps, args.warm))
-            upd["plain"].append(update_rate_plain(agent))
-            for label, (levels, engine, algorithm, compile) in variants.items():
-                rate, _, tr = posetsearch_rate(
-                    env_id, levels, args.steps, args.warm, engine, algorithm, compile
-                )
-                rates[label].append(rate)
-                upd[label].append(update_rate_posetsearch(tr))
-        base = statistics.median(rates["plain"])
+            impls = {"plain": Implementation(env_id, None)}
+            impls |= {label: Implementation(env_id, v) for label, v in variants.items()}
+            for impl in impls.values():
+                impl.steps(args.warm)
+            rounds = max(1, args.steps // args.block)
+            block = interleaved(impls, "steps", args.block, rounds)
+            for label in variants:
+                paired[label] += [a / p for a, p in zip(block[label], block["plain"], strict=True)]
+            for label, r in block.items():
+                rates[label] += r
+            for label, u in interleaved(impls, "updates", 100, 5).items():
+                upd[label] += u
+            del impls
         for label in rates:
             name = "plain reference" if label == "plain" else f"posetsearch {label}"
             r = statistics.median(rates[label])
             u = statistics.median(upd[label])
-            # each repeat runs the plain reference and posetsearch back to back: the range of
-            # those paired ratios shows how much the machine's noise moves the ratio
-            paired = [a / p for a, p in zip(rates[label], rates["plain"], strict=True)]
-            spread = "" if label == "plain" else f"{min(paired):.2f}-{max(paired):.2f}"
+            if label == "plain":
+                ratio, spread = "1.00", ""
+            else:
+                q1, med, q3 = statistics.quantiles(paired[label], n=4, method="inclusive")
+                ratio, spread = f"{med:.2f}", f"{q1:.2f}-{q3:.2f}"
             print(
-                f"{env_id:<13}{name:<38}{r:>9.0f}{r / base:>9.2f}{spread:>12}{u:>8.0f}"
+                f"{env_id:<13}{name:<38}{r:>9.0f}{ratio:>9}{spread:>12}{u:>8.0f}"
                 f"{100 * u * fl / peak:>7.1f}%"
             )
-    print("\nx plain: ratio of the medians; range: the lowest and highest ratio of one repeat")
+    print(
+        "\nx plain: median over blocks of a block's steps/s over the plain reference's block "
+        "in the same round; range: their quartiles"
+    )
     print("% peak: update-only rate x matmul FLOPs per update / measured matmul FLOP/s")
 
 
