@@ -104,3 +104,47 @@ def test_a_fixed_pass_refuses_unfolded_or_unshared_trunks_and_misshaped_inputs()
         FixedPass(
             net, folded(net.layer_weights()), 4, 7, torch.device("cpu"), inputs=torch.ones(3, 8)
         )
+
+
+def test_a_thin_product_runs_on_one_thread_and_leaves_the_count_as_it_was():
+    from posetsearch.agent.fixed_pass import on_one_thread
+
+    seen = []
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        on_one_thread(lambda: seen.append(torch.get_num_threads()))()
+        assert seen == [1] and torch.get_num_threads() == 2
+
+        def fails():
+            raise RuntimeError("inside")
+
+        with pytest.raises(RuntimeError, match="inside"):
+            on_one_thread(fails)()
+        assert torch.get_num_threads() == 2  # restored on the way out of an error too
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_the_first_layer_on_one_thread_gives_the_same_bits(monkeypatch):
+    """A pass whose first product runs on one thread (few inputs) equals, bit for bit, the
+    same pass on the process's threads: the product's threads split rows, not sums."""
+    from posetsearch.agent import fixed_pass
+
+    torch.manual_seed(0)
+    obs_dim = 7  # under FEW_INPUTS: its products run on one thread
+    net = BranchingQNetwork(obs_dim, [5, 5, 5], [[0, 1, 2]], (64, 32), (16,))
+    obs = torch.randn(33, obs_dim)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with torch.no_grad():
+            weights = folded(net.layer_weights())
+            q = {}
+            for few in (0, fixed_pass.FEW_INPUTS):
+                monkeypatch.setattr(fixed_pass, "FEW_INPUTS", few)
+                run = FixedPass(net, weights, 33, obs_dim, torch.device("cpu"))
+                q[few] = run.run(obs).q().clone()
+    finally:
+        torch.set_num_threads(before)
+    assert torch.equal(q[0], q[fixed_pass.FEW_INPUTS])

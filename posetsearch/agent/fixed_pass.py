@@ -39,6 +39,32 @@ def folded(w: torch.Tensor, b: torch.Tensor) -> torch.Tensor | None:
     return w.as_strided((w.shape[0] + 1, w.shape[1]), (w.shape[1], 1))
 
 
+#: A product over at most this many observation inputs (the first trunk layer's, forward and
+#: weight gradient) runs on one thread: MKL's two threads run these thin products slower than
+#: one (benchmarks/bench_train.py; the results are bit-identical, the threads split rows).
+FEW_INPUTS = 32
+
+
+def on_one_thread(step: Callable[[], object]) -> Callable[[], object]:
+    """``step`` with torch's intra-op threads set to one while it runs."""
+
+    def run() -> None:
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            step()
+        finally:
+            torch.set_num_threads(threads)
+
+    return run
+
+
+def _thin(inputs: torch.Tensor) -> bool:
+    """Whether a product over ``inputs``'s columns (with the ones column) should run on one
+    thread (:data:`FEW_INPUTS`)."""
+    return inputs.device.type == "cpu" and inputs.shape[-1] <= FEW_INPUTS
+
+
 class FixedPass:
     """``net``'s pass with ``weights`` over the rows of :attr:`inputs` ``(N, I + 1)`` (the
     observations, then a column of ones; give ``inputs`` to share another pass's buffer).
@@ -75,7 +101,9 @@ class FixedPass:
         for w, _ in weights.trunk:  # the output keeps its column of ones (relu(1) = 1)
             out.trunk_inputs.append(h)
             buf = ones(n, w.shape[1] + 1)
-            steps += [bound(torch.mm, h, w, out=buf[:, :-1]), buf.relu_]
+            product = bound(torch.mm, h, w, out=buf[:, :-1])
+            steps += [on_one_thread(product) if h is self.inputs and _thin(h) else product]
+            steps.append(buf.relu_)
             h = buf
         out.trunk_out = h
         first = out.first_all = empty(n, weights.first[0].shape[1])
@@ -199,7 +227,9 @@ class FixedBackward:
             out = outputs[i][:b, :-1]  # its column of ones is no unit's: no gradient
             dz = empty(*out.shape)
             steps.append(bound(_relu_grad_into, dh, out, 0, grad_input=dz))
-            steps.append(bound(torch.mm, fwd.trunk_inputs[i][:b].t(), dz, out=trunk_slots[i]))
+            inputs = fwd.trunk_inputs[i][:b]
+            product = bound(torch.mm, inputs.t(), dz, out=trunk_slots[i])
+            steps.append(on_one_thread(product) if i == 0 and _thin(inputs) else product)
             if i:
                 w = weights.trunk[i][0]
                 dh = empty(b, w.shape[0] - 1)
