@@ -197,7 +197,7 @@ class Implementation:
             learner, buffer = self.trainer.learner, self.trainer.buffer
 
             def update() -> None:
-                learner.update(buffer.sample(BATCH), 0)
+                learner.update(buffer.sample(BATCH))
 
         t0 = time.perf_counter()
         for _ in range(n):

@@ -310,7 +310,7 @@ def test_every_update_sees_the_weights_adam_wrote():
             agent.loss,
             agent.target_reduction,
         )
-        losses.append(float(learner.update(batch, 0)))
+        losses.append(float(learner.update(batch)))
         torch.testing.assert_close(losses[-1], expected.item(), rtol=1e-5, atol=1e-6)
     assert losses[0] != losses[-1]  # the weights did change
 

@@ -104,7 +104,7 @@ def test_layer_norm_trains_under_autograd(name):
     batch = _batches(NETWORKS[name][1], 1)[0]
     learner.target.load_state_dict(learner.online.state_dict())
     learner.target.requires_grad_(False)
-    losses = [float(learner.update(batch, step)) for step in range(60)]
+    losses = [float(learner.update(batch)) for _ in range(60)]
     assert losses[-1] < 0.5 * losses[0]
 
 
@@ -150,7 +150,7 @@ def test_a_dueling_network_trains_under_autograd(name):
     batch = _batches(NETWORKS[name][1], 1)[0]
     learner.target.load_state_dict(learner.online.state_dict())
     learner.target.requires_grad_(False)
-    losses = [float(learner.update(batch, step)) for step in range(120)]
+    losses = [float(learner.update(batch)) for _ in range(120)]
     assert losses[-1] < 0.5 * losses[0]
     assert not torch.equal(learner.online.value.weight, start)
 
@@ -242,7 +242,7 @@ def test_after_100_updates_both_engines_give_the_same_q_values():
     batches = _batches(NETWORKS["three-levels-two-hidden"][1], 100)
     for i, batch in enumerate(batches):
         for learner in (manual, reference):
-            learner.update(batch, i)
+            learner.update(batch)
             if i % 25 == 24:
                 learner.sync_target()
     obs = torch.randn(64, 7, generator=torch.Generator().manual_seed(9))
@@ -257,5 +257,5 @@ def test_the_autograd_update_on_cuda(compile):
     agent = _agent("autograd", False).model_copy(update={"compile": compile})
     learner = DoubleDQNLearner(net, agent, seed=0)
     batch = ReplaySamples(*[t.cuda() if t is not None else None for t in _batches([17] * 3, 1)[0]])
-    losses = [float(learner.update(batch, step)) for step in range(30)]
+    losses = [float(learner.update(batch)) for _ in range(30)]
     assert losses[-1] < losses[0]

@@ -48,7 +48,7 @@ class DoubleDQNLearner:
     def sync_target(self) -> None:
         self.target.load_state_dict(self.online.state_dict())
 
-    def update(self, batch: ReplaySamples, step: int) -> torch.Tensor:
+    def update(self, batch: ReplaySamples) -> torch.Tensor:
         """One gradient step on ``batch``; returns the loss (a 0-dim tensor, not synced)."""
         self.begin_update(batch)
         return self.finish_update()
@@ -98,7 +98,7 @@ class DoubleDQNLearner:
         self._pending = False
         if self._fused:
             return self.finish_update()
-        return self.update(buffer.sample(self.agent.batch_size), 0)
+        return self.update(buffer.sample(self.agent.batch_size))
 
     def check_finite(self, loss: torch.Tensor, step: int) -> None:
         """Stop with a clear error naming the step if the loss is NaN or infinite."""
