@@ -34,7 +34,7 @@ Pair = tuple[torch.Tensor, torch.Tensor]
 def _scaled_noise(shape: Sequence[int], generator: torch.Generator | None, device) -> torch.Tensor:
     # Factorised Gaussian noise f(x) = sign(x) sqrt(|x|) (Fortunato et al. 2017, eq. 11).
     x = torch.randn(*shape, generator=generator, device=device)
-    return torch.copysign(x.abs().sqrt_(), x)
+    return x.sign() * x.abs().sqrt()
 
 
 class Dense(nn.Module):
@@ -361,9 +361,8 @@ class BranchingQNetwork(nn.Module):
         if flat is None:
             return
         torch.randn(flat.shape, generator=generator, out=flat)
-        # copysign(sqrt|x|, x) equals sign(x) sqrt(|x|) (an exact -0.0 keeps its sign), in
-        # three kernels, not four
-        torch.copysign(flat.abs().sqrt_(), flat, out=flat)
+        sign = torch.sign(flat)
+        flat.abs_().sqrt_().mul_(sign)
 
     def _noise_flat(self) -> torch.Tensor | None:
         """The one tensor behind every noise buffer, made at construction and after a move
