@@ -40,8 +40,9 @@ def folded(w: torch.Tensor, b: torch.Tensor) -> torch.Tensor | None:
 
 
 #: A product over at most this many observation inputs (the first trunk layer's, forward and
-#: weight gradient) runs on one thread: MKL's two threads run these thin products slower than
-#: one (benchmarks/bench_train.py; the results are bit-identical, the threads split rows).
+#: weight gradient) runs on one thread: MKL's two threads ran these thin products slower than
+#: one on this project's AMD machine, in the training loop (the CHANGELOG has the A/B); the
+#: results are bit-identical, as the threads split rows, not sums.
 FEW_INPUTS = 32
 
 
