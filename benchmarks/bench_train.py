@@ -238,22 +238,40 @@ def matmul_flops() -> float:
     return 2 * 1024**3 / statistics.median(times)
 
 
+def positive(text: str) -> int:
+    """An argparse type: a whole number above zero (argparse names the flag on refusal)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not above zero")
+    return value
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--envs", nargs="+", default=["Hopper-v5", "Walker2d-v5", "Humanoid-v5"])
-    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--steps", type=positive, default=2000)
     p.add_argument("--warm", type=int, default=500)
-    p.add_argument("--repeats", type=int, default=3, help="fresh builds of every implementation")
     p.add_argument(
-        "--block", type=int, default=250, help="steps per block; --steps is split into blocks"
+        "--repeats", type=positive, default=3, help="fresh builds of every implementation"
     )
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument(
+        "--block", type=positive, default=250, help="steps per block; --steps is split into blocks"
+    )
+    p.add_argument("--threads", type=positive, default=2)
     p.add_argument(
         "--no-compile",
         action="store_true",
         help="leave out the torch.compile row (its first update compiles for ~15 s)",
     )
     args = p.parse_args()
+    for env_id in args.envs:
+        try:
+            gym.spec(env_id)
+        except gym.error.Error as err:
+            p.error(f"--envs: {err}")
     torch.set_num_threads(args.threads)
     # posetsearch's Trainer flushes denormals (process-wide); set it for both sides so the
     # ratio measures the implementations, not that setting.
