@@ -72,9 +72,9 @@ class Executor(Protocol):
 
 def _local_entry(job: Job, q: Any, index: int) -> Any:
     """A pool worker's entry point: the job with its progress going to the driver."""
-    import warnings
+    from .envs.mujoco_messages import quiet_worker_warnings
 
-    warnings.filterwarnings("ignore")
+    quiet_worker_warnings()
     return job.fn(job.payload, QueueProgress(q, index) if q is not None else None)
 
 
@@ -209,9 +209,9 @@ def _stopped_on_interrupt(pool: ProcessPoolExecutor):
 def _ray_entry(job: Job, q: Any, index: int, marker: str | None) -> dict[str, Any]:
     """A Ray task: the job in the driver's out folder when this node sees it (``marker``
     exists there), else in a local temporary folder whose files are returned."""
-    import warnings
+    from .envs.mujoco_messages import quiet_worker_warnings
 
-    warnings.filterwarnings("ignore")
+    quiet_worker_warnings()
     payload = dict(job.payload)
     out = Path(payload["out"]) if "out" in payload else None
     shared = out is None or marker is None or (out.parent / marker).exists()

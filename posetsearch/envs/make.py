@@ -17,6 +17,7 @@ import numpy as np
 
 from ..errors import EnvironmentSpecError
 from ..spec import DEFAULT_BINS, ActionsSpec, EnvSpec
+from .mujoco_messages import making_env
 
 
 @dataclass(frozen=True)
@@ -105,7 +106,8 @@ def make_env(env_spec: EnvSpec, render_mode: str | None = None) -> gym.Env:
     if ":" in env_spec.id:
         factory = _load_entry_point(env_spec.id)
         try:
-            env = factory(**kwargs)
+            with making_env(uses_mujoco=False):  # its module imported MuJoCo, if it uses it
+                env = factory(**kwargs)
         except Exception as exc:
             raise EnvironmentSpecError(
                 f"creating {env_spec.id} with env.kwargs {env_spec.kwargs} failed: "
@@ -119,8 +121,11 @@ def make_env(env_spec: EnvSpec, render_mode: str | None = None) -> gym.Env:
         if env_spec.max_episode_steps is not None:
             env = gym.wrappers.TimeLimit(env, env_spec.max_episode_steps)
     else:
+        registered = gym.registry.get(env_spec.id)
+        entry = getattr(registered, "entry_point", None)
         try:
-            env = gym.make(env_spec.id, max_episode_steps=env_spec.max_episode_steps, **kwargs)
+            with making_env(uses_mujoco=isinstance(entry, str) and "mujoco" in entry):
+                env = gym.make(env_spec.id, max_episode_steps=env_spec.max_episode_steps, **kwargs)
         except gym.error.Error as exc:
             raise EnvironmentSpecError(
                 f"gymnasium cannot make {env_spec.id!r}: {exc}", where="env.id"

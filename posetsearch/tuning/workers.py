@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ..envs.mujoco_messages import quiet_worker_warnings
 from ..errors import PosetsearchError
 from ..spec import (
     Spec,
@@ -20,7 +20,7 @@ def study_worker(payload: dict[str, Any], progress: Any = None) -> None:
     has its trials. ``progress`` is not used: the driver reads the count from the storage."""
     import optuna
 
-    warnings.filterwarnings("ignore")
+    quiet_worker_warnings()
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # reasons go to user_attrs instead
     spec = Spec.model_validate(payload["spec"])
     url = payload["url"]
