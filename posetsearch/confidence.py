@@ -1,4 +1,4 @@
-"""How firm an inferred structure is, from four signals that each say something different.
+"""How firm an inferred structure is, from six checks that each say something different.
 
 The paper gives no such measure; our own Hopper measurements (issue 8) found the answer
 flipping between runs, so every inference reports one.
@@ -17,8 +17,13 @@ flipping between runs, so every inference reports one.
 - **Separation**: whether the clustering found an order at all. One level (the series
   alike, or no knee) is the fallback when nothing separates the modules, not evidence for a
   flat structure, so it is never "firm"; every seed then "agrees" on it for the same reason.
+- **Series**: whether every run is long enough for its smoothed series to be a curve. The
+  moving mean over ``cluster.smooth`` episodes (full windows) turns a run of fewer episodes
+  into one point, its mean; under twice the window its first and last points still share
+  episodes. The clustering then compares means, not curves, and settling over such series
+  agrees with itself trivially (HalfCheetah-v5's runs reach S in about 50 episodes).
 
-The verdict is "firm" only when all five hold (:func:`assess`); otherwise it names the
+The verdict is "firm" only when all six hold (:func:`assess`); otherwise it names the
 checks that failed and the most likely alternatives.
 """
 
@@ -237,7 +242,7 @@ class Check:
 
 @dataclass(frozen=True)
 class Assessment:
-    """The verdict on an inferred structure and the five checks behind it."""
+    """The verdict on an inferred structure and the six checks behind it."""
 
     firm: bool
     verdict: str
@@ -286,11 +291,14 @@ def assess(
     settled: Sequence[tuple[int, float, Any]],
     runs_at_guard: Sequence[int],
     names: Sequence[str],
+    *,
+    episodes: Sequence[int],
+    smooth: int,
     firm: float = 0.9,
     rule: str = "",
     clear_knee: bool = True,
 ) -> Assessment:
-    """Combine the five signals into one verdict; "firm" needs every check to hold:
+    """Combine the six signals into one verdict; "firm" needs every check to hold:
 
     1. runs: every leave-one-out set of runs gives the structure in at least ``firm`` of the
        cases, and at least half the runs alone give it (n >= 2);
@@ -298,7 +306,9 @@ def assess(
     3. settling: every point of the last quarter of the settling curve agrees fully;
     4. stop: the stop rule, not the step guard, ended every run;
     5. separation: the clustering ordered the modules (more than one level, with a clear
-       knee; ``rule`` and ``clear_knee`` are the clustering's own words and flag).
+       knee; ``rule`` and ``clear_knee`` are the clustering's own words and flag);
+    6. series: every run has at least twice ``smooth`` episodes (``episodes``: each run's
+       count), so its smoothed series' first and last points share none.
     """
     checks = []
     by_size = {s.size: s for s in subsets}
@@ -348,10 +358,11 @@ def assess(
         )
     )
     checks.append(_separation(chosen, len(names), rule, clear_knee))
+    checks.append(_series(episodes, smooth))
     runs_for_90 = next((s.size for s in subsets if s.exact >= firm), None)
     is_firm = all(c.ok for c in checks)
     if is_firm:
-        verdict = "firm: all five checks hold (runs, bootstrap, settling, stop, separation)"
+        verdict = "firm: all six checks hold (runs, bootstrap, settling, stop, separation, series)"
     else:
         failed = ", ".join(c.name for c in checks if not c.ok)
         alternatives = _alternatives(chosen, boot, subsets, names)
@@ -376,6 +387,29 @@ def _separation(chosen, m: int, rule: str, clear_knee: bool) -> Check:
     if not clear_knee:
         return Check("separation", False, f"{len(chosen)} levels from a weak split{how}")
     return Check("separation", True, f"{len(chosen)} levels{how}")
+
+
+def _series(episodes: Sequence[int], smooth: int) -> Check:
+    shortest, window = min(episodes), max(1, smooth)
+    if shortest >= 2 * window:
+        return Check(
+            "series",
+            True,
+            f"the shortest run has {shortest} episodes, at least twice cluster.smooth "
+            f"({window}): its smoothed series runs between windows that share no episode",
+        )
+    points = max(1, shortest - window + 1)
+    what = (
+        "one point, the run's mean: the clustering compares means, not curves"
+        if points == 1
+        else f"{points} points whose first and last windows overlap"
+    )
+    return Check(
+        "series",
+        False,
+        f"the shortest run has {shortest} episodes, under twice cluster.smooth ({window}): "
+        f"its smoothed series is {what} (a smaller cluster.smooth or longer runs)",
+    )
 
 
 def _alternatives(chosen, boot, subsets, names, top: int = 2) -> str:

@@ -273,6 +273,8 @@ def _infer_locked(
         settled,
         stage1.runs_at_step_guard,
         names,
+        episodes=[u_ME.shape[1] for u_ME in series],
+        smooth=spec.cluster.smooth,
         rule=clustering.rule,
         clear_knee=clustering.clear,
     )

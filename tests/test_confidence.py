@@ -20,6 +20,7 @@ from posetsearch.probes import SettledStopRule
 from posetsearch.spec import ClusterSpec
 
 CLUSTER = ClusterSpec(smooth=5, length=40, max_clusters=4)
+LONG = {"episodes": [60], "smooth": 5}  # runs_with's 60 episodes: long enough series
 
 
 def runs_with(levels: list[float], n: int, noise: float, seed: int, episodes: int = 60):
@@ -57,7 +58,7 @@ def test_clear_order_is_firm():
     subsets = subset_support(runs, chosen, CLUSTER, seed=0)
     assert [s.size for s in subsets] == [1, 2, 3] and all(s.exact == 1.0 for s in subsets)
     settled = settling(runs, chosen, CLUSTER, seed=0, points=4)
-    verdict = assess(chosen, 4, conf, subsets, settled, [], ["a", "b", "c"])
+    verdict = assess(chosen, 4, conf, subsets, settled, [], ["a", "b", "c"], **LONG)
     assert verdict.firm and verdict.verdict.startswith("firm") and verdict.runs_for_90 == 1
 
 
@@ -72,13 +73,15 @@ def test_one_level_from_alike_modules_is_never_firm():
     conf = bootstrap(runs, chosen, CLUSTER, seed=0, resamples=20, names=list("abc"))
     subsets = subset_support(runs, chosen, CLUSTER, seed=0)
     settled = settling(runs, chosen, CLUSTER, seed=0, points=4)
-    verdict = assess(chosen, 4, conf, subsets, settled, [], list("abc"), rule=clustering.rule)
+    verdict = assess(
+        chosen, 4, conf, subsets, settled, [], list("abc"), rule=clustering.rule, **LONG
+    )
     by_name = {c.name: c for c in verdict.checks}
     assert all(by_name[n].ok for n in ("runs", "bootstrap", "settling", "stop"))
     assert not verdict.firm and "failed: separation" in verdict.verdict
     assert "min_spread" in by_name["separation"].detail
     # two levels from a knee below knee_min: a weak split, not firm either
-    weak = assess(((0,), (1, 2)), 1, None, [], [], [], list("abc"), clear_knee=False)
+    weak = assess(((0,), (1, 2)), 1, None, [], [], [], list("abc"), clear_knee=False, **LONG)
     assert "separation" in weak.verdict.split("failed:")[1]
 
 
@@ -100,7 +103,7 @@ def test_a_full_bootstrap_is_not_firm_when_single_runs_disagree():
     # enough on its own
     full = bootstrap(runs, chosen, CLUSTER, seed=0, resamples=10, names=list("abc"))
     full = type(full)(10, 1.0, full.above_MM, full.same_MM, ((chosen, 1.0),), "", 10)
-    verdict = assess(chosen, 3, full, subsets, [(10, 1.0, chosen)], [], list("abc"))
+    verdict = assess(chosen, 3, full, subsets, [(10, 1.0, chosen)], [], list("abc"), **LONG)
     assert not verdict.firm and "runs" in verdict.verdict.split("failed:")[1]
 
 
@@ -110,11 +113,37 @@ def test_settling_that_disagrees_or_runs_at_the_guard_are_not_firm():
     subsets = subset_support(runs, chosen, CLUSTER, seed=0)
     conf = bootstrap(runs, chosen, CLUSTER, seed=0, resamples=10, names=list("abc"))
     curve = [(40, 1.0, chosen), (50, 0.0, ((1,), (0, 2))), (60, 1.0, chosen)]
-    unsettled = assess(chosen, 3, conf, subsets, curve, [], list("abc"))
+    unsettled = assess(chosen, 3, conf, subsets, curve, [], list("abc"), **LONG)
     assert not unsettled.firm and "failed: settling" in unsettled.verdict
-    at_guard = assess(chosen, 3, conf, subsets, curve[2:], [0, 2], list("abc"))
+    at_guard = assess(chosen, 3, conf, subsets, curve[2:], [0, 2], list("abc"), **LONG)
     assert not at_guard.firm and "failed: stop" in at_guard.verdict
-    assert assess(chosen, 3, conf, subsets, curve[2:], [], list("abc")).firm
+    assert assess(chosen, 3, conf, subsets, curve[2:], [], list("abc"), **LONG).firm
+
+
+def test_runs_shorter_than_twice_the_smoothing_window_are_not_firm():
+    """A run of fewer episodes than cluster.smooth is smoothed into one point, its mean; under
+    twice the window its first and last points still share episodes. Every other check can
+    hold on such series (settling agrees with itself trivially), so this one must say so."""
+    runs = runs_with([-3.0, -1.0, -1.05], n=3, noise=0.02, seed=0, episodes=9)
+    chosen = infer_levels(runs, CLUSTER, seed=0)
+    subsets = subset_support(runs, chosen, CLUSTER, seed=0)
+    conf = bootstrap(runs, chosen, CLUSTER, seed=0, resamples=10, names=list("abc"))
+    settled = settling(runs, chosen, CLUSTER, seed=0, points=4)
+
+    def verdict(episodes):
+        return assess(
+            chosen, 3, conf, subsets, settled, [], list("abc"), episodes=episodes, smooth=5
+        )
+
+    short = verdict([9, 30, 12])  # the shortest run gives 5 points over overlapping windows
+    by_name = {c.name: c for c in short.checks}
+    assert all(by_name[n].ok for n in ("runs", "bootstrap", "settling", "stop", "separation"))
+    assert not short.firm and "failed: series" in short.verdict
+    assert "9 episodes" in by_name["series"].detail and "5 points" in by_name["series"].detail
+    mean_only = {c.name: c for c in verdict([4, 30, 30]).checks}["series"]
+    assert not mean_only.ok and "one point" in mean_only.detail
+    long = verdict([10, 30, 12])
+    assert long.firm and "all six checks" in long.verdict
 
 
 def test_nearly_equal_modules_are_reported_ambiguous():

@@ -124,7 +124,7 @@ class FileConfidence(_FileModel):
     verdict: str = Field(description="'firm', or 'not firm (...)' with the failed checks.")
     firm: bool | None = Field(
         default=None,
-        description="All five checks held (runs, bootstrap, settling, stop, separation).",
+        description="All six checks held (runs, bootstrap, settling, stop, separation, series).",
     )
     resamples: int | None = Field(default=None, ge=0, description="Bootstrap resamples drawn.")
     distinct_resamples: int | None = Field(default=None, ge=0)
