@@ -39,7 +39,10 @@ probe:
 cluster:
   max_clusters: 6
   length: 200
-  smooth: 100
+  # The authors smoothed over 100 episodes of 6000-episode runs. Here every episode lasts
+  # 1000 steps and a run reaches S in about 50 episodes: a window of 100 made each run's
+  # series one point, its mean (the confidence check "series" needs twice the window).
+  smooth: 10
 reference_structures:     # Table 5 of the paper, and the body's order
   skeleton: [[bthigh, fthigh], [bshin, fshin], [bfoot, ffoot]]
   paper_q: [[bthigh, fthigh], [bshin, fshin, bfoot, ffoot]]
