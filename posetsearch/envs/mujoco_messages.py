@@ -56,8 +56,7 @@ def route_mujoco_warnings() -> None:
     mujoco = sys.modules.get("mujoco")
     if mujoco is None:
         return
-    current = mujoco.get_mju_user_warning()
-    if current is None:
+    if mujoco.get_mju_user_warning() is None:
         mujoco.set_mju_user_warning(_warn)
 
 
