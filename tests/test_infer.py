@@ -20,11 +20,13 @@ from posetsearch.structure import structure_json_schema
 pytestmark = pytest.mark.slow  # every test runs stage 1 on a real env
 
 
-def test_toy_inference_recovers_the_known_top_level(tmp_path):
+@pytest.mark.parametrize("engine", ["auto", "autograd"])  # auto: the manual update
+def test_toy_inference_recovers_the_known_top_level(tmp_path, engine):
     tops = []
     for seed in range(5):
-        spec = load_spec(write_spec(tmp_path, TOY_SPEC), [f"seed={seed}"])
+        spec = load_spec(write_spec(tmp_path, TOY_SPEC), [f"seed={seed}", f"agent.engine={engine}"])
         result = infer(spec, out=tmp_path / f"toy{seed}", workers=1, quiet=True)
+        assert result.runs[0].engine == ("autograd" if engine == "autograd" else "manual")
         tops.append(result.structure.levels[0])
     hits = sum(top == ("lead",) for top in tops)
     assert hits >= 4, tops
