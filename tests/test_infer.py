@@ -85,6 +85,10 @@ def test_the_file_carries_what_rebuilds_the_agent(hopper):
 def test_confidence_and_settling_are_recorded(hopper):
     assert hopper.data["confidence"]["resamples"] == 30 and hopper.data["confidence"]["verdict"]
     assert hopper.data["settling"][-1]["agreement"] == 1.0  # all the episodes: the answer
+    series = {c["name"]: c for c in hopper.data["confidence"]["checks"]}["series"]
+    shortest = min(r["episodes"] for r in hopper.data["provenance"]["runs"])
+    assert f"the shortest run has {shortest} episodes" in series["detail"]
+    assert series["ok"] == (shortest >= 2 * 3)  # TINY_HOPPER's cluster.smooth
 
 
 def test_figures_and_every_runs_series_are_written(hopper):
