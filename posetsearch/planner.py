@@ -136,7 +136,8 @@ class Plan:
             "    seeds        " + ", ".join(str(j.seed) for j in self.probe_jobs),
             f"    stop         {self.stop.describe()}",
             f"  clustering     DTW k-means, c = 1..{self.max_clusters}, "
-            f"smooth {self.spec.cluster.smooth} episodes, grid {self.spec.cluster.length}",
+            f"smooth {self.spec.cluster.smooth} episodes, grid {self.spec.cluster.length} "
+            f"(a firm verdict needs {2 * self.spec.cluster.smooth}+ episodes per run)",
             f"  out            {self.out_dir}",
             f"  step estimate  at most {self.step_estimate:,} environment steps in stage 1",
         ]

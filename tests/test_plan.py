@@ -53,8 +53,9 @@ def test_plan_json_lists_jobs_stop_rule_and_bins_per_module(tmp_path, capsys):
 
 def test_plan_text_and_explicit_names(tmp_path, capsys):
     path = write_spec(tmp_path, "env: {id: Hopper-v5}\nactions: {names: [hip, knee, ankle]}\n")
-    code, out, _ = run_cli(["plan", path], capsys)
+    code, out, _ = run_cli(["plan", path, "--set", "cluster.smooth=30"], capsys)
     assert code == 0 and "hip" in out and "ankle" in out and "joint actions" in out
+    assert "a firm verdict needs 60+ episodes per run" in out  # the series check
 
 
 def test_seeds_are_distinct_and_stable():
