@@ -389,9 +389,15 @@ def _separation(chosen, m: int, rule: str, clear_knee: bool) -> Check:
     return Check("separation", True, f"{len(chosen)} levels{how}")
 
 
+def episodes_for_series(smooth: int) -> int:
+    """The episodes a run needs for the series check: twice the smoothing window, so the
+    first and last smoothed points are means over disjoint episodes."""
+    return 2 * max(1, smooth)
+
+
 def _series(episodes: Sequence[int], smooth: int) -> Check:
     shortest, window = min(episodes), max(1, smooth)
-    if shortest >= 2 * window:
+    if shortest >= episodes_for_series(smooth):
         return Check(
             "series",
             True,

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from .confidence import episodes_for_series
 from .envs.make import ModuleInfo, episodes_run_to_limit, make_env, resolve_modules
 from .errors import PosetsearchError
 from .spec import Spec, needs_noisy
@@ -137,7 +138,8 @@ class Plan:
             f"    stop         {self.stop.describe()}",
             f"  clustering     DTW k-means, c = 1..{self.max_clusters}, "
             f"smooth {self.spec.cluster.smooth} episodes, grid {self.spec.cluster.length} "
-            f"(a firm verdict needs {2 * self.spec.cluster.smooth}+ episodes per run)",
+            f"(a firm verdict needs {episodes_for_series(self.spec.cluster.smooth)}+ episodes "
+            "per run)",
             f"  out            {self.out_dir}",
             f"  step estimate  at most {self.step_estimate:,} environment steps in stage 1",
         ]
