@@ -146,24 +146,30 @@ def test_runs_of_unequal_length_average_on_a_progress_grid():
 
 @pytest.mark.slow  # starts Python processes
 def test_tslearn_dtw_is_cached_on_disk_between_processes(tmp_path):
-    # a fresh process with an empty cache folder: after clustering, numba has written
-    # tslearn's compiled DTW there, so the next process loads instead of compiling
+    # a fresh process with an empty cache folder compiles tslearn's DTW and numba writes it
+    # there; the next process loads every function instead of compiling any. Most of them
+    # are closures over other dispatchers, whose pickled form differs in every process, so
+    # without a stable cache key the second process compiled (and saved) them again.
     code = (
         "import numpy as np\n"
         "from posetsearch.cluster import cluster_series\n"
         "cluster_series(np.array([[1.0, 2.0, 3.0, 4.0], [1.0, 2.0, 3.0, 5.0], [-5.0, -6.0,"
         " -7.0, -8.0]]), max_clusters=2, seed=0)\n"
-        "from tslearn.metrics import _dtw\n"
-        "print(type(_dtw._njit_accumulated_matrix._cache).__name__)\n"
     )
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
-    out = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
-    )
-    assert out.stdout.strip().endswith("FunctionCache")
-    assert any(
-        p.suffix == ".nbi" and "_njit_accumulated_matrix" in p.name for p in tmp_path.rglob("*")
-    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "NUMBA_DEBUG_CACHE": "1"}
+
+    def run() -> str:
+        return subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+        ).stdout
+
+    first = run()
+    assert "data saved" in first and "_njit_accumulated_matrix" in first
+    assert any(p.suffix == ".nbi" and "_dtw_generic" in p.name for p in tmp_path.rglob("*"))
+    second = run()
+    saved = [line for line in second.splitlines() if "data saved" in line]
+    assert not saved, saved
+    assert "_dtw_generic" in second and "data loaded" in second
 
 
 def test_two_identical_series_and_a_third_give_two_levels():
