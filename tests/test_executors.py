@@ -4,6 +4,7 @@ filesystem is shared."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -92,21 +93,24 @@ def test_a_killed_ray_worker_is_retried_and_the_structure_is_the_same(tmp_path, 
     proc = subprocess.Popen([*cmd, "--executor", "ray", *slower], stderr=subprocess.PIPE, text=True)
     killed = None
     deadline = time.monotonic() + 240
+    run_dirs = [out / "traces" / f"run_{r}" for r in (0, 1)]
     while time.monotonic() < deadline and proc.poll() is None:
-        # Kill only while both runs hold a checkpoint and neither has finished: which task
-        # runs which run is not known, and a task killed before its run's first checkpoint
-        # starts over.
-        run_dirs = [out / "traces" / f"run_{r}" for r in (0, 1)]
-        checkpointed = all(
-            (d / "checkpoint.pt").exists() and not (d / "summary.json").exists() for d in run_dirs
-        )
-        pids = _ray_task_pids()
-        if checkpointed and pids:
-            killed = pids[0]
-            os.kill(killed, signal.SIGKILL)
-            break
-        time.sleep(0.1)
-    assert killed is not None, "no Ray task was seen running after both runs checkpointed"
+        # Which task runs which run is not known, so kill only when every running task's
+        # run holds a checkpoint (a task killed before its first checkpoint starts over):
+        # each running task runs an unfinished run, and each unfinished run that holds a
+        # checkpoint is running, so no more tasks than such runs means they are those runs'.
+        # Ray may run the two one after the other (seen in CI): then it is one of each.
+        pids = _ray_task_pids()  # before the files: a run that ends in between is not midway
+        midway = [d for d in run_dirs if (d / "checkpoint.pt").exists()]
+        midway = [d for d in midway if not (d / "summary.json").exists()]
+        if pids and len(pids) <= len(midway):
+            with contextlib.suppress(ProcessLookupError):  # ended since pgrep saw it
+                os.kill(pids[0], signal.SIGKILL)
+                killed = pids[0]
+            if killed is not None:
+                break
+        time.sleep(0.05)
+    assert killed is not None, "no Ray task was seen running while its run held a checkpoint"
     _, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err
     assert _levels(out) == _levels(local)
