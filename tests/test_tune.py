@@ -24,7 +24,7 @@ network: {trunk: [32], module_hidden: [16]}
 agent: {learning_starts: 200, buffer_size: 5000, target_update: 250, lr: 1.0e-3,
         epsilon: {decay_steps: 1000}}
 probe: {runs: 1, warmup_episodes: 10, k: 1.5, score_window: 5, max_steps: 1200}
-cluster: {smooth: 5, length: 30, max_clusters: 3}
+cluster: {smooth: 5, length: 30, max_clusters: 3, settling: 0}  # trials read only levels
 search:
   trials: 3
   repeats: 1
@@ -188,34 +188,6 @@ def test_grid_points_are_shared_out_across_workers(tmp_path, capsys):
     assert sorted(t.params["k"] for t in done) == [1.2, 1.5, 2.0]  # each point exactly once
 
 
-@pytest.mark.skipif(
-    not os.environ.get("POSETSEARCH_TEST_POSTGRES"),
-    reason="set POSETSEARCH_TEST_POSTGRES to a PostgreSQL URL (.ci/run does)",
-)
-def test_postgresql_storage(tmp_path, capsys):
-    url = os.environ["POSETSEARCH_TEST_POSTGRES"]
-    name = f"pg{os.getpid()}{int(time.time())}"
-    spec = write_spec(tmp_path, TUNE_SPEC.replace("trials: 3", "trials: 2"))
-    code, _, err = run_cli(
-        [
-            "tune",
-            spec,
-            "--workers",
-            "2",
-            "--storage",
-            url,
-            "--study",
-            name,
-            "--out",
-            tmp_path / "pg",
-            "-q",
-        ],
-        capsys,
-    )
-    assert code == 0, err
-    assert len(finished(url, name)) == 2
-
-
 def test_a_trial_killed_before_its_first_heartbeat_is_failed_and_retried(tmp_path, capsys):
     # Optuna never fails a RUNNING trial that has no heartbeat; one killed between its
     # creation and its first heartbeat would block the study's total for ever
@@ -261,7 +233,8 @@ POSTGRES = pytest.param(
 def test_two_machines_on_one_study_share_the_reference_and_every_structure(tmp_path, backend):
     """Two `tune` commands (as on two machines: each its own out folder) on one storage:
     distinct process numbers and sampler seeds, one reference inferred for both, and each
-    machine's best/ holds every best trial's structure, whoever ran it."""
+    machine's best/ holds every best trial's structure, whoever ran it. On PostgreSQL the
+    first machine runs two workers, each opening the server's storage itself."""
     spec = write_spec(tmp_path, TUNE_SPEC.replace("trials: 3", "trials: 4"))
     if backend == "sqlite":
         url, name = f"sqlite:///{tmp_path / 'shared.db'}", "tunetoy"
@@ -270,7 +243,8 @@ def test_two_machines_on_one_study_share_the_reference_and_every_structure(tmp_p
     procs = [
         subprocess.Popen(
             [sys.executable, "-m", "posetsearch", "tune", str(spec), "--storage", url]
-            + ["--study", name, "--out", str(tmp_path / machine), "-q"],
+            + ["--study", name, "--out", str(tmp_path / machine), "-q"]
+            + (["--workers", "2"] if backend == "postgresql" and machine == "a" else []),
             stderr=subprocess.PIPE,
             text=True,
         )

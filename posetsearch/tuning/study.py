@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import secrets
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -94,11 +95,51 @@ def run_tune(
             shown[0] = print_progress(store, name, search.trials, shown[0])
 
     try:  # Ctrl-C reaches here from the executor's loop (executors.interrupt_as_flag)
-        run_workers(spec, payloads, poll)
+        while True:
+            run_workers(spec, payloads, poll)
+            # this command's workers stop once the study has its trials, counting those still
+            # running elsewhere: wait for those, so that best/ and the plots hold every trial
+            if not wait_for_other_machines(store, name, search, quiet, poll):
+                break
     except KeyboardInterrupt:
         fail_running(store, name, "interrupted (Ctrl-C)", driver)
         raise
     return write_outputs(spec, store, url, name, out_dir)
+
+
+def wait_for_other_machines(
+    store: Any, name: str, search: Any, quiet: bool, poll: Any, pause: float = 0.5
+) -> bool:
+    """Wait while trials run on other machines (or this machine's other commands); returns
+    True when the study is then short of its total with a retry queued (one of them died:
+    its heartbeat went stale and Optuna queued it again), for this command's workers to run.
+
+    A machine that dies mid-trial stops heartbeating; ``fail_stale_trials`` fails its trial
+    after the storage's grace period, so the wait ends."""
+    import time
+
+    import optuna
+    from optuna.trial import TrialState
+
+    from .objective import fail_silent_trials
+    from .workers import retry_pending
+
+    study = optuna.load_study(study_name=name, storage=store)
+    said = False
+    while running := study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        if not quiet and not said:
+            sys.stderr.write(
+                f"  waiting for {len(running)} trial(s) running elsewhere on this study "
+                f"(trial {', '.join(str(t.number) for t in running)})\n"
+            )
+            said = True
+        time.sleep(pause)
+        with warnings.catch_warnings():  # heartbeats are "experimental" in Optuna 5
+            warnings.simplefilter("ignore")
+            optuna.storages.fail_stale_trials(study)
+        fail_silent_trials(study, 2 * search.heartbeat)
+        poll()
+    return retry_pending(study, search.trials)
 
 
 def print_progress(store: Any, name: str, total: int, shown: str) -> str:
