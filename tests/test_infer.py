@@ -23,8 +23,11 @@ pytestmark = pytest.mark.slow  # every test runs stage 1 on a real env
 @pytest.mark.parametrize("engine", ["auto", "autograd"])  # auto: the manual update
 def test_toy_inference_recovers_the_known_top_level(tmp_path, engine):
     tops = []
+    # only the levels are read: no settling curve or bootstrap (other tests check those)
+    quick = ["cluster.settling=0", "cluster.bootstrap=0"]
     for seed in range(5):
-        spec = load_spec(write_spec(tmp_path, TOY_SPEC), [f"seed={seed}", f"agent.engine={engine}"])
+        overrides = [f"seed={seed}", f"agent.engine={engine}", *quick]
+        spec = load_spec(write_spec(tmp_path, TOY_SPEC), overrides)
         result = infer(spec, out=tmp_path / f"toy{seed}", workers=1, quiet=True)
         assert result.runs[0].engine == ("autograd" if engine == "autograd" else "manual")
         tops.append(result.structure.levels[0])
