@@ -17,7 +17,15 @@ import pytest
 from conftest import TOY_SPEC, run_cli, write_spec
 
 pytestmark = pytest.mark.slow  # Ray instances, real runs and processes
-ONE_THREAD = ["--set", "train.threads=1"]
+# one thread a run; no settling curve or bootstrap: the tests compare levels and series
+ONE_THREAD = [
+    "--set",
+    "train.threads=1",
+    "--set",
+    "cluster.settling=0",
+    "--set",
+    "cluster.bootstrap=0",
+]
 
 
 def _levels(folder):

@@ -26,7 +26,7 @@ network: {trunk: [32], module_hidden: [16]}
 agent: {learning_starts: 100, buffer_size: 5000, target_update: 200}
 train: {threads: 1}
 probe: {runs: 2, warmup_episodes: 400, score_window: 5, max_steps: 2500, checkpoint_every: 5}
-cluster: {smooth: 3, length: 20, bootstrap: 5}
+cluster: {smooth: 3, length: 20, bootstrap: 5, settling: 0}  # the tests read levels and u
 """
 
 
