@@ -4,7 +4,6 @@ filesystem is shared."""
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import os
@@ -18,7 +17,7 @@ from conftest import TOY_SPEC, run_cli, write_spec
 
 pytestmark = pytest.mark.slow  # Ray instances, real runs and processes
 # one thread a run; no settling curve or bootstrap: the tests compare levels and series
-ONE_THREAD = [
+QUICK = [
     "--set",
     "train.threads=1",
     "--set",
@@ -35,12 +34,10 @@ def _levels(folder):
 def test_infer_on_ray_gives_the_local_structure(tmp_path, capsys):
     spec = write_spec(tmp_path, TOY_SPEC)
     local, ray_ = tmp_path / "local", tmp_path / "ray"
-    code, _, err = run_cli(
-        ["infer", spec, "--out", local, "--workers", "2", *ONE_THREAD, "-q"], capsys
-    )
+    code, _, err = run_cli(["infer", spec, "--out", local, "--workers", "2", *QUICK, "-q"], capsys)
     assert code == 0, err
     code, _, err = run_cli(
-        ["infer", spec, "--out", ray_, "--executor", "ray", *ONE_THREAD, "-q"], capsys
+        ["infer", spec, "--out", ray_, "--executor", "ray", *QUICK, "-q"], capsys
     )
     assert code == 0, err
     assert _levels(ray_) == _levels(local)
@@ -54,13 +51,10 @@ def test_infer_on_ray_gives_the_local_structure(tmp_path, capsys):
 def test_ray_tasks_that_share_no_filesystem_return_their_files(tmp_path, capsys, monkeypatch):
     spec = write_spec(tmp_path, TOY_SPEC)
     local, ray_ = tmp_path / "local", tmp_path / "ray"
-    assert (
-        run_cli(["infer", spec, "--out", local, "--workers", "1", *ONE_THREAD, "-q"], capsys)[0]
-        == 0
-    )
+    assert run_cli(["infer", spec, "--out", local, "--workers", "1", *QUICK, "-q"], capsys)[0] == 0
     monkeypatch.setenv("POSETSEARCH_RAY_TRANSFER", "always")
     code, _, err = run_cli(
-        ["infer", spec, "--out", ray_, "--executor", "ray", *ONE_THREAD, "-q"], capsys
+        ["infer", spec, "--out", ray_, "--executor", "ray", *QUICK, "-q"], capsys
     )
     assert code == 0, err
     assert _levels(ray_) == _levels(local)
@@ -76,7 +70,7 @@ def _table(folder):
 
 def test_compare_on_ray_gives_the_local_table(tmp_path, capsys):
     spec = write_spec(tmp_path, TOY_SPEC)
-    args = ["--structures", "parallel,sequential", "--seeds", "1", "--steps", "400", *ONE_THREAD]
+    args = ["--structures", "parallel,sequential", "--seeds", "1", "--steps", "400", *QUICK]
     args += ["--set", "train.eval_every=5", "--set", "train.eval_games=1", "-q"]
     local, ray_ = tmp_path / "local", tmp_path / "ray"
     code, _, err = run_cli(["compare", spec, "--out", local, "--workers", "2", *args], capsys)
@@ -93,7 +87,7 @@ def _ray_task_pids() -> list[int]:
 
 def test_a_killed_ray_worker_is_retried_and_the_structure_is_the_same(tmp_path, capsys):
     spec = write_spec(tmp_path, TOY_SPEC)
-    slower = [*ONE_THREAD, "--set", "probe.checkpoint_every=5", "-q"]
+    slower = [*QUICK, "--set", "probe.checkpoint_every=5", "-q"]
     local = tmp_path / "local"
     assert run_cli(["infer", spec, "--out", local, "--workers", "2", *slower], capsys)[0] == 0
     out = tmp_path / "ray"
@@ -112,11 +106,12 @@ def test_a_killed_ray_worker_is_retried_and_the_structure_is_the_same(tmp_path, 
         midway = [d for d in run_dirs if (d / "checkpoint.pt").exists()]
         midway = [d for d in midway if not (d / "summary.json").exists()]
         if pids and len(pids) <= len(midway):
-            with contextlib.suppress(ProcessLookupError):  # ended since pgrep saw it
+            try:
                 os.kill(pids[0], signal.SIGKILL)
-                killed = pids[0]
-            if killed is not None:
-                break
+            except ProcessLookupError:  # ended since pgrep saw it: look again
+                continue
+            killed = pids[0]
+            break
         time.sleep(0.05)
     assert killed is not None, "no Ray task was seen running while its run held a checkpoint"
     _, err = proc.communicate(timeout=600)

@@ -5,15 +5,12 @@ from __future__ import annotations
 import secrets
 import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from ..errors import PosetsearchError, SpecError
-from ..spec import (
-    Spec,
-    check_search_space,
-)
+from ..spec import SearchSpec, Spec, check_search_space
 from .outputs import TuneResult, write_outputs
 from .reference import study_reference
 from .storage import directions, open_storage
@@ -108,7 +105,12 @@ def run_tune(
 
 
 def wait_for_other_machines(
-    store: Any, name: str, search: Any, quiet: bool, poll: Any, pause: float = 0.5
+    store: Any,
+    name: str,
+    search: SearchSpec,
+    quiet: bool,
+    poll: Callable[[], None],
+    pause: float = 0.5,
 ) -> bool:
     """Wait while trials run on other machines (or this machine's other commands); returns
     True when the study is then short of its total with a retry queued (one of them died:
