@@ -74,6 +74,36 @@ def resolve_structures(
     return out
 
 
+def check_compare_args(spec: Spec, labels: Sequence[str], seeds: int, steps: int | None) -> int:
+    """Refuse what compare cannot run, before anything is written; returns the budget.
+
+    Unknown or repeated structure names, fewer than one seed, and a budget that does not
+    pass the warm-up (``agent.learning_starts``: no update would run) are refused.
+    """
+    from .choices import BUILDERS
+
+    if seeds < 1:
+        raise PosetsearchError("must be at least 1", where="--seeds")
+    n_steps = steps if steps is not None else spec.train.steps
+    if n_steps < 1:
+        raise PosetsearchError("must be at least 1", where="--steps")
+    if n_steps <= spec.agent.learning_starts:
+        raise PosetsearchError(
+            f"{n_steps} steps is not past the warm-up (agent.learning_starts = "
+            f"{spec.agent.learning_starts}): no update would run",
+            where="--steps" if steps is not None else "train.steps",
+        )
+    if len(set(labels)) != len(labels):
+        raise PosetsearchError("a structure is named twice", where="--structures")
+    known = [*DEFAULT, *spec.reference_structures, "ddpg"]
+    for label in labels:
+        if label not in BUILDERS and label not in known:
+            raise PosetsearchError(
+                f"unknown structure {label!r}; known: {', '.join(known)}", "--structures"
+            )
+    return n_steps
+
+
 def _ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> TrainSummary:
     """DDPG from stable-baselines3 on the continuous env, recorded like our runs."""
     from stable_baselines3 import DDPG
@@ -199,6 +229,7 @@ class CompareResult:
     table: list[dict[str, Any]]
     ran: int
     reused: int
+    differences: list[dict[str, Any]] = ()  # type: ignore[assignment]
 
     def render(self) -> str:
         lines = [
@@ -214,20 +245,58 @@ class CompareResult:
                 f"{row['std_at_max']:>8.1f}{row['final_mean_eval_return']:>9.1f}"
                 f"{row['mean_steps_per_second']:>9.0f}"
             )
+        for d in self.differences:
+            lines.append(
+                f"  {d['structure']} - {d['reference']}: best {d['best_diff']:+.1f} "
+                f"[{d['best_low']:.1f}, {d['best_high']:.1f}] p = {d['best_p']:.3f} "
+                f"({d['seeds']} paired seeds)"
+            )
         lines.append(f"  report: {self.out_dir / 'report.md'}")
         return "\n".join(lines)
 
 
+def _eval_rows(runs: Sequence[TrainSummary]) -> np.ndarray:
+    """Seeds x evaluation points, cut to the points every seed has (evaluations come every
+    ``eval_every`` episodes, so point ``j`` is the same episode count in every seed)."""
+    per_seed = [[e.ret for e in s.evaluations] for s in runs]
+    n = min(len(p) for p in per_seed)
+    return np.array([p[:n] for p in per_seed], dtype=float)
+
+
+def area_under_curve(summary: TrainSummary) -> float:
+    """A run's mean evaluation return over the steps it was evaluated at: the trapezoid area
+    under return-against-steps divided by the steps it spans (a run evaluated once: that
+    return). Rewards learning early as well as high, unlike the maximum."""
+    steps = np.array([e.step for e in summary.evaluations], dtype=float)
+    rets = np.array([e.ret for e in summary.evaluations], dtype=float)
+    if len(steps) < 2 or steps[-1] <= steps[0]:
+        return float(rets.mean())
+    area = np.sum((rets[1:] + rets[:-1]) / 2 * np.diff(steps))  # trapezoids
+    return float(area / (steps[-1] - steps[0]))
+
+
+PER_SEED_METRICS = {
+    "best": lambda s: float(s.best_eval_return),
+    "final": lambda s: float(s.final_eval_return),
+    "auc": area_under_curve,
+}
+
+
 def aggregate(labels: Sequence[str], summaries: dict[tuple[str, int], TrainSummary]) -> list[dict]:
-    """Paper Table 2: per structure, the maximum over evaluation points of the mean over seeds."""
+    """Paper Table 2: per structure, the maximum over evaluation points of the mean over
+    seeds; with the final return and the area under the curve, each with a 95% bootstrap
+    interval over seeds (:mod:`posetsearch.seed_stats`)."""
+    from .seed_stats import interval, interval_of
+
     table = []
     for label in labels:
         runs = [s for (lab, _), s in sorted(summaries.items()) if lab == label]
-        per_seed = [[e.ret for e in s.evaluations] for s in runs]
-        n = min(len(p) for p in per_seed)
-        grid = np.array([p[:n] for p in per_seed])  # seeds x evaluation points
+        grid = _eval_rows(runs)  # seeds x evaluation points
         mean, std = grid.mean(axis=0), grid.std(axis=0)
         k = int(np.argmax(mean))
+        best = interval_of(grid, lambda g: g.mean(axis=0).max())
+        final = interval([s.final_eval_return for s in runs])
+        auc = interval([area_under_curve(s) for s in runs])
         table.append(
             {
                 "structure": label,
@@ -238,9 +307,52 @@ def aggregate(labels: Sequence[str], summaries: dict[tuple[str, int], TrainSumma
                 "final_mean_eval_return": float(np.mean([s.final_eval_return for s in runs])),
                 "mean_steps_per_second": float(np.mean([s.steps_per_second for s in runs])),
                 "mean_wall_seconds": float(np.mean([s.wall_seconds for s in runs])),
+                "max_mean_low": best.low,
+                "max_mean_high": best.high,
+                "final_low": final.low,
+                "final_high": final.high,
+                "auc_mean": auc.mean,
+                "auc_low": auc.low,
+                "auc_high": auc.high,
             }
         )
     return table
+
+
+def differences(
+    labels: Sequence[str],
+    summaries: dict[tuple[str, int], TrainSummary],
+    reference: str = "parallel",
+) -> list[dict]:
+    """Every other structure minus ``reference`` on each per-seed metric (the seed's best
+    evaluation, its final one, its area under the curve): the mean difference with its 95%
+    bootstrap interval and a two-sided permutation p-value, paired by seed (the runs of one
+    seed share their environment and exploration seeds; only the structure differs).
+    Empty when ``reference`` is not compared or no seed has both."""
+    from .seed_stats import difference
+
+    if reference not in labels:
+        return []
+    ref = {seed: s for (lab, seed), s in summaries.items() if lab == reference}
+    rows = []
+    for label in labels:
+        if label == reference or label == "ddpg":
+            continue
+        mine = {seed: s for (lab, seed), s in summaries.items() if lab == label}
+        seeds = sorted(set(mine) & set(ref))
+        if not seeds:
+            continue
+        row: dict[str, Any] = {"structure": label, "reference": reference, "seeds": len(seeds)}
+        for name, metric in PER_SEED_METRICS.items():
+            d = difference(
+                [metric(mine[s]) for s in seeds], [metric(ref[s]) for s in seeds], paired=True
+            )
+            row[f"{name}_diff"] = d.interval.mean
+            row[f"{name}_low"] = d.interval.low
+            row[f"{name}_high"] = d.interval.high
+            row[f"{name}_p"] = d.p_value
+        rows.append(row)
+    return rows
 
 
 def run_compare(
@@ -258,19 +370,13 @@ def run_compare(
     from .planner import derive_seeds
     from .runs import check_resumable, run_folder, write_run_header
 
-    if seeds < 1:
-        raise PosetsearchError("must be at least 1", where="--seeds")
-    n_steps = steps if steps is not None else spec.train.steps
-    if n_steps < 1:
-        raise PosetsearchError("must be at least 1", where="--steps")
-    plan = make_plan(spec, out_dir=out, command="compare")
     labels = (
         list(structures)
         if structures
         else [*DEFAULT, *spec.reference_structures, *(["ddpg"] if _ddpg_available() else [])]
     )
-    if len(set(labels)) != len(labels):
-        raise PosetsearchError("a structure is named twice", where="--structures")
+    n_steps = check_compare_args(spec, labels, seeds, steps)  # before any folder is made
+    plan = make_plan(spec, out_dir=out, command="compare")
     with run_folder(plan.out_dir, fresh=False, kind="comparison") as out_dir:
         if (out_dir / "spec.resolved.yaml").exists():  # a re-run resumes: same spec only
             check_resumable(spec, out_dir, resume=True, started=True, what="comparison")
@@ -296,8 +402,9 @@ def run_compare(
         run_seeds = derive_seeds(spec.seed + 7919, seeds)  # a stream apart from stage 1's
         cores = os.cpu_count() or 1
         jobs, summaries, run_dirs = [], {}, {}
-        for label, s in resolved.items():
-            for seed in run_seeds:
+        # seed-major: an interrupted comparison holds whole seeds, which pair by seed
+        for seed in run_seeds:
+            for label, s in resolved.items():
                 run_dir = out_dir / "runs" / label / f"seed_{seed}"
                 run_dirs[(label, seed)] = run_dir
                 done = run_dir / "summary.json"
@@ -324,11 +431,12 @@ def run_compare(
             job["threads"] = threads
         _run_all(spec, jobs, n_workers, threads, summaries, quiet, out_dir)
         table = aggregate(labels, summaries)
+        diffs = differences(labels, summaries)
         from .reporting import plot_curves, write_report
 
         plot_curves(labels, run_dirs, summaries, n_steps, out_dir / "curves.png")
-        write_report(out_dir, spec, table, resolved, summaries, n_steps, run_seeds, argv)
-    return CompareResult(out_dir, table, len(jobs), reused)
+        write_report(out_dir, spec, table, diffs, resolved, summaries, n_steps, run_seeds, argv)
+    return CompareResult(out_dir, table, len(jobs), reused, diffs)
 
 
 def _run_all(

@@ -229,10 +229,38 @@ def plot_curves(
     save_figure(fig, path)
 
 
+def _ci(mean: float, low: float, high: float) -> str:
+    return f"{mean:.1f} [{low:.1f}, {high:.1f}]"
+
+
+def difference_table(diffs: list[dict]) -> list[str]:
+    """Markdown rows of :func:`posetsearch.comparison.differences` (empty: no rows)."""
+    if not diffs:
+        return []
+    lines = [
+        f"## Against {diffs[0]['reference']}, paired by seed",
+        "",
+        "Mean over seeds of (structure - reference) per seed, [95% bootstrap interval], and "
+        "the two-sided sign-flip permutation p-value. With n seeds the smallest p-value is "
+        "2 / 2^n (0.0625 with 5 seeds): a small study cannot be more sure than that.",
+        "",
+        "| structure | seeds | best eval | p | final eval | p | area under curve | p |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for d in diffs:
+        cells = [
+            f"{_ci(d[f'{m}_diff'], d[f'{m}_low'], d[f'{m}_high'])} | {d[f'{m}_p']:.3f}"
+            for m in ("best", "final", "auc")
+        ]
+        lines.append(f"| {d['structure']} | {d['seeds']} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
 def write_report(
     out_dir: Path,
     spec: Spec,
     table: list[dict],
+    diffs: list[dict],
     structures: dict,
     summaries: dict[tuple[str, int], TrainSummary],
     steps: int,
@@ -242,6 +270,10 @@ def write_report(
     from .runs import atomic_write_csv, atomic_write_text
 
     atomic_write_csv(out_dir / "table.csv", list(table[0]), [list(r.values()) for r in table])
+    if diffs:
+        atomic_write_csv(
+            out_dir / "differences.csv", list(diffs[0]), [list(r.values()) for r in diffs]
+        )
     lines = [
         f"# posetsearch compare: {spec.name} ({spec.env.id})",
         "",
@@ -252,15 +284,26 @@ def write_report(
         "",
         "## Maximum mean evaluation return (as the paper's Table 2)",
         "",
-        "| structure | max mean eval return | std over seeds | final mean eval | steps/s |",
-        "|---|---:|---:|---:|---:|",
+        "Each figure with its 95% bootstrap interval over seeds. *max mean*: the maximum over "
+        "evaluation points of the mean over seeds (the paper's figure); *final*: the last "
+        "evaluation; *area*: the mean evaluation return over the run (area under the curve "
+        "divided by its steps).",
+        "",
+        "| structure | max mean eval return | std over seeds | final mean eval | area under "
+        "curve | steps/s |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
     for r in table:
         lines.append(
-            f"| {r['structure']} | {r['max_mean_eval_return']:.1f} | {r['std_at_max']:.1f} | "
-            f"{r['final_mean_eval_return']:.1f} | {r['mean_steps_per_second']:.0f} |"
+            f"| {r['structure']} | "
+            f"{_ci(r['max_mean_eval_return'], r['max_mean_low'], r['max_mean_high'])} | "
+            f"{r['std_at_max']:.1f} | "
+            f"{_ci(r['final_mean_eval_return'], r['final_low'], r['final_high'])} | "
+            f"{_ci(r['auc_mean'], r['auc_low'], r['auc_high'])} | "
+            f"{r['mean_steps_per_second']:.0f} |"
         )
-    lines += ["", "![learning curves](curves.png)", "", "## Structures", ""]
+    lines += ["", *difference_table(diffs)]
+    lines += ["![learning curves](curves.png)", "", "## Structures", ""]
     for label, s in structures.items():
         lines.append(f"- **{label}**: {s.describe() if s is not None else 'DDPG (continuous)'}")
     lines += [
