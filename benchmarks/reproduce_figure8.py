@@ -1,0 +1,365 @@
+"""Does the inferred structure train a better agent? The paper's Figure 8 and Table 2 at a
+budget this machine can afford.
+
+    python benchmarks/reproduce_figure8.py --spec hopper --steps 300000 --seeds 5
+    python benchmarks/reproduce_figure8.py --spec walker --steps 200000 --seeds 3
+    python benchmarks/reproduce_figure8.py --render      # the tables and figure only
+
+For each spec, ``posetsearch compare`` trains (into ``--out/<spec name>/``, a compare folder)
+the structures the paper compares: ``inferred`` (the structure ``infer`` writes for that
+spec, inferred first into ``<spec name>/infer/``), ``parallel``, the spec's ``skeleton``
+reference structure, ``inverse`` (of the inferred) and ``sequential`` where it differs from
+the skeleton, every one for the same seeds and budget. Re-running continues: finished runs
+are kept, an interrupted one resumes from its ``resume.pt``, and a study folder copied to
+another machine resumes there (the runs' small outputs are plain CSV and JSON).
+
+Written into ``--out`` from every spec folder found there:
+
+- ``figure8.png``: evaluation return against steps and against episodes, mean over seeds
+  with a band of one std over seeds, smoothed over ``--smooth`` evaluations (trailing, as the
+  paper's 20), one row of panels per environment;
+- ``figure8.csv``: per env and structure, the Table-2 figures with their intervals;
+- ``figure8.md``: the same as tables, the paired differences against ``parallel`` with
+  p-values, whether the paper's order (inferred >= skeleton > inverse) held, and the budget,
+  seeds, command, date and machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_OUT = ROOT / "benchmarks" / "results" / "figure8"
+PAPER_ORDER = ("inferred", "skeleton", "inverse")
+
+
+def structures_for(spec) -> list[str]:
+    """The paper's set for ``spec``: inferred, parallel, skeleton (when the spec names one),
+    inverse, and sequential unless the skeleton is the sequential order."""
+    from posetsearch.planner import make_plan
+    from posetsearch.structure import from_levels, sequential
+
+    labels = ["inferred", "parallel"]
+    plan = make_plan(spec, command="compare")
+    skeleton = spec.reference_structures.get("skeleton")
+    if skeleton is not None:
+        labels.append("skeleton")
+    labels.append("inverse")
+    seq = sequential(plan.names)
+    if skeleton is None or from_levels(skeleton).levels != seq.levels:
+        labels.append("sequential")
+    return labels
+
+
+def run(args: argparse.Namespace, command: str) -> None:
+    import posetsearch
+    from posetsearch.comparison import check_compare_args
+
+    specs = [posetsearch.load_spec(name, args.overrides) for name in args.spec]
+    chosen = [args.structures or structures_for(spec) for spec in specs]
+    for spec, labels in zip(specs, chosen, strict=True):
+        check_compare_args(spec, labels, args.seeds, args.steps)
+    args.out.mkdir(parents=True, exist_ok=True)
+    study = {"command": command, "machine": _machine()}
+    (args.out / "study.json").write_text(json.dumps(study, indent=1), encoding="utf-8")
+    for name, spec, labels in zip(args.spec, specs, chosen, strict=True):
+        out = args.out / spec.name
+        print(
+            f"reproduce_figure8: {spec.name} ({spec.env.id}): {', '.join(labels)}; "
+            f"{args.seeds} seeds x {args.steps:,} steps into {out}",
+            flush=True,
+        )
+        result = posetsearch.compare(
+            spec,
+            labels,
+            seeds=args.seeds,
+            steps=args.steps,
+            workers=args.workers,
+            out=out,
+            quiet=args.quiet,
+            argv=["posetsearch", "compare", name, "--out", str(out)],
+        )
+        print(result.render(), flush=True)
+
+
+# --- the tables and the figure, from the compare folders ------------------------------------
+
+
+def _smooth(y: np.ndarray, window: int) -> np.ndarray:
+    from posetsearch.cluster import moving_mean
+
+    return moving_mean(y[None, :], window)[0] if len(y) else y
+
+
+def _study(folder: Path):
+    from posetsearch.comparison import aggregate, differences
+    from posetsearch.summaries import TrainSummary
+
+    header = (
+        json.loads((folder / "provenance.json").read_text())
+        if (folder / "provenance.json").exists()
+        else {}
+    )
+    summaries = {}
+    for path in sorted(folder.glob("runs/*/seed_*/summary.json")):
+        label, seed = path.parent.parent.name, int(path.parent.name.removeprefix("seed_"))
+        summaries[(label, seed)] = TrainSummary.read(path)
+    labels = [
+        lab
+        for lab in (*PAPER_ORDER[:1], "parallel", *PAPER_ORDER[1:], "sequential")
+        if any(k[0] == lab for k in summaries)
+    ]
+    labels += sorted({k[0] for k in summaries} - set(labels))
+    # the table and the differences only over seeds every structure finished
+    seeds = sorted(set.intersection(*({s for (lab, s) in summaries if lab == x} for x in labels)))
+    complete = {k: v for k, v in summaries.items() if k[1] in seeds}
+    table = aggregate(labels, complete) if seeds else []
+    diffs = differences(labels, complete) if len(seeds) >= 2 else []
+    return header, summaries, labels, seeds, table, diffs
+
+
+def render(out: Path, smooth: int) -> str:
+    folders = sorted(p.parent for p in out.glob("*/runs"))
+    if not folders:
+        raise SystemExit(f"{out} holds no compare folder with runs yet")
+    meta = json.loads((out / "study.json").read_text()) if (out / "study.json").exists() else {}
+    lines = [
+        "# Figure 8 and Table 2 at this machine's budget",
+        "",
+        f"Command: `{meta.get('command', 'python benchmarks/reproduce_figure8.py')}`; "
+        f"last rendered {date.today().isoformat()}; machine: {meta.get('machine', _machine())}.",
+        "",
+        "Per structure: the maximum over evaluation points of the seed-mean evaluation return "
+        "(the paper's Table 2 figure), the final evaluation and the area under the curve (mean "
+        "evaluation return over the run), each as mean [95% bootstrap interval over seeds]; "
+        "only seeds that every structure finished enter the tables. Differences are paired by "
+        "seed (the runs of one seed share env and exploration seeds), with a two-sided "
+        "sign-flip permutation p-value (its smallest value with n seeds is 2 / 2^n).",
+        "",
+    ]
+    csv_rows = []
+    panels = []
+    for folder in folders:
+        header, summaries, labels, seeds, table, diffs = _study(folder)
+        any_run = next(iter(summaries.values()))
+        env = any_run.spec.get("env", {}).get("id", folder.name)
+        budget = max(s.steps for s in summaries.values())
+        eval_every = any_run.spec.get("train", {}).get("eval_every")
+        eval_games = any_run.spec.get("train", {}).get("eval_games")
+        started = {lab: sorted(s for (x, s) in summaries if x == lab) for lab in labels}
+        lines += [
+            f"## {env} (spec `{folder.name}`)",
+            "",
+            f"Budget {budget:,} steps per run; evaluation every {eval_every} episodes over "
+            f"{eval_games} greedy games. Seeds finished per structure: "
+            + "; ".join(f"{lab} {len(v)}" for lab, v in started.items())
+            + f". Tables over the {len(seeds)} seeds all finished: {seeds}.",
+            "",
+        ]
+        infer = folder / "infer" / "structure.json"
+        if infer.exists():
+            data = json.loads(infer.read_text())
+            levels = " > ".join("{" + ", ".join(level) + "}" for level in data["levels"])
+            verdict = (data.get("confidence") or {}).get("verdict", "?")
+            lines += [
+                f"Inferred structure (`{folder.name}/infer/structure.json`): {levels}; "
+                f"verdict {verdict}.",
+                "",
+            ]
+        if table:
+            lines += [
+                "| structure | seeds | max mean eval | final eval | area under curve |",
+                "|---|---:|---:|---:|---:|",
+            ]
+            for r in table:
+                lines.append(
+                    f"| {r['structure']} | {r['seeds']} | "
+                    f"{r['max_mean_eval_return']:.1f} [{r['max_mean_low']:.1f}, "
+                    f"{r['max_mean_high']:.1f}] | {r['final_mean_eval_return']:.1f} "
+                    f"[{r['final_low']:.1f}, {r['final_high']:.1f}] | {r['auc_mean']:.1f} "
+                    f"[{r['auc_low']:.1f}, {r['auc_high']:.1f}] |"
+                )
+                csv_rows.append(
+                    [
+                        env,
+                        r["structure"],
+                        r["seeds"],
+                        budget,
+                        *(
+                            round(r[k], 2)
+                            for k in (
+                                "max_mean_eval_return",
+                                "max_mean_low",
+                                "max_mean_high",
+                                "final_mean_eval_return",
+                                "final_low",
+                                "final_high",
+                                "auc_mean",
+                                "auc_low",
+                                "auc_high",
+                            )
+                        ),
+                    ]
+                )
+            lines.append("")
+        from posetsearch.reporting import difference_table
+
+        lines += difference_table(diffs)
+        lines += _order_lines(table)
+        panels.append((env, folder.name, budget, summaries, labels))
+    lines += ["![Figure 8](figure8.png)", ""]
+    text = "\n".join(lines)
+    (out / "figure8.md").write_text(text, encoding="utf-8")
+    head = (
+        "env,structure,seeds,budget,max_mean,max_mean_low,max_mean_high,final,final_low,"
+        "final_high,auc,auc_low,auc_high"
+    )
+    (out / "figure8.csv").write_text(
+        head + "\n" + "".join(",".join(map(str, r)) + "\n" for r in csv_rows), encoding="utf-8"
+    )
+    _plot(panels, smooth, out / "figure8.png")
+    return text
+
+
+def _order_lines(table: list[dict]) -> list[str]:
+    by = {r["structure"]: r for r in table}
+    if not all(k in by for k in PAPER_ORDER):
+        return []
+    inf, ske, inv = (by[k]["max_mean_eval_return"] for k in PAPER_ORDER)
+    holds = inf >= ske > inv
+    return [
+        f"Paper's order inferred >= skeleton > inverse (max mean eval): {inf:.1f}, {ske:.1f}, "
+        f"{inv:.1f}: **{'held' if holds else 'did not hold'}** (point estimates; the "
+        "intervals above say how firmly).",
+        "",
+    ]
+
+
+def _plot(panels, smooth: int, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from posetsearch.reporting import save_figure
+
+    fig, axes = plt.subplots(len(panels), 2, figsize=(12, 4.2 * len(panels)), squeeze=False)
+    for row, (env, _name, budget, summaries, labels) in enumerate(panels):
+        ax_s, ax_e = axes[row]
+        grid = np.linspace(0, budget, 200)
+        for label in labels:
+            runs = [s for (lab, _), s in sorted(summaries.items()) if lab == label]
+            by_steps, by_eps = [], []
+            for s in runs:
+                x = np.array([e.step for e in s.evaluations], dtype=float)
+                y = _smooth(np.array([e.ret for e in s.evaluations], dtype=float), smooth)
+                by_steps.append(np.interp(grid, x, y, left=np.nan, right=np.nan))
+                by_eps.append(y)
+            ys = np.array(by_steps)
+            with np.errstate(invalid="ignore"), _quiet():
+                mean, std = np.nanmean(ys, 0), np.nanstd(ys, 0)
+            line = ax_s.plot(grid, mean, label=f"{label} ({len(runs)} seeds)")[0]
+            ax_s.fill_between(grid, mean - std, mean + std, alpha=0.15, color=line.get_color())
+            n = min(len(y) for y in by_eps)
+            ep = np.array([y[:n] for y in by_eps])
+            episodes = [e.episode for e in runs[0].evaluations[:n]]
+            ax_e.plot(episodes, ep.mean(0), color=line.get_color(), label=label)
+            ax_e.fill_between(
+                episodes,
+                ep.mean(0) - ep.std(0),
+                ep.mean(0) + ep.std(0),
+                alpha=0.15,
+                color=line.get_color(),
+            )
+        for ax, xlabel in ((ax_s, "environment steps"), (ax_e, "training episodes")):
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(f"greedy evaluation return (smoothed over {smooth} evaluations)")
+            ax.set_title(
+                f"{env}, {budget:,} steps per run: mean, band = std over seeds", fontsize=9
+            )
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    save_figure(fig, path)
+
+
+class _quiet:
+    def __enter__(self):
+        import warnings
+
+        self._w = warnings.catch_warnings()
+        self._w.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)  # grid points no seed reached yet
+
+    def __exit__(self, *exc):
+        return self._w.__exit__(*exc)
+
+
+def _machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{os.cpu_count()} cores, {cpu}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--spec",
+        action="append",
+        default=[],
+        help="a shipped spec or a spec file (repeatable; default hopper)",
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        help="a spec override, as the CLI's --set",
+    )
+    parser.add_argument("--steps", type=int, default=300_000, help="budget per run (env steps)")
+    parser.add_argument("--seeds", type=int, default=5, help="seeds per structure (>= 2)")
+    parser.add_argument(
+        "--structures",
+        type=lambda s: s.split(","),
+        default=None,
+        help="comma-separated, as compare's --structures (default: the paper's)",
+    )
+    parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--smooth", type=int, default=20, help="evaluations per trailing mean")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--render", action="store_true", help="only the tables and figure")
+    parser.add_argument("-q", "--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    args.spec = args.spec or ["hopper"]
+    from posetsearch.errors import PosetsearchError
+
+    try:
+        if args.seeds < 2:
+            raise PosetsearchError("an interval over seeds needs at least 2", where="--seeds")
+        if args.smooth < 1:
+            raise PosetsearchError("must be at least 1", where="--smooth")
+        if not args.render:
+            given = sys.argv[1:] if argv is None else argv
+            run(args, "python benchmarks/reproduce_figure8.py " + " ".join(given))
+        print(render(args.out, args.smooth))
+    except PosetsearchError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
