@@ -591,6 +591,11 @@ FLAG_CASES = [
         ["compare", "{spec}", "--structures", "parallel,parallel", "--out", "{tmp}/o"],
         ["--structures", "twice"],
     ),
+    (
+        "flag/compare-budget-below-warmup",
+        ["compare", "{spec}", "--steps", "50", "--out", "{tmp}/o"],
+        ["--steps", "warm-up", "learning_starts"],
+    ),
     ("flag/tune-without-search", ["tune", "{spec}", "--out", "{tmp}/t"], ["search"]),
     ("flag/unknown-show-format", ["show", "{structure}", "--format", "svg"], ["--format"]),
 ]

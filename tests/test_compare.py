@@ -52,6 +52,54 @@ def test_compare_writes_its_report_and_curves(compared):
     assert (compared.out / "curves.png").stat().st_size > 10_000
 
 
+def test_the_report_gives_intervals_and_the_paired_difference_to_parallel(compared):
+    from posetsearch.comparison import differences
+    from posetsearch.summaries import TrainSummary
+
+    for r in compared.rows:  # every figure sits inside its own interval
+        for mean, lo, hi in (
+            ("max_mean_eval_return", "max_mean_low", "max_mean_high"),
+            ("final_mean_eval_return", "final_low", "final_high"),
+            ("auc_mean", "auc_low", "auc_high"),
+        ):
+            assert float(r[lo]) <= float(r[mean]) + 1e-9 <= float(r[hi]) + 2e-9
+    (diff,) = list(csv.DictReader((compared.out / "differences.csv").open()))
+    assert diff["structure"] == "sequential" and diff["reference"] == "parallel"
+    summaries = {}
+    for path in compared.out.glob("runs/*/seed_*/summary.json"):
+        key = (path.parent.parent.name, int(path.parent.name.removeprefix("seed_")))
+        summaries[key] = TrainSummary.read(path)
+    by_seed = {seed: s for (lab, seed), s in summaries.items()}
+    seeds = sorted(by_seed)
+    gaps = [
+        summaries[("sequential", s)].best_eval_return - summaries[("parallel", s)].best_eval_return
+        for s in seeds
+    ]
+    assert float(diff["best_diff"]) == pytest.approx(np.mean(gaps))  # paired by seed
+    assert 0.0 < float(diff["best_p"]) <= 1.0
+    assert differences(["parallel", "sequential"], summaries)[0]["seeds"] == 2
+    report = (compared.out / "report.md").read_text()
+    assert "Against parallel, paired by seed" in report and "| sequential | 2 |" in report
+
+
+def test_figure8_renders_its_tables_and_figure_from_a_compare_folder(compared, tmp_path):
+    import importlib.util
+
+    path = ROOT / "benchmarks" / "reproduce_figure8.py"
+    spec = importlib.util.spec_from_file_location("reproduce_figure8", path)
+    figure8 = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(figure8)
+    assert figure8.main(["--render", "--out", str(compared.out.parent)]) == 0
+    text = (compared.out.parent / "figure8.md").read_text()
+    assert "## Hopper-v5" in text and "| parallel | 2 |" in text and "sequential" in text
+    rows = list(csv.DictReader((compared.out.parent / "figure8.csv").open()))
+    assert {r["structure"] for r in rows} == {"parallel", "sequential"}
+    assert (compared.out.parent / "figure8.png").read_bytes()[:4] == b"\x89PNG"
+    # an interval needs two seeds: refused before anything is written
+    assert figure8.main(["--seeds", "1", "--out", str(tmp_path / "f8")]) == 2
+    assert not (tmp_path / "f8").exists()
+
+
 def test_compare_run_again_reuses_every_finished_run(compared):
     stamps = {p: p.stat().st_mtime_ns for p in compared.out.glob("runs/*/*/summary.json")}
     assert len(stamps) == 4
