@@ -23,7 +23,7 @@ module``), its layers keep torch's default initialisation, and it clips no gradi
 shipped specs clip at 10). Both bootstrap through time limits.
 
 Every evaluation is ``--games`` greedy games on an evaluation env seeded ``seed +
-1_000_003`` at the steps ``--every, 2 --every, ...``. Each run writes ``runs/<side>_seed<s>.json``
+1_000_003`` at the steps ``--every, 2 --every, ...``. Each run writes ``seeds/<side>_seed<s>.json``
 into ``--out``; the table (mean and 95% bootstrap interval over seeds at every step, and the
 difference with its p-value), ``learning.csv`` and ``learning.png`` are made from those files,
 so a copied folder re-renders (``--render``) or continues on another machine.
@@ -191,7 +191,7 @@ def _job(args: tuple) -> tuple[str, int, float]:
         "wall_seconds": round(wall, 1),
         "evaluations": [[s, r] for s, r in evaluations],
     }
-    path = Path(out) / "runs" / f"{side}_seed{seed}.json"
+    path = Path(out) / "seeds" / f"{side}_seed{seed}.json"
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(record, indent=1), encoding="utf-8")
     tmp.replace(path)
@@ -204,9 +204,9 @@ def _job(args: tuple) -> tuple[str, int, float]:
 def render(out: Path) -> str:
     from posetsearch.seed_stats import difference, interval
 
-    records = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
+    records = [json.loads(p.read_text()) for p in sorted((out / "seeds").glob("*.json"))]
     if not records:
-        raise SystemExit(f"{out}/runs holds no finished run yet")
+        raise SystemExit(f"{out}/seeds holds no finished run yet")
     by_side: dict[str, dict[int, dict[int, float]]] = {s: {} for s in SIDES}
     for r in records:
         by_side[r["side"]][r["seed"]] = {int(s): float(v) for s, v in r["evaluations"]}
@@ -359,7 +359,7 @@ def main() -> None:
     if args.render:
         print(render(out))
         return
-    (out / "runs").mkdir(parents=True, exist_ok=True)
+    (out / "seeds").mkdir(parents=True, exist_ok=True)
     from posetsearch.spec import load_spec
 
     spec = load_spec(args.spec, args.overrides)
@@ -396,7 +396,7 @@ def main() -> None:
         (side, args.spec, args.overrides, seed, args.steps, args.every, args.games, str(out))
         for seed in seeds
         for side in SIDES
-        if not (out / "runs" / f"{side}_seed{seed}.json").exists()
+        if not (out / "seeds" / f"{side}_seed{seed}.json").exists()
     ]
     print(f"bench_learning: {len(jobs)} runs on {args.workers} workers into {out}", flush=True)
     with mp.get_context("spawn").Pool(min(args.workers, max(1, len(jobs)))) as pool:

@@ -5,15 +5,22 @@ budget this machine can afford.
     python benchmarks/reproduce_figure8.py --spec walker --steps 200000 --seeds 3
     python benchmarks/reproduce_figure8.py --render      # the tables and figure only
 
-For each spec, ``posetsearch compare`` trains (into ``--out/<spec name>/``, a compare folder)
+For each spec, ``posetsearch compare`` trains (into ``--work/<spec name>/``, a compare folder)
 the structures the paper compares: ``inferred`` (the structure ``infer`` writes for that
 spec, inferred first into ``<spec name>/infer/``), ``parallel``, the spec's ``skeleton``
 reference structure, ``inverse`` (of the inferred) and ``sequential`` where it differs from
-the skeleton, every one for the same seeds and budget. Re-running continues: finished runs
-are kept, an interrupted one resumes from its ``resume.pt``, and a study folder copied to
-another machine resumes there (the runs' small outputs are plain CSV and JSON).
+the skeleton, every one for the same seeds and budget. Seeds are added one at a time (compare
+with 1, 2, ... seeds: the same seed stream), so an interrupted study holds whole seeds.
 
-Written into ``--out`` from every spec folder found there:
+After every seed the small outputs are copied into ``--out`` (a folder meant to be kept in
+version control): each spec's ``spec.resolved.yaml``, the inference's ``structure.json`` and
+stage-1 series and summaries, and every finished run's ``summary.json`` and ``curve.csv``
+under ``<spec name>/seeds/<structure>/seed_<s>/``. Re-running restores those into the work
+folder first, so a study copied to a new machine (or a fresh clone) continues there: finished
+runs are never repeated, the inference is not rerun, and an interrupted run on the same
+machine resumes from its ``resume.pt``.
+
+Written into ``--out`` from every spec found there:
 
 - ``figure8.png``: evaluation return against steps and against episodes, mean over seeds
   with a band of one std over seeds, smoothed over ``--smooth`` evaluations (trailing, as the
@@ -59,6 +66,64 @@ def structures_for(spec) -> list[str]:
     return labels
 
 
+RECORDED = ("spec.resolved.yaml", "provenance.json")
+INFER_RECORDED = (
+    "structure.json",
+    "spec.resolved.yaml",
+    "provenance.json",
+    "series_mean.csv",
+    "traces/run_*/series.csv",
+    "traces/run_*/summary.json",
+)
+
+
+def _copy_missing(pairs) -> None:
+    import shutil
+
+    for src, dst in pairs:
+        if src.is_file() and not dst.exists():
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            tmp = dst.with_name(dst.name + ".tmp")
+            shutil.copyfile(src, tmp)
+            tmp.replace(dst)
+
+
+def _record_pairs(work: Path, records: Path):
+    """(work file, record file) for every small output worth keeping."""
+    for name in RECORDED:
+        yield work / name, records / name
+    for pattern in INFER_RECORDED:
+        for src in (work / "infer").glob(pattern):
+            yield src, records / "infer" / src.relative_to(work / "infer")
+    for summary in work.glob("runs/*/seed_*/summary.json"):
+        run = summary.parent
+        for name in ("summary.json", "curve.csv"):
+            yield run / name, records / "seeds" / run.parent.name / run.name / name
+
+
+def record(work: Path, records: Path) -> None:
+    """Copy the study's small outputs from the compare folder into the records folder."""
+    _copy_missing(_record_pairs(work, records))
+
+
+def restore(records: Path, work: Path) -> None:
+    """Seed a compare folder from the records (a new machine, a fresh clone)."""
+    pairs = [(r, w) for w, r in _record_pairs_reverse(records, work)]
+    _copy_missing(pairs)
+
+
+def _record_pairs_reverse(records: Path, work: Path):
+    for name in RECORDED:
+        yield work / name, records / name
+    for pattern in INFER_RECORDED:
+        for src in (records / "infer").glob(pattern):
+            yield work / "infer" / src.relative_to(records / "infer"), src
+    for summary in records.glob("seeds/*/seed_*/summary.json"):
+        run = summary.parent
+        for name in ("summary.json", "curve.csv"):
+            yield work / "runs" / run.parent.name / run.name / name, run / name
+
+
 def run(args: argparse.Namespace, command: str) -> None:
     import posetsearch
     from posetsearch.comparison import check_compare_args
@@ -71,23 +136,27 @@ def run(args: argparse.Namespace, command: str) -> None:
     study = {"command": command, "machine": _machine()}
     (args.out / "study.json").write_text(json.dumps(study, indent=1), encoding="utf-8")
     for name, spec, labels in zip(args.spec, specs, chosen, strict=True):
-        out = args.out / spec.name
+        work, records = args.work / spec.name, args.out / spec.name
+        restore(records, work)
         print(
             f"reproduce_figure8: {spec.name} ({spec.env.id}): {', '.join(labels)}; "
-            f"{args.seeds} seeds x {args.steps:,} steps into {out}",
+            f"{args.seeds} seeds x {args.steps:,} steps in {work}, records in {records}",
             flush=True,
         )
-        result = posetsearch.compare(
-            spec,
-            labels,
-            seeds=args.seeds,
-            steps=args.steps,
-            workers=args.workers,
-            out=out,
-            quiet=args.quiet,
-            argv=["posetsearch", "compare", name, "--out", str(out)],
-        )
-        print(result.render(), flush=True)
+        for seeds in range(1, args.seeds + 1):  # one seed at a time: whole seeds recorded
+            result = posetsearch.compare(
+                spec,
+                labels,
+                seeds=seeds,
+                steps=args.steps,
+                workers=args.workers,
+                out=work,
+                quiet=args.quiet,
+                argv=["posetsearch", "compare", name, "--out", str(work)],
+            )
+            record(work, records)
+            render(args.out, args.smooth)
+            print(result.render(), flush=True)
 
 
 # --- the tables and the figure, from the compare folders ------------------------------------
@@ -109,7 +178,11 @@ def _study(folder: Path):
         else {}
     )
     summaries = {}
-    for path in sorted(folder.glob("runs/*/seed_*/summary.json")):
+    found = [
+        *folder.glob("seeds/*/seed_*/summary.json"),
+        *folder.glob("runs/*/seed_*/summary.json"),
+    ]
+    for path in sorted(found):
         label, seed = path.parent.parent.name, int(path.parent.name.removeprefix("seed_"))
         summaries[(label, seed)] = TrainSummary.read(path)
     labels = [
@@ -127,9 +200,9 @@ def _study(folder: Path):
 
 
 def render(out: Path, smooth: int) -> str:
-    folders = sorted(p.parent for p in out.glob("*/runs"))
+    folders = sorted({p.parent for p in (*out.glob("*/seeds"), *out.glob("*/runs"))})
     if not folders:
-        raise SystemExit(f"{out} holds no compare folder with runs yet")
+        raise SystemExit(f"{out} holds no study records or compare folder with runs yet")
     meta = json.loads((out / "study.json").read_text()) if (out / "study.json").exists() else {}
     lines = [
         "# Figure 8 and Table 2 at this machine's budget",
@@ -339,7 +412,18 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--smooth", type=int, default=20, help="evaluations per trailing mean")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT,
+        help="the records and the tables (kept in version control)",
+    )
+    parser.add_argument(
+        "--work",
+        type=Path,
+        default=ROOT / "runs" / "figure8",
+        help="the compare folders (checkpoints, replay: not kept)",
+    )
     parser.add_argument("--render", action="store_true", help="only the tables and figure")
     parser.add_argument("-q", "--quiet", action="store_true")
     args = parser.parse_args(argv)

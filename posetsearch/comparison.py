@@ -328,7 +328,8 @@ def differences(
     evaluation, its final one, its area under the curve): the mean difference with its 95%
     bootstrap interval and a two-sided permutation p-value, paired by seed (the runs of one
     seed share their environment and exploration seeds; only the structure differs).
-    Empty when ``reference`` is not compared or no seed has both."""
+    Empty when ``reference`` is not compared; a structure needs two seeds that both
+    finished to be listed."""
     from .seed_stats import difference
 
     if reference not in labels:
@@ -340,7 +341,7 @@ def differences(
             continue
         mine = {seed: s for (lab, seed), s in summaries.items() if lab == label}
         seeds = sorted(set(mine) & set(ref))
-        if not seeds:
+        if len(seeds) < 2:
             continue
         row: dict[str, Any] = {"structure": label, "reference": reference, "seeds": len(seeds)}
         for name, metric in PER_SEED_METRICS.items():

@@ -42,7 +42,8 @@ class Interval:
 
 @dataclass(frozen=True)
 class Difference:
-    """``a - b``: the mean difference, its interval and a two-sided p-value."""
+    """``a - b``: the mean difference, its interval and a two-sided p-value (NaN where no
+    test can be made: a single pair, or a group of one)."""
 
     interval: Interval
     p_value: float
@@ -137,6 +138,8 @@ def difference(
             raise ValueError("paired values need the same count")
         d = x - y
         ci = interval(d, level, seed, resamples)
+        if len(d) < 2:  # no test from one pair
+            return Difference(ci, float("nan"), True)
         if np.ptp(d) == 0.0 and d[0] == 0.0:
             return Difference(ci, 1.0, True)
         test = stats.permutation_test(
@@ -149,18 +152,17 @@ def difference(
         )
         return Difference(ci, float(test.pvalue), True)
     diff = float(x.mean() - y.mean())
-    if len(x) > 1 or len(y) > 1:
-        res = stats.bootstrap(
-            (x, y),
-            lambda u, v: np.mean(u) - np.mean(v),
-            confidence_level=level,
-            n_resamples=resamples,
-            method="percentile",
-            rng=rng,
-        )
-        low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
-    else:
-        low = high = diff
+    if len(x) < 2 or len(y) < 2:  # a group of one: no resampling, no test
+        return Difference(Interval(diff, diff, diff, len(x), level), float("nan"), False)
+    res = stats.bootstrap(
+        (x, y),
+        lambda u, v: np.mean(u) - np.mean(v),
+        confidence_level=level,
+        n_resamples=resamples,
+        method="percentile",
+        rng=rng,
+    )
+    ci = res.confidence_interval
     test = stats.permutation_test(
         (x, y),
         lambda u, v: np.mean(u) - np.mean(v),
@@ -169,4 +171,5 @@ def difference(
         n_resamples=resamples,
         rng=rng,
     )
-    return Difference(Interval(diff, low, high, len(x), level), float(test.pvalue), False)
+    interval_ = Interval(diff, float(ci.low), float(ci.high), len(x), level)
+    return Difference(interval_, float(test.pvalue), False)

@@ -59,3 +59,9 @@ def test_bad_values_are_refused():
         interval([1.0, float("nan")])
     with pytest.raises(ValueError):
         difference([1.0, 2.0], [1.0], paired=True)
+
+
+def test_one_pair_or_a_group_of_one_has_no_test():
+    assert np.isnan(difference([5.0], [3.0], paired=True).p_value)
+    one = difference([5.0], [3.0, 4.0], paired=False)
+    assert np.isnan(one.p_value) and one.interval.mean == pytest.approx(1.5)
