@@ -29,9 +29,51 @@ if TYPE_CHECKING:
 SpecLike = Spec | str | Path
 
 
+def check_count(value: Any, where: str, minimum: int = 1, optional: bool = True) -> None:
+    """Refuse an argument that is not a whole number (a bool, a string, a float) or is below
+    ``minimum``: the Python API's arguments get the CLI's checks, as a PosetsearchError,
+    before any folder is made."""
+    if value is None and optional:
+        return
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise PosetsearchError(
+            f"must be a whole number, not {type(value).__name__} {str(value)[:40]!r}", where
+        )
+    if value < minimum:
+        raise PosetsearchError(f"must be at least {minimum}, got {value}", where)
+
+
+def _preflight(spec: Spec) -> None:
+    from .executors import preflight
+
+    preflight(spec.executor, spec.ray_address)
+
+
+def _check_overrides(overrides: Any) -> None:
+    if isinstance(overrides, (str, bytes)) or not isinstance(overrides, Sequence):
+        raise PosetsearchError(
+            "overrides must be a list of 'path=value' strings (as --set), not "
+            f"{type(overrides).__name__}",
+            where="overrides",
+        )
+    for item in overrides:
+        if not isinstance(item, str):
+            raise PosetsearchError(
+                f"each override is a 'path=value' string, not {type(item).__name__}",
+                where="overrides",
+            )
+
+
 def as_spec(spec: SpecLike, overrides: Sequence[str] = ()) -> Spec:
     """A validated spec from a :class:`Spec`, a spec file or a shipped spec's bare name
     (``"hopper"``), with ``--set``-style overrides (``"probe.runs=5"``) applied."""
+    _check_overrides(overrides)
+    if not isinstance(spec, (Spec, str, Path)):
+        raise PosetsearchError(
+            f"a spec is a Spec, a spec file's path or a shipped spec's name, not "
+            f"{type(spec).__name__}",
+            where="spec",
+        )
     if isinstance(spec, Spec):
         if not overrides:
             return spec
@@ -51,16 +93,38 @@ def load_structure(path: str | Path, env: Any = None) -> Structure:
     given ``env``, check that it fits. ``env`` is a gymnasium ``Env`` (names, count and bounds
     are checked; bins are the spec's choice, not the env's) or a sequence of modules with
     ``name``, ``bins``, ``low`` and ``high`` such as a plan's (bins checked too)."""
-    if env is not None and hasattr(env, "action_space"):
-        from .envs.make import resolve_modules
+    if env is not None:
+        env = _modules_to_check(path, env)
+    return load_structure_file(path, env)
+
+
+def _modules_to_check(path: str | Path, env: Any) -> list[Any]:
+    """``load_structure``'s ``env``: a gymnasium Env's modules (bins from the file), or a
+    sequence of module-like objects; anything else is refused by name."""
+    import gymnasium as gym
+
+    if isinstance(env, gym.Env):
+        from .envs.make import check_spaces, resolve_modules
         from .spec import ActionsSpec
 
+        check_spaces(env, type(env.unwrapped).__name__, where="env")
         by_name = {m.name: m.bins for m in read_structure_file(path).modules}
-        env = [
+        return [
             type(m)(m.name, m.index, by_name.get(m.name, m.bins), m.low, m.high)
             for m in resolve_modules(env, ActionsSpec())
         ]
-    return load_structure_file(path, env)
+    fields = ("name", "bins", "low", "high")
+    if (
+        isinstance(env, (str, bytes))
+        or not isinstance(env, Sequence)
+        or not all(all(hasattr(m, f) for f in fields) for m in env)
+    ):
+        raise PosetsearchError(
+            f"must be a gymnasium Env or a sequence of modules with {', '.join(fields)} "
+            f"(such as a plan's modules), not {type(env).__name__}",
+            where="load_structure(env=...)",
+        )
+    return list(env)
 
 
 def validate(spec: SpecLike, overrides: Sequence[str] = ()) -> Plan:
@@ -123,6 +187,7 @@ def train(
     ``resume`` continues the run in ``out`` from its last resumable state (or returns it when
     it is finished); without it an earlier run in ``out`` is never overwritten.
     """
+    check_count(steps, "--steps")
     spec = as_spec(spec, overrides)
     out = Path(out) if out is not None else None
     from .runs import check_resumable, has_checkpoint, run_folder
@@ -190,8 +255,11 @@ def infer(
     """
     from .inference import run_inference
 
+    check_count(workers, "--workers")
+    spec = as_spec(spec, overrides)
+    _preflight(spec)
     return run_inference(
-        as_spec(spec, overrides),
+        spec,
         out=Path(out) if out is not None else None,
         workers=workers,
         quiet=quiet,
@@ -217,8 +285,13 @@ def compare(
     as ``--structures`` names them (default: all), each for ``steps`` with ``seeds`` seeds."""
     from .comparison import run_compare
 
+    check_count(seeds, "--seeds", optional=False)
+    check_count(steps, "--steps")
+    check_count(workers, "--workers")
+    spec = as_spec(spec, overrides)
+    _preflight(spec)
     return run_compare(
-        as_spec(spec, overrides),
+        spec,
         structures=structures,
         seeds=seeds,
         steps=steps,
@@ -245,8 +318,12 @@ def tune(
     """An Optuna study around the inference (``posetsearch tune``); re-running resumes it."""
     from .tuning import run_tune
 
+    check_count(trials, "--trials")
+    check_count(workers, "--workers", optional=False)
+    spec = as_spec(spec, overrides)
+    _preflight(spec)
     return run_tune(
-        as_spec(spec, overrides),
+        spec,
         trials=trials,
         workers=workers,
         storage=storage,
@@ -268,6 +345,8 @@ def evaluate(
     ``checkpoint`` is ``best`` (best.pt) or ``last`` (checkpoint.pt)."""
     from .evaluation import evaluate_run
 
+    check_count(episodes, "--episodes", optional=False)
+    check_count(seed, "--seed", minimum=0)
     if checkpoint not in ("best", "last"):
         raise PosetsearchError(f"{checkpoint!r}: choose best or last", where="--checkpoint")
     return evaluate_run(

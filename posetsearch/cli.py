@@ -7,8 +7,11 @@ quickly. Every :class:`PosetsearchError` becomes a message and exit code 2 in :f
 
 from __future__ import annotations
 
+import contextlib
 import errno
+import io
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -44,7 +47,7 @@ app = typer.Typer(
 
 def _version(value: bool) -> None:
     if value:
-        typer.echo(f"posetsearch {__version__}")
+        emit(f"posetsearch {__version__}")
         raise typer.Exit()
 
 
@@ -64,7 +67,7 @@ def validate(spec: SpecArg, set_: SetOpt = None) -> None:
     from .planner import make_plan
 
     plan = make_plan(load_spec_for_command(spec, set_))
-    typer.echo(f"ok: {spec} ({plan.env_id}, {len(plan.modules)} modules: {', '.join(plan.names)})")
+    emit(f"ok: {spec} ({plan.env_id}, {len(plan.modules)} modules: {', '.join(plan.names)})")
     for note in plan.notes:
         typer.echo(f"note: {note}", err=True)
 
@@ -82,7 +85,7 @@ def plan(
     resolved = make_plan(load_spec_for_command(spec, set_), out_dir=out)
     from .runs import standard_json
 
-    typer.echo(standard_json(resolved.to_dict()) if as_json else resolved.render())
+    emit(standard_json(resolved.to_dict()) if as_json else resolved.render())
 
 
 @app.command()
@@ -106,7 +109,7 @@ def init(
     if not target.parent.is_dir():
         raise PosetsearchError("its folder does not exist", where=str(target))
     atomic_write_text(target, (SHIPPED_SPECS / f"{name}.yaml").read_text(encoding="utf-8"))
-    typer.echo(f"wrote {target} (posetsearch validate {target}; posetsearch infer {target})")
+    emit(f"wrote {target} (posetsearch validate {target}; posetsearch infer {target})")
 
 
 @app.command()
@@ -117,11 +120,11 @@ def schema(
     if which == "spec":
         from .spec import spec_json_schema
 
-        typer.echo(json.dumps(spec_json_schema(), indent=2))
+        emit(json.dumps(spec_json_schema(), indent=2))
     elif which == "structure":
         from .structure import structure_json_schema
 
-        typer.echo(json.dumps(structure_json_schema(), indent=2))
+        emit(json.dumps(structure_json_schema(), indent=2))
     else:
         raise PosetsearchError(f"unknown schema {which!r}; choose 'spec' or 'structure'", "schema")
 
@@ -165,7 +168,7 @@ def train(
         argv=sys.argv,
         resume=resume,
     )
-    typer.echo(result.render())
+    emit(result.render())
 
 
 @app.command()
@@ -203,7 +206,7 @@ def infer(
         argv=sys.argv,
         resume=resume,
     )
-    typer.echo(result.render())
+    emit(result.render())
 
 
 @app.command()
@@ -224,7 +227,7 @@ def evaluate(
     from .api import evaluate as run_evaluate
 
     result = run_evaluate(run_dir, episodes, checkpoint, video, seed)
-    typer.echo(json.dumps(result.to_dict(), indent=2) if as_json else result.render())
+    emit(json.dumps(result.to_dict(), indent=2) if as_json else result.render())
 
 
 @app.command()
@@ -251,7 +254,7 @@ def export(
         if fmt == "torchscript"
         else f"torch.export.load({str(path)!r}).module()"
     )
-    typer.echo(
+    emit(
         f"wrote {path}: policy = {load}; action = policy(obs) "
         "(one observation as a float tensor in, the continuous action out)"
     )
@@ -267,7 +270,7 @@ def show(
     """Print a structure file as text, or convert it to dot, GraphML or node-link JSON."""
     from .render import render_structure
 
-    typer.echo(render_structure(file, fmt))
+    emit(render_structure(file, fmt))
 
 
 @app.command()
@@ -317,7 +320,7 @@ def compare(
         quiet=quiet,
         argv=sys.argv,
     )
-    typer.echo(result.render())
+    emit(result.render())
 
 
 @app.command()
@@ -353,7 +356,34 @@ def tune(
         quiet=quiet,
         argv=sys.argv,
     )
-    typer.echo(result.render())
+    emit(result.render())
+
+
+def emit(text: str) -> None:
+    """Print ``text`` on standard output, all of it or an error: a pipe or file that takes
+    only part (a file-size limit, a full disk) is reported, not left cut with exit 0. The
+    kernel answers such a write with a short count, and Python's buffered stdout drops the
+    error of the write after it, so the bytes go out with ``os.write`` in a loop."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        typer.echo(text)  # a captured stdout (tests, notebooks): nothing to cut
+        return
+    sys.stdout.flush()
+    view = memoryview((text + "\n").encode("utf-8"))
+    try:
+        while view:
+            written = os.write(fd, view)
+            if written <= 0:
+                raise OSError(errno.EIO, "the output took no more bytes")
+            view = view[written:]
+    except BrokenPipeError:
+        raise  # a reader that stopped early (| head): handled in main
+    except OSError as exc:
+        raise PosetsearchError(
+            f"the output was cut: {exc.strerror} (a file-size limit or a full disk?)",
+            where="standard output",
+        ) from None
 
 
 def main() -> None:
@@ -371,6 +401,11 @@ def main() -> None:
         if exc.code == 130:  # typer turns Ctrl-C inside a command into a silent exit 130
             sys.stderr.write("interrupted\n")
         raise
+    except BrokenPipeError:
+        # the reader stopped early (``| head``): as a Unix tool killed by SIGPIPE, quietly
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        sys.exit(141)
     except OSError as exc:
         # A full disk or a folder that became unwritable mid-run is the machine's state, not a
         # bug: say which file, and that what was written before stays valid (every artifact is

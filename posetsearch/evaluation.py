@@ -31,6 +31,7 @@ class LoadedPolicy:
     step: int
     table_MK: np.ndarray  # bin -> continuous action value, per module
     obs_dim: int
+    notes: tuple[str, ...] = ()  # e.g. that best.pt was torn and its previous copy played
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """The greedy bins at one observation."""
@@ -52,8 +53,10 @@ def checkpoint_path(run_dir: Path, which: Which) -> Path:
             "`posetsearch train`",
             where=str(run_dir),
         )
+    from .runs import has_checkpoint
+
     path = run_dir / (BEST_FILE if which == "best" else LAST_FILE)
-    if not path.is_file():
+    if not has_checkpoint(path):  # a missing file whose .prev is intact is still played
         other = "last" if which == "best" else "best"
         raise RunFolderError(
             f"has no {path.name} (a run saves best.pt at its first evaluation and checkpoint.pt "
@@ -77,7 +80,9 @@ def load_policy(run_dir: Path, which: Which = "best") -> LoadedPolicy:
     spec = load_spec(Path(run_dir) / "spec.resolved.yaml")
     spec = spec.model_copy(update={"device": "cpu"})
     modules = make_plan(spec).modules
-    state, _ = load_checkpoint(path)
+    state, notes = load_checkpoint(path)
+    if any("previous copy" in n for n in notes):
+        path = path.with_name(path.name + ".prev")
     try:
         levels = tuple(tuple(level) for level in state["structure"])
         structure = Structure(levels, bool(state.get("independent", False)), label="trained")
@@ -96,8 +101,10 @@ def load_policy(run_dir: Path, which: Which = "best") -> LoadedPolicy:
     net.eval()
     table_MK = env.table_MK.copy()
     env.close()
-    step = int(state.get("step", 0))
-    return LoadedPolicy(spec, modules, structure, net, path, step, table_MK, obs_dim)
+    step = state.get("step", 0)
+    if type(step) is not int or step < 0:
+        raise RunFolderError(f"its step is {str(step)[:40]!r}, not a step count", where=str(path))
+    return LoadedPolicy(spec, modules, structure, net, path, step, table_MK, obs_dim, tuple(notes))
 
 
 @dataclass(frozen=True)
@@ -108,6 +115,7 @@ class EvaluateResult:
     returns: list[float]
     lengths: list[int]
     video_dir: Path | None = None
+    notes: tuple[str, ...] = ()
 
     @property
     def mean(self) -> float:
@@ -130,6 +138,7 @@ class EvaluateResult:
         ]
         if self.video_dir is not None:
             lines.append(f"  videos in {self.video_dir}")
+        lines += [f"  note: {note}" for note in self.notes]
         return "\n".join(lines)
 
 
@@ -142,11 +151,17 @@ def evaluate_run(
 ) -> EvaluateResult:
     """Play ``episodes`` greedy episodes with a trained run's weights; ``video_dir`` records
     them with gymnasium's ``RecordVideo`` (needs moviepy and an offscreen renderer)."""
+    from .agent.trainer import warn_cut_episode
     from .envs.discretise import DiscretiseActions
     from .envs.make import make_env
 
     if episodes < 1:
         raise RunFolderError("must be at least 1", where="--episodes")
+    if seed is not None and not 0 <= seed <= 2**32 - 1 - episodes:
+        raise RunFolderError(
+            f"{seed} is not a seed: episode i resets with seed + i, which must lie in 0..2**32-1",
+            where="--seed",
+        )
     policy = load_policy(Path(run_dir), which)
     env = make_env(policy.spec.env, render_mode="rgb_array" if video_dir else None)
     if video_dir is not None:
@@ -162,12 +177,15 @@ def evaluate_run(
                 obs, reward, terminated, truncated, _ = env.step(policy.act(obs))
                 total, length = total + float(reward), length + 1
                 done = terminated or truncated
+                if not done and length >= policy.spec.train.eval_max_steps:
+                    warn_cut_episode(policy.spec.env.id, policy.spec.train.eval_max_steps)
+                    break
             returns.append(total)
             lengths.append(length)
     finally:
         env.close()
     return EvaluateResult(
-        Path(run_dir), policy.checkpoint, policy.step, returns, lengths, video_dir
+        Path(run_dir), policy.checkpoint, policy.step, returns, lengths, video_dir, policy.notes
     )
 
 
@@ -180,6 +198,8 @@ def _recording(env: Any, video_dir: Path) -> Any:
         raise RunFolderError(
             "recording needs moviepy: pip install 'posetsearch[video]'", where="--video"
         ) from None
+    if video_dir.exists() and not video_dir.is_dir():
+        raise RunFolderError("is not a folder; give a new folder for the videos", str(video_dir))
     if video_dir.exists() and any(video_dir.iterdir()):
         raise RunFolderError("is not empty; choose a new folder for the videos", str(video_dir))
     import os

@@ -249,6 +249,67 @@ def ray_available() -> bool:
     return True
 
 
+def preflight(executor: str, address: str | None) -> None:
+    """What an executor needs, checked before a command writes anything: Ray installed, and
+    something answering at its address (the local executor needs nothing)."""
+    if executor != "ray":
+        return
+    if not ray_available():
+        raise PosetsearchError(
+            "the ray executor needs Ray: pip install 'posetsearch[ray]'", where="--executor"
+        )
+    address = address or os.environ.get("RAY_ADDRESS")
+    if address:
+        probe_address(address)
+
+
+PROBE_SECONDS = 10.0  # a cluster's head answers a TCP connect in milliseconds
+
+
+def probe_address(address: str, timeout: float = PROBE_SECONDS) -> None:
+    """Refuse a Ray address where nothing answers, within ``timeout`` seconds, before Ray
+    tries: Ray's own client retries a closed port for tens of seconds (or reports it as an
+    authentication failure) and can wait on an unknown host past SIGTERM. The connect runs
+    in a thread so that the wait stays interruptible (Ctrl-C ends it at once); ``auto`` and
+    ``local`` name no host and are left to Ray."""
+    import socket
+    import threading
+
+    text = address.removeprefix("ray://")
+    if text in ("auto", "local", ""):
+        return
+    host, _, port_text = text.rpartition(":")
+    if not host:
+        host, port_text = text, "6379"  # Ray's default GCS port
+    host = host.strip("[]")  # an IPv6 literal
+    if not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        raise PosetsearchError(f"{address!r}: expected HOST:PORT", where="--ray-address")
+    outcome: list[BaseException | None] = []
+
+    def connect() -> None:
+        try:
+            socket.create_connection((host, int(port_text)), timeout=timeout).close()
+            outcome.append(None)
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            outcome.append(exc)
+
+    thread = threading.Thread(target=connect, name="ray-address-probe", daemon=True)
+    thread.start()
+    thread.join(timeout + 2.0)  # name resolution has no timeout of its own: bound it here
+    if outcome and outcome[0] is None:
+        return
+    reason = (
+        f"no answer within {timeout:.0f} s"
+        if not outcome or isinstance(outcome[0], TimeoutError)
+        else (getattr(outcome[0], "strerror", None) or str(outcome[0]) or type(outcome[0]).__name__)
+    )
+    raise PosetsearchError(
+        f"nothing answers at {host}:{port_text} ({reason}); start the cluster there (ray start "
+        "--head) or give the right --ray-address",
+        where="--ray-address",
+    )
+
+
 class RayExecutor:
     """Tasks on a Ray cluster (``address``; else ``RAY_ADDRESS``; else a local instance)."""
 
@@ -277,6 +338,8 @@ class RayExecutor:
         if ray.is_initialized():
             yield
             return
+        if self.address:
+            probe_address(self.address)
         try:
             ray.init(
                 address=self.address,

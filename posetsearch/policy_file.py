@@ -11,6 +11,7 @@ No posetsearch, gymnasium or MuJoCo is needed to run either.
 from __future__ import annotations
 
 import io
+import sys
 import warnings
 from pathlib import Path
 from typing import Literal
@@ -54,6 +55,8 @@ def export_run(
     if not out.parent.is_dir():
         raise RunFolderError("its folder does not exist", where=str(out))
     policy = load_policy(Path(run_dir), which)
+    for note in policy.notes:  # e.g. best.pt torn: its previous copy is exported
+        sys.stderr.write(f"posetsearch export: note: {note}\n")
     example = torch.zeros(policy.obs_dim)
     module = GreedyContinuousPolicy(policy.net, torch.as_tensor(policy.table_MK).float()).eval()
     module.requires_grad_(False)

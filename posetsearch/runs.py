@@ -57,8 +57,9 @@ def _umask() -> int:
     return mask
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write to a temporary file in the same folder, flush, fsync, then rename over ``path``."""
+def _write_temporary(path: Path, data: bytes) -> Path:
+    """``data`` in a temporary file beside ``path`` (flushed and fsynced): complete before
+    anything is renamed. A failure removes it and says nothing earlier is lost."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -67,15 +68,43 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
-        raise RunFolderError(
-            f"cannot write {path.name}: {exc.strerror}. Nothing written before is lost (files "
-            "are replaced only once complete; a checkpoint keeps its previous copy): free space "
-            "and run the command again, with --resume where it has one",
-            where=str(path),
-        ) from None
+        raise _write_error(path, exc) from None
+    return Path(tmp)
+
+
+def _write_error(path: Path, exc: OSError) -> RunFolderError:
+    return RunFolderError(
+        f"cannot write {path.name}: {exc.strerror}. Nothing written before is lost (files "
+        "are replaced only once complete; a checkpoint keeps its previous copy): free space "
+        "and run the command again, with --resume where it has one",
+        where=str(path),
+    )
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write to a temporary file in the same folder, flush, fsync, then rename over ``path``."""
+    tmp = _write_temporary(Path(path), data)
+    try:
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise _write_error(Path(path), exc) from None
+
+
+def _keep_copy(src: Path, dst: Path) -> None:
+    """``dst`` becomes a copy of ``src`` (a hard link where the filesystem has them), in one
+    rename: ``src`` stays where it is."""
+    import shutil
+
+    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(src, tmp)
+    except OSError:
+        shutil.copyfile(src, tmp)
+    os.replace(tmp, dst)
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -111,7 +140,15 @@ def atomic_write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[
 
 
 def save_checkpoint(state: Any, path: Path) -> None:
-    """Write ``path`` atomically with a sha256 sidecar; the previous one becomes ``.prev``."""
+    """Write ``path`` atomically with a sha256 sidecar; the previous one becomes ``.prev``.
+
+    The new checkpoint is complete on disk before anything is renamed, and ``path`` is never
+    absent: the previous copy is kept as ``.prev`` beside it (a link), the sidecar is
+    replaced, then the new file is renamed over ``path``. A failure at any point (a full disk)
+    leaves ``path`` or ``.prev`` intact with its sidecar; between the last two renames the
+    sidecar no longer matches ``path`` and :func:`load_checkpoint` uses ``.prev``, which
+    holds the same bytes.
+    """
     import torch
 
     path = Path(path)
@@ -119,13 +156,17 @@ def save_checkpoint(state: Any, path: Path) -> None:
     torch.save(state, buf)
     data = buf.getvalue()
     side = path.with_name(path.name + ".sha256")
-    if path.exists() and side.exists():
-        os.replace(path, path.with_name(path.name + ".prev"))
-        os.replace(side, path.with_name(path.name + ".prev.sha256"))
-    # the sidecar first: a kill at any point leaves either no ``path`` (the previous copy is
-    # used) or ``path`` with its sidecar, never a checkpoint without one
-    atomic_write_text(side, hashlib.sha256(data).hexdigest() + "\n")
-    atomic_write_bytes(path, data)
+    tmp = _write_temporary(path, data)
+    try:
+        if path.exists() and side.exists():
+            _keep_copy(path, path.with_name(path.name + ".prev"))
+            _keep_copy(side, path.with_name(path.name + ".prev.sha256"))
+        atomic_write_text(side, hashlib.sha256(data).hexdigest() + "\n")
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise _write_error(path, exc) from None
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def has_checkpoint(path: Path) -> bool:
@@ -155,13 +196,18 @@ def load_checkpoint(path: Path) -> tuple[Any, list[str]]:
             warnings.append(f"{candidate} is corrupt (checksum mismatch); skipped")
             continue
         try:  # weights_only: a checkpoint carrying code (any pickle) is refused, not run
-            return torch.load(io.BytesIO(data), weights_only=True), warnings
+            state = torch.load(io.BytesIO(data), weights_only=True)
         except Exception as exc:
+            first = (str(exc).splitlines() or ["(no message)"])[0][:200]
             raise RunFolderError(
                 "is not a posetsearch checkpoint: torch.load(weights_only=True) refuses it "
-                f"({type(exc).__name__}: {str(exc).splitlines()[0][:200]})",
+                f"({type(exc).__name__}: {first})",
                 where=str(candidate),
             ) from None
+        if candidate != path:
+            missing = "is missing" if not path.exists() else "is not intact"
+            warnings.append(f"{path.name} {missing}; used its previous copy {candidate.name}")
+        return state, warnings
     raise RunFolderError(
         "no intact checkpoint to resume from" + (f" ({'; '.join(warnings)})" if warnings else ""),
         where=str(path),
@@ -316,10 +362,25 @@ class FolderLock:
         self._lock: Any = None
 
     def _holder_pid(self) -> str:
+        """The pid in ``.lock.pid``, or "" when there is none to believe. The file is opened
+        without blocking and read only if it is a regular file (a FIFO planted there would
+        block an open or a read forever), and at most a few bytes of it (a pid has at most
+        ten digits)."""
+        import stat
+
         try:
-            return self.holder.read_text(encoding="utf-8").strip()
+            fd = os.open(self.holder, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW)
         except OSError:
             return ""
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                return ""
+            text = os.read(fd, 32).decode("ascii", "replace").strip()
+        except OSError:
+            return ""
+        finally:
+            os.close(fd)
+        return text if text.isdigit() and len(text) <= 10 and 0 < int(text) < 2**31 else ""
 
     def __enter__(self) -> FolderLock:
         from filelock import FileLock, Timeout

@@ -35,7 +35,24 @@ def _summary_writer(log_dir: Path) -> Any:
             "'posetsearch[tensorboard]'",
             where="log.tensorboard",
         ) from None
+    _check_writable(log_dir)
     return SummaryWriter(str(log_dir))
+
+
+def _check_writable(log_dir: Path) -> None:
+    """Make ``log_dir`` and write a file in it before the writer exists: the writer creates
+    its event file from a background thread, whose failure would print a thread's traceback
+    beside (or instead of) a message."""
+    import tempfile
+
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=log_dir, prefix=".probe.", suffix=".tmp"):
+            pass
+    except OSError as exc:
+        raise PosetsearchError(
+            f"cannot write TensorBoard files there: {exc.strerror or exc}", where=str(log_dir)
+        ) from None
 
 
 class TensorBoardLogger:

@@ -33,6 +33,7 @@ class TrainerPlan:
     device: str
     seed: int
     threads: int | None = None
+    eval_max_steps: int = 10_000  # an evaluation game still running then is cut
 
     @property
     def engine(self) -> str:
@@ -70,4 +71,5 @@ def plan_trainer(
         device=resolve_device(spec.device),
         seed=int(seed),
         threads=threads,
+        eval_max_steps=spec.train.eval_max_steps,
     )

@@ -3,6 +3,7 @@ and a toy environment that can be told to hang mid-run."""
 
 import multiprocessing
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -103,3 +104,57 @@ class HangingToyEnv(ToyOrderEnv):
             Path(marker).write_text(str(os.getpid()))  # the worker a test may watch end
             time.sleep(600)
         return super().step(action)
+
+
+# --- misbehaving while stepped (the reliability catalogue) ------------------------------
+class _Box(gym.Env):
+    observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(2, np.float32), {}
+
+
+class NeverEndingEnv(_Box):
+    """Episodes never end (no termination, no time limit)."""
+
+    def step(self, action):
+        return np.zeros(2, np.float32), float(-np.sum(np.square(action))), False, False, {}
+
+
+class ExitingEnv(_Box):
+    """Calls sys.exit(0) in step after a few steps."""
+
+    def step(self, action):
+        self.t += 1
+        if self.t >= 5:
+            sys.exit(0)
+        return np.zeros(2, np.float32), 0.0, False, self.t >= 20, {}
+
+
+class OddValuesEnv(_Box):
+    """Returns ``value`` as the reward, or as ``terminated`` (``field``), at step 3."""
+
+    def __init__(self, field: str = "reward", value: object = float("nan")):
+        self.field, self.value = field, value
+
+    def step(self, action):
+        self.t += 1
+        reward, terminated = 0.0, False
+        if self.t == 3:
+            if self.field == "reward":
+                reward = self.value
+            else:
+                terminated = self.value
+        return np.zeros(2, np.float32), reward, terminated, self.t >= 20, {}
+
+
+class NoActionSpaceEnv(gym.Env):
+    """A gymnasium Env that never sets its action space."""
+
+    observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(2, np.float32), {}

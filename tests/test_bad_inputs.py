@@ -208,6 +208,18 @@ SPEC_CASES = [
         [],
         ["env.id", "action dimension 1", "bounds are equal"],
     ),
+    (
+        "spec/nesting-bomb",
+        HOPPER + "agent: {lr: " + "[" * 1000 + "]" * 1000 + "}\n",
+        [],
+        ["nesting deeper than 64", ":2"],
+    ),
+    (
+        "env/no-action-space",
+        "env: {id: 'envs_for_tests:NoActionSpaceEnv'}\n",
+        [],
+        ["env.id", "no action_space"],
+    ),
     ("env/matrix-actions", "env: {id: 'envs_for_tests:ImageActionEnv'}\n", [], ["env.id", "shape"]),
     (
         "env/bad-env-kwargs",
@@ -291,6 +303,43 @@ RUN_CASES = [
 ]
 
 
+# (id, env kwargs, words): values an env's step returns that are not what gymnasium promises
+ODD_VALUE_CASES = [
+    ("env/reward-nan", "{value: .nan}", ["non-finite reward (nan) at step 3"]),
+    ("env/reward-inf", "{value: .inf}", ["non-finite reward (inf) at step 3"]),
+    ("env/reward-none", "{value: null}", ["reward that is not a number at step 3: 'None'"]),
+    ("env/reward-a-string", "{value: '1.0'}", ["reward that is not a number at step 3: '1.0'"]),
+    (
+        "env/terminated-none",
+        "{field: terminated, value: null}",
+        ["terminated='None' at step 3, not a bool"],
+    ),
+]
+
+
+@pytest.mark.parametrize("case", ODD_VALUE_CASES, ids=[c[0] for c in ODD_VALUE_CASES])
+def test_env_that_returns_odd_values(case, tmp_path, capsys):
+    _, kwargs, words = case
+    spec = write_spec(
+        tmp_path,
+        "env: {id: 'envs_for_tests:OddValuesEnv', kwargs: " + kwargs + "}\n"
+        "network: {trunk: [8], module_hidden: [4]}\nagent: {buffer_size: 100}\n",
+    )
+    args = ["train", spec, "--out", tmp_path / "t", "--steps", "20", "-q"]
+    _assert_clean(*run_cli(args, capsys), ["OddValuesEnv", *words])
+    assert not (tmp_path / "t" / "summary.json").exists()
+
+
+def test_env_that_exits_the_interpreter_is_an_error_not_a_success(tmp_path, capsys):
+    spec = write_spec(
+        tmp_path,
+        "env: {id: 'envs_for_tests:ExitingEnv'}\n"
+        "network: {trunk: [8], module_hidden: [4]}\nagent: {buffer_size: 100}\n",
+    )
+    args = ["train", spec, "--out", tmp_path / "t", "--steps", "20", "-q"]
+    _assert_clean(*run_cli(args, capsys), ["ExitingEnv", "called sys.exit(0) in step 5"])
+
+
 @pytest.mark.parametrize("case", RUN_CASES, ids=[c[0] for c in RUN_CASES])
 def test_env_that_fails_when_stepped(case, tmp_path, capsys):
     _, fault, words = case
@@ -327,6 +376,12 @@ STRUCTURE_CASES = [
         lambda d: d["modules"].append(copy.deepcopy(d["modules"][0])),
         ["duplicate"],
     ),
+    (
+        "structure/duplicate-module-name",
+        lambda d: d["modules"].append({**d["modules"][0], "index": 3}),
+        ["duplicate"],
+    ),
+    ("structure/edge-twice", lambda d: d["edges"].append(dict(d["edges"][0])), ["listed twice"]),
     (
         "structure/module-twice-in-levels",
         lambda d: d["levels"][0].append("leg_joint"),
@@ -377,7 +432,7 @@ def test_bad_structure_file(case, tmp_path, capsys):
 # the refusals JSON Schema cannot express (README, "The structure file": rules for readers)
 NOT_IN_THE_SCHEMA = {
     "structure/unknown-module-in-levels",
-    "structure/duplicate-module",
+    "structure/duplicate-module-name",
     "structure/module-twice-in-levels",
     "structure/not-a-partition",
     "structure/edge-goes-up",
@@ -419,6 +474,32 @@ def test_structure_file_that_does_not_fit_the_env(case, tmp_path, capsys, tiny_h
     args = ["train", tiny_hopper, "--structure", path, "--out", tmp_path / "o", "-q"]
     _assert_clean(*run_cli(args, capsys), [str(path), *words])  # ... but not for Hopper
     assert not (tmp_path / "o" / "summary.json").exists()
+
+
+# (id, change to the good file's JSON text, words): what strict JSON reading refuses
+RAW_STRUCTURE_CASES = [
+    ("structure/infinite-bound", ('"high": 1.0', '"high": Infinity'), ["Infinity"]),
+    ("structure/overflowing-bound", ('"high": 1.0', '"high": 1e999'), ["overflows"]),
+    ("structure/nan-bound", ('"low": -1.0', '"low": NaN'), ["NaN"]),
+    ("structure/duplicate-key", ('"version": 1,', '"version": 1, "version": 99,'), ["twice"]),
+    ("structure/huge-integer", ('"bins": 17', '"bins": ' + "9" * 5000), ["5,000 digits"]),
+]
+
+
+@pytest.mark.parametrize("case", RAW_STRUCTURE_CASES, ids=[c[0] for c in RAW_STRUCTURE_CASES])
+def test_structure_file_that_strict_json_refuses(case, tmp_path, capsys):
+    import json
+
+    from posetsearch import load_structure
+    from posetsearch.errors import StructureError
+
+    _, (old, new), words = case
+    text = json.dumps(good_file())
+    assert old in text
+    path = write(tmp_path, text.replace(old, new, 1))
+    _assert_clean(*run_cli(["show", path], capsys), words)
+    with pytest.raises(StructureError):  # the Python API refuses it too
+        load_structure(path)
 
 
 def test_structure_file_nested_too_deep(tmp_path, capsys):
@@ -596,6 +677,7 @@ FLAG_CASES = [
         ["compare", "{spec}", "--steps", "50", "--out", "{tmp}/o"],
         ["--steps", "warm-up", "learning_starts"],
     ),
+    ("flag/evaluate-negative-seed", ["evaluate", "{tmp}/none", "--seed", "-1"], ["--seed"]),
     ("flag/tune-without-search", ["tune", "{spec}", "--out", "{tmp}/t"], ["search"]),
     ("flag/unknown-show-format", ["show", "{structure}", "--format", "svg"], ["--format"]),
 ]
@@ -693,6 +775,7 @@ def test_catalogue_covers_every_kind():
     ids += [c[0] for c in FLAG_CASES] + CHECKPOINT_CASES
     ids += ["structure/not-json", "structure/missing-file", "structure/nested-too-deep"]
     ids += [c[0] for c in RUN_CASES] + ["spec/not-a-regular-file", "structure/not-a-regular-file"]
+    ids += [c[0] for c in ODD_VALUE_CASES + RAW_STRUCTURE_CASES] + ["env/exits-the-interpreter"]
     counts = collections.Counter(i.split("/")[0] for i in ids)
     assert len(ids) == len(set(ids))
     kinds = {"spec", "env", "set", "structure", "storage", "out", "flag", "checkpoint"}

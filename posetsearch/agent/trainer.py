@@ -9,7 +9,7 @@ from __future__ import annotations
 import bisect
 import random
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -176,6 +176,47 @@ def build_network(
     )
 
 
+def checked_reward(reward: object, at: str, error: Callable[[str], Exception]) -> float:
+    """An env's reward as a float, refused unless it is a finite real number (a bool, an int,
+    a float, a numpy scalar or 0-d array): a string "1.0" or None is a bug in the env, and a
+    NaN would surface much later as a diverged loss."""
+    if isinstance(reward, np.ndarray) and reward.ndim == 0:
+        reward = reward[()]
+    if not isinstance(reward, (bool, int, float, np.number)) or isinstance(
+        reward, np.complexfloating
+    ):
+        raise error(f"returned a reward that is not a number {at}: {str(reward)[:60]!r}")
+    value = float(reward)
+    if not np.isfinite(value):
+        raise error(f"returned a non-finite reward ({value}) {at}")
+    return value
+
+
+def checked_flag(flag: object, name: str, at: str, error: Callable[[str], Exception]) -> bool:
+    """``terminated`` or ``truncated`` as a bool, refused unless it is one (or an integer 0
+    or 1): None, a string or a NaN says the env's step is wrong, and would silently read as
+    True or False."""
+    if isinstance(flag, np.ndarray) and flag.ndim == 0:
+        flag = flag[()]
+    if isinstance(flag, (bool, np.bool_)):
+        return bool(flag)
+    if isinstance(flag, (int, np.integer)) and flag in (0, 1):  # older envs' 0/1
+        return bool(flag)
+    raise error(f"returned {name}={str(flag)[:40]!r} {at}, not a bool")
+
+
+def warn_cut_episode(env_id: str, cap: int) -> None:
+    """Say (once per env and cap) that an evaluation game was cut at ``cap`` steps."""
+    import warnings
+
+    warnings.warn(
+        f"an evaluation game of {env_id} had not ended after {cap:,} steps and was cut there "
+        "(train.eval_max_steps); give the env a time limit (env.max_episode_steps)",
+        RuntimeWarning,
+        stacklevel=3,
+    )
+
+
 class Trainer:
     """A (Noisy) Double DQN agent with a given structure on an environment, as its
     :class:`~posetsearch.trainer_plan.TrainerPlan` resolved them (``plan_trainer``)."""
@@ -272,20 +313,26 @@ class Trainer:
             self._eval_env.reset(seed=self.seed + 1_000_003)
         return self._eval_env
 
-    def evaluate(self, games: int) -> float:
-        """Mean return of ``games`` greedy games (noisy layers at their mean weights)."""
+    def evaluate(self, games: int, max_steps: int | None = None) -> float:
+        """Mean return of ``games`` greedy games (noisy layers at their mean weights); a game
+        still running after ``max_steps`` (default: the plan's ``eval_max_steps``) is cut."""
         self._ensure_eval_env()
+        cap = max_steps or self.plan.eval_max_steps
         self.net.eval()
         try:
             returns = []
             for _ in range(games):
                 obs, _ = self._eval_env.reset()
-                total, done = 0.0, False
+                total, done, length = 0.0, False, 0
                 while not done:
                     action = self.q_values(obs).argmax(dim=-1).cpu().numpy()
                     obs, reward, terminated, truncated, _ = self._eval_env.step(action)
                     total += float(reward)
+                    length += 1
                     done = terminated or truncated
+                    if not done and length >= cap:
+                        warn_cut_episode(self.plan.env.id, cap)
+                        break
                 returns.append(total)
         finally:
             self.net.train()
@@ -407,6 +454,10 @@ class Trainer:
     def _reset(self, seed: int | None = None) -> np.ndarray:
         try:
             obs, _ = self.env.reset(seed=seed)
+        except SystemExit as exc:  # the env's code ended the interpreter: not a success
+            raise self._env_error(
+                f"called sys.exit({exc.code!r}) in reset after step {self.step}"
+            ) from None
         except Exception as exc:  # the env's own code failed: say whose and where
             raise self._env_error(
                 f"raised {type(exc).__name__} in reset after step {self.step}: {exc}"
@@ -414,20 +465,23 @@ class Trainer:
         return self._checked_obs(obs, f"at the reset after step {self.step}")
 
     def _step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
-        """``env.step`` with every way an env can fail named: it raises, or returns a
-        misshapen or non-finite observation or a reward that is not a number."""
+        """``env.step`` with every way an env can fail named: it raises or exits, or returns a
+        misshapen or non-finite observation, a reward that is not a finite number, or episode
+        flags that are not booleans."""
         n = self.step + 1
         try:
             next_obs, reward, terminated, truncated, _ = self.env.step(action)
+        except SystemExit as exc:
+            raise self._env_error(f"called sys.exit({exc.code!r}) in step {n}") from None
         except Exception as exc:
             raise self._env_error(f"raised {type(exc).__name__} at step {n}: {exc}") from None
-        try:
-            reward = float(reward)
-        except (TypeError, ValueError):
-            raise self._env_error(
-                f"returned a reward that is not a number at step {n}: {str(reward)[:60]!r}"
-            ) from None
-        return self._checked_obs(next_obs, f"at step {n}"), reward, terminated, truncated
+        at = f"at step {n}"
+        return (
+            self._checked_obs(next_obs, at),
+            checked_reward(reward, at, self._env_error),
+            checked_flag(terminated, "terminated", at, self._env_error),
+            checked_flag(truncated, "truncated", at, self._env_error),
+        )
 
     def _check_finite_q(self, q_MK: torch.Tensor, obs: np.ndarray) -> None:
         """Stop with a clear error if the acting Q-values are NaN or infinite (checked once

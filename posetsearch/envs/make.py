@@ -138,35 +138,41 @@ def make_env(env_spec: EnvSpec, render_mode: str | None = None) -> gym.Env:
             raise EnvironmentSpecError(
                 f"making {env_spec.id!r} failed: {type(exc).__name__}: {exc}", where="env.id"
             ) from None
-    space = env.action_space
+    check_spaces(env, env_spec.id)
+    return env
+
+
+def check_spaces(env: Any, name: str, where: str = "env.id") -> None:
+    """Raise (closing ``env``) unless its action space is a flat, bounded ``Box`` and its
+    observation space a ``Box``: what discretising and the network need."""
+    space = getattr(env, "action_space", None)
     if not isinstance(space, gym.spaces.Box):
         env.close()
+        what = "no action_space" if space is None else f"a {type(space).__name__} action space"
         raise EnvironmentSpecError(
-            f"{env_spec.id} has a {type(space).__name__} action space; posetsearch needs a "
-            "continuous Box to discretise",
-            where="env.id",
+            f"{name} has {what}; posetsearch needs a continuous Box to discretise",
+            where=where,
         )
     if len(space.shape) != 1:
         env.close()
         raise EnvironmentSpecError(
-            f"{env_spec.id} has a Box action space of shape {space.shape}; a flat vector is needed",
-            where="env.id",
+            f"{name} has a Box action space of shape {space.shape}; a flat vector is needed",
+            where=where,
         )
     if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
         env.close()
         raise EnvironmentSpecError(
-            f"{env_spec.id} has unbounded actions (low {space.low}, high {space.high}); "
+            f"{name} has unbounded actions (low {space.low}, high {space.high}); "
             "bins need finite bounds",
-            where="env.id",
+            where=where,
         )
-    if not isinstance(env.observation_space, gym.spaces.Box):
+    observations = getattr(env, "observation_space", None)
+    if not isinstance(observations, gym.spaces.Box):
         env.close()
+        what = "no" if observations is None else f"a {type(observations).__name__}"
         raise EnvironmentSpecError(
-            f"{env_spec.id} has a {type(env.observation_space).__name__} observation space; "
-            "a Box of numbers is needed",
-            where="env.id",
+            f"{name} has {what} observation space; a Box of numbers is needed", where=where
         )
-    return env
 
 
 def _mujoco_names(env: gym.Env) -> list[str] | None:

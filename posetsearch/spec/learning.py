@@ -176,6 +176,12 @@ class TrainSpec(Section):
         default=50, description="Evaluate every this many training episodes (paper: 50)."
     )
     eval_games: PosInt = Field(default=30, description="Greedy games per evaluation (paper: 30).")
+    eval_max_steps: PosInt = Field(
+        default=10_000,
+        description="An evaluation game that has not ended after this many steps is cut there "
+        "(with a warning): a bound for an env with no time limit, whose greedy policy may never "
+        "end an episode. MuJoCo's time limits (1,000 steps) end games first.",
+    )
     threads: PosInt | None = Field(
         default=None, description="torch CPU threads; null: all cores (split among workers)."
     )

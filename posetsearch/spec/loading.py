@@ -100,6 +100,21 @@ MAX_DEPTH = 64  # nesting a spec or --set value may have
 MAX_NODES = 100_000  # YAML nodes after aliases are expanded
 
 
+def check_yaml_depth(text: str, source: str) -> None:
+    """Refuse nesting deeper than ``MAX_DEPTH`` before a tree is built: PyYAML's composer
+    recurses once per level, so a kilobyte of brackets would end in a RecursionError. The
+    event stream is read by a state machine (no recursion) and stopped at the limit."""
+    depth = 0
+    for event in yaml.parse(text, Loader=yaml.SafeLoader):
+        if isinstance(event, (yaml.SequenceStartEvent, yaml.MappingStartEvent)):
+            depth += 1
+            if depth > MAX_DEPTH:
+                line = event.start_mark.line + 1 if event.start_mark is not None else "?"
+                raise SpecError(f"nesting deeper than {MAX_DEPTH} levels", where=f"{source}:{line}")
+        elif isinstance(event, (yaml.SequenceEndEvent, yaml.MappingEndEvent)):
+            depth -= 1
+
+
 def check_yaml_tree(root: yaml.Node | None, source: str) -> None:
     """Refuse what yaml.safe_load would accept but no spec needs: duplicate keys (PyYAML keeps
     the last silently), nesting deeper than ``MAX_DEPTH``, and aliases that expand to more than
@@ -186,6 +201,7 @@ def apply_override(raw: dict[str, Any], text: str) -> None:
     if not all(parts):
         raise SpecError(f"malformed path {path_text!r}", where="--set")
     try:
+        check_yaml_depth(value_text, "--set")
         check_yaml_tree(yaml.compose(value_text, Loader=yaml.SafeLoader), "--set")
         value = yaml.safe_load(value_text) if value_text.strip() else None
     except yaml.YAMLError as exc:
@@ -286,6 +302,7 @@ def load_spec(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> 
     source = str(path)
     text = _read_spec_text(path, source)
     try:
+        check_yaml_depth(text, source)
         root = yaml.compose(text, Loader=yaml.SafeLoader)
         check_yaml_tree(root, source)
         raw = yaml.safe_load(text)

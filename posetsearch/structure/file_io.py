@@ -101,18 +101,91 @@ def check_file(data: StructureFile, where: str) -> Structure:
                 f"{level[e.target]}; edges must go down (to a higher level number)",
                 where=f"{where}: edges",
             )
-    expected = set(structure.edges())
-    given = {(e.source, e.target) for e in data.edges}
-    if given != expected:
-        missing = sorted(expected - given)[:3]
-        raise StructureError(
-            "edges must be every (higher level -> lower level) pair, as the levels imply "
-            f"(METHOD.md section 2); missing e.g. {missing}",
-            where=f"{where}: edges",
-        )
+    _check_complete(structure, data.edges, where)
     if data.independent and len(structure.levels) != 1:
         raise StructureError("an independent structure has exactly one level", where=where)
     return Structure(structure.levels, data.independent, label=Path(where).name)
+
+
+def _check_complete(structure: Structure, edges: Sequence[FileEdge], where: str) -> None:
+    """The given edges must be every (higher level -> lower level) pair. They are already
+    known to go downward between known modules, so it suffices that they are distinct and
+    as many as the levels imply: counted from the level sizes, never listed (a chain of
+    20,000 modules implies 2e8 of them)."""
+    sizes = [len(level) for level in structure.levels]
+    implied, above = 0, 0
+    for size in sizes:
+        implied += above * size
+        above += size
+    given = {(e.source, e.target) for e in edges}
+    if len(given) != len(edges):
+        raise StructureError("an edge is listed twice", where=f"{where}: edges")
+    if len(given) == implied:
+        return
+    missing = []  # a few examples, found without listing every implied pair
+    for src, dst in _implied_edges(structure):
+        if (src, dst) not in given:
+            missing.append((src, dst))
+            if len(missing) == 3:
+                break
+    raise StructureError(
+        "edges must be every (higher level -> lower level) pair, as the levels imply "
+        f"({implied:,} here, {len(given):,} given); missing e.g. {missing}",
+        where=f"{where}: edges",
+    )
+
+
+def _implied_edges(structure: Structure):
+    for j, upper in enumerate(structure.levels):
+        for lower in structure.levels[j + 1 :]:
+            for src in upper:
+                for dst in lower:
+                    yield src, dst
+
+
+def _refuse_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    keys = [k for k, _ in pairs]
+    dupes = duplicates(keys)
+    if dupes:
+        raise _JSONRefusal(f"key {dupes[0]!r} appears twice in one object")
+    return dict(pairs)
+
+
+def _refuse_constant(name: str) -> Any:
+    raise _JSONRefusal(f"{name} is not a number JSON allows (bounds and figures are finite)")
+
+
+MAX_INT_DIGITS = 30
+
+
+def _bounded_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise _JSONRefusal(f"an integer of {len(text):,} digits (at most {MAX_INT_DIGITS})")
+    return int(text)
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if value in (float("inf"), float("-inf")):
+        raise _JSONRefusal(f"{text[:40]} overflows a float (bounds and figures are finite)")
+    return value
+
+
+class _JSONRefusal(ValueError):
+    """What strict JSON reading refuses: a duplicate key, NaN or Infinity, a huge number."""
+
+
+def strict_json_loads(text: str) -> Any:
+    """``json.loads`` that refuses what JSON parsers disagree on or Python would blow up on:
+    duplicate keys (which one wins differs between readers), NaN and Infinity (not JSON),
+    and numbers too large for a float or of more than 30 digits."""
+    return json.loads(
+        text,
+        object_pairs_hook=_refuse_duplicate_keys,
+        parse_constant=_refuse_constant,
+        parse_int=_bounded_int,
+        parse_float=_finite_float,
+    )
 
 
 def parse_structure(raw: Any, where: str) -> StructureFile:
@@ -163,7 +236,9 @@ def read_structure_file(path: str | Path) -> StructureFile:
             )
         with path.open("rb") as f:
             text = f.read(MAX_STRUCTURE_BYTES + 1).decode("utf-8")
-        raw = json.loads(text)
+        raw = strict_json_loads(text)
+    except _JSONRefusal as exc:
+        raise StructureError(f"not accepted as JSON: {exc}", where=str(path)) from None
     except FileNotFoundError:
         raise StructureError("structure file not found", where=str(path)) from None
     except (OSError, UnicodeDecodeError) as exc:

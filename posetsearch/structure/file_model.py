@@ -203,6 +203,10 @@ def structure_json_schema() -> dict[str, Any]:
     # non-empty levels, no name twice within one: said here, not as pydantic constraints, so
     # that load_structure's own message ("a level is empty") names the problem
     schema["properties"]["levels"]["items"].update(minItems=1, uniqueItems=True)
+    # the same module or edge twice (module names and indices must also be unique: a rule
+    # JSON Schema cannot say of one field of the items, which load_structure checks)
+    schema["properties"]["modules"]["uniqueItems"] = True
+    schema["properties"]["edges"]["uniqueItems"] = True
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "$id": "https://posetsearch.dev/schemas/structure-v1.json",
