@@ -1,0 +1,326 @@
+"""Faults outside the user's spec: what a planted file, a full disk, a file-size limit, a
+silent address, an env that never ends or a torn checkpoint does to a command. Each must
+end (no hang), say what happened (no silent success, exit 2, no traceback) and lose nothing
+already written."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import tracemalloc
+from types import SimpleNamespace
+
+import pytest
+from conftest import ROOT, good_file, run_cli, run_cli_once, write, write_spec
+
+from posetsearch.errors import PosetsearchError, StructureError
+from posetsearch.runs import FolderLock, load_checkpoint, save_checkpoint
+
+SUBPROCESS_ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "tests"), str(ROOT)])}
+
+
+def _clean(code: int, out: str, err: str, words: list[str]) -> None:
+    assert code == 2, (out, err)
+    assert "Traceback" not in out + err and "Exception in thread" not in out + err
+    for word in words:
+        assert word in err, f"{word!r} not in {err!r}"
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """One tiny finished training run (best.pt, checkpoint.pt) the checkpoint tests copy."""
+    root = tmp_path_factory.mktemp("trained")
+    spec = write_spec(
+        root,
+        "env: {id: Hopper-v5}\nnetwork: {trunk: [16], module_hidden: [8]}\n"
+        "agent: {learning_starts: 50, buffer_size: 500, target_update: 100}\n"
+        "train: {steps: 250, eval_every: 5, eval_games: 1}\n",
+    )
+    out = root / "run"
+    code, _, err = run_cli_once(["train", spec, "--out", out, "-q"])
+    assert code == 0, err
+    return SimpleNamespace(root=root, spec=spec, out=out)
+
+
+def _copy(trained, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(trained.out, run)
+    return run
+
+
+# --- the run folder's lock ------------------------------------------------------------------
+@pytest.mark.parametrize("planted", ["fifo", "huge-number", "garbage"])
+def test_a_planted_lock_pid_neither_blocks_nor_breaks_taking_the_lock(planted, tmp_path):
+    holder = tmp_path / ".lock.pid"
+    if planted == "fifo":
+        os.mkfifo(holder)
+    else:
+        holder.write_text("9" * 5000 if planted == "huge-number" else "pid: me")
+    done = threading.Event()
+
+    def take() -> None:
+        with FolderLock(tmp_path):
+            assert holder.read_text() == str(os.getpid())  # replaced by a regular file
+        done.set()
+
+    thread = threading.Thread(target=take, daemon=True)
+    thread.start()
+    thread.join(10)
+    assert done.is_set(), "taking the lock blocked on the planted .lock.pid"
+
+
+# --- work bounded by the input, not by what it implies ---------------------------------------
+def test_a_20000_module_chain_is_refused_in_linear_memory(tmp_path):
+    from posetsearch.structure import read_structure_file
+
+    n = 20_000
+    data = good_file()
+    data["modules"] = [
+        {"name": f"m{i}", "index": i, "bins": 3, "low": -1.0, "high": 1.0} for i in range(n)
+    ]
+    data["levels"] = [[f"m{i}"] for i in range(n)]
+    data["edges"] = []
+    path = write(tmp_path, data)
+    tracemalloc.start()
+    try:
+        with pytest.raises(StructureError, match="199,990,000 here, 0 given"):
+            read_structure_file(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 300 << 20, f"{peak / 2**20:.0f} MiB: the implied edges were built"
+
+
+# --- envs that never end an episode -----------------------------------------------------------
+def test_an_env_that_never_ends_an_episode_finishes_train_within_its_budget(tmp_path, capsys):
+    spec = write_spec(
+        tmp_path,
+        "env: {id: 'envs_for_tests:NeverEndingEnv'}\nnetwork: {trunk: [8], module_hidden: [4]}\n"
+        "agent: {learning_starts: 50, buffer_size: 500}\n"
+        "train: {steps: 300, eval_games: 1, eval_max_steps: 400}\n",
+    )
+    started = time.monotonic()
+    with pytest.warns(RuntimeWarning, match="had not ended after 400 steps"):
+        code, _, err = run_cli(["train", spec, "--out", tmp_path / "t", "-q"], capsys)
+    assert code == 0, err
+    assert time.monotonic() - started < 60
+    summary = json.loads((tmp_path / "t" / "summary.json").read_text())
+    assert summary["steps"] == 300 and summary["episodes"] == 0
+
+
+# --- checkpoints ---------------------------------------------------------------------------
+def test_a_full_disk_while_best_pt_is_written_leaves_the_old_one_in_place(trained, tmp_path):
+    run = _copy(trained, tmp_path)
+    before = (run / "best.pt").read_bytes()
+    code = (
+        "import resource, sys, torch\n"
+        "from posetsearch.runs import save_checkpoint\n"
+        f"limit = {len(before)} + 4096\n"
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))\n"
+        "big = {'weights': torch.zeros(4 * limit // 4)}\n"
+        f"save_checkpoint(big, {str(run / 'best.pt')!r})\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode != 0 and "File too large" in proc.stderr, proc.stderr[-500:]
+    assert (run / "best.pt").read_bytes() == before  # never renamed away
+    state, notes = load_checkpoint(run / "best.pt")
+    assert notes == [] and "learner" in state
+    assert not list(run.glob(".*.tmp"))
+
+
+def test_saving_keeps_the_previous_copy_and_never_leaves_the_file_absent(tmp_path):
+    path = tmp_path / "best.pt"
+    save_checkpoint({"step": 1}, path)
+    save_checkpoint({"step": 2}, path)
+    assert load_checkpoint(path)[0]["step"] == 2
+    assert load_checkpoint(path.with_name("best.pt.prev"))[0]["step"] == 1
+    # a kill between the sidecar and the rename: the new sidecar beside the old file
+    (tmp_path / "best.pt.sha256").write_text("0" * 64 + "\n")
+    state, notes = load_checkpoint(path)
+    assert state["step"] == 1 and "used its previous copy best.pt.prev" in notes[-1]
+
+
+@pytest.mark.parametrize("damage", ["missing", "torn"])
+def test_evaluate_and_export_play_the_previous_copy_and_say_so(damage, trained, tmp_path, capsys):
+    run = _copy(trained, tmp_path)
+    save_checkpoint(load_checkpoint(run / "best.pt")[0], run / "best.pt")  # makes a .prev
+    if damage == "missing":
+        (run / "best.pt").unlink()
+    else:
+        data = (run / "best.pt").read_bytes()
+        (run / "best.pt").write_bytes(data[: len(data) // 2])
+    code, out, err = run_cli(["evaluate", run, "--episodes", "1"], capsys)
+    assert code == 0, err
+    assert f"best.pt is {'missing' if damage == 'missing' else 'not intact'}" in out
+    assert "best.pt.prev" in out
+    code, out, err = run_cli(["export", run, "--out", tmp_path / "p.pt"], capsys)
+    assert code == 0 and "previous copy best.pt.prev" in err, err
+
+
+def test_an_empty_checkpoint_with_a_matching_sidecar_is_refused(trained, tmp_path, capsys):
+    run = _copy(trained, tmp_path)
+    (run / "summary.json").unlink()
+    (run / "resume.pt").write_bytes(b"")
+    (run / "resume.pt.sha256").write_text(
+        "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855\n"
+    )
+    args = ["train", trained.spec, "--out", run, "--resume", "-q"]
+    _clean(*run_cli(args, capsys), ["resume.pt", "not a posetsearch checkpoint"])
+
+
+def test_a_checkpoint_whose_step_is_not_a_number_is_refused(trained, tmp_path, capsys):
+    run = _copy(trained, tmp_path)
+    state = load_checkpoint(run / "best.pt")[0]
+    state["step"] = "many"
+    save_checkpoint(state, run / "best.pt")
+    _clean(*run_cli(["evaluate", run], capsys), ["best.pt", "'many'", "not a step count"])
+
+
+@pytest.mark.parametrize("target", ["a-file", "/dev/null"])
+def test_evaluate_video_into_something_that_is_not_a_folder(target, trained, tmp_path, capsys):
+    pytest.importorskip("moviepy")
+    video = tmp_path / "clip.mp4" if target == "a-file" else "/dev/null"
+    if target == "a-file":
+        video.write_text("x")
+    args = ["evaluate", trained.out, "--episodes", "1", "--video", video]
+    _clean(*run_cli(args, capsys), ["not a folder"])
+
+
+# --- output that cannot all be written ---------------------------------------------------------
+@pytest.mark.parametrize("command", [["schema", "spec"], ["show", "{file}", "--format", "graphml"]])
+def test_output_cut_by_a_file_size_limit_is_an_error(command, tmp_path):
+    structure = write(tmp_path, good_file())
+    args = [str(structure) if a == "{file}" else a for a in command]
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (512, 512))
+
+    with (tmp_path / "out.txt").open("wb") as sink:
+        proc = subprocess.run(
+            [sys.executable, "-m", "posetsearch", *args],
+            stdout=sink,
+            stderr=subprocess.PIPE,
+            text=True,
+            preexec_fn=limit,
+            env=SUBPROCESS_ENV,
+        )
+    _clean(proc.returncode, "", proc.stderr, ["standard output", "cut", "File too large"])
+
+
+def test_tensorboard_into_a_folder_that_cannot_be_written(trained, tmp_path, capsys):
+    pytest.importorskip("tensorboard")
+    run = _copy(trained, tmp_path)
+    (run / "summary.json").unlink()
+    (run / "tensorboard").write_text("a file where the folder goes")
+    args = ["train", trained.spec, "--out", run, "--resume", "--tensorboard", "-q"]
+    _clean(*run_cli(args, capsys), ["tensorboard", "cannot write TensorBoard files"])
+
+
+# --- the Python API: its arguments checked, nothing written before -------------------------
+@pytest.mark.parametrize(
+    "call, where",
+    [
+        (lambda p, s: p.evaluate(s.out, episodes="2"), "--episodes"),
+        (lambda p, s: p.train(s.spec, out=s.tmp / "o", steps="abc", quiet=True), "--steps"),
+        (lambda p, s: p.train(s.spec, out=s.tmp / "o", steps=0, quiet=True), "--steps"),
+        (lambda p, s: p.infer(s.spec, out=s.tmp / "o", workers="2", quiet=True), "--workers"),
+        (lambda p, s: p.infer(s.spec, out=s.tmp / "o", workers=0, quiet=True), "--workers"),
+        (lambda p, s: p.compare(s.spec, seeds=1.5, out=s.tmp / "o", quiet=True), "--seeds"),
+        (lambda p, s: p.validate(s.spec, overrides=None), "overrides"),
+        (lambda p, s: p.validate(s.spec, overrides="seed=3"), "overrides"),
+        (lambda p, s: p.validate(42), "spec"),
+    ],
+)
+def test_the_api_refuses_wrong_arguments_before_writing(call, where, trained, tmp_path):
+    import posetsearch
+
+    state = SimpleNamespace(spec=trained.spec, out=trained.out, tmp=tmp_path)
+    with pytest.raises(PosetsearchError) as info:
+        call(posetsearch, state)
+    assert info.value.where == where
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("env", ["Hopper-v5", 3, [1, 2], "discrete"])
+def test_load_structure_refuses_what_is_not_an_env(env, tmp_path):
+    import gymnasium as gym
+
+    import posetsearch
+
+    path = write(tmp_path, good_file())
+    if env == "discrete":
+        env = gym.make("CartPole-v1")
+    with pytest.raises(PosetsearchError, match="Discrete|gymnasium Env or a sequence"):
+        posetsearch.load_structure(path, env=env)
+
+
+# --- a Ray address where nothing answers ---------------------------------------------------
+def _closed_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]  # closed again once this returns
+
+
+@pytest.mark.slow
+def test_a_ray_address_that_does_not_answer_fails_fast(tmp_path):
+    pytest.importorskip("ray")
+    spec = write_spec(tmp_path, "env: {id: Hopper-v5}\n")
+    started = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-m", "posetsearch", "infer", str(spec), "--executor", "ray"]
+        + ["--ray-address", f"127.0.0.1:{_closed_port()}", "--out", str(tmp_path / "o"), "-q"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=SUBPROCESS_ENV,
+    )
+    assert time.monotonic() - started < 30
+    _clean(proc.returncode, proc.stdout, proc.stderr, ["--ray-address", "nothing answers"])
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_waiting_for_a_ray_address_ends_it_at_once(tmp_path):
+    """A listening socket with a full backlog takes no connection: the probe waits, and
+    SIGINT must end the command within 5 s."""
+    pytest.importorskip("ray")
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(0)
+    port = server.getsockname()[1]
+    fillers = []
+    for _ in range(4):  # fill the accept queue; later connects get no answer
+        c = socket.socket()
+        c.setblocking(False)
+        c.connect_ex(("127.0.0.1", port))
+        fillers.append(c)
+    spec = write_spec(tmp_path, "env: {id: Hopper-v5}\n")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "posetsearch", "infer", str(spec), "--executor", "ray"]
+        + ["--ray-address", f"127.0.0.1:{port}", "--out", str(tmp_path / "o"), "-q"],
+        stderr=subprocess.PIPE,
+        text=True,
+        env=SUBPROCESS_ENV,
+    )
+    try:
+        time.sleep(6)  # imports done, the probe waiting
+        assert proc.poll() is None, "the probe did not wait: the test's premise failed"
+        proc.send_signal(signal.SIGINT)
+        sent = time.monotonic()
+        proc.wait(timeout=20)
+        assert time.monotonic() - sent < 5
+        assert proc.returncode == 130 and "interrupted" in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for c in fillers:
+            c.close()
+        server.close()
