@@ -324,3 +324,14 @@ def test_ctrl_c_while_waiting_for_a_ray_address_ends_it_at_once(tmp_path):
         for c in fillers:
             c.close()
         server.close()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["train", "{spec}", "--steps", "0"], ["infer", "{spec}", "--workers", "0"]],
+    ids=["train-steps-0", "infer-workers-0"],
+)
+def test_a_bad_count_on_the_command_line_leaves_no_folder(args, trained, tmp_path, capsys):
+    args = [str(trained.spec) if a == "{spec}" else a for a in args]
+    _clean(*run_cli([*args, "--out", tmp_path / "o", "-q"], capsys), ["must be at least 1"])
+    assert not (tmp_path / "o").exists()
