@@ -6,7 +6,7 @@ against the public ``torch.optim.Adam(fused=True)``, side by side in one run.
 
 Both optimise the same parameters (a BranchingQNetwork at the paper's sizes) with the same
 gradients; runs alternate between the two so that machine noise hits both alike. Prints the
-median microseconds per step of each and their ratio: the figure issue 19 asks for to decide
+median microseconds per step of each and their ratio: the figure that decides
 whether the private op is worth its risk (it falls back to the public optimiser where torch
 lacks it; ``tests/test_learner.py`` checks both give the same weights).
 """

@@ -1,4 +1,4 @@
-"""From per-run uncertainty series to ordered levels (METHOD.md sections 5-6, 8).
+"""From per-run uncertainty series to ordered levels (docs/concepts.md sections 5-6, 8).
 
 Shape letters: R runs, M modules, E episodes (differs per run), P smoothed points, L grid
 points.
@@ -9,7 +9,7 @@ points.
 3. DTW k-means (tslearn) for c = 1..c_max, pick c with the documented elbow rule;
 4. order clusters by mean uncertainty, lowest (most confident) on top, unless the estimator's
    orientation says the highest (u_sigma as the authors' code orders it).
-The series are not z-normalised: the ordering uses their level (STYLE.md).
+The series are not z-normalised: the ordering uses their level (docs/concepts.md section 6).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """How firm an inferred structure is, from six checks that each say something different.
 
-The paper gives no such measure; our own Hopper measurements (issue 8) found the answer
+The paper gives no such measure; our own Hopper measurements found the answer
 flipping between runs, so every inference reports one.
 
 - **Subsets of runs**: infer from every run alone, from every leave-one-out set, and from

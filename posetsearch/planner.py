@@ -32,7 +32,7 @@ class ProbeJob:
 
 @dataclass(frozen=True)
 class StopRule:
-    """What ends a stage-1 run (METHOD.md section 5): ``kind`` is ``probe.stop``; the step
+    """What ends a stage-1 run (docs/concepts.md section 5): ``kind`` is ``probe.stop``; the step
     guard ``max_steps`` ends it in every case."""
 
     kind: str  # score | settled | episodes

@@ -1,5 +1,5 @@
 """A stage-1 run: the parallel-structure agent trained with the uncertainty probes and the
-stop rule attached, its series streamed to ``traces/run_<i>/`` (METHOD.md sections 4-5).
+stop rule attached, its series streamed to ``traces/run_<i>/`` (docs/concepts.md sections 4-5).
 
 :func:`stage1_job` is the executor's entry point (plain-data arguments, see
 :mod:`posetsearch.executors`); :func:`probe_run` does the work.

@@ -65,7 +65,7 @@ def test_clear_order_is_firm():
 def test_one_level_from_alike_modules_is_never_firm():
     """Alike series give one level in every run, resample and subset, so the four signals
     that compare answers all agree; the verdict must still not be "firm" (u_sigma on
-    Hopper, issue 16): one level is what the clustering answers when it finds no order."""
+    Hopper): one level is what the clustering answers when it finds no order."""
     runs = runs_with([-2.0, -2.0, -2.0], n=4, noise=0.0, seed=1)
     clustering = infer_from_runs(runs, CLUSTER, seed=0)[0]
     chosen = clustering.levels

@@ -37,7 +37,7 @@ def test_humanoid_plan_has_17_named_modules_and_the_papers_joint_action_count():
     assert len(plan.modules) == 17
     assert plan.names[0] == "abdomen_y" and plan.names[-1] == "left_elbow"
     assert plan.modules[0].low == pytest.approx(-0.4)
-    assert f"{float(plan.joint_actions):.3g}" == "8.27e+20"  # METHOD.md section 1
+    assert f"{float(plan.joint_actions):.3g}" == "8.27e+20"  # docs/concepts.md section 1
 
 
 def test_plan_json_lists_jobs_stop_rule_and_bins_per_module(tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""u_q and u_sigma as METHOD.md section 4 defines them; the stop rule of section 5."""
+"""u_q and u_sigma as docs/concepts.md section 4 defines them; the stop rule of section 5."""
 
 from __future__ import annotations
 

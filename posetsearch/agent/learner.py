@@ -1,4 +1,4 @@
-"""Double DQN per action module (METHOD.md section 3).
+"""Double DQN per action module (docs/concepts.md section 3).
 
 For module i: ``y_i = r + gamma (1 - terminated) Q'_i(s', argmax_a Q_i(s', a))`` and
 ``L = (1/M) sum_i mean_batch (Q_i(s, a_i) - y_i)^2``. Truncation is not termination: a

@@ -1,4 +1,4 @@
-"""The Double DQN target per action module (METHOD.md section 3)."""
+"""The Double DQN target per action module (docs/concepts.md section 3)."""
 
 from __future__ import annotations
 

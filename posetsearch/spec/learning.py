@@ -16,7 +16,7 @@ AUTOGRAD_ONLY: tuple[str, ...] = ("layer_norm", "dueling")
 
 
 class NetworkSpec(Section):
-    """The branching Q-network (METHOD.md section 2)."""
+    """The branching Q-network (docs/concepts.md section 2)."""
 
     trunk: list[PosInt] = Field(
         default_factory=lambda: [512, 256],
@@ -84,7 +84,7 @@ class EpsilonSpec(Section):
 
 
 class AgentSpec(Section):
-    """Double DQN per module (METHOD.md section 3)."""
+    """Double DQN per module (docs/concepts.md section 3)."""
 
     algorithm: Literal["ddqn", "noisy-ddqn"] = Field(
         default="ddqn", description="ddqn (epsilon or Gaussian exploration) or noisy-ddqn."
@@ -133,7 +133,7 @@ class AgentSpec(Section):
     bootstrap_truncation: bool = Field(
         default=True,
         description="true: a time limit is not termination, the target bootstraps through it "
-        "(METHOD.md 3, gymnasium's terminated vs truncated). false: every episode end is "
+        "(docs/concepts.md section 3, gymnasium's terminated vs truncated). false: every episode end is "
         "terminal, as the authors' code stored it.",
     )
     engine: Literal["auto", "autograd", "manual"] = Field(

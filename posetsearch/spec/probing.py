@@ -1,4 +1,4 @@
-"""Stage 1 and clustering: ``probe`` and ``cluster`` (METHOD.md sections 4-6)."""
+"""Stage 1 and clustering: ``probe`` and ``cluster`` (docs/concepts.md sections 4-6)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ def needs_noisy(estimator: str) -> bool:
 
 
 class ProbeSpec(Section):
-    """Stage 1: uncertainty probes on the parallel structure (METHOD.md sections 4-5)."""
+    """Stage 1: uncertainty probes on the parallel structure (docs/concepts.md sections 4-5)."""
 
     estimator: Literal["q", "sigma"] = Field(
         default="q",
@@ -98,7 +98,7 @@ class ProbeSpec(Section):
 
 
 class ClusterSpec(Section):
-    """Structure inference from the series (METHOD.md section 6)."""
+    """Structure inference from the series (docs/concepts.md section 6)."""
 
     max_clusters: PosInt = Field(
         default=6, description="Largest cluster count tried (capped at the number of modules)."
@@ -115,7 +115,7 @@ class ClusterSpec(Section):
     align: Literal["progress", "truncate"] = Field(
         default="progress",
         description="How runs of different lengths are lined up before averaging. progress: "
-        "resample every smoothed series onto a grid of training progress 0..1 (METHOD.md 5). "
+        "resample every smoothed series onto a grid of training progress 0..1 (docs/concepts.md section 5). "
         "truncate: cut every run to the shortest run's episode count, on the episode axis (the "
         "authors' fixed episode range).",
     )

@@ -2,7 +2,7 @@
 
 In memory a :class:`Structure` is a tuple of levels (top first). Its DAG has every
 (higher level -> lower level) pair as an edge, the transitive closure of the level order, as
-METHOD.md section 2 decides. On disk the structure file (``structure.json``) carries the
+docs/concepts.md section 2 decides. On disk the structure file (``structure.json``) carries the
 levels, the explicit edges, the modules with their bins and bounds, the uncertainty that
 produced it and its provenance; :func:`load_structure` checks all of it.
 """

@@ -1,6 +1,6 @@
 """A structure in memory: ordered levels of action modules (top first) and their DAG, in
 which every (higher level -> lower level) pair is an edge: the transitive closure of the
-level order, as METHOD.md section 2 decides."""
+level order, as docs/concepts.md section 2 decides."""
 
 from __future__ import annotations
 
