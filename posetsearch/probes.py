@@ -1,4 +1,5 @@
-"""Stage-1 callbacks: the uncertainty probes (docs/concepts.md section 4) and the stop rule (docs/concepts.md section 5).
+"""Stage-1 callbacks: the uncertainty probes (docs/concepts.md section 4) and the stop rule
+(docs/concepts.md section 5).
 
 Both attach to :class:`posetsearch.agent.trainer.Trainer` as callbacks; the loop is unchanged.
 Higher u = less confident = lower in the hierarchy, for both estimators.
@@ -140,7 +141,8 @@ class ScoreStopRule:
     """Algorithm 1: after ``warmup`` episodes, IS = moving mean return; stop at score >= S.
 
     ``S = IS + (k - 1) |IS|``, equal to ``k IS`` for positive IS and still a 50% (for k=1.5)
-    improvement when IS <= 0, where ``k IS`` would be meaningless (docs/concepts.md section 5 decision).
+    improvement when IS <= 0, where ``k IS`` would be meaningless (a decision: docs/concepts.md
+    section 5).
     """
 
     def __init__(self, warmup: int, k: float, window: int) -> None:

@@ -3,7 +3,8 @@
 Why by hand: at the paper's sizes (batch 64, trunk 512-256) autograd's graph building and
 engine work cost about as much per operation as the small matmuls themselves. Written out, the
 backward pass is the few products the network needs, because the modules' inputs from the
-levels above are detached (docs/concepts.md section 2): no gradient crosses levels except the trunk's, so
+levels above are detached (docs/concepts.md section 2): no gradient crosses levels except the
+trunk's, so
 with the network's parameters stacked over all modules (network.py) every layer's backward
 runs for the modules of all levels at once, and the number of levels costs the backward pass
 only one product per level above the last (the rows through which the modules below read its

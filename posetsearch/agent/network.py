@@ -1,4 +1,5 @@
-"""The branching Q-network: a trunk and action modules grouped by level (docs/concepts.md section 2).
+"""The branching Q-network: a trunk and action modules grouped by level (docs/concepts.md
+section 2).
 
 Shape letters: N rows, M modules, K bins (padded to the largest), I input, H hidden, F softmax
 inputs.
@@ -418,7 +419,8 @@ class BranchingQNetwork(nn.Module):
 
     def module_sigmas(self, index: int) -> list[torch.Tensor]:
         """Every sigma entry of module ``index``'s own noisy layers, weights and (when noisy)
-        biases: the union u_sigma of docs/concepts.md section 4 (``probe.sigma_statistic: union``)."""
+        biases: the union u_sigma of docs/concepts.md section 4
+        (``probe.sigma_statistic: union``)."""
         return self.module_views(
             index, lambda layer: (layer.sigma_weight, getattr(layer, "sigma_bias", None))
         )

@@ -133,7 +133,8 @@ class AgentSpec(Section):
     bootstrap_truncation: bool = Field(
         default=True,
         description="true: a time limit is not termination, the target bootstraps through it "
-        "(docs/concepts.md section 3, gymnasium's terminated vs truncated). false: every episode end is "
+        "(docs/concepts.md section 3, gymnasium's terminated vs truncated). false: every episode "
+        "end is "
         "terminal, as the authors' code stored it.",
     )
     engine: Literal["auto", "autograd", "manual"] = Field(

@@ -115,7 +115,8 @@ class ClusterSpec(Section):
     align: Literal["progress", "truncate"] = Field(
         default="progress",
         description="How runs of different lengths are lined up before averaging. progress: "
-        "resample every smoothed series onto a grid of training progress 0..1 (docs/concepts.md section 5). "
+        "resample every smoothed series onto a grid of training progress 0..1 (docs/concepts.md "
+        "section 5). "
         "truncate: cut every run to the shortest run's episode count, on the episode axis (the "
         "authors' fixed episode range).",
     )
