@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import ROOT, TINY_HOPPER, run_cli, run_cli_once, write_spec
 
-from examples.sailing import SailingEnv
+from posetsearch.envs.sailing import SailingEnv
 
 pytestmark = pytest.mark.slow  # every test trains structures on a real env
 
@@ -140,12 +140,12 @@ def test_sailing_env_rewards_follow_the_papers_description():
 
 
 def test_infer_runs_on_the_sailing_env(tmp_path, capsys, monkeypatch):
-    monkeypatch.chdir(ROOT)  # the entry point examples.sailing:SailingEnv lives in the checkout
+    monkeypatch.chdir(tmp_path)  # the game ships in the package: no checkout needed
     spec = write_spec(
         tmp_path,
         """
     name: sail
-    env: {id: "examples.sailing:SailingEnv", kwargs: {max_steps: 60}}
+    env: {id: "posetsearch.envs.sailing:SailingEnv", kwargs: {max_steps: 60}}
     actions: {bins: 25}
     network: {trunk: [32], module_hidden: [16]}
     agent: {learning_starts: 100, buffer_size: 5000}

@@ -1,5 +1,6 @@
-"""A sailing game whose three actions are not linked the way joints are (see env.py)."""
+"""The sailing game now ships in the package (``posetsearch.envs.sailing``); this name stays
+for scripts written against the checkout's ``examples.sailing:SailingEnv``."""
 
-from .env import SailingEnv
+from posetsearch.envs.sailing import SailingEnv
 
 __all__ = ["SailingEnv"]

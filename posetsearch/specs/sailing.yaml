@@ -1,9 +1,9 @@
-# The sailing game of examples/sailing/ (the paper's is not public): three actions that are
+# The sailing game of posetsearch.envs.sailing (the paper's is not public): three actions that are
 # not physically linked the way joints are. 25 bins, as the paper used for its game.
 name: sailing
 seed: 0
 env:
-  id: examples.sailing:SailingEnv
+  id: posetsearch.envs.sailing:SailingEnv
 actions:
   bins: 25
 network:
