@@ -14,9 +14,11 @@ The series are not z-normalised: the ordering uses their level (docs/concepts.md
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -57,12 +59,25 @@ def to_progress_grid(u_MP: np.ndarray, length: int) -> np.ndarray:
     return np.stack([np.interp(dst, src, row) for row in u_MP])
 
 
+def _window(u_MP: np.ndarray, episodes: tuple[Any, Any]) -> np.ndarray:
+    """The part of one run's smoothed points ``episodes`` names: points ``start .. end - 1``,
+    or, given as fractions (floats), that share of the run's points (at least one). A run
+    with no point past ``start`` keeps its last."""
+    points = u_MP.shape[1]
+    start, end = episodes
+    if isinstance(start, float):
+        # 1e-9: 0.83 * 6000 is 4979.999...; its end is point 4980 (exclusive), as for counts
+        start = min(int(math.floor(start * points + 1e-9)), points - 1)
+        end = max(start + 1, int(math.ceil(end * points - 1e-9)))
+    return u_MP[:, start:end] if points > start else u_MP[:, -1:]
+
+
 def line_up(
     runs: Sequence[np.ndarray],
     smooth: int,
     length: int,
     align: str = "progress",
-    episodes: tuple[int, int] | None = None,
+    episodes: tuple[Any, Any] | None = None,
 ) -> np.ndarray:
     """Every run's smoothed series on one grid, ``(R, M, L)``.
 
@@ -76,8 +91,7 @@ def line_up(
         raise ValueError("no runs to average")
     smoothed = [full_window_mean(u, smooth) for u in runs]
     if episodes is not None:
-        start, end = episodes
-        smoothed = [u[:, start:end] if u.shape[1] > start else u[:, -1:] for u in smoothed]
+        smoothed = [_window(u, episodes) for u in smoothed]
     if align == "truncate":
         shortest = min(u.shape[1] for u in smoothed)
         smoothed = [u[:, :shortest] for u in smoothed]
@@ -89,7 +103,7 @@ def average_runs(
     smooth: int,
     length: int,
     align: str = "progress",
-    episodes: tuple[int, int] | None = None,
+    episodes: tuple[Any, Any] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Smoothed, lined-up series of every run -> (mean over runs, std over runs), each (M, L)."""
     grids_RML = line_up(runs, smooth, length, align, episodes)
@@ -317,23 +331,56 @@ def cluster_series(
 def infer_from_runs(runs: Sequence[np.ndarray], cluster, seed: int, highest_on_top: bool = False):
     """The whole of section 6 for a set of runs' series (each (M, E_r)), as the spec's
     ``cluster`` section says: returns (Clustering, mean_ML, std_ML) of what was clustered.
-    ``highest_on_top``: see :attr:`posetsearch.spec.Spec.highest_u_on_top`."""
-    mean_ML, std_ML = average_runs(
-        runs, cluster.smooth, cluster.length, cluster.align, cluster.episodes
-    )
+    ``highest_on_top``: see :attr:`posetsearch.spec.Spec.highest_u_on_top`.
+
+    ``cluster.separation: replicates`` replaces the spread gate by the runs themselves
+    (:mod:`posetsearch.separation`): the elbow rule proposes levels from the averaged series,
+    and a boundary stays only where the runs' own lined-up series support it at
+    ``cluster.separation_level``; with too few runs to test, the spread rule decides."""
+    grids_RML = line_up(runs, cluster.smooth, cluster.length, cluster.align, cluster.episodes)
     if cluster.normalise == "relative":
-        scale = _shared_scale(mean_ML)
-        mean_ML, std_ML = mean_ML / scale, std_ML / scale
+        grids_RML = grids_RML / _shared_scale(grids_RML.mean(axis=0))
+    mean_ML, std_ML = grids_RML.mean(axis=0), grids_RML.std(axis=0)
+    replicates = getattr(cluster, "separation", "spread") == "replicates"
+    testable = replicates and _replicates_can_test(grids_RML, cluster.separation_level)
     result = cluster_series(
         mean_ML,
         cluster.max_clusters,
         seed=seed,
         explained=cluster.explained,
-        min_spread=cluster.min_spread,
+        min_spread=0.0 if testable else cluster.min_spread,
         split_ratio=cluster.split_ratio,
         elbow=cluster.elbow,
         knee_min=cluster.knee_min,
         one_per_level=cluster.one_per_level,
         highest_on_top=highest_on_top,
     )
+    if replicates:
+        result = _apply_separation(result, grids_RML, cluster.separation_level, seed)
     return result, mean_ML, std_ML
+
+
+def _replicates_can_test(grids_RML: np.ndarray, level: float) -> bool:
+    from .separation import smallest_p
+
+    runs, m = grids_RML.shape[:2]
+    return runs >= 2 and smallest_p([1] * m, runs) <= level
+
+
+def _apply_separation(result: Clustering, grids_RML: np.ndarray, level: float, seed: int):
+    """The clustering with the levels the replicates support (merged where they do not)."""
+    import dataclasses
+
+    from .separation import separate
+
+    sep = separate(grids_RML, result.levels, level, seed=seed)
+    per_module = np.asarray(result.per_module)
+    per_level = tuple(float(per_module[list(lv)].mean()) for lv in sep.levels)
+    return dataclasses.replace(
+        result,
+        levels=sep.levels,
+        n_clusters=len(sep.levels),
+        per_level=per_level,
+        rule=f"{result.rule}; {sep.detail}",
+        clear=result.clear and (sep.separated or sep.fallback or len(sep.levels) == 1),
+    )

@@ -209,6 +209,24 @@ SPEC_CASES = [
         ["env.id", "action dimension 1", "bounds are equal"],
     ),
     (
+        "spec/separation-level-outside-0-1",
+        HOPPER + "cluster: {separation: replicates, separation_level: 1.5}\n",
+        [],
+        ["cluster.separation_level", ":2"],
+    ),
+    (
+        "spec/fraction-window-backwards",
+        HOPPER + "cluster: {episodes: [0.83, 0.17]}\n",
+        [],
+        ["cluster.episodes", "0 <= start < end <= 1"],
+    ),
+    (
+        "spec/fraction-window-past-the-run",
+        HOPPER + "cluster: {episodes: [0.2, 1.5]}\n",
+        [],
+        ["cluster.episodes", "0 <= start < end <= 1"],
+    ),
+    (
         "spec/nesting-bomb",
         HOPPER + "agent: {lr: " + "[" * 1000 + "]" * 1000 + "}\n",
         [],

@@ -178,3 +178,18 @@ def test_two_identical_series_and_a_third_give_two_levels():
     u[1] = u[0]
     result = cluster_series(u, max_clusters=3, seed=0)
     assert result.levels == ((2,), (0, 1)) and all(np.isfinite(result.inertias))
+
+
+def test_a_fractional_window_takes_the_same_share_of_runs_of_any_length():
+    from posetsearch.cluster import line_up
+
+    long_run = np.tile(np.arange(6000.0), (2, 1))  # u = the episode number
+    short_run = np.tile(np.arange(600.0), (2, 1))
+    grids = line_up([long_run, short_run], smooth=1, length=3, episodes=(0.17, 0.83))
+    # points start..end-1, as for episode numbers: 1020..4979 of 6000, 102..497 of 600
+    assert grids[0, 0, 0] == 1020 and grids[0, 0, -1] == 4979
+    assert grids[1, 0, 0] == 102 and grids[1, 0, -1] == 497
+    whole = line_up([short_run], smooth=1, length=3, episodes=(0.0, 1.0))
+    assert whole[0, 0, 0] == 0 and whole[0, 0, -1] == 599
+    counts = line_up([short_run], smooth=1, length=3, episodes=(0, 1))  # episode numbers
+    assert np.all(counts == 0)

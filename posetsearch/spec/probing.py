@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import (
+    BeforeValidator,
     Field,
+    Strict,
     field_validator,
     model_validator,
 )
 
-from .base import Float, Int, PosInt, Section
+from .base import Float, Int, PosInt, Section, int_from_text
+
+# a whole episode count, never a float: cluster.episodes tells fractions ([0.17, 0.83],
+# [0.0, 1.0]) from episode numbers ([0, 3500]) by this
+StrictCount = Annotated[int, BeforeValidator(int_from_text), Strict()]
 
 
 def needs_noisy(estimator: str) -> bool:
@@ -120,10 +126,14 @@ class ClusterSpec(Section):
         "truncate: cut every run to the shortest run's episode count, on the episode axis (the "
         "authors' fixed episode range).",
     )
-    episodes: tuple[Int, Int] | None = Field(
+    episodes: tuple[StrictCount, StrictCount] | tuple[Float, Float] | None = Field(
         default=None,
+        union_mode="left_to_right",
         description="[start, end]: cluster only the smoothed points of episodes start..end-1 "
-        "of every run (the authors clustered Hopper's episodes 0-3500); null: all.",
+        "of every run (the authors clustered Hopper's episodes 0-3500); written as fractions "
+        "(numbers with a decimal point, 0 <= start < end <= 1) it is that part of each run, "
+        "whatever its length ([0.17, 0.83]: the authors' Walker2d window, episodes 1000-5000 "
+        "of 6000); null: all.",
     )
     elbow: Literal["knee", "explained"] = Field(
         default="knee",
@@ -181,10 +191,34 @@ class ClusterSpec(Section):
         description="If the RMS DTW distance of the series to their common centroid is below "
         "this fraction of their mean |u|, the modules are alike: one level (parallel).",
     )
+    separation: Literal["spread", "replicates"] = Field(
+        default="spread",
+        description="What decides that modules (and two adjacent levels) differ. spread: the "
+        "min_spread gate on the averaged series. replicates: the runs themselves: per run, "
+        "each module's mean offset from the modules' mean on the lined-up (not DTW-warped) "
+        "series; a permutation test of module labels within runs keeps a boundary only where "
+        "the runs agree on the gap at separation_level (a small gap every run shows is an "
+        "order, a large one that flips is not). With too few runs for any test to reach the "
+        "level (one run; 2 runs of 3 modules) the spread gate decides, said in the rule.",
+    )
+    separation_level: Float = Field(
+        default=0.05,
+        gt=0,
+        lt=1,
+        description="separation replicates: the permutation p-value a boundary must reach.",
+    )
 
     @field_validator("episodes")
     @classmethod
-    def _check_episodes(cls, value: tuple[int, int] | None) -> tuple[int, int] | None:
-        if value is not None and not 0 <= value[0] < value[1]:
+    def _check_episodes(cls, value: tuple[Any, Any] | None) -> tuple[Any, Any] | None:
+        if value is None:
+            return value
+        if isinstance(value[0], float):  # fractions of each run
+            if not 0.0 <= value[0] < value[1] <= 1.0:
+                raise ValueError(
+                    f"{list(value)}: fractions of a run must be [start, end] with "
+                    "0 <= start < end <= 1"
+                )
+        elif not 0 <= value[0] < value[1]:
             raise ValueError(f"{list(value)} must be [start, end] with 0 <= start < end")
         return value

@@ -1,0 +1,163 @@
+"""Whether modules, or two adjacent levels, differ by more than the runs disagree about them:
+the ``replicates`` separation rule (``cluster.separation``).
+
+Stage 1's ``n`` runs are repeated measurements. A level boundary is real when every run sees
+the gap, not when the averaged series happen to lie apart: a 0.2% gap that all runs show is an
+order, a 3% gap that flips from run to run is not. So the test works on each run's own
+series, lined up on the grid (not DTW-warped: warping lines a constant offset on a rising
+curve up with the curve and hides it):
+
+- each run ``r`` gives each module ``i`` an *offset* ``o_ri``: its mean, over the grid, of
+  its u minus the modules' mean u at that point;
+- the statistic is how far the groups' run-mean offsets lie apart (the between-group sum of
+  squares of ``mean_r o_ri``);
+- under "no order", the module labels are exchangeable within each run, so the null
+  distribution permutes them within every run independently; ``p`` is the share of
+  permutations at least as extreme (observed counted in, seeded Monte Carlo).
+
+A gap every run shows survives only the few permutations that map groups onto groups in
+every run; a gap that flips is matched by many. The smallest p a test can give is that share,
+``(group-preserving relabellings) / (m!)^R``: with 2 runs of 3 modules it is 1/6, so no gap
+can be significant at 0.05 and the rule falls back to ``spread`` (and says so).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+PERMUTATIONS = 4999
+
+
+@dataclass(frozen=True)
+class SeparationTest:
+    """One permutation test: the statistic, its p-value and the smallest p it could give."""
+
+    statistic: float
+    p_value: float
+    smallest_p: float
+    runs: int
+
+    def text(self) -> str:
+        return f"permutation p = {self.p_value:.3f} over {self.runs} runs"
+
+
+def module_offsets(u_RML: np.ndarray) -> np.ndarray:
+    """``o_RM``: per run, each module's mean deviation from the modules' mean over the grid."""
+    u_RML = np.asarray(u_RML, dtype=np.float64)
+    return (u_RML - u_RML.mean(axis=1, keepdims=True)).mean(axis=2)
+
+
+def _between(o_RM: np.ndarray, labels: np.ndarray) -> float:
+    """Between-group sum of squares of the run-mean offsets (``labels``: a group per column)."""
+    mean_M = o_RM.mean(axis=0)
+    grand = mean_M.mean()
+    total = 0.0
+    for g in np.unique(labels):
+        members = mean_M[labels == g]
+        total += len(members) * (members.mean() - grand) ** 2
+    return float(total)
+
+
+def smallest_p(sizes: Sequence[int], runs: int) -> float:
+    """The least p a within-run permutation test of this partition can give: relabellings
+    that map the groups onto groups (the same in every run) over all ``(m!)^R``."""
+    m = sum(sizes)
+    same_size = math.prod(math.factorial(k) for k in Counter(sizes).values())
+    within = math.prod(math.factorial(s) for s in sizes)
+    return same_size * within**runs / math.factorial(m) ** runs
+
+
+def group_gap_test(
+    o_RM: np.ndarray,
+    groups: Sequence[Sequence[int]],
+    seed: int = 0,
+    permutations: int = PERMUTATIONS,
+) -> SeparationTest:
+    """Do the ``groups`` of modules (columns of ``o_RM``) differ by more than the runs
+    disagree? Modules outside every group are left out."""
+    columns = [i for g in groups for i in g]
+    sub_RM = np.asarray(o_RM, dtype=np.float64)[:, columns]
+    labels = np.array([j for j, g in enumerate(groups) for _ in g])
+    observed = _between(sub_RM, labels)
+    rng = np.random.default_rng(seed)
+    runs, m = sub_RM.shape
+    at_least = 0
+    for _ in range(permutations):
+        order = np.argsort(rng.random((runs, m)), axis=1)  # an independent shuffle per run
+        shuffled = np.take_along_axis(sub_RM, order, axis=1)
+        at_least += _between(shuffled, labels) >= observed * (1 - 1e-12)
+    p = (1 + at_least) / (1 + permutations)
+    return SeparationTest(observed, float(p), smallest_p([len(g) for g in groups], runs), runs)
+
+
+@dataclass(frozen=True)
+class Separation:
+    """The replicates rule's outcome: the levels it kept and what it found, in words."""
+
+    levels: tuple[tuple[int, ...], ...]
+    detail: str
+    separated: bool  # every boundary kept was significant at the level
+    fallback: bool = False  # the runs could not decide: the spread rule stands
+
+
+def separate(
+    u_RML: np.ndarray,
+    levels: Sequence[Sequence[int]],
+    level: float,
+    seed: int = 0,
+    permutations: int = PERMUTATIONS,
+) -> Separation:
+    """Keep the boundaries of ``levels`` (top first, module indices) that the runs support.
+
+    1. One run, or too few runs for any test of all modules to reach ``level``: nothing is
+       decided here (``fallback``; the spread rule stands), said so.
+    2. Do the modules differ at all (every module its own group)? If not at ``level``: one
+       level.
+    3. Every adjacent pair of levels is tested on its own modules; the least supported
+       boundary whose p exceeds ``level`` is merged, and the tests repeat, until every
+       boundary left is significant. A boundary too small for its test to reach ``level``
+       (two single modules over 3 runs) is kept as the elbow chose it, and said so.
+    """
+    o_RM = module_offsets(u_RML)
+    runs, m = o_RM.shape
+    levels = [tuple(int(i) for i in lv) for lv in levels]
+    if runs < 2 or smallest_p([1] * m, runs) > level:
+        why = "one run" if runs < 2 else f"{runs} runs of {m} modules"
+        floor = 1.0 if runs < 2 else smallest_p([1] * m, runs)
+        return Separation(
+            tuple(levels),
+            f"replicates cannot separate ({why}: smallest p {floor:.3f} > {level:g}); "
+            "the spread rule decided",
+            separated=len(levels) > 1,
+            fallback=True,
+        )
+    overall = group_gap_test(o_RM, [[i] for i in range(m)], seed, permutations)
+    if overall.p_value > level:
+        return Separation(
+            (tuple(range(m)),),
+            f"modules differ by no more than the runs disagree ({overall.text()} > "
+            f"{level:g}): one level",
+            separated=False,
+        )
+    notes = [f"modules differ ({overall.text()})"]
+    while len(levels) > 1:
+        tests = []
+        for j in range(len(levels) - 1):
+            t = group_gap_test(o_RM, [levels[j], levels[j + 1]], seed + j, permutations)
+            tests.append((j, t))
+        weak = [(j, t) for j, t in tests if t.p_value > level and t.smallest_p <= level]
+        if not weak:
+            untestable = [j for j, t in tests if t.smallest_p > level]
+            notes += [f"L{j}|L{j + 1} p = {t.p_value:.3f}" for j, t in tests]
+            if untestable:
+                notes.append(f"boundary {untestable} too small to test, kept")
+            return Separation(tuple(levels), "; ".join(notes), separated=not untestable)
+        j, t = max(weak, key=lambda jt: jt[1].p_value)
+        notes.append(f"merged L{j} and L{j + 1} (p = {t.p_value:.3f} > {level:g})")
+        levels[j : j + 2] = [tuple(sorted(levels[j] + levels[j + 1]))]
+    return Separation(tuple(levels), "; ".join(notes), separated=False)
