@@ -116,9 +116,9 @@ def separate(
 
     1. One run, or too few runs for any test of all modules to reach ``level``: nothing is
        decided here (``fallback``; the spread rule stands), said so.
-    2. Do the modules differ at all (every module its own group)? If not at ``level``: one
-       level.
-    3. Every adjacent pair of levels is tested on its own modules; the least supported
+    2. Every adjacent pair of levels is tested on its own modules (the question the levels
+       ask; a test of every module against every other would also ask whether the modules
+       of one level differ, and dilute the answer); the least supported
        boundary whose p exceeds ``level`` is merged, and the tests repeat, until every
        boundary left is significant. A boundary too small for its test to reach ``level``
        (two single modules over 3 runs) is kept as the elbow chose it, and said so.
@@ -136,15 +136,7 @@ def separate(
             separated=len(levels) > 1,
             fallback=True,
         )
-    overall = group_gap_test(o_RM, [[i] for i in range(m)], seed, permutations)
-    if overall.p_value > level:
-        return Separation(
-            (tuple(range(m)),),
-            f"modules differ by no more than the runs disagree ({overall.text()} > "
-            f"{level:g}): one level",
-            separated=False,
-        )
-    notes = [f"modules differ ({overall.text()})"]
+    notes: list[str] = []
     while len(levels) > 1:
         tests = []
         for j in range(len(levels) - 1):
@@ -153,11 +145,14 @@ def separate(
         weak = [(j, t) for j, t in tests if t.p_value > level and t.smallest_p <= level]
         if not weak:
             untestable = [j for j, t in tests if t.smallest_p > level]
-            notes += [f"L{j}|L{j + 1} p = {t.p_value:.3f}" for j, t in tests]
+            notes += [f"runs agree on L{j}|L{j + 1}: {t.text()}" for j, t in tests]
             if untestable:
                 notes.append(f"boundary {untestable} too small to test, kept")
             return Separation(tuple(levels), "; ".join(notes), separated=not untestable)
         j, t = max(weak, key=lambda jt: jt[1].p_value)
-        notes.append(f"merged L{j} and L{j + 1} (p = {t.p_value:.3f} > {level:g})")
+        notes.append(
+            f"merged L{j} and L{j + 1}: they differ by no more than the runs disagree "
+            f"({t.text()} > {level:g})"
+        )
         levels[j : j + 2] = [tuple(sorted(levels[j] + levels[j + 1]))]
-    return Separation(tuple(levels), "; ".join(notes), separated=False)
+    return Separation(tuple(levels), "; ".join(notes) + ": one level", separated=False)

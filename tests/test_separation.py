@@ -38,7 +38,7 @@ def test_a_small_gap_every_run_shows_is_two_levels_which_the_spread_gate_misses(
     runs = _rising_runs([-0.03] * RUNS)  # module 0 3% below the others in every run
     assert _levels(runs, "spread").levels == ((0, 1, 2),)  # warping hides the offset
     result = _levels(runs, "replicates")
-    assert result.levels == ((0,), (1, 2)) and "modules differ" in result.rule
+    assert result.levels == ((0,), (1, 2)) and "runs agree on L0|L1" in result.rule
 
 
 def test_a_large_gap_that_flips_between_runs_is_one_level():
