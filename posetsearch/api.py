@@ -340,6 +340,8 @@ def evaluate(
     checkpoint: str = "best",
     video: str | Path | None = None,
     seed: int | None = None,
+    device: str = "cpu",
+    quiet: bool = True,
 ) -> EvaluateResult:
     """Play a training run's greedy policy (``posetsearch evaluate``): mean and std return;
     ``checkpoint`` is ``best`` (best.pt) or ``last`` (checkpoint.pt)."""
@@ -355,11 +357,18 @@ def evaluate(
         checkpoint,
         Path(video) if video else None,
         seed,  # type: ignore[arg-type]
+        device,
+        quiet,
     )
 
 
 def export(
-    run_dir: str | Path, out: str | Path, checkpoint: str = "best", fmt: str = "torchscript"
+    run_dir: str | Path,
+    out: str | Path,
+    checkpoint: str = "best",
+    fmt: str = "torchscript",
+    device: str = "cpu",
+    quiet: bool = True,
 ) -> Path:
     """Write a training run's greedy policy (``posetsearch export``): observation in,
     continuous action out, as TorchScript (``torch.jit.load``) or ``pt2``
@@ -370,4 +379,4 @@ def export(
         raise PosetsearchError(f"{checkpoint!r}: choose best or last", where="--checkpoint")
     if fmt not in ("torchscript", "pt2"):
         raise PosetsearchError(f"{fmt!r}: choose torchscript or pt2", where="--format")
-    return export_run(Path(run_dir), Path(out), checkpoint, fmt)  # type: ignore[arg-type]
+    return export_run(Path(run_dir), Path(out), checkpoint, fmt, device, quiet)  # type: ignore[arg-type]

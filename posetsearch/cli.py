@@ -209,6 +209,11 @@ def infer(
     emit(result.render())
 
 
+PlayDeviceOpt = Annotated[
+    str, typer.Option("--device", help="auto | cpu | cuda: where the network runs.")
+]
+
+
 @app.command()
 def evaluate(
     run_dir: RunDirArg,
@@ -222,11 +227,14 @@ def evaluate(
         int | None, typer.Option("--seed", help="First episode's env seed (default: spec's).")
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+    device: PlayDeviceOpt = "cpu",
+    quiet: QuietOpt = False,
 ) -> None:
-    """Play a trained run's greedy policy; print the mean and std return."""
+    """Play a trained run's greedy policy; print the mean and std return (each episode's
+    return on stderr as it ends, unless -q)."""
     from .api import evaluate as run_evaluate
 
-    result = run_evaluate(run_dir, episodes, checkpoint, video, seed)
+    result = run_evaluate(run_dir, episodes, checkpoint, video, seed, device, quiet)
     emit(json.dumps(result.to_dict(), indent=2) if as_json else result.render())
 
 
@@ -243,12 +251,14 @@ def export(
             "support) or pt2 (torch.export.load(...).module()).",
         ),
     ] = "torchscript",
+    device: PlayDeviceOpt = "cpu",
+    quiet: QuietOpt = False,
 ) -> None:
     """Write a trained policy as one file for torch alone: observation in, continuous
-    action out."""
+    action out (the file runs on the device it was exported on)."""
     from .api import export as run_export
 
-    path = run_export(run_dir, out, checkpoint, fmt)
+    path = run_export(run_dir, out, checkpoint, fmt, device, quiet)
     load = (
         f"torch.jit.load({str(path)!r})"
         if fmt == "torchscript"

@@ -32,14 +32,15 @@ class LoadedPolicy:
     table_MK: np.ndarray  # bin -> continuous action value, per module
     obs_dim: int
     notes: tuple[str, ...] = ()  # e.g. that best.pt was torn and its previous copy played
+    device: str = "cpu"
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """The greedy bins at one observation."""
         import torch
 
         with torch.inference_mode():
-            x = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
-            return self.net(x)[0].argmax(dim=-1).numpy()
+            x = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
+            return self.net(x)[0].argmax(dim=-1).cpu().numpy()
 
 
 def checkpoint_path(run_dir: Path, which: Which) -> Path:
@@ -66,8 +67,9 @@ def checkpoint_path(run_dir: Path, which: Which) -> Path:
     return path
 
 
-def load_policy(run_dir: Path, which: Which = "best") -> LoadedPolicy:
-    """The run's network with the weights of ``which`` checkpoint, on CPU."""
+def load_policy(run_dir: Path, which: Which = "best", device: str = "cpu") -> LoadedPolicy:
+    """The run's network with the weights of ``which`` checkpoint, on ``device`` (``auto``:
+    CUDA where there is one)."""
     from .agent.trainer import build_network
     from .envs.discretise import DiscretiseActions
     from .envs.make import make_env
@@ -75,7 +77,11 @@ def load_policy(run_dir: Path, which: Which = "best") -> LoadedPolicy:
     from .runs import load_checkpoint
     from .spec import load_spec
     from .structure import Structure
+    from .trainer_plan import resolve_device
 
+    if device not in ("auto", "cpu", "cuda"):
+        raise RunFolderError(f"{device!r}: choose auto, cpu or cuda", where="--device")
+    device = resolve_device(device)
     path = checkpoint_path(run_dir, which)
     spec = load_spec(Path(run_dir) / "spec.resolved.yaml")
     spec = spec.model_copy(update={"device": "cpu"})
@@ -98,7 +104,7 @@ def load_policy(run_dir: Path, which: Which = "best") -> LoadedPolicy:
             f"does not fit this run's spec ({type(exc).__name__}: {str(exc)[:200]})",
             where=str(path),
         ) from None
-    net.eval()
+    net.to(device).eval()
     table_MK = env.table_MK.copy()
     env.close()
     step = state.get("step", 0)
@@ -148,9 +154,12 @@ def evaluate_run(
     which: Which = "best",
     video_dir: Path | None = None,
     seed: int | None = None,
+    device: str = "cpu",
+    quiet: bool = True,
 ) -> EvaluateResult:
     """Play ``episodes`` greedy episodes with a trained run's weights; ``video_dir`` records
-    them with gymnasium's ``RecordVideo`` (needs moviepy and an offscreen renderer)."""
+    them with gymnasium's ``RecordVideo`` (needs moviepy and an offscreen renderer). Unless
+    ``quiet``, each episode's return is said on stderr as it ends."""
     from .agent.trainer import warn_cut_episode
     from .envs.discretise import DiscretiseActions
     from .envs.make import make_env
@@ -162,7 +171,7 @@ def evaluate_run(
             f"{seed} is not a seed: episode i resets with seed + i, which must lie in 0..2**32-1",
             where="--seed",
         )
-    policy = load_policy(Path(run_dir), which)
+    policy = load_policy(Path(run_dir), which, device)
     env = make_env(policy.spec.env, render_mode="rgb_array" if video_dir else None)
     if video_dir is not None:
         env = _recording(env, Path(video_dir))
@@ -182,6 +191,12 @@ def evaluate_run(
                     break
             returns.append(total)
             lengths.append(length)
+            if not quiet:
+                import sys
+
+                sys.stderr.write(
+                    f"  episode {i + 1}/{episodes}: return {total:.1f} ({length} steps)\n"
+                )
     finally:
         env.close()
     return EvaluateResult(

@@ -42,7 +42,12 @@ Format = Literal["torchscript", "pt2"]
 
 
 def export_run(
-    run_dir: Path, out: Path, which: Which = "best", fmt: Format = "torchscript"
+    run_dir: Path,
+    out: Path,
+    which: Which = "best",
+    fmt: Format = "torchscript",
+    device: str = "cpu",
+    quiet: bool = True,
 ) -> Path:
     """Write ``out``: the run's greedy policy traced (TorchScript) or exported
     (``torch.export``), checked against the network it came from on random observations
@@ -54,11 +59,17 @@ def export_run(
         raise RunFolderError("exists already; choose another --out", where=str(out))
     if not out.parent.is_dir():
         raise RunFolderError("its folder does not exist", where=str(out))
-    policy = load_policy(Path(run_dir), which)
+    policy = load_policy(Path(run_dir), which, device)
     for note in policy.notes:  # e.g. best.pt torn: its previous copy is exported
         sys.stderr.write(f"posetsearch export: note: {note}\n")
-    example = torch.zeros(policy.obs_dim)
-    module = GreedyContinuousPolicy(policy.net, torch.as_tensor(policy.table_MK).float()).eval()
+    if not quiet:
+        sys.stderr.write(
+            f"posetsearch export: {policy.checkpoint.name} (step {policy.step:,}) as {fmt} on "
+            f"{policy.device}, checked against the network on 8 random observations\n"
+        )
+    example = torch.zeros(policy.obs_dim, device=policy.device)
+    table = torch.as_tensor(policy.table_MK).float().to(policy.device)
+    module = GreedyContinuousPolicy(policy.net, table).eval()
     module.requires_grad_(False)
     # traced with grad mode on: the network's in-place fast path (taken under no_grad) writes
     # into its outputs with ``out=``, which a caller with grad mode on could not run
@@ -73,7 +84,7 @@ def export_run(
             run = program.module()
         generator = torch.Generator().manual_seed(0)
         for _ in range(8):  # the file must act as the module does (no baked-in branch)
-            obs = torch.randn(example.shape, generator=generator)
+            obs = torch.randn(example.shape, generator=generator).to(policy.device)
             if not torch.equal(run(obs), module(obs)):
                 raise RuntimeError("the exported policy differs from the network it came from")
     buf = io.BytesIO()

@@ -335,3 +335,15 @@ def test_a_bad_count_on_the_command_line_leaves_no_folder(args, trained, tmp_pat
     args = [str(trained.spec) if a == "{spec}" else a for a in args]
     _clean(*run_cli([*args, "--out", tmp_path / "o", "-q"], capsys), ["must be at least 1"])
     assert not (tmp_path / "o").exists()
+
+
+def test_evaluate_and_export_take_device_and_quiet(trained, tmp_path, capsys):
+    code, out, err = run_cli(["evaluate", trained.out, "-n", "2", "--device", "cpu"], capsys)
+    assert code == 0 and "episode 2/2: return" in err, err
+    code, out, err = run_cli(["evaluate", trained.out, "-n", "1", "-q"], capsys)
+    assert code == 0 and "episode" not in err
+    args = ["export", trained.out, "--out", tmp_path / "p.pt", "--device", "cpu"]
+    code, out, err = run_cli(args, capsys)
+    assert code == 0 and "checked against the network" in err, err
+    bad = ["evaluate", trained.out, "--device", "tpu"]
+    _clean(*run_cli(bad, capsys), ["--device", "tpu"])
