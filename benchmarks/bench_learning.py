@@ -35,7 +35,6 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import platform
 import sys
 import time
 from datetime import date
@@ -43,6 +42,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from posetsearch.runs import machine_description
 
 ROOT = Path(__file__).resolve().parents[1]
 SIDES = ("posetsearch", "tianshou")
@@ -320,18 +321,6 @@ def _plot(by_side: dict, steps: list[int], meta: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores, {cpu}"
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--spec", default="hopper", help="a shipped spec or a spec file")
@@ -375,7 +364,7 @@ def main() -> None:
     meta = {
         "command": "python benchmarks/bench_learning.py " + " ".join(sys.argv[1:]),
         "date": date.today().isoformat(),
-        "machine": _machine(),
+        "machine": machine_description(),
         "torch": torch.__version__,
         "tianshou": tianshou.__version__,
         "env": spec.env.id,

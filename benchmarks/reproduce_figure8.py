@@ -35,13 +35,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 from datetime import date
 from pathlib import Path
 
 import numpy as np
+
+from posetsearch.runs import machine_description
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "figure8"
@@ -133,7 +133,7 @@ def run(args: argparse.Namespace, command: str) -> None:
     for spec, labels in zip(specs, chosen, strict=True):
         check_compare_args(spec, labels, args.seeds, args.steps)
     args.out.mkdir(parents=True, exist_ok=True)
-    study = {"command": command, "machine": _machine()}
+    study = {"command": command, "machine": machine_description()}
     (args.out / "study.json").write_text(json.dumps(study, indent=1), encoding="utf-8")
     for name, spec, labels in zip(args.spec, specs, chosen, strict=True):
         work, records = args.work / spec.name, args.out / spec.name
@@ -208,7 +208,8 @@ def render(out: Path, smooth: int) -> str:
         "# Figure 8 and Table 2 at this machine's budget",
         "",
         f"Command: `{meta.get('command', 'python benchmarks/reproduce_figure8.py')}`; "
-        f"last rendered {date.today().isoformat()}; machine: {meta.get('machine', _machine())}.",
+        f"last rendered {date.today().isoformat()}; machine: "
+        f"{meta.get('machine', machine_description())}.",
         "",
         "Per structure: the maximum over evaluation points of the seed-mean evaluation return "
         "(the paper's Table 2 figure), the final evaluation and the area under the curve (mean "
@@ -373,18 +374,6 @@ class _quiet:
 
     def __exit__(self, *exc):
         return self._w.__exit__(*exc)
-
-
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores, {cpu}"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -426,6 +426,20 @@ class FolderLock:
 _PACKAGES = ("torch", "gymnasium", "mujoco", "numpy", "tslearn", "networkx", "pydantic", "optuna")
 
 
+def machine_description() -> str:
+    """``"<cores> cores, <CPU model>"``: what a measured figure was measured on (machines of
+    one kind differ in speed, so reports name the CPU)."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{os.cpu_count()} cores, {cpu}"
+
+
 def provenance(spec: Spec, argv: Sequence[str] | None = None, **extra: Any) -> dict[str, Any]:
     """What produced an artifact: version, command line, seed, packages, machine, time."""
     versions = {}
@@ -442,6 +456,7 @@ def provenance(spec: Spec, argv: Sequence[str] | None = None, **extra: Any) -> d
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "python": sys.version.split()[0],
         "platform": platform.platform(),
+        "machine": machine_description(),
         "packages": versions,
         **extra,
     }

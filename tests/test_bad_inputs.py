@@ -335,39 +335,34 @@ ODD_VALUE_CASES = [
 ]
 
 
+def _train_env(env: str, tmp_path, capsys) -> tuple[int, str, str]:
+    """``train`` 20 steps of the env the YAML mapping ``env`` names, with a tiny network."""
+    spec = write_spec(
+        tmp_path,
+        f"env: {env}\nnetwork: {{trunk: [8], module_hidden: [4]}}\nagent: {{buffer_size: 100}}\n",
+    )
+    result = run_cli(["train", spec, "--out", tmp_path / "t", "--steps", "20", "-q"], capsys)
+    assert not (tmp_path / "t" / "summary.json").exists()  # never a finished run
+    return result
+
+
 @pytest.mark.parametrize("case", ODD_VALUE_CASES, ids=[c[0] for c in ODD_VALUE_CASES])
 def test_env_that_returns_odd_values(case, tmp_path, capsys):
     _, kwargs, words = case
-    spec = write_spec(
-        tmp_path,
-        "env: {id: 'envs_for_tests:OddValuesEnv', kwargs: " + kwargs + "}\n"
-        "network: {trunk: [8], module_hidden: [4]}\nagent: {buffer_size: 100}\n",
-    )
-    args = ["train", spec, "--out", tmp_path / "t", "--steps", "20", "-q"]
-    _assert_clean(*run_cli(args, capsys), ["OddValuesEnv", *words])
-    assert not (tmp_path / "t" / "summary.json").exists()
+    env = "{id: 'envs_for_tests:OddValuesEnv', kwargs: " + kwargs + "}"
+    _assert_clean(*_train_env(env, tmp_path, capsys), ["OddValuesEnv", *words])
 
 
 def test_env_that_exits_the_interpreter_is_an_error_not_a_success(tmp_path, capsys):
-    spec = write_spec(
-        tmp_path,
-        "env: {id: 'envs_for_tests:ExitingEnv'}\n"
-        "network: {trunk: [8], module_hidden: [4]}\nagent: {buffer_size: 100}\n",
-    )
-    args = ["train", spec, "--out", tmp_path / "t", "--steps", "20", "-q"]
-    _assert_clean(*run_cli(args, capsys), ["ExitingEnv", "called sys.exit(0) in step 5"])
+    result = _train_env("{id: 'envs_for_tests:ExitingEnv'}", tmp_path, capsys)
+    _assert_clean(*result, ["ExitingEnv", "called sys.exit(0) in step 5"])
 
 
 @pytest.mark.parametrize("case", RUN_CASES, ids=[c[0] for c in RUN_CASES])
 def test_env_that_fails_when_stepped(case, tmp_path, capsys):
     _, fault, words = case
-    spec = write_spec(
-        tmp_path,
-        "env: {id: 'envs_for_tests:StepRaisesEnv', kwargs: {fault: " + fault + "}}\n"
-        "network: {trunk: [8], module_hidden: [4]}\nagent: {buffer_size: 100}\n",
-    )
-    args = ["train", spec, "--out", tmp_path / "t", "--steps", "20", "-q"]
-    _assert_clean(*run_cli(args, capsys), words)
+    env = "{id: 'envs_for_tests:StepRaisesEnv', kwargs: {fault: " + fault + "}}"
+    _assert_clean(*_train_env(env, tmp_path, capsys), words)
 
 
 # --- structure files: through `show` (the file alone) and `train` (against the env) --------
