@@ -338,7 +338,17 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "learning")
     parser.add_argument("--render", action="store_true", help="only re-render from --out")
+    parser.add_argument(
+        "--sides",
+        default=",".join(SIDES),
+        help="which learners to run (comma-separated; a side already in --out/seeds is kept): "
+        "e.g. posetsearch alone, with --set overrides that Tianshou's side does not read "
+        "(agent.target_reduction, agent.grad_clip) and its finished runs copied in",
+    )
     args = parser.parse_args()
+    sides = [x for x in args.sides.split(",") if x]
+    if not sides or set(sides) - set(SIDES):
+        parser.error(f"--sides: choose from {', '.join(SIDES)}")
     for name in ("steps", "seeds", "every", "games", "workers"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be at least 1")
@@ -384,7 +394,7 @@ def main() -> None:
     jobs = [
         (side, args.spec, args.overrides, seed, args.steps, args.every, args.games, str(out))
         for seed in seeds
-        for side in SIDES
+        for side in sides
         if not (out / "seeds" / f"{side}_seed{seed}.json").exists()
     ]
     print(f"bench_learning: {len(jobs)} runs on {args.workers} workers into {out}", flush=True)
