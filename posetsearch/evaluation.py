@@ -74,7 +74,7 @@ def load_policy(run_dir: Path, which: Which = "best", device: str = "cpu") -> Lo
     from .envs.discretise import DiscretiseActions
     from .envs.make import make_env
     from .planner import make_plan
-    from .runs import load_checkpoint
+    from .runs import load_checkpoint_and_source
     from .spec import load_spec
     from .structure import Structure
     from .trainer_plan import resolve_device
@@ -86,9 +86,7 @@ def load_policy(run_dir: Path, which: Which = "best", device: str = "cpu") -> Lo
     spec = load_spec(Path(run_dir) / "spec.resolved.yaml")
     spec = spec.model_copy(update={"device": "cpu"})
     modules = make_plan(spec).modules
-    state, notes = load_checkpoint(path)
-    if any("previous copy" in n for n in notes):
-        path = path.with_name(path.name + ".prev")
+    state, notes, path = load_checkpoint_and_source(path)
     try:
         levels = tuple(tuple(level) for level in state["structure"])
         structure = Structure(levels, bool(state.get("independent", False)), label="trained")

@@ -182,6 +182,12 @@ def load_checkpoint(path: Path) -> tuple[Any, list[str]]:
     A file whose sha256 does not match its sidecar is reported and skipped. Raises
     :class:`RunFolderError` when neither is intact.
     """
+    state, warnings, _source = load_checkpoint_and_source(path)
+    return state, warnings
+
+
+def load_checkpoint_and_source(path: Path) -> tuple[Any, list[str], Path]:
+    """:func:`load_checkpoint`, and the file it read (``path`` or its ``.prev``)."""
     import torch
 
     path = Path(path)
@@ -207,7 +213,7 @@ def load_checkpoint(path: Path) -> tuple[Any, list[str]]:
         if candidate != path:
             missing = "is missing" if not path.exists() else "is not intact"
             warnings.append(f"{path.name} {missing}; used its previous copy {candidate.name}")
-        return state, warnings
+        return state, warnings, candidate
     raise RunFolderError(
         "no intact checkpoint to resume from" + (f" ({'; '.join(warnings)})" if warnings else ""),
         where=str(path),
