@@ -259,3 +259,43 @@ def test_the_autograd_update_on_cuda(compile):
     batch = ReplaySamples(*[t.cuda() if t is not None else None for t in _batches([17] * 3, 1)[0]])
     losses = [float(learner.update(batch)) for _ in range(30)]
     assert losses[-1] < losses[0]
+
+
+BIAS_FREE = [
+    "parallel",
+    "two-levels-unequal-bins",
+    "independent",
+    "three-levels-two-hidden",
+    "three-levels-noisy-modules-only",
+    "independent-noisy-modules-only",
+]
+
+
+@pytest.mark.parametrize("name", BIAS_FREE)
+def test_bias_free_modules_stay_bias_free_and_both_engines_agree(name):
+    """network.module_bias false (the authors' module layers, x W only): after updates the
+    modules' biases are still exactly zero on both engines, the trunk's have moved, and the
+    manual path trains as the autograd reference does."""
+    net = network(name, module_bias=False)
+    noisy = bool(NETWORKS[name][3])
+    manual = DoubleDQNLearner(copy.deepcopy(net), _agent("manual", noisy), seed=3)
+    reference = DoubleDQNLearner(copy.deepcopy(net), _agent("autograd", noisy), seed=3)
+    trunk_before = [layer.bias.detach().clone() for layer in net.trunk]
+    train_side_by_side(manual, reference, _batches(NETWORKS[name][1], 6), rtol=1e-3, atol=1e-5)
+    for learner in (manual, reference):
+        for bias in learner.online.module_biases():
+            assert torch.count_nonzero(bias) == 0
+        for before, layer in zip(trunk_before, learner.online.trunk, strict=True):
+            assert not torch.equal(before, layer.bias)
+    with_bias = network(name)
+    assert any(torch.count_nonzero(b) > 0 for b in with_bias.module_biases())
+
+
+def test_module_bias_false_with_noisy_biases_is_refused_by_the_spec():
+    from pydantic import ValidationError
+
+    from posetsearch.spec import NetworkSpec
+
+    with pytest.raises(ValidationError, match="noisy_bias false"):
+        NetworkSpec(module_bias=False, noisy_bias=True)
+    assert NetworkSpec(module_bias=False).module_bias is False

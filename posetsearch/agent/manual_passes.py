@@ -108,6 +108,13 @@ class ManualPasses:
         self._first_slots = dense_slots(online.first)
         self._reads_slots = [(next(grads), next(grads) if r.noisy else None) for r in online.reads]
         self._layer_slots = [dense_slots(layer) for layer in online.layers]
+        # bias-free modules (network.module_bias false): their bias gradients are zeroed
+        # after every backward pass, before clipping, so the biases stay at zero through Adam
+        self._held_at_zero = (
+            []
+            if online.module_bias
+            else [self._first_slots[0][1], *(slots[0][1] for slots in self._layer_slots)]
+        )
         # Every 2-D layer's bias as its weight's last row, and a column of ones after each
         # layer's input (the observations, each trunk layer's output, in the fixed passes'
         # buffers, fixed_pass.py): addmm spends a pass over its output putting the bias there
@@ -306,6 +313,8 @@ class ManualPasses:
             self._backward_trunk(b, self._w_on.trunk, on.trunk_inputs, on.trunk_out, d_trunk)
             self._sigma_grads()
         self._on = self._q_on = self._q_tg = None  # the activations are not kept between updates
+        for grad in self._held_at_zero:
+            grad.zero_()
         return loss, self.grads
 
     def _backward_head(

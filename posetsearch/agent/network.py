@@ -200,6 +200,7 @@ class BranchingQNetwork(nn.Module):
         noisy_bias: bool = False,
         layer_norm: bool = False,
         dueling: bool = False,
+        module_bias: bool = True,
     ) -> None:
         super().__init__()
         if dueling and not module_hidden:
@@ -279,6 +280,19 @@ class BranchingQNetwork(nn.Module):
         self.value = Dense(module_hidden[-1], 1, groups=self.m) if dueling else None
         self._noise: torch.Tensor | None = None
         self._noise_flat()
+        # the authors' module layers compute x W with no bias: held at zero, no gradient
+        # (autograd: requires_grad off; the manual passes zero their slots, manual_passes.py)
+        self.module_bias = module_bias
+        if not module_bias:
+            with torch.no_grad():
+                for bias in self.module_biases():
+                    bias.zero_()
+                    bias.requires_grad_(False)
+
+    def module_biases(self) -> list[nn.Parameter]:
+        """The biases of the action modules' own layers (the first module layer and those
+        after it; the trunk's and the dueling value stream's are not the modules')."""
+        return [self.first.bias, *(layer.bias for layer in self.layers)]
 
     def _apply(
         self, fn: Callable[[torch.Tensor], torch.Tensor], recurse: bool = True

@@ -173,6 +173,7 @@ def build_network(
         noisy_bias=network.noisy_bias,
         layer_norm=network.layer_norm,
         dueling=network.dueling,
+        module_bias=network.module_bias,
     )
 
 

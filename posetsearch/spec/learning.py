@@ -42,6 +42,13 @@ class NetworkSpec(Section):
         description="noisy-ddqn only: noisy biases too. false: noise on the weights only (the "
         "authors' code); true: weights and biases (Fortunato et al.).",
     )
+    module_bias: bool = Field(
+        default=True,
+        description="false: the action modules' layers have no bias at all, noisy or plain "
+        "(the authors' noisy layers: x W only); the biases are held at zero and get no "
+        "gradient. Biases change which hidden units die, which is what tells the modules' "
+        "sigma spreads apart (docs/concepts.md section 9). Needs noisy_bias false.",
+    )
     layer_norm: bool = Field(
         default=False,
         description="A LayerNorm after every trunk layer's ReLU (not in the paper). Only "
@@ -53,6 +60,15 @@ class NetworkSpec(Section):
         "A - mean(A), V from the module's last hidden layer. Needs module_hidden. Only "
         "agent.engine autograd trains it; auto picks autograd.",
     )
+
+    @model_validator(mode="after")
+    def _check_biases(self) -> NetworkSpec:
+        if not self.module_bias and self.noisy_bias:
+            raise ValueError(
+                "module_bias false (no bias in the modules) cannot have noisy biases: set "
+                "noisy_bias false"
+            )
+        return self
 
     def autograd_only(self) -> list[str]:
         """The options set here that only the autograd update trains (no hand-written

@@ -137,6 +137,7 @@ class Spec(Section):
             "noisy_sigma0": self.network.noisy_sigma0 if noisy else None,
             "layer_norm": self.network.layer_norm,
             "dueling": self.network.dueling,
+            "module_bias": self.network.module_bias,
         }
 
     def probe_agent(self) -> AgentSpec:

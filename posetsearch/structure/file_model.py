@@ -95,6 +95,9 @@ class FileNetwork(_FileModel):
     )
     noisy_trunk: bool | None = Field(default=None, description="Noisy layers in the trunk too.")
     noisy_bias: bool | None = Field(default=None, description="Noisy biases (not only weights).")
+    module_bias: bool | None = Field(
+        default=None, description="false: the action modules' layers have no bias (x W only)."
+    )
     layer_norm: bool | None = Field(default=None, description="A LayerNorm after each trunk layer.")
     dueling: bool | None = Field(
         default=None, description="A dueling head per module: Q = V + A - mean(A)."
