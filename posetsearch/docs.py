@@ -1,7 +1,8 @@
-"""Reference documentation generated from the code, so the README cannot drift from it.
+"""Reference documentation generated from the code, so the docs cannot drift from it.
 
-``python -m posetsearch.docs`` prints the spec reference that README.md embeds, and
-``python -m posetsearch.docs --write`` updates README.md; a test checks that they agree.
+``python -m posetsearch.docs`` prints the spec reference that ``docs/spec-reference.md``
+embeds, and ``python -m posetsearch.docs --write`` updates that page; a test checks that they
+agree.
 """
 
 from __future__ import annotations
@@ -59,8 +60,11 @@ def spec_reference_markdown() -> str:
     return "\n".join([START, "", *out, END])
 
 
-def update_readme(path: str = "README.md") -> None:
-    """Replace the README's generated block with the current reference."""
+PAGE = "docs/spec-reference.md"
+
+
+def update_page(path: str = PAGE) -> None:
+    """Replace the page's generated block with the current reference."""
     from pathlib import Path
 
     readme = Path(path)
@@ -73,6 +77,6 @@ if __name__ == "__main__":
     import sys
 
     if sys.argv[1:] == ["--write"]:
-        update_readme()
+        update_page()
     else:
         print(spec_reference_markdown())

@@ -75,7 +75,7 @@ def export_run(
     # into its outputs with ``out=``, which a caller with grad mode on could not run
     with torch.inference_mode(False), torch.enable_grad():
         if fmt == "torchscript":
-            with warnings.catch_warnings():  # its deprecation is said in --help and the README
+            with warnings.catch_warnings():  # deprecated: said in --help and docs/commands.md
                 warnings.simplefilter("ignore", DeprecationWarning)
                 program = torch.jit.trace(module, example, check_trace=False)
             run = program

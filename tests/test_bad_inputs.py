@@ -442,7 +442,7 @@ def test_bad_structure_file(case, tmp_path, capsys):
     _assert_clean(*run_cli(["show", path], capsys), words)
 
 
-# the refusals JSON Schema cannot express (README, "The structure file": rules for readers)
+# the refusals JSON Schema cannot express (docs/structure-file.md: rules for readers)
 NOT_IN_THE_SCHEMA = {
     "structure/unknown-module-in-levels",
     "structure/duplicate-module-name",

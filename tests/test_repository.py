@@ -54,3 +54,28 @@ def test_the_method_page_the_code_points_at_is_there():
             body = (ROOT / name).read_text(encoding="utf-8", errors="ignore")
             cited |= set(re.findall(r"docs/concepts\.md sections? (\d)", body))
     assert cited and cited <= set(sections), cited
+
+
+def test_the_docs_site_builds_strict(tmp_path):
+    """``mkdocs build --strict``: a broken link, a page missing from the nav or a stale
+    generated page (the CLI's, the API's) fails here."""
+    import os
+    import sys
+
+    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(tmp_path / "site")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    built = {p.parent.name for p in (tmp_path / "site").glob("*/index.html")}
+    pages = {p.stem for p in (ROOT / "docs").glob("*.md")} - {"index"}
+    assert pages <= built, pages - built
+    assert "posetsearch infer" in (tmp_path / "site" / "cli" / "index.html").read_text()
+
+
+def test_the_readme_stays_short():
+    assert len((ROOT / "README.md").read_text(encoding="utf-8").splitlines()) <= 250

@@ -185,12 +185,12 @@ def test_any_override_is_a_valid_spec_or_a_clean_error(tmp_path_factory, section
         assert isinstance(spec, Spec)
 
 
-def test_readme_spec_reference_is_generated_from_the_models():
+def test_the_spec_reference_page_is_generated_from_the_models():
     from conftest import ROOT
 
-    from posetsearch.docs import spec_reference_markdown
+    from posetsearch.docs import PAGE, spec_reference_markdown
 
-    assert spec_reference_markdown() in (ROOT / "README.md").read_text(encoding="utf-8")
+    assert spec_reference_markdown() in (ROOT / PAGE).read_text(encoding="utf-8")
 
 
 @pytest.mark.parametrize("name", ["hopper", "walker", "halfcheetah", "humanoid", "quickstart"])

@@ -1,6 +1,6 @@
 """The YAML spec: pydantic models, safe loading with line numbers, and ``--set`` overrides.
 
-Every field says what it does where it is defined; ``posetsearch schema spec`` and the README's
+Every field says what it does where it is defined; ``posetsearch schema spec`` and the docs' spec
 reference come from these descriptions. Config is data: nothing here evaluates a string.
 One module per part: ``base`` (what every section shares), ``environment``, ``learning``,
 ``probing``, ``search``, ``root`` (the whole spec) and ``loading``.

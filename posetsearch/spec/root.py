@@ -37,7 +37,7 @@ class Spec(Section):
     executor: Literal["local", "ray"] = Field(
         default="local",
         description="Where independent runs go: local worker processes, or tasks on a Ray "
-        "cluster (pip install 'posetsearch[ray]'; README 'On a cluster').",
+        "cluster (pip install 'posetsearch[ray]'; docs/cluster.md).",
     )
     ray_address: str | None = Field(
         default=None,

@@ -1,5 +1,6 @@
-# Humanoid-v5 in the paper's setting (docs/concepts.md sections 2-5, 8); README 'Whose choice is each
-# default' says which settings are the paper's text, which the authors' code, which ours.
+# Humanoid-v5 in the paper's setting (docs/concepts.md sections 2-5, 8); docs/how-it-works.md
+# ('Whose choice is each default') says which settings are the paper's text, which the
+# authors' code, which ours.
 name: humanoid
 seed: 0
 env:
@@ -20,7 +21,7 @@ agent:
   epsilon:
     points: [[0, 1.0], [10000, 0.1], [100000, 0.01]]
   noisy_epsilon: {start: 0.1, end: 0.01, decay_steps: 10000}  # u_sigma runs (noisy-ddqn)
-  grad_clip: 10.0            # the authors ran none; README: clipping kept the paper's answer
+  grad_clip: 10.0            # the authors ran none; docs/how-it-works.md: clipping kept the paper's answer
   bootstrap_truncation: true # ours (docs/concepts.md section 3); the authors stored time limits as terminal
 train:
   steps: 1_000_000

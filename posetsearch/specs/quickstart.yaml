@@ -1,6 +1,6 @@
 # The newcomer's first inference: Hopper-v5 at the paper's setting (the network, the
 # authors' exploration, the stop rule S = 1.5 IS after 350 warm-up episodes, n = 3 runs).
-# Its stage 1 is specs/hopper.yaml's, so the README's Table 5 study (five seeds) says how
+# Its stage 1 is specs/hopper.yaml's, so the Table 5 study (docs/reproducing.md) (five seeds) says how
 # often it finds the paper's Hopper answer {foot_joint} > {thigh_joint, leg_joint}. Runs needed
 # 26k-160k steps to reach S in the study: the earlier quickstart's 30k-step guard stopped them first.
 name: quickstart
@@ -23,7 +23,7 @@ agent:
   epsilon:
     points: [[0, 1.0], [10000, 0.1], [100000, 0.01]]
   noisy_epsilon: {start: 0.1, end: 0.01, decay_steps: 10000}  # u_sigma runs (noisy-ddqn)
-  grad_clip: 10.0            # the authors ran none; README: clipping kept the paper's answer
+  grad_clip: 10.0            # the authors ran none; docs/how-it-works.md: clipping kept the paper's answer
   bootstrap_truncation: true # ours (docs/concepts.md section 3); the authors stored time limits as terminal
 train:
   steps: 100_000

@@ -36,7 +36,8 @@ def run_tune(
 
     if spec.search is None:
         raise SpecError(
-            "the spec has no search section; add one (see the README)", where=spec.where("search")
+            "the spec has no search section; add one (see docs/tuning.md)",
+            where=spec.where("search"),
         )
     if workers < 1:
         raise PosetsearchError("must be at least 1", where="--workers")
