@@ -1,0 +1,90 @@
+"""Fill the measured blocks of README.md and docs/reproducing.md from the studies' own
+outputs in ``benchmarks/results/``, so that no figure is typed by hand.
+
+    python benchmarks/update_docs.py
+
+- ``<!-- learning:start/end -->``: ``bench_learning.py``'s runs (``results/learning/`` with
+  the shipped spec, ``results/learning-matched/`` with Tianshou's target and no clipping):
+  the evaluation return at a few steps, mean [95% bootstrap interval] over seeds;
+- ``<!-- figure8:start/end -->``: ``reproduce_figure8.py``'s ``figure8.md`` (the README gets
+  its per-structure tables, the reproduction page all of it and the figure, copied to
+  ``docs/images/``).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+STEPS = (20_000, 50_000, 80_000, 100_000)
+SIDES = (
+    ("learning", "posetsearch", "posetsearch (shipped spec)"),
+    ("learning-matched", "posetsearch", "posetsearch (Tianshou's mean target, no clip)"),
+    ("learning", "tianshou", "Tianshou BDQN"),
+)
+
+
+def _replace(text: str, name: str, block: str) -> str:
+    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+    if start not in text:
+        return text
+    i, j = text.index(start) + len(start), text.index(end)
+    return text[:i] + "\n" + block.strip("\n") + "\n" + text[j:]
+
+
+def learning_block() -> str:
+    from posetsearch.seed_stats import interval
+
+    rows = []
+    for folder, side, label in SIDES:
+        runs = [json.loads(p.read_text()) for p in (RESULTS / folder / "seeds").glob(f"{side}_*")]
+        if not runs:
+            continue
+        cells = []
+        for step in STEPS:
+            values = [r for run in runs for s, r in run["evaluations"] if s == step]
+            cells.append(interval(values).text(0) if values else "-")
+        rows.append(f"| {label} | {len(runs)} | " + " | ".join(cells) + " |")
+    head = "| learner | seeds | " + " | ".join(f"{s // 1000}k steps" for s in STEPS) + " |"
+    return "\n".join([head, "|---|---:|" + "---:|" * len(STEPS), *rows])
+
+
+def figure8_blocks() -> tuple[str, str]:
+    md = RESULTS / "figure8" / "figure8.md"
+    if not md.exists():
+        return "Not measured yet.", "Not measured yet."
+    text = md.read_text()
+    body = text[text.index("\n## ") + 1 :] if "\n## " in text else text
+    body = body.replace("![Figure 8](figure8.png)", "![Figure 8](images/figure8.png)")
+    png = RESULTS / "figure8" / "figure8.png"
+    if png.exists():
+        shutil.copyfile(png, ROOT / "docs" / "images" / "figure8.png")
+    # the README: each env's heading line, budget line and per-structure table only
+    short = []
+    for section in re.split(r"\n(?=## )", body):
+        lines = section.strip().splitlines()
+        if not lines or not lines[0].startswith("## ") or lines[0].startswith("## Against"):
+            continue
+        table = [ln for ln in lines if ln.startswith("|")][:8]
+        order = [ln for ln in lines if ln.startswith("Paper's order")]
+        short += [f"**{lines[0][3:]}**", "", *table, "", *order, ""]
+    header = text.splitlines()[2] if len(text.splitlines()) > 2 else ""
+    return "\n".join([header, "", *short]), "\n".join([header, "", body.replace("\n## ", "\n### ")])
+
+
+def main() -> None:
+    learning = learning_block()
+    readme_f8, page_f8 = figure8_blocks()
+    for path, f8 in ((ROOT / "README.md", readme_f8), (ROOT / "docs" / "reproducing.md", page_f8)):
+        text = path.read_text(encoding="utf-8")
+        text = _replace(_replace(text, "learning", learning), "figure8", f8)
+        path.write_text(text, encoding="utf-8")
+        print(f"updated {path.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()
