@@ -79,3 +79,18 @@ def test_the_docs_site_builds_strict(tmp_path):
 
 def test_the_readme_stays_short():
     assert len((ROOT / "README.md").read_text(encoding="utf-8").splitlines()) <= 250
+
+
+def test_the_structure_file_page_consumer_runs_on_a_real_file(tmp_path, monkeypatch, capsys):
+    import json
+
+    from conftest import good_file
+
+    text = (ROOT / "docs" / "structure-file.md").read_text(encoding="utf-8")
+    code = re.findall(r"```python\n(.*?)```", text, flags=re.S)[-1]
+    (tmp_path / "structure.json").write_text(json.dumps(good_file()), encoding="utf-8")
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "structure-file.md", "exec"), {})
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "0 foot_joint reads the trunk only"
+    assert "1 thigh_joint reads ['foot_joint']" in out
