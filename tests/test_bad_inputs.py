@@ -227,6 +227,12 @@ SPEC_CASES = [
         ["cluster.episodes", "0 <= start < end <= 1"],
     ),
     (
+        "spec/bias-free-modules-with-noisy-biases",
+        HOPPER + "network: {module_bias: false, noisy_bias: true}\n",
+        [],
+        ["network", "noisy_bias false", ":2"],
+    ),
+    (
         "spec/nesting-bomb",
         HOPPER + "agent: {lr: " + "[" * 1000 + "]" * 1000 + "}\n",
         [],
