@@ -176,7 +176,10 @@ def infer(
     spec: SpecArg,
     out: OutOpt = None,
     workers: Annotated[
-        int | None, typer.Option("--workers", help="Worker processes (default min(n, cores)).")
+        int | None,
+        typer.Option(
+            "--workers", help="Worker processes (default: one per run, at most one per core)."
+        ),
     ] = None,
     seed: SeedOpt = None,
     device: DeviceOpt = None,
@@ -304,7 +307,10 @@ def compare(
     seeds: Annotated[int, typer.Option("--seeds", help="Seeds per structure.")] = 2,
     steps: Annotated[int | None, typer.Option("--steps", help="Override train.steps.")] = None,
     workers: Annotated[
-        int | None, typer.Option("--workers", help="Worker processes (default: cores).")
+        int | None,
+        typer.Option(
+            "--workers", help="Worker processes (default: one per run, at most one per core)."
+        ),
     ] = None,
     out: OutOpt = None,
     seed: SeedOpt = None,
@@ -339,7 +345,14 @@ def tune(
     trials: Annotated[
         int | None, typer.Option("--trials", help="Total finished trials (not per worker).")
     ] = None,
-    workers: Annotated[int, typer.Option("--workers", help="Local worker processes.")] = 1,
+    workers: Annotated[
+        int,
+        typer.Option(
+            "--workers",
+            help="Local worker processes, one trial each (default 1: a study is usually "
+            "shared by machines, each adding workers).",
+        ),
+    ] = 1,
     storage: Annotated[
         str | None,
         typer.Option("--storage", help="Optuna storage URL (default: out/study.db, SQLite)."),
