@@ -23,6 +23,7 @@ RESULTS = ROOT / "benchmarks" / "results"
 STEPS = (20_000, 50_000, 80_000, 100_000)
 SIDES = (
     ("learning", "posetsearch", "posetsearch (shipped spec)"),
+    ("learning-noclip", "posetsearch", "posetsearch (per-module target, no clip)"),
     ("learning-matched", "posetsearch", "posetsearch (Tianshou's mean target, no clip)"),
     ("learning", "tianshou", "Tianshou BDQN"),
 )
