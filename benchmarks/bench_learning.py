@@ -317,8 +317,9 @@ def _plot(by_side: dict, steps: list[int], meta: dict, path: Path) -> None:
     )
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    from posetsearch.reporting import save_figure
+
+    save_figure(fig, path)
 
 
 def main() -> None:
