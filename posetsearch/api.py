@@ -369,14 +369,18 @@ def export(
     fmt: str = "torchscript",
     device: str = "cpu",
     quiet: bool = True,
+    batch: bool = False,
 ) -> Path:
     """Write a training run's greedy policy (``posetsearch export``): observation in,
-    continuous action out, as TorchScript (``torch.jit.load``) or ``pt2``
-    (``torch.export.load(path).module()``), loadable with torch alone."""
+    continuous action out (with ``batch``: ``(B, I)`` in, ``(B, M)`` out, any B), as
+    TorchScript (``torch.jit.load``) or ``pt2`` (``torch.export.load(path).module()``),
+    loadable with torch alone."""
     from .policy_file import export_run
 
     if checkpoint not in ("best", "last"):
         raise PosetsearchError(f"{checkpoint!r}: choose best or last", where="--checkpoint")
     if fmt not in ("torchscript", "pt2"):
         raise PosetsearchError(f"{fmt!r}: choose torchscript or pt2", where="--format")
-    return export_run(Path(run_dir), Path(out), checkpoint, fmt, device, quiet)  # type: ignore[arg-type]
+    if not isinstance(batch, bool):
+        raise PosetsearchError(f"{batch!r}: give True or False", where="batch")
+    return export_run(Path(run_dir), Path(out), checkpoint, fmt, device, quiet, batch)  # type: ignore[arg-type]

@@ -256,20 +256,34 @@ def export(
     ] = "torchscript",
     device: PlayDeviceOpt = "cpu",
     quiet: QuietOpt = False,
+    batch: Annotated[
+        bool,
+        typer.Option(
+            "--batch",
+            help="The file takes a batch of observations (B, obs) and returns (B, actions), "
+            "any B, instead of one observation.",
+        ),
+    ] = False,
 ) -> None:
     """Write a trained policy as one file for torch alone: observation in, continuous
     action out (the file runs on the device it was exported on)."""
     from .api import export as run_export
 
-    path = run_export(run_dir, out, checkpoint, fmt, device, quiet)
+    path = run_export(run_dir, out, checkpoint, fmt, device, quiet, batch)
     load = (
         f"torch.jit.load({str(path)!r})"
         if fmt == "torchscript"
         else f"torch.export.load({str(path)!r}).module()"
     )
     emit(
-        f"wrote {path}: policy = {load}; action = policy(obs) "
-        "(one observation as a float tensor in, the continuous action out)"
+        f"wrote {path}: policy = {load}; "
+        + (
+            "actions = policy(obs) (a float tensor of observations, one per row, in; one "
+            "continuous action per row out)"
+            if batch
+            else "action = policy(obs) (one observation as a float tensor in, the continuous "
+            "action out)"
+        )
     )
 
 

@@ -2,10 +2,12 @@
 
 The file maps one observation (a float tensor of the env's observation shape) to the
 continuous action the greedy policy plays: per module the bin of highest Q, then that bin's
-value (``low + i (high - low) / (bins - 1)``). Two formats: TorchScript (``torch.jit.load``;
-deprecated from torch 2.10 on but still the most widely loadable, C++ included) and
-``torch.export``'s ExportedProgram (``torch.export.load(path).module()``), its successor.
-No posetsearch, gymnasium or MuJoCo is needed to run either.
+value (``low + i (high - low) / (bins - 1)``). With ``batch`` it maps a batch ``(B, I)`` of
+any size B to ``(B, M)`` instead (a vectorised env, an offline evaluation): an exported
+program has one input rank, so the two are separate files. Two formats: TorchScript
+(``torch.jit.load``; deprecated from torch 2.10 on but still the most widely loadable, C++
+included) and ``torch.export``'s ExportedProgram (``torch.export.load(path).module()``), its
+successor. No posetsearch, gymnasium or MuJoCo is needed to run either.
 """
 
 from __future__ import annotations
@@ -38,6 +40,15 @@ class GreedyContinuousPolicy(nn.Module):
         return self.table_MK.gather(1, bins_M.unsqueeze(1)).squeeze(1)
 
 
+class BatchedGreedyContinuousPolicy(GreedyContinuousPolicy):
+    """Observations ``(B, I)`` -> continuous actions ``(B, M)``, row by row the action of
+    :class:`GreedyContinuousPolicy`."""
+
+    def forward(self, obs_BI: torch.Tensor) -> torch.Tensor:
+        bins_BM = self.net(obs_BI.to(torch.float32)).argmax(dim=-1)
+        return self.table_MK.gather(1, bins_BM.transpose(0, 1)).transpose(0, 1)
+
+
 Format = Literal["torchscript", "pt2"]
 
 
@@ -48,10 +59,11 @@ def export_run(
     fmt: Format = "torchscript",
     device: str = "cpu",
     quiet: bool = True,
+    batch: bool = False,
 ) -> Path:
     """Write ``out``: the run's greedy policy traced (TorchScript) or exported
     (``torch.export``), checked against the network it came from on random observations
-    before it is kept."""
+    (with ``batch``, on batches of several sizes) before it is kept."""
     from .runs import atomic_write_bytes
 
     out = Path(out)
@@ -67,9 +79,11 @@ def export_run(
             f"posetsearch export: {policy.checkpoint.name} (step {policy.step:,}) as {fmt} on "
             f"{policy.device}, checked against the network on 8 random observations\n"
         )
-    example = torch.zeros(policy.obs_dim, device=policy.device)
+    # a batch example of 2 rows: a size of 1 would be taken for a constant by torch.export
+    example = torch.zeros((2, policy.obs_dim) if batch else policy.obs_dim, device=policy.device)
     table = torch.as_tensor(policy.table_MK).float().to(policy.device)
-    module = GreedyContinuousPolicy(policy.net, table).eval()
+    kind = BatchedGreedyContinuousPolicy if batch else GreedyContinuousPolicy
+    module = kind(policy.net, table).eval()
     module.requires_grad_(False)
     # traced with grad mode on: the network's in-place fast path (taken under no_grad) writes
     # into its outputs with ``out=``, which a caller with grad mode on could not run
@@ -80,11 +94,14 @@ def export_run(
                 program = torch.jit.trace(module, example, check_trace=False)
             run = program
         else:
-            program = torch.export.export(module, (example,))
+            dynamic = ({0: torch.export.Dim("batch", min=1, max=1 << 20)},) if batch else None
+            program = torch.export.export(module, (example,), dynamic_shapes=dynamic)
             run = program.module()
         generator = torch.Generator().manual_seed(0)
-        for _ in range(8):  # the file must act as the module does (no baked-in branch)
-            obs = torch.randn(example.shape, generator=generator).to(policy.device)
+        rows = (1, 3, 2, 17, 64, 5, 2, 1) if batch else (None,) * 8
+        for n in rows:  # the file must act as the module does (no baked-in branch or size)
+            shape = (n, policy.obs_dim) if batch else example.shape
+            obs = torch.randn(shape, generator=generator).to(policy.device)
             if not torch.equal(run(obs), module(obs)):
                 raise RuntimeError("the exported policy differs from the network it came from")
     buf = io.BytesIO()

@@ -127,3 +127,24 @@ def test_evaluate_records_a_video_per_episode(trained, tmp_path, capsys):
     files = sorted(videos.glob("*.mp4"))
     assert len(files) == 2 and all(f.stat().st_size > 1000 for f in files)
     assert f"videos in {videos}" in out
+
+
+@pytest.mark.parametrize("fmt", ["torchscript", "pt2"])
+def test_export_a_batched_policy(trained, tmp_path, capsys, fmt):
+    path = tmp_path / f"batch.{fmt}"
+    code, out, err = run_cli(
+        ["export", trained, "--out", path, "--format", fmt, "--batch", "-q"], capsys
+    )
+    assert code == 0, err
+    assert "one per row" in out
+    single_out = tmp_path / "single.pt"
+    assert run_cli(["export", trained, "--out", single_out, "-q"], capsys)[0] == 0
+    single = torch.jit.load(str(single_out))
+    batched = torch.jit.load(str(path)) if fmt == "torchscript" else None
+    if batched is None:
+        batched = torch.export.load(str(path)).module()
+    for rows in (1, 4, 33):  # any batch size, each row the action of the one-observation file
+        obs_BI = torch.randn(rows, 11)
+        actions = batched(obs_BI)
+        assert actions.shape == (rows, 3)
+        assert torch.equal(actions, torch.stack([single(o) for o in obs_BI]))
