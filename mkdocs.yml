@@ -27,6 +27,7 @@ nav:
   - Results:
       - Reproducing the paper: reproducing.md
       - Performance: performance.md
+      - Development record: development-record.md
   - Development:
       - Architecture: architecture.md
       - Contributing: contributing.md

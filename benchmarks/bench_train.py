@@ -24,7 +24,9 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -249,6 +251,42 @@ def positive(text: str) -> int:
     return value
 
 
+#: the implementations' names on the docs' Performance page
+DOC_LABELS = {
+    "plain": "plain reference",
+    "parallel": "manual, parallel",
+    "parallel autograd": "autograd, parallel",
+    "3 levels": "manual, 3 levels",
+    "3 levels autograd": "autograd, 3 levels",
+    "noisy parallel": "noisy, manual",
+    "noisy parallel autograd": "noisy, autograd",
+    "parallel autograd+inductor": "autograd + inductor, parallel",
+}
+
+
+def write_markdown(path: Path, rows: list[str], threads: int, peak: float) -> None:
+    """The table as the docs show it, headed by what produced it."""
+    from posetsearch.runs import atomic_write_text, machine_description
+
+    command = "python benchmarks/bench_train.py " + " ".join(sys.argv[1:])
+    head = (
+        f"`{command.strip()}` on {time.strftime('%Y-%m-%d')}, {machine_description()}, torch "
+        f"{torch.__version__}, {threads} threads, flush-denormal on for both sides, matmul peak "
+        f"{peak / 1e9:.0f} GFLOP/s. Every implementation runs in interleaved blocks, one block "
+        'of each per round, the order rotated every round; "x plain" is the median over '
+        "rounds of a block's steps/s over the plain reference's block of the same round, the "
+        "quartiles those ratios' quartiles; % of FLOP peak is the update-only rate x matmul "
+        "FLOPs per update over the measured matmul FLOP/s."
+    )
+    table = [
+        "| env | implementation | steps/s | x plain | quartiles | updates/s | % of FLOP peak |",
+        "|---|---|---:|---:|---:|---:|---:|",
+        *rows,
+    ]
+    atomic_write_text(path, "\n".join([head, "", *table]) + "\n")
+    print(f"wrote {path}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--envs", nargs="+", default=["Hopper-v5", "Walker2d-v5", "Humanoid-v5"])
@@ -265,6 +303,14 @@ def main() -> None:
         "--no-compile",
         action="store_true",
         help="leave out the torch.compile row (its first update compiles for ~15 s)",
+    )
+    p.add_argument(
+        "--markdown",
+        type=Path,
+        default=None,
+        help="also write the table as Markdown (with the command, date and machine) to this "
+        "file, e.g. benchmarks/results/bench_train.md, which benchmarks/update_docs.py puts "
+        "on the docs' Performance page",
     )
     args = p.parse_args()
     for env_id in args.envs:
@@ -291,6 +337,7 @@ def main() -> None:
     )
     print(header)
     print("-" * len(header))
+    md_rows: list[str] = []
     for env_id in args.envs:
         env = gym.make(env_id)
         obs_dim, m = env.observation_space.shape[0], env.action_space.shape[0]
@@ -336,6 +383,12 @@ def main() -> None:
                 f"{env_id:<13}{name:<38}{r:>9.0f}{ratio:>9}{spread:>12}{u:>8.0f}"
                 f"{100 * u * fl / peak:>7.1f}%"
             )
+            md_rows.append(
+                f"| {env_id} | {DOC_LABELS.get(label, name)} | {r:.0f} | {ratio} | {spread} | "
+                f"{u:.0f} | {100 * u * fl / peak:.1f}% |"
+            )
+    if args.markdown is not None:
+        write_markdown(args.markdown, md_rows, args.threads, peak)
     print(
         "\nx plain: median over blocks of a block's steps/s over the plain reference's block "
         "in the same round; range: their quartiles"

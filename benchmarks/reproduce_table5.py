@@ -196,6 +196,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="cluster and assess the finished inferences in --out again (no new stage 1)",
     )
+    parser.add_argument(
+        "--record",
+        type=Path,
+        default=ROOT / "benchmarks" / "results" / "table5",
+        help="where table5.md and table5.csv are also copied, kept in version control "
+        "(benchmarks/update_docs.py puts table5.md on the reproduction page)",
+    )
+    parser.add_argument("--no-record", action="store_true", help="do not copy the tables")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     if args.executor is not None:
@@ -239,8 +247,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     atomic_write_text(args.out / "table5.csv", buf.getvalue())
     machine = f"{platform.processor() or platform.machine()}, {platform.system()}"
     command = "python benchmarks/reproduce_table5.py " + " ".join(argv or sys.argv[1:])
-    atomic_write_text(args.out / "table5.md", markdown(rows, machine, command.strip()))
+    table = markdown(rows, machine, command.strip())
+    atomic_write_text(args.out / "table5.md", table)
     print(f"wrote {args.out / 'table5.md'} and table5.csv ({len(rows)} inferences)")
+    if not args.no_record:
+        args.record.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(args.record / "table5.md", table)
+        atomic_write_text(args.record / "table5.csv", buf.getvalue())
+        print(f"copied them to {args.record}")
     return 0
 
 

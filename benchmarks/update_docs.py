@@ -1,5 +1,6 @@
-"""Fill the measured blocks of README.md and docs/reproducing.md from the studies' own
-outputs in ``benchmarks/results/``, so that no figure is typed by hand.
+"""Fill the measured blocks of README.md, docs/reproducing.md and docs/performance.md from
+the studies' and benchmarks' own outputs in ``benchmarks/results/``, so that no figure is
+typed by hand.
 
     python benchmarks/update_docs.py
 
@@ -8,7 +9,10 @@ outputs in ``benchmarks/results/``, so that no figure is typed by hand.
   the evaluation return at a few steps, mean [95% bootstrap interval] over seeds;
 - ``<!-- figure8:start/end -->``: ``reproduce_figure8.py``'s ``figure8.md`` (the README gets
   its per-structure tables, the reproduction page all of it and the figure, copied to
-  ``docs/images/``).
+  ``docs/images/``);
+- ``<!-- table5:start/end -->``: ``reproduce_table5.py``'s ``table5.md`` (copied to
+  ``results/table5/`` by the study);
+- ``<!-- bench:start/end -->``: ``bench_train.py --markdown results/bench_train.md``.
 """
 
 from __future__ import annotations
@@ -61,9 +65,6 @@ def figure8_blocks() -> tuple[str, str]:
     text = md.read_text()
     body = text[text.index("\n## ") + 1 :] if "\n## " in text else text
     body = body.replace("![Figure 8](figure8.png)", "![Figure 8](images/figure8.png)")
-    png = RESULTS / "figure8" / "figure8.png"
-    if png.exists():
-        shutil.copyfile(png, ROOT / "docs" / "images" / "figure8.png")
     # the README: each env's heading line, budget line and per-structure table only
     short = []
     for section in re.split(r"\n(?=## )", body):
@@ -77,12 +78,39 @@ def figure8_blocks() -> tuple[str, str]:
     return "\n".join([header, "", *short]), "\n".join([header, "", body.replace("\n## ", "\n### ")])
 
 
-def main() -> None:
+def recorded(name: str) -> str:
+    """A tracked Markdown output, as it was written."""
+    path = RESULTS / name
+    return path.read_text(encoding="utf-8") if path.exists() else "Not measured yet."
+
+
+def rendered() -> dict[Path, str]:
+    """Each page's text with its measured blocks filled from the records (nothing written;
+    a test checks the pages equal it)."""
     learning = learning_block()
     readme_f8, page_f8 = figure8_blocks()
-    for path, f8 in ((ROOT / "README.md", readme_f8), (ROOT / "docs" / "reproducing.md", page_f8)):
+    pages = (
+        (ROOT / "README.md", {"learning": learning, "figure8": readme_f8}),
+        (
+            ROOT / "docs" / "reproducing.md",
+            {"learning": learning, "figure8": page_f8, "table5": recorded("table5/table5.md")},
+        ),
+        (ROOT / "docs" / "performance.md", {"bench": recorded("bench_train.md")}),
+    )
+    out = {}
+    for path, blocks in pages:
         text = path.read_text(encoding="utf-8")
-        text = _replace(_replace(text, "learning", learning), "figure8", f8)
+        for name, block in blocks.items():
+            text = _replace(text, name, block)
+        out[path] = text
+    return out
+
+
+def main() -> None:
+    png = RESULTS / "figure8" / "figure8.png"
+    if png.exists():
+        shutil.copyfile(png, ROOT / "docs" / "images" / "figure8.png")
+    for path, text in rendered().items():
         path.write_text(text, encoding="utf-8")
         print(f"updated {path.relative_to(ROOT)}")
 

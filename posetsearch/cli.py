@@ -233,8 +233,9 @@ def evaluate(
     device: PlayDeviceOpt = "cpu",
     quiet: QuietOpt = False,
 ) -> None:
-    """Play a trained run's greedy policy; print the mean and std return (each episode's
-    return on stderr as it ends, unless -q)."""
+    """Play a trained run's greedy policy; print the mean and std return.
+
+    Each episode's return goes to stderr as it ends, unless -q."""
     from .api import evaluate as run_evaluate
 
     result = run_evaluate(run_dir, episodes, checkpoint, video, seed, device, quiet)
@@ -265,8 +266,9 @@ def export(
         ),
     ] = False,
 ) -> None:
-    """Write a trained policy as one file for torch alone: observation in, continuous
-    action out (the file runs on the device it was exported on)."""
+    """Write a trained policy as one file for torch alone: observation in, action out.
+
+    The action is continuous; the file runs on the device it was exported on."""
     from .api import export as run_export
 
     path = run_export(run_dir, out, checkpoint, fmt, device, quiet, batch)

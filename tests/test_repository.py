@@ -94,3 +94,22 @@ def test_the_structure_file_page_consumer_runs_on_a_real_file(tmp_path, monkeypa
     out = capsys.readouterr().out.splitlines()
     assert out[0] == "0 foot_joint reads the trunk only"
     assert "1 thigh_joint reads ['foot_joint']" in out
+
+
+def test_the_measured_blocks_are_those_the_records_give():
+    """README.md, the reproduction and performance pages show what the tracked records in
+    benchmarks/results/ say (``python benchmarks/update_docs.py`` fills them): a figure
+    typed by hand, or a record added without updating the pages, fails here."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "update_docs", ROOT / "benchmarks" / "update_docs.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    stale = [
+        str(path.relative_to(ROOT))
+        for path, text in module.rendered().items()
+        if path.read_text(encoding="utf-8") != text
+    ]
+    assert not stale, f"run python benchmarks/update_docs.py: {stale} differ from the records"

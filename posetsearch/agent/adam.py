@@ -2,7 +2,7 @@
 
 ``torch.optim.Adam(fused=True).step()`` spends more time in Python (profiling hooks,
 regrouping tensors by device, building state lists) than in its kernel at the paper's sizes
-(the CHANGELOG has the measured split). This class keeps a real ``torch.optim.Adam`` for its
+(docs/development-record.md has the measured split). This class keeps a real ``torch.optim.Adam`` for its
 state and ``state_dict`` (so checkpoints stay standard) and calls the same fused kernel with
 lists built once. Given the gradients as one flat tensor too, it runs the kernel once over
 every parameter (each is made a view of one flat tensor, and so are Adam's moments), so the

@@ -34,7 +34,7 @@ def _flush_denormals_everywhere() -> None:
     """Flush denormal floats to zero in this process, before torch starts its threads.
 
     Adam's moments decay through the denormal range, where x86 arithmetic is several times
-    slower (the CHANGELOG has the measurement). Flushing changes nothing a DQN can notice. The
+    slower (docs/development-record.md has the measurement). Flushing changes nothing a DQN can notice. The
     flag is per thread and threads inherit it when they are created, so it is set when this
     module is imported, before the first parallel torch operation. It stays set for the
     process (a documented side effect).
