@@ -12,7 +12,8 @@ typed by hand.
   ``docs/images/``);
 - ``<!-- table5:start/end -->``: ``reproduce_table5.py``'s ``table5.md`` (copied to
   ``results/table5/`` by the study);
-- ``<!-- bench:start/end -->``: ``bench_train.py --markdown results/bench_train.md``.
+- ``<!-- bench:start/end -->``: ``bench_train.py --markdown results/bench_train.md``;
+- ``<!-- threads:start/end -->``: ``bench_threads.py --markdown results/bench_threads.md``.
 """
 
 from __future__ import annotations
@@ -95,7 +96,10 @@ def rendered() -> dict[Path, str]:
             ROOT / "docs" / "reproducing.md",
             {"learning": learning, "figure8": page_f8, "table5": recorded("table5/table5.md")},
         ),
-        (ROOT / "docs" / "performance.md", {"bench": recorded("bench_train.md")}),
+        (
+            ROOT / "docs" / "performance.md",
+            {"bench": recorded("bench_train.md"), "threads": recorded("bench_threads.md")},
+        ),
     )
     out = {}
     for path, blocks in pages:

@@ -153,11 +153,24 @@ class TrainResult:
                 f"({s.steps_per_second:.0f} training steps/s)",
                 f"  evaluation return: final {s.final_eval_return:.1f}, best "
                 + (f"{best:.1f}" if best is not None else "n/a"),
+                *([threads_line(s.threads)] if s.threads else []),
                 f"  outputs in {self.out_dir}: curve.csv, summary.json, checkpoint.pt (last), "
                 "best.pt (best evaluation)",
                 f"  play it: posetsearch evaluate {self.out_dir} --checkpoint best",
             ]
         )
+
+
+def threads_line(record: dict) -> str:
+    """What a run's summary says of its torch threads, in one line."""
+    chosen = record.get("chosen") or []
+    if not record.get("auto"):
+        return f"  torch threads: {record.get('cap')} (train.threads)"
+    counts = " -> ".join(str(n) for _, n in chosen) or "?"
+    return (
+        f"  torch threads: {counts} (train.threads: null: at most {record.get('cap')}, fewer "
+        "while other processes keep cores busy)"
+    )
 
 
 @contextlib.contextmanager

@@ -196,6 +196,7 @@ def train_run(
         seed=seed,
         device=str(trainer.device),
         engine=trainer.learner.engine,
+        threads=trainer.threads_record(),
         resumed_from_step=resumed_from,
         spec=spec.model_dump(mode="json"),
     )

@@ -74,5 +74,7 @@ class TrainSummary(_Summary):
     seed: int
     device: str | None = None
     engine: str | None = None
+    # the torch threads the run used: {"auto": ..., "cap": ..., "chosen": [[step, n], ...]}
+    threads: dict[str, Any] | None = None
     resumed_from_step: int | None = None
     spec: dict[str, Any] = {}

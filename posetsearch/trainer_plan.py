@@ -23,7 +23,9 @@ from .structure import Structure
 @dataclass(frozen=True)
 class TrainerPlan:
     """One run's environment, action modules, structure, network, agent (its ``engine``
-    resolved to ``manual`` or ``autograd``), device (resolved), seed and torch threads."""
+    resolved to ``manual`` or ``autograd``), device (resolved), seed and torch threads
+    (``auto_threads``: ``threads`` is a cap, lowered while other processes keep cores busy,
+    see agent/threads.py)."""
 
     env: EnvSpec
     modules: tuple[ModuleInfo, ...]
@@ -34,6 +36,7 @@ class TrainerPlan:
     seed: int
     threads: int | None = None
     eval_max_steps: int = 10_000  # an evaluation game still running then is cut
+    auto_threads: bool = False
 
     @property
     def engine(self) -> str:
@@ -59,7 +62,11 @@ def plan_trainer(
     threads: int | None = None,
 ) -> TrainerPlan:
     """The plan of one run of ``spec`` training ``structure``; ``agent`` replaces the spec's
-    (stage 1 trains ``spec.probe_agent()``)."""
+    (stage 1 trains ``spec.probe_agent()``). ``threads`` is the run's share of the cores when
+    the spec leaves ``train.threads`` open (all of them if not given): then the run chooses
+    its threads from the load, up to that share."""
+    import os
+
     agent = agent or spec.agent
     engine = choose_engine(agent.engine, agent.compile, spec.network.autograd_only())
     return TrainerPlan(
@@ -70,6 +77,7 @@ def plan_trainer(
         agent=agent.model_copy(update={"engine": engine}),
         device=resolve_device(spec.device),
         seed=int(seed),
-        threads=threads,
+        threads=spec.train.threads or threads or os.cpu_count() or 1,
         eval_max_steps=spec.train.eval_max_steps,
+        auto_threads=spec.train.threads is None,
     )

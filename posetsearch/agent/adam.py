@@ -1,13 +1,13 @@
 """Adam's step without the optimiser's per-call Python work.
 
-``torch.optim.Adam(fused=True).step()`` spends more time in Python (profiling hooks,
-regrouping tensors by device, building state lists) than in its kernel at the paper's sizes
-(docs/development-record.md has the measured split). This class keeps a real ``torch.optim.Adam`` for its
-state and ``state_dict`` (so checkpoints stay standard) and calls the same fused kernel with
-lists built once. Given the gradients as one flat tensor too, it runs the kernel once over
-every parameter (each is made a view of one flat tensor, and so are Adam's moments), so the
-kernel's per-tensor work is paid once. A test checks both match ``Adam.step`` bit for bit;
-where the kernel is missing it falls back to ``Adam.step``.
+``torch.optim.Adam(fused=True).step()`` spends more time in Python (profiling hooks, regrouping
+tensors by device, building state lists) than in its kernel at the paper's sizes
+(docs/development-record.md has the measured split). This class keeps a real ``torch.optim.Adam``
+for its state and ``state_dict`` (so checkpoints stay standard) and calls the same fused kernel with
+lists built once. Given the gradients as one flat tensor too, it runs the kernel once over every
+parameter (each is made a view of one flat tensor, and so are Adam's moments), so the kernel's
+per-tensor work is paid once. A test checks both match ``Adam.step`` bit for bit; where the kernel
+is missing it falls back to ``Adam.step``.
 """
 
 from __future__ import annotations

@@ -1,13 +1,13 @@
 """The update's passes over a fixed number of rows, every buffer and view made once.
 
-Why: the update runs the same passes every step (online over ``2B + 1`` rows, target over
-``B``, the online pass's backward over ``B``), and at the paper's sizes the per-step Python
-work of a pass (slicing, allocating its outputs, choosing a branch per level, collecting what
-the backward pass reads) is a large part of it (docs/development-record.md and
-benchmarks/bench_train.py have the measurements). Made once, a pass is a list of calls on tensors that already exist:
-the same products, in the same order, into buffers that stay. What the backward pass reads
-lives in those buffers until the next pass overwrites them, so a pass must finish its
-backward before it runs again (the update's order).
+Why: the update runs the same passes every step (online over ``2B + 1`` rows, target over ``B``, the
+online pass's backward over ``B``), and at the paper's sizes the per-step Python work of a pass
+(slicing, allocating its outputs, choosing a branch per level, collecting what the backward pass
+reads) is a large part of it (docs/development-record.md and benchmarks/bench_train.py have the
+measurements). Made once, a pass is a list of calls on tensors that already exist: the same
+products, in the same order, into buffers that stay. What the backward pass reads lives in those
+buffers until the next pass overwrites them, so a pass must finish its backward before it runs again
+(the update's order).
 
 For weights whose biases ride in their last row (manual_passes.py's fold; a noisy network's
 effective weights are such buffers, noisy_weights.py): the input and every trunk
@@ -41,8 +41,8 @@ def folded(w: torch.Tensor, b: torch.Tensor) -> torch.Tensor | None:
 
 #: A product over at most this many observation inputs (the first trunk layer's, forward and
 #: weight gradient) runs on one thread: MKL's two threads ran these thin products slower than
-#: one on this project's AMD machine, in the training loop (docs/development-record.md has the A/B); the
-#: results are bit-identical, as the threads split rows, not sums.
+#: one on this project's AMD machine, in the training loop (docs/development-record.md has the
+#: A/B); the results are bit-identical, as the threads split rows, not sums.
 FEW_INPUTS = 32
 
 

@@ -25,6 +25,7 @@ from ..trainer_plan import TrainerPlan
 from .learner import DoubleDQNLearner
 from .network import BranchingQNetwork
 from .replay import ReplayBuffer
+from .threads import ThreadChooser
 
 # 2: the network's action-module parameters are stacked over all modules (0.1.0 dev)
 CHECKPOINT_VERSION = 2
@@ -33,11 +34,11 @@ CHECKPOINT_VERSION = 2
 def _flush_denormals_everywhere() -> None:
     """Flush denormal floats to zero in this process, before torch starts its threads.
 
-    Adam's moments decay through the denormal range, where x86 arithmetic is several times
-    slower (docs/development-record.md has the measurement). Flushing changes nothing a DQN can notice. The
-    flag is per thread and threads inherit it when they are created, so it is set when this
-    module is imported, before the first parallel torch operation. It stays set for the
-    process (a documented side effect).
+    Adam's moments decay through the denormal range, where x86 arithmetic is several times slower
+    (docs/development-record.md has the measurement). Flushing changes nothing a DQN can notice. The
+    flag is per thread and threads inherit it when they are created, so it is set when this module
+    is imported, before the first parallel torch operation. It stays set for the process (a
+    documented side effect).
     """
     torch.set_flush_denormal(True)
 
@@ -228,7 +229,10 @@ class Trainer:
         self.modules = list(plan.modules)
         self.structure = structure = plan.structure
         self.seed = plan.seed
-        if plan.threads:
+        self.threads: ThreadChooser | None = None
+        if plan.auto_threads:
+            self.threads = ThreadChooser(plan.threads or 1)
+        elif plan.threads:
             torch.set_num_threads(plan.threads)
         torch.manual_seed(self.seed)
         random.seed(self.seed)
@@ -354,6 +358,8 @@ class Trainer:
         ``progress`` is anything with ``update(step, info)`` (see :mod:`posetsearch.progress`).
         """
         torch.set_flush_denormal(True)  # this thread; see _flush_denormals_everywhere
+        if self.threads is not None and not self.threads.threads:
+            self.threads.start(self.step)
         return self._run(steps, callbacks, eval_every, eval_games, progress)
 
     def _run(
@@ -405,6 +411,8 @@ class Trainer:
             obs = next_obs
             if done:
                 self.episode += 1
+                if self.threads is not None:
+                    self.threads.check(self.step)
                 episode = EpisodeInfo(self.episode, self.step, ep_return, ep_len)
                 ep_return, ep_len = 0.0, 0
                 if eval_every and self.episode % eval_every == 0:
@@ -504,6 +512,19 @@ class Trainer:
             ),
             where="training",
         )
+
+    def threads_record(self) -> dict:
+        """The torch threads this run used: chosen from the load (``auto``, each change as
+        ``[step, threads]``) or fixed by the plan."""
+        if self.threads is None:
+            return {"auto": False, "cap": self.plan.threads, "chosen": []}
+        busy = None if self.threads.busy is None else round(self.threads.busy, 2)
+        return {
+            "auto": True,
+            "cap": self.threads.cap,
+            "chosen": [list(change) for change in self.threads.changes],
+            "busy_elsewhere_last": busy,
+        }
 
     def train_seconds_so_far(self) -> float:
         """Training time (evaluation excluded) of the current ``run``, up to now."""

@@ -200,7 +200,12 @@ class TrainSpec(Section):
         "end an episode. MuJoCo's time limits (1,000 steps) end games first.",
     )
     threads: PosInt | None = Field(
-        default=None, description="torch CPU threads; null: all cores (split among workers)."
+        default=None,
+        description="torch CPU threads. null: the run's share of the cores (all of them, split "
+        "among a command's workers), fewer while other processes keep cores busy (read from "
+        "the kernel's CPU counters at the start and every 10 s; the run's summary.json records "
+        "each choice). Spinning threads on a loaded machine can slow a run several times over. "
+        "Fix it (e.g. 1) for results that are bit-identical across runs and resumes.",
     )
     checkpoint_minutes: Float = Field(
         default=5.0,
