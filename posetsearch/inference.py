@@ -356,7 +356,13 @@ def _infer_locked(
         plot_settling(settled, out_dir / "settling.png")
 
     plot_uncertainty(
-        mean_ML, std_ML, names, spec.probe.estimator, out_dir / "uncertainty.png", top_high
+        mean_ML,
+        std_ML,
+        names,
+        spec.probe.estimator,
+        out_dir / "uncertainty.png",
+        top_high,
+        stage1.dead_units,
     )
     plot_elbow(clustering, out_dir / "elbow.png")
     plot_structure(structure, file.uncertainty.per_module, out_dir / "structure.png")

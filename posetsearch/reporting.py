@@ -38,9 +38,17 @@ def plot_uncertainty(
     estimator: str,
     path: Path,
     highest_on_top: bool = False,
+    dead_units: Mapping[str, float] | None = None,
 ) -> None:
-    """Per-module uncertainty over training progress: mean and spread over runs (Fig. 3)."""
-    fig, ax = plt.subplots(figsize=(7, 4))
+    """Per-module uncertainty over training progress: mean and spread over runs (Fig. 3);
+    with ``dead_units``, beside it each module's fraction of hidden units never active in the
+    runs' last episode (the part of u_sigma that is not diffusion)."""
+    if dead_units:
+        fig, (ax, side) = plt.subplots(
+            1, 2, figsize=(9.5, 4), gridspec_kw={"width_ratios": [3, 1]}
+        )
+    else:
+        fig, ax = plt.subplots(figsize=(7, 4))
     x = np.linspace(0, 1, mean_ML.shape[1])
     for i, name in enumerate(names):
         line = ax.plot(x, mean_ML[i], label=name, lw=1.5)[0]
@@ -53,6 +61,16 @@ def plot_uncertainty(
     ax.set_title("module uncertainty, mean and std over runs")
     ax.legend(fontsize=7, ncol=2 if len(names) > 6 else 1)
     ax.grid(alpha=0.3)
+    if dead_units:
+        colors = [line.get_color() for line in ax.get_lines()]
+        values = [dead_units.get(n, 0.0) for n in names]
+        side.barh(range(len(names)), values, color=colors)
+        side.set_yticks(range(len(names)), names, fontsize=7)
+        side.invert_yaxis()
+        side.set_xlim(0, max(0.05, max(values) * 1.15))
+        side.set_xlabel("fraction never active")
+        side.set_title("dead hidden units,\nlast episode", fontsize=9)
+        side.grid(alpha=0.3, axis="x")
     save_figure(fig, path)
 
 

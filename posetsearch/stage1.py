@@ -40,6 +40,7 @@ def probe_run(
     """
     from .agent.trainer import Trainer
     from .probes import (
+        DeadUnitProbe,
         EpisodesStopRule,
         ScoreStopRule,
         SettledStopRule,
@@ -80,6 +81,12 @@ def probe_run(
         q_statistic=spec.probe.q_statistic,
         sigma_statistic=spec.probe.sigma_statistic,
     )
+    dead = DeadUnitProbe(
+        names,
+        initial_sigmas(trainer),
+        run_dir / "dead_units.csv",
+        resume_episodes=state["stage1"]["episodes"] if state else None,
+    )
     score = ScoreStopRule(spec.probe.warmup_episodes, spec.probe.k, spec.probe.score_window)
     rules: dict[str, Any] = {"score": score}
     if spec.probe.stop == "settled":
@@ -109,11 +116,12 @@ def probe_run(
     try:
         stats = trainer.run(
             spec.probe.max_steps - trainer.step,
-            [probe, *loggers, *rules.values(), checkpointer],
+            [probe, dead, *loggers, *rules.values(), checkpointer],
             progress=progress,
         )
     finally:
         probe.close()
+        dead.close()
         for logger in loggers:
             logger.close()
     stop_rule = rules.get(spec.probe.stop, score)
@@ -135,12 +143,35 @@ def probe_run(
         hit_budget=stopped_by == "budget",
         resumed_from_step=int(state["step"]) if state else None,
         note="; ".join([score.note, *notes]).strip("; "),
+        **dead.last(),
     )
     atomic_write_json(summary_path, summary.to_json())
     # a finished run is never resumed: its checkpoints (replay included) only cost disk
     for leftover in run_dir.glob("checkpoint.pt*"):
         leftover.unlink(missing_ok=True)
     return summary
+
+
+def initial_sigmas(trainer: Any) -> list[Any] | None:
+    """Each module's weight sigmas as a fresh network of the run's kind holds them (they are
+    set without randomness), flat; None for a network without noisy layers. The global torch
+    random state is put back, so the run's own stream is untouched."""
+    import torch
+
+    from .agent.trainer import build_network
+
+    if not trainer.net.noisy:
+        return None
+    plan = trainer.plan
+    obs_dim = int(trainer.env.observation_space.shape[0])
+    with torch.random.fork_rng(devices=[]):
+        fresh = build_network(
+            plan.network, plan.agent.algorithm, plan.modules, plan.structure, obs_dim
+        )
+    return [
+        torch.cat([t.reshape(-1) for t in fresh.module_layer_sigmas(i)]).detach()
+        for i in range(len(plan.modules))
+    ]
 
 
 def stage1_job(payload: dict[str, Any], progress: Any = None) -> ProbeRunSummary:
@@ -174,6 +205,14 @@ def read_series(path: Path, names: Sequence[str]) -> np.ndarray:
     return np.array(rows, dtype=np.float64).T.reshape(len(names), -1)
 
 
+def _mean_over_runs(values: Sequence[dict[str, float] | None]) -> dict[str, float] | None:
+    """Per module, the mean over the runs that recorded it (None when none did)."""
+    recorded = [v for v in values if v]
+    if not recorded:
+        return None
+    return {n: round(sum(v[n] for v in recorded) / len(recorded), 4) for n in recorded[0]}
+
+
 def stage1_report(spec: Spec, runs: Sequence[ProbeRunSummary]) -> FileStage1:
     """How stage 1's runs ended: by the stop rule, or at the step guard (``probe.max_steps``)
     before it; written into ``structure.json`` and shown by ``infer``."""
@@ -192,6 +231,8 @@ def stage1_report(spec: Spec, runs: Sequence[ProbeRunSummary]) -> FileStage1:
             f"'{spec.probe.stop}' ended them"
         )
     return FileStage1(
+        dead_units=_mean_over_runs([r.dead_units for r in runs]),
+        sigma_at_init=_mean_over_runs([r.sigma_at_init for r in runs]),
         stop_rule=spec.probe.stop,
         max_steps=spec.probe.max_steps,
         runs=len(runs),

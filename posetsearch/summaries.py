@@ -43,6 +43,9 @@ class ProbeRunSummary(_Summary):
     hit_budget: bool = False
     resumed_from_step: int | None = None
     note: str = ""
+    # per module, over the last episode: hidden units never active, weight sigmas at init
+    dead_units: dict[str, float] | None = None
+    sigma_at_init: dict[str, float] | None = None
 
 
 class Evaluation(_Summary):

@@ -68,9 +68,10 @@ def test_resume_after_kill_gives_the_same_series_and_structure(tmp_path, capsys)
     )
     assert code == 0, err
     for run in (0, 1):
-        a = (ref / "traces" / f"run_{run}" / "series.csv").read_text()
-        b = (out / "traces" / f"run_{run}" / "series.csv").read_text()
-        assert a == b, f"run {run} differs after resume"
+        for name in ("series.csv", "dead_units.csv"):
+            a = (ref / "traces" / f"run_{run}" / name).read_text()
+            b = (out / "traces" / f"run_{run}" / name).read_text()
+            assert a == b, f"run {run}'s {name} differs after resume"
     assert (out / "traces" / "run_0" / "summary.json").read_text() == run0_summary  # not rerun
     resumed = json.loads((out / "traces" / "run_1" / "summary.json").read_text())
     assert resumed["resumed_from_step"] and resumed["resumed_from_step"] < resumed["steps"]

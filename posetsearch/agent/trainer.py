@@ -54,6 +54,7 @@ class StepInfo:
     episode: int
     q_MK: torch.Tensor
     reward: float
+    obs: np.ndarray | None = None  # the observation acted on
 
 
 @dataclass
@@ -405,7 +406,7 @@ class Trainer:
             if self.step % agent.target_update == 0:
                 self.learner.sync_target()
             if callbacks:
-                info = StepInfo(self.step, self.episode, q_MK, float(reward))
+                info = StepInfo(self.step, self.episode, q_MK, float(reward), obs)
                 for cb in callbacks:
                     cb.on_step(self, info)
             obs = next_obs

@@ -153,6 +153,16 @@ class FileStage1(_FileModel):
     ended_by_stop_rule: int | None = Field(default=None, ge=0)
     reached_target: int | None = Field(default=None, ge=0, description="Runs that reached S.")
     warning: str | None = Field(default=None, description="Runs the stop rule never ended.")
+    dead_units: dict[str, float] | None = Field(
+        default=None,
+        description="Per module, the fraction of its hidden units that never activated over "
+        "a run's last episode (mean over runs).",
+    )
+    sigma_at_init: dict[str, float] | None = Field(
+        default=None,
+        description="Per module, the fraction of its weight sigmas still at their initial "
+        "value after a run's last episode (mean over runs; noisy networks only).",
+    )
 
 
 class FileProvenance(_FileModel):
