@@ -44,9 +44,7 @@ def plot_uncertainty(
     with ``dead_units``, beside it each module's fraction of hidden units never active in the
     runs' last episode (the part of u_sigma that is not diffusion)."""
     if dead_units:
-        fig, (ax, side) = plt.subplots(
-            1, 2, figsize=(9.5, 4), gridspec_kw={"width_ratios": [3, 1]}
-        )
+        fig, (ax, side) = plt.subplots(1, 2, figsize=(9.5, 4), gridspec_kw={"width_ratios": [3, 1]})
     else:
         fig, ax = plt.subplots(figsize=(7, 4))
     x = np.linspace(0, 1, mean_ML.shape[1])
