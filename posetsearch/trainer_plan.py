@@ -1,46 +1,27 @@
-"""What one training run will do, resolved before it starts: the Trainer's only input.
+"""What one training run will do, resolved from a spec before it starts.
 
 Why: the choices a run makes from a spec (which device ``auto`` means here, which update
-engine ``auto`` picks for this network, which agent a stage trains) used to be made inside
-the Trainer from the raw spec, so nothing could say in advance what a run would use. They
-are made here, once; the run's summary records the engine and device that ran.
+engine ``auto`` picks for this network, which agent a stage trains) are made here, once,
+and handed to the engine as its own frozen configs (:class:`posetsearch.agent.config.
+TrainerPlan`): the engine never reads the spec. The run's summary records the engine and
+device that ran.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import torch
 
+from .agent.config import TrainerPlan, as_agent_config, as_network_config
 from .agent.update import choose_engine
-from .envs.make import ModuleInfo
+from .envs.make import ModuleInfo, make_env
 from .errors import PosetsearchError
-from .spec import AgentSpec, EnvSpec, NetworkSpec, Spec
+from .spec import AgentSpec, Spec
 from .structure import Structure
 
-
-@dataclass(frozen=True)
-class TrainerPlan:
-    """One run's environment, action modules, structure, network, agent (its ``engine``
-    resolved to ``manual`` or ``autograd``), device (resolved), seed and torch threads
-    (``auto_threads``: ``threads`` is a cap, lowered while other processes keep cores busy,
-    see agent/threads.py)."""
-
-    env: EnvSpec
-    modules: tuple[ModuleInfo, ...]
-    structure: Structure
-    network: NetworkSpec
-    agent: AgentSpec
-    device: str
-    seed: int
-    threads: int | None = None
-    eval_max_steps: int = 10_000  # an evaluation game still running then is cut
-    auto_threads: bool = False
-
-    @property
-    def engine(self) -> str:
-        return self.agent.engine
+__all__ = ["TrainerPlan", "plan_trainer", "resolve_device"]
 
 
 def resolve_device(name: str) -> str:
@@ -70,11 +51,12 @@ def plan_trainer(
     agent = agent or spec.agent
     engine = choose_engine(agent.engine, agent.compile, spec.network.autograd_only())
     return TrainerPlan(
-        env=spec.env,
+        make_env=functools.partial(make_env, spec.env),
+        env_id=spec.env.id,
         modules=tuple(modules),
         structure=structure,
-        network=spec.network,
-        agent=agent.model_copy(update={"engine": engine}),
+        network=as_network_config(spec.network),
+        agent=as_agent_config(agent.model_copy(update={"engine": engine})),
         device=resolve_device(spec.device),
         seed=int(seed),
         threads=spec.train.threads or threads or os.cpu_count() or 1,

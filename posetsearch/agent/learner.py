@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from ..errors import TrainingError
-from ..spec import AgentSpec
+from .config import AgentConfig, as_agent_config
 from .network import BranchingQNetwork
 from .replay import ReplayBuffer, ReplaySamples
 from .update import make_update
@@ -25,7 +25,8 @@ class DoubleDQNLearner:
     """Online and target networks, the update (``agent.engine``: autograd or the hand-written
     manual path, see update.py), hard target copies."""
 
-    def __init__(self, online: BranchingQNetwork, agent: AgentSpec, seed: int) -> None:
+    def __init__(self, online: BranchingQNetwork, agent: AgentConfig, seed: int) -> None:
+        agent = as_agent_config(agent)
         self.online = online
         self.target = copy.deepcopy(online)
         self.target.requires_grad_(False)

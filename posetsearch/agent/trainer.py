@@ -18,10 +18,17 @@ import numpy as np
 import torch
 
 from ..envs.discretise import DiscretiseActions
-from ..envs.make import ModuleInfo, make_env
-from ..spec import AgentSpec, EpsilonSpec, NetworkSpec
+from ..envs.make import ModuleInfo
 from ..structure import Structure
-from ..trainer_plan import TrainerPlan
+from .config import (
+    AgentConfig,
+    EpsilonConfig,
+    NetworkConfig,
+    TrainerPlan,
+    as_agent_config,
+    as_epsilon_config,
+    as_network_config,
+)
 from .learner import DoubleDQNLearner
 from .network import BranchingQNetwork
 from .replay import ReplayBuffer
@@ -128,8 +135,8 @@ class EpsilonSchedule:
     """Per-module exploration probability by step (linear or piecewise-linear), with the
     spec's points read once: it is asked at every env step."""
 
-    def __init__(self, eps: EpsilonSpec) -> None:
-        points = eps.points or [(0, eps.start), (eps.decay_steps, eps.end)]
+    def __init__(self, eps: EpsilonConfig) -> None:
+        points = as_epsilon_config(eps).points
         self.steps = [int(p[0]) for p in points]
         self.values = [float(p[1]) for p in points]
 
@@ -144,16 +151,17 @@ class EpsilonSchedule:
         return y0 + (y1 - y0) * (step - x0) / (x1 - x0)
 
 
-def epsilon_at(agent: AgentSpec, step: int) -> float:
+def epsilon_at(agent: AgentConfig, step: int) -> float:
     """Per-module exploration probability at ``step`` (linear or piecewise-linear) of the
     schedule ``agent`` explores with: ``epsilon`` for ddqn, ``noisy_epsilon`` for noisy-ddqn
     (0 where that is null: the noise alone explores)."""
+    agent = as_agent_config(agent)
     eps = agent.noisy_epsilon if agent.algorithm == "noisy-ddqn" else agent.epsilon
     return 0.0 if eps is None else EpsilonSchedule(eps)(step)
 
 
 def build_network(
-    network: NetworkSpec,
+    network: NetworkConfig,
     algorithm: str,
     modules: Sequence[ModuleInfo],
     structure: Structure,
@@ -161,6 +169,7 @@ def build_network(
 ) -> BranchingQNetwork:
     """The branching Q-network ``network`` describes for ``algorithm`` (noisy layers for
     noisy-ddqn), on CPU: what a checkpoint's ``learner.online`` weights load into."""
+    network = as_network_config(network)
     index = {m.name: m.index for m in modules}
     return BranchingQNetwork(
         obs_dim,
@@ -239,7 +248,7 @@ class Trainer:
         random.seed(self.seed)
         self.rng = np.random.default_rng(self.seed)
         self.device = torch.device(plan.device)
-        self.env = DiscretiseActions(make_env(plan.env), self.modules)
+        self.env = DiscretiseActions(plan.make_env(), self.modules)
         self._eval_env: DiscretiseActions | None = None
         obs_dim = int(self.env.observation_space.shape[0])
         self._obs_shape = tuple(self.env.observation_space.shape)
@@ -315,7 +324,7 @@ class Trainer:
 
     def _ensure_eval_env(self) -> DiscretiseActions:
         if self._eval_env is None:
-            self._eval_env = DiscretiseActions(make_env(self.plan.env), self.modules)
+            self._eval_env = DiscretiseActions(self.plan.make_env(), self.modules)
             self._eval_env.reset(seed=self.seed + 1_000_003)
         return self._eval_env
 
@@ -337,7 +346,7 @@ class Trainer:
                     length += 1
                     done = terminated or truncated
                     if not done and length >= cap:
-                        warn_cut_episode(self.plan.env.id, cap)
+                        warn_cut_episode(self.plan.env_id, cap)
                         break
                 returns.append(total)
         finally:
@@ -446,7 +455,7 @@ class Trainer:
     def _env_error(self, what: str) -> Exception:
         from ..errors import EnvironmentSpecError
 
-        return EnvironmentSpecError(f"the environment {self.plan.env.id} {what}", where="env.id")
+        return EnvironmentSpecError(f"the environment {self.plan.env_id} {what}", where="env.id")
 
     def _checked_obs(self, obs: object, when: str) -> np.ndarray:
         """The env's observation, refused (naming the env and the step) when it has the wrong

@@ -23,8 +23,7 @@ from typing import Any, Protocol
 import torch
 import torch.nn.functional as F
 
-from ..spec import AgentSpec
-from ..spec.learning import AUTOGRAD_ONLY
+from .config import MANUAL_LACKS, AgentConfig, as_agent_config
 from .network import BranchingQNetwork
 from .replay import ReplaySamples
 from .targets import targets_at_argmax
@@ -45,8 +44,8 @@ class Update(Protocol):
 
 
 def autograd_only_options(net: BranchingQNetwork) -> list[str]:
-    """The options of ``net`` that only the autograd update trains (``AUTOGRAD_ONLY``)."""
-    return [f"network.{name}" for name in AUTOGRAD_ONLY if getattr(net, name, False)]
+    """The options of ``net`` that only the autograd update trains (``MANUAL_LACKS``)."""
+    return [f"network.{name}" for name in MANUAL_LACKS if getattr(net, name, False)]
 
 
 def manual_supports(net: BranchingQNetwork) -> str | None:
@@ -87,10 +86,11 @@ class AutogradUpdate(_Optimised):
     name = "autograd"
 
     def __init__(
-        self, online: BranchingQNetwork, target: BranchingQNetwork, agent: AgentSpec
+        self, online: BranchingQNetwork, target: BranchingQNetwork, agent: AgentConfig
     ) -> None:
         """The update ``agent`` describes (gamma, loss, target_reduction, lr, grad_clip,
         compile)."""
+        agent = as_agent_config(agent)
         compile, lr = agent.compile, agent.lr
         self.online, self.target = online, target
         self.gamma, self.huber = agent.gamma, agent.loss == "huber"
@@ -179,11 +179,12 @@ class ManualUpdate(_Optimised):
     name = "manual"
 
     def __init__(
-        self, online: BranchingQNetwork, target: BranchingQNetwork, agent: AgentSpec
+        self, online: BranchingQNetwork, target: BranchingQNetwork, agent: AgentConfig
     ) -> None:
         from .adam import FastAdam, as_views_of_one_tensor
         from .manual_passes import ManualPasses
 
+        agent = as_agent_config(agent)
         reason = manual_supports(online)
         if reason is not None:
             raise ValueError(f"agent.engine manual: {reason}; use autograd (or auto)")
@@ -233,9 +234,10 @@ def resolve_engine(engine: str, net: BranchingQNetwork) -> str:
     return choose_engine(engine, "none", autograd_only_options(net))
 
 
-def make_update(online: BranchingQNetwork, target: BranchingQNetwork, agent: AgentSpec) -> Update:
+def make_update(online: BranchingQNetwork, target: BranchingQNetwork, agent: AgentConfig) -> Update:
     """The update ``agent.engine`` names (:func:`choose_engine`); ``agent.compile`` is the
     autograd update's."""
+    agent = as_agent_config(agent)
     name = choose_engine(agent.engine, agent.compile, autograd_only_options(online))
     if name == "autograd":
         return AutogradUpdate(online, target, agent)
