@@ -33,7 +33,7 @@ _LAZY = {
     "Plan": "planner",
 }
 # No submodule may share a name with a call above: importing ``posetsearch.<name>`` would
-# replace the call with the module (hence comparison.py, tuning.py, planner.py).
+# replace the call with the module (hence comparison.py, the tuning/ package, planner.py).
 __all__ = ["__version__", *_LAZY]
 
 

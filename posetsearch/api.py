@@ -137,6 +137,14 @@ def plan(spec: SpecLike, overrides: Sequence[str] = (), out: Path | None = None)
     return make_plan(as_spec(spec, overrides), out_dir=out)
 
 
+def show(path: str | Path, fmt: str = "text") -> str:
+    """A structure file as ``posetsearch show`` prints it: text, or converted (``dot``,
+    ``graphml``, ``node-link``; the registry is ``posetsearch.render.FORMATTERS``)."""
+    from .render import render_structure
+
+    return render_structure(Path(path), fmt)
+
+
 @dataclass(frozen=True)
 class TrainResult:
     out_dir: Path

@@ -34,6 +34,7 @@ from .cli_options import (
     load_spec_for_command,
 )
 from .errors import PosetsearchError
+from .render import FORMATS as SHOW_FORMATS
 
 app = typer.Typer(
     name="posetsearch",
@@ -64,9 +65,9 @@ def _root(
 @app.command()
 def validate(spec: SpecArg, set_: SetOpt = None) -> None:
     """Check a spec, its environment included, and say ok or what is wrong."""
-    from .planner import make_plan
+    from .api import validate as run_validate
 
-    plan = make_plan(load_spec_for_command(spec, set_))
+    plan = run_validate(load_spec_for_command(spec, set_))
     emit(f"ok: {spec} ({plan.env_id}, {len(plan.modules)} modules: {', '.join(plan.names)})")
     for note in plan.notes:
         typer.echo(f"note: {note}", err=True)
@@ -80,9 +81,9 @@ def plan(
     out: OutOpt = None,
 ) -> None:
     """Print the explicit plan a spec compiles into: modules, bins, probe jobs, stop rule."""
-    from .planner import make_plan
+    from .api import plan as run_plan
 
-    resolved = make_plan(load_spec_for_command(spec, set_), out_dir=out)
+    resolved = run_plan(load_spec_for_command(spec, set_), out=out)
     from .runs import standard_json
 
     emit(standard_json(resolved.to_dict()) if as_json else resolved.render())
@@ -293,13 +294,13 @@ def export(
 def show(
     file: Annotated[Path, typer.Argument(help="A structure file.", show_default=False)],
     fmt: Annotated[
-        str, typer.Option("--format", "-f", help="text | dot | graphml | node-link.")
+        str, typer.Option("--format", "-f", help=" | ".join(SHOW_FORMATS) + ".")
     ] = "text",
 ) -> None:
     """Print a structure file as text, or convert it to dot, GraphML or node-link JSON."""
-    from .render import render_structure
+    from .api import show as run_show
 
-    emit(render_structure(file, fmt))
+    emit(run_show(file, fmt))
 
 
 @app.command()

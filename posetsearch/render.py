@@ -4,14 +4,30 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Callable
 from pathlib import Path
-
-import networkx as nx
+from typing import TYPE_CHECKING, Any
 
 from .errors import PosetsearchError
 from .structure import read_structure_file
 
-FORMATS = ("text", "dot", "graphml", "node-link")
+if TYPE_CHECKING:  # networkx is imported when a file is shown, not with the CLI
+    import networkx as nx
+
+#: ``show --format`` NAME -> a function of (path, graph, file model) to the output text;
+#: a new format is one function and one entry here (the CLI's help and the check read it)
+Formatter = Callable[[Path, "nx.DiGraph", Any], str]
+FORMATTERS: dict[str, Formatter] = {}
+
+
+def formatter(name: str) -> Callable[[Formatter], Formatter]:
+    """Register a ``show`` format under ``name``."""
+
+    def register(fn: Formatter) -> Formatter:
+        FORMATTERS[name] = fn
+        return fn
+
+    return register
 
 
 def _graph(path: Path) -> tuple[nx.DiGraph, object]:
@@ -31,28 +47,17 @@ def _graph(path: Path) -> tuple[nx.DiGraph, object]:
 
 
 def render_structure(path: Path, fmt: str = "text") -> str:
-    """The file at ``path`` in ``fmt`` (text | dot | graphml | node-link)."""
-    if fmt not in FORMATS:
+    """The file at ``path`` in ``fmt`` (one of :data:`FORMATTERS`)."""
+    if fmt not in FORMATTERS:
         raise PosetsearchError(
-            f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}", where="--format"
+            f"unknown format {fmt!r}; choose one of {', '.join(FORMATTERS)}", where="--format"
         )
     graph, data = _graph(Path(path))
-    if fmt == "dot":
-        try:
-            import pydot  # noqa: F401  (networkx writes dot through it)
-        except ImportError:
-            raise PosetsearchError(
-                "dot output needs pydot: pip install 'posetsearch[dot]' (or use --format "
-                "graphml or node-link)",
-                where="--format",
-            ) from None
-        return nx.nx_pydot.to_pydot(graph).to_string()
-    if fmt == "graphml":
-        buf = io.BytesIO()
-        nx.write_graphml(graph, buf)
-        return buf.getvalue().decode("utf-8")
-    if fmt == "node-link":
-        return json.dumps(nx.node_link_data(graph, edges="edges"), indent=2)
+    return FORMATTERS[fmt](Path(path), graph, data)
+
+
+@formatter("text")
+def _text(path: Path, graph: nx.DiGraph, data) -> str:
     unc = data.uncertainty
     prov = data.provenance.model_dump(exclude_none=True)
     lines = [
@@ -74,3 +79,37 @@ def render_structure(path: Path, fmt: str = "text") -> str:
             f"n = {prov.get('n', '?')}, k = {prov.get('k', '?')}"
         )
     return "\n".join(lines)
+
+
+@formatter("dot")
+def _dot(path: Path, graph: nx.DiGraph, data) -> str:
+    try:
+        import pydot  # noqa: F401  (networkx writes dot through it)
+    except ImportError:
+        raise PosetsearchError(
+            "dot output needs pydot: pip install 'posetsearch[dot]' (or use --format "
+            "graphml or node-link)",
+            where="--format",
+        ) from None
+    import networkx as nx
+
+    return nx.nx_pydot.to_pydot(graph).to_string()
+
+
+@formatter("graphml")
+def _graphml(path: Path, graph: nx.DiGraph, data) -> str:
+    import networkx as nx
+
+    buf = io.BytesIO()
+    nx.write_graphml(graph, buf)
+    return buf.getvalue().decode("utf-8")
+
+
+@formatter("node-link")
+def _node_link(path: Path, graph: nx.DiGraph, data) -> str:
+    import networkx as nx
+
+    return json.dumps(nx.node_link_data(graph, edges="edges"), indent=2)
+
+
+FORMATS = tuple(FORMATTERS)  # the names, in registration order

@@ -98,6 +98,27 @@ def test_show_converts(fmt, tmp_path, capsys):
         assert "L0: foot_joint" in out
 
 
+def test_a_show_format_is_one_registered_function(tmp_path, capsys):
+    """The contributors' recipe for a new ``show`` format (docs/contributing.md): one
+    function registered with ``formatter``; the command and the API take it at once."""
+    from posetsearch import render
+
+    @render.formatter("levels-csv")
+    def _levels_csv(path, graph, data) -> str:
+        return "\n".join(f"{j},{name}" for j, level in enumerate(data.levels) for name in level)
+
+    try:
+        code, out, err = run_cli(
+            ["show", write(tmp_path, good_file()), "--format", "levels-csv"], capsys
+        )
+        assert code == 0, err
+        assert out.split() == ["0,foot_joint", "1,thigh_joint", "1,leg_joint"]
+    finally:
+        del render.FORMATTERS["levels-csv"]
+    code, _, err = run_cli(["show", write(tmp_path, good_file()), "-f", "levels-csv"], capsys)
+    assert code == 2 and "levels-csv" in err
+
+
 def test_show_unknown_format(tmp_path, capsys):
     code, _, err = run_cli(["show", write(tmp_path, good_file()), "--format", "svg"], capsys)
     assert code == 2 and "--format" in err

@@ -90,6 +90,7 @@ def test_train_records_and_says_the_threads_it_chose(tiny_hopper, tmp_path, caps
         assert record["chosen"] and record["chosen"][0][0] == 0
         assert all(1 <= n <= record["cap"] for _, n in record["chosen"])
         assert "torch threads:" in text and "train.threads: null" in text
+        assert torch.get_num_threads() == before  # the process is left as it was found
         # a fixed count is used as it is, and said so
         fixed = tmp_path / "fixed"
         args = ["train", tiny_hopper, "--out", fixed, "-q", "--set", "train.threads=1"]

@@ -11,9 +11,14 @@ from test_manual_passes import NETWORKS, network
 
 from posetsearch.agent.learner import DoubleDQNLearner
 from posetsearch.agent.replay import ReplaySamples
-from posetsearch.agent.update import resolve_engine
+from posetsearch.agent.update import autograd_only_options, choose_engine
 from posetsearch.spec import AgentSpec
 from posetsearch.spec.learning import AUTOGRAD_ONLY
+
+
+def auto_engine(net) -> str:
+    """What ``engine: auto`` picks for ``net``: the one rule, ``choose_engine``."""
+    return choose_engine("auto", "none", autograd_only_options(net))
 
 
 def _batches(bins: list[int], n: int, b: int = 16) -> list[ReplaySamples]:
@@ -65,8 +70,8 @@ def test_manual_trains_as_autograd_does(name, loss):
 
 
 def test_auto_takes_manual_where_it_covers_the_network_else_autograd():
-    assert resolve_engine("auto", network("parallel")) == "manual"
-    assert resolve_engine("auto", network("parallel", layer_norm=True)) == "autograd"
+    assert auto_engine(network("parallel")) == "manual"
+    assert auto_engine(network("parallel", layer_norm=True)) == "autograd"
     with pytest.raises(ValueError, match="layer_norm"):
         DoubleDQNLearner(network("parallel", layer_norm=True), _agent("manual", False), seed=0)
 
@@ -92,7 +97,7 @@ def test_the_trainer_plan_resolves_the_engine_the_network_would(option):
         "cuda" if torch.cuda.is_available() else "cpu"
     )
     trainer = Trainer(plan)
-    assert trainer.learner.engine == resolve_engine("auto", trainer.net) == expected
+    assert trainer.learner.engine == auto_engine(trainer.net) == expected
 
 
 @pytest.mark.parametrize("name", ["parallel", "independent", "three-levels-two-hidden"])
@@ -109,7 +114,7 @@ def test_layer_norm_trains_under_autograd(name):
 
 
 def test_auto_trains_a_dueling_network_with_autograd_and_manual_refuses_it():
-    assert resolve_engine("auto", network("parallel", dueling=True)) == "autograd"
+    assert auto_engine(network("parallel", dueling=True)) == "autograd"
     with pytest.raises(ValueError, match="dueling"):
         DoubleDQNLearner(network("parallel", dueling=True), _agent("manual", False), seed=0)
 

@@ -337,10 +337,6 @@ class BranchingQNetwork(nn.Module):
         """The first layer's output noise of every module below level ``j``."""
         return self.first.eps_out[:, self.level_offsets[j + 1] :]
 
-    def reads_noise(self, j: int) -> torch.Tensor:
-        """The current noise of ``reads[j]``, the rows that read level ``j``'s softmax."""
-        return self.reads[j].noise(self._below_eps_out(j))
-
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         inplace = not torch.is_grad_enabled()  # acting and evaluation: no autograd to keep
         fp = forward_pass(self, self.layer_weights(), obs, inplace)

@@ -93,7 +93,9 @@ class ThreadChooser:
         self._last = Sample.now()
 
     def start(self, step: int, min_span: float = 0.1) -> int:
-        """The first choice, over the time since construction (at least ``min_span`` s)."""
+        """Choose at the start of a run, over the time since construction or the last choice
+        (at least ``min_span`` s); the count is set again even where it has not changed."""
+        self.threads = 0  # a run after another (evaluation between them) sets it anew
         if self._last is not None:
             wait = min_span - (time.monotonic() - self._last.wall)
             if wait > 0:

@@ -155,9 +155,15 @@ def epsilon_at(agent: AgentConfig, step: int) -> float:
     """Per-module exploration probability at ``step`` (linear or piecewise-linear) of the
     schedule ``agent`` explores with: ``epsilon`` for ddqn, ``noisy_epsilon`` for noisy-ddqn
     (0 where that is null: the noise alone explores)."""
-    agent = as_agent_config(agent)
+    schedule = exploration_schedule(as_agent_config(agent))
+    return 0.0 if schedule is None else schedule(step)
+
+
+def exploration_schedule(agent: AgentConfig) -> EpsilonSchedule | None:
+    """The schedule ``agent`` explores with: ``epsilon`` for ddqn, ``noisy_epsilon`` for
+    noisy-ddqn (None where that is null: the noise alone explores)."""
     eps = agent.noisy_epsilon if agent.algorithm == "noisy-ddqn" else agent.epsilon
-    return 0.0 if eps is None else EpsilonSchedule(eps)(step)
+    return None if eps is None else EpsilonSchedule(eps)
 
 
 def build_network(
@@ -254,9 +260,7 @@ class Trainer:
         self._obs_shape = tuple(self.env.observation_space.shape)
         self.bins = np.array([m.bins for m in self.modules])
         self._bins_list = self.bins.tolist()
-        noisy = self.agent.algorithm == "noisy-ddqn"
-        eps = self.agent.noisy_epsilon if noisy else self.agent.epsilon
-        self._epsilon = None if eps is None else EpsilonSchedule(eps)
+        self._epsilon = exploration_schedule(self.agent)
         # an episode end the target must not bootstrap through: termination, and also a time
         # limit when agent.bootstrap_truncation is off (the authors' code)
         self._truncation_ends_return = not self.agent.bootstrap_truncation
@@ -368,9 +372,16 @@ class Trainer:
         ``progress`` is anything with ``update(step, info)`` (see :mod:`posetsearch.progress`).
         """
         torch.set_flush_denormal(True)  # this thread; see _flush_denormals_everywhere
-        if self.threads is not None and not self.threads.threads:
-            self.threads.start(self.step)
-        return self._run(steps, callbacks, eval_every, eval_games, progress)
+        if self.threads is None:
+            return self._run(steps, callbacks, eval_every, eval_games, progress)
+        # the count is chosen for this run and the process is left as it was found (a
+        # notebook or a test process goes on with its own setting)
+        before = torch.get_num_threads()
+        self.threads.start(self.step)
+        try:
+            return self._run(steps, callbacks, eval_every, eval_games, progress)
+        finally:
+            torch.set_num_threads(before)
 
     def _run(
         self,

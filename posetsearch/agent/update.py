@@ -229,11 +229,6 @@ class ManualUpdate(_Optimised):
             flat.mul_(torch.clamp(max_norm / (total + 1e-6), max=1.0))
 
 
-def resolve_engine(engine: str, net: BranchingQNetwork) -> str:
-    """``auto`` -> ``manual`` where it supports ``net``, else ``autograd``."""
-    return choose_engine(engine, "none", autograd_only_options(net))
-
-
 def make_update(online: BranchingQNetwork, target: BranchingQNetwork, agent: AgentConfig) -> Update:
     """The update ``agent.engine`` names (:func:`choose_engine`); ``agent.compile`` is the
     autograd update's."""
