@@ -167,10 +167,27 @@ def _infer_locked(
     argv: Sequence[str] | None,
     resume: bool,
 ) -> InferResult:
-    from .cluster import infer_from_runs
-    from .runs import atomic_write_csv, atomic_write_json, check_resumable, write_run_header
-
+    """The recipe: check the folder, start the executor, run stage 1, read the series,
+    cluster and assess them, assemble the file, write it and the figures."""
     started = time.perf_counter()
+    _check_folder(spec, out_dir, resume)
+    executor, threads = _start(spec, plan, out_dir, workers, quiet, argv, resume)
+    t_stage1 = time.perf_counter()
+    runs = _run_stage1(plan, out_dir, executor, threads, resume)
+    stage1_seconds = time.perf_counter() - t_stage1 + _earlier_stage1_seconds(out_dir, resume)
+    series = _read_all_series(spec, plan.names, out_dir, runs)
+    found = _cluster_and_assess(spec, plan.names, series, runs)
+    file_data = _file_data(spec, plan, argv, runs, found, started, stage1_seconds)
+    file = StructureFile.model_validate(file_data)
+    _write_outputs(spec, out_dir, plan.names, found, file, file_data)
+    wall = time.perf_counter() - started
+    return InferResult(out_dir, found.structure, file, runs, wall, found.cluster_seconds)
+
+
+def _check_folder(spec: Spec, out_dir: Path, resume: bool) -> None:
+    """Refuse a folder that holds another spec's inference (or one without --resume)."""
+    from .runs import check_resumable
+
     has_runs = (out_dir / "traces").exists()
     # stage 1 does not read the clustering (unless its stop rule re-infers), so a finished or
     # interrupted stage 1 can be clustered again with other cluster options
@@ -181,6 +198,22 @@ def _infer_locked(
     check_resumable(
         spec, out_dir, resume, started=has_runs, what="inference", may_differ=frozenset(free)
     )
+
+
+def _start(
+    spec: Spec,
+    plan: Plan,
+    out_dir: Path,
+    workers: int | None,
+    quiet: bool,
+    argv: Sequence[str] | None,
+    resume: bool,
+) -> tuple[Any, int]:
+    """The executor for stage 1's runs and each run's threads; says where it writes and
+    records the run's header (spec, provenance) on a fresh start."""
+    from .executors import make_executor
+    from .runs import write_run_header
+
     n = len(plan.probe_jobs)
     cores = os.cpu_count() or 1
     if workers is not None and workers < 1:
@@ -205,8 +238,6 @@ def _infer_locked(
             workers=None if on_ray else workers,
             threads_per_worker=threads,
         )
-    from .executors import make_executor
-
     executor = make_executor(
         spec.executor,
         workers,
@@ -216,10 +247,13 @@ def _infer_locked(
         spec.device,
         where=f"--out {out_dir}",
     )
-    t_stage1 = time.perf_counter()
-    runs = _run_stage1(plan, out_dir, executor, threads, resume)
-    stage1_seconds = time.perf_counter() - t_stage1 + _earlier_stage1_seconds(out_dir, resume)
-    names = plan.names
+    return executor, threads
+
+
+def _read_all_series(
+    spec: Spec, names: Sequence[str], out_dir: Path, runs: Sequence[ProbeRunSummary]
+) -> list[np.ndarray]:
+    """Each run's series (modules x episodes); a run of fewer than 2 episodes is refused."""
     series = []
     for r in runs:
         u_ME = read_series(out_dir / "traces" / f"run_{r.run}" / "series.csv", names)
@@ -230,43 +264,53 @@ def _infer_locked(
                 where=spec.where("probe.max_steps"),
             )
         series.append(u_ME)
-    t0 = time.perf_counter()
-    top_high = spec.highest_u_on_top
-    clustering, mean_ML, std_ML = infer_from_runs(series, spec.cluster, spec.seed, top_high)
-    cluster_seconds = time.perf_counter() - t0
+    return series
+
+
+@dataclass
+class _Found:
+    """What clustering and its checks found, for the file and the figures."""
+
+    clustering: Any
+    mean_ML: np.ndarray
+    std_ML: np.ndarray
+    cluster_seconds: float
+    confidence: Any
+    settled: list
+    assessment: Any
+    stage1: Any
+    structure: Structure
+
+
+def _cluster_and_assess(
+    spec: Spec, names: Sequence[str], series: list[np.ndarray], runs: Sequence[ProbeRunSummary]
+) -> _Found:
+    """DTW k-means over the runs' series, then the confidence checks: the bootstrap over
+    runs, the settling curve, the support of subsets of runs, and the verdict."""
+    from .cluster import infer_from_runs
     from .confidence import assess, bootstrap, settling, subset_support
 
+    t0 = time.perf_counter()
+    top_high, cluster = spec.highest_u_on_top, spec.cluster
+    clustering, mean_ML, std_ML = infer_from_runs(series, cluster, spec.seed, top_high)
+    cluster_seconds = time.perf_counter() - t0
+    levels = clustering.levels
     confidence = None
-    if spec.cluster.bootstrap > 0 and len(series) > 1:
+    if cluster.bootstrap > 0 and len(series) > 1:
         confidence = bootstrap(
-            series,
-            clustering.levels,
-            spec.cluster,
-            spec.seed,
-            spec.cluster.bootstrap,
-            names,
-            highest_on_top=top_high,
+            series, levels, cluster, spec.seed, cluster.bootstrap, names, highest_on_top=top_high
         )
-    settled = (
-        settling(
-            series,
-            clustering.levels,
-            spec.cluster,
-            spec.seed,
-            spec.cluster.settling,
-            highest_on_top=top_high,
+    settled = []
+    if cluster.settling > 0:
+        settled = settling(
+            series, levels, cluster, spec.seed, cluster.settling, highest_on_top=top_high
         )
-        if spec.cluster.settling > 0
-        else []
-    )
-    subsets = (
-        subset_support(series, clustering.levels, spec.cluster, spec.seed, highest_on_top=top_high)
-        if len(series) > 1
-        else []
-    )
+    subsets = []
+    if len(series) > 1:
+        subsets = subset_support(series, levels, cluster, spec.seed, highest_on_top=top_high)
     stage1 = stage1_report(spec, runs)
     assessment = assess(
-        clustering.levels,
+        levels,
         len(series),
         confidence,
         subsets,
@@ -274,28 +318,53 @@ def _infer_locked(
         stage1.runs_at_step_guard,
         names,
         episodes=[u_ME.shape[1] for u_ME in series],
-        smooth=spec.cluster.smooth,
+        smooth=cluster.smooth,
         rule=clustering.rule,
         clear_knee=clustering.clear,
     )
     structure = Structure(
-        tuple(tuple(names[i] for i in level) for level in clustering.levels), label="inferred"
+        tuple(tuple(names[i] for i in level) for level in levels), label="inferred"
     )
+    return _Found(
+        clustering,
+        mean_ML,
+        std_ML,
+        cluster_seconds,
+        confidence,
+        settled,
+        assessment,
+        stage1,
+        structure,
+    )
+
+
+def _file_data(
+    spec: Spec,
+    plan: Plan,
+    argv: Sequence[str] | None,
+    runs: Sequence[ProbeRunSummary],
+    found: _Found,
+    started: float,
+    stage1_seconds: float,
+) -> dict[str, Any]:
+    """The structure file's content: the portable part (``build_file``) and the records of
+    how it was found (clustering, stage 1, confidence, settling, provenance)."""
     from .runs import provenance
 
+    names, clustering = plan.names, found.clustering
     prov = provenance(
         spec,
         argv,
         resolved_spec=spec.model_dump(mode="json"),
         seeds=[j.seed for j in plan.probe_jobs],
         k=spec.probe.k,
-        n=n,
+        n=len(plan.probe_jobs),
         runs=[r.to_json() for r in runs],
         wall_seconds=round(time.perf_counter() - started, 3),
         stage1_wall_seconds=round(stage1_seconds, 3),
     )
     file = build_file(
-        structure,
+        found.structure,
         spec.env.id,
         plan.modules,
         uncertainty={
@@ -308,8 +377,20 @@ def _infer_locked(
         max_episode_steps=spec.env.max_episode_steps,
         network=spec.network_description(),
     )
-    file_data = file.model_dump(mode="json")
-    file_data["clustering"] = {
+    data = file.model_dump(mode="json")
+    data["clustering"] = _clustering_record(spec, clustering, found.cluster_seconds)
+    data["stage1"] = found.stage1.model_dump(mode="json")
+    data["confidence"] = found.assessment.to_json(names)
+    data["settling"] = [
+        {"episodes": t, "agreement": a, "levels": [[names[i] for i in lv] for lv in levels]}
+        for t, a, levels in found.settled
+    ]
+    return data
+
+
+def _clustering_record(spec: Spec, clustering: Any, seconds: float) -> dict[str, Any]:
+    """How the levels were found: the method, the cluster count and the rule that chose it."""
+    return {
         "method": "tslearn TimeSeriesKMeans(metric='dtw')",
         "n_clusters": clustering.n_clusters,
         "inertias": list(clustering.inertias),
@@ -324,16 +405,31 @@ def _infer_locked(
         "align": spec.cluster.align,
         "episodes": list(spec.cluster.episodes) if spec.cluster.episodes else None,
         "grid": spec.cluster.length,
-        "order": "highest u on top" if top_high else "lowest u on top",
-        "seconds": round(cluster_seconds, 3),
+        "order": "highest u on top" if spec.highest_u_on_top else "lowest u on top",
+        "seconds": round(seconds, 3),
     }
-    file_data["stage1"] = stage1.model_dump(mode="json")
-    file_data["confidence"] = assessment.to_json(names)
-    file_data["settling"] = [
-        {"episodes": t, "agreement": a, "levels": [[names[i] for i in lv] for lv in levels]}
-        for t, a, levels in settled
-    ]
-    file = StructureFile.model_validate(file_data)
+
+
+def _write_outputs(
+    spec: Spec,
+    out_dir: Path,
+    names: Sequence[str],
+    found: _Found,
+    file: StructureFile,
+    file_data: dict[str, Any],
+) -> None:
+    """The averaged series, the figures, and last the structure file (its presence marks a
+    finished inference)."""
+    from .reporting import (
+        plot_confidence,
+        plot_elbow,
+        plot_settling,
+        plot_structure,
+        plot_uncertainty,
+    )
+    from .runs import atomic_write_csv, atomic_write_json
+
+    mean_ML, std_ML = found.mean_ML, found.std_ML
     atomic_write_csv(
         out_dir / "series_mean.csv",
         ["progress", *[f"{n}_mean" for n in names], *[f"{n}_std" for n in names]],
@@ -342,31 +438,19 @@ def _infer_locked(
             for i, p in enumerate(np.linspace(0, 1, mean_ML.shape[1]))
         ],
     )
-    from .reporting import (
-        plot_confidence,
-        plot_elbow,
-        plot_settling,
-        plot_structure,
-        plot_uncertainty,
-    )
-
-    if confidence is not None:
-        plot_confidence(confidence, names, out_dir / "confidence.png")
-    if settled:
-        plot_settling(settled, out_dir / "settling.png")
-
+    if found.confidence is not None:
+        plot_confidence(found.confidence, names, out_dir / "confidence.png")
+    if found.settled:
+        plot_settling(found.settled, out_dir / "settling.png")
     plot_uncertainty(
         mean_ML,
         std_ML,
         names,
         spec.probe.estimator,
         out_dir / "uncertainty.png",
-        top_high,
-        stage1.dead_units,
+        spec.highest_u_on_top,
+        found.stage1.dead_units,
     )
-    plot_elbow(clustering, out_dir / "elbow.png")
-    plot_structure(structure, file.uncertainty.per_module, out_dir / "structure.png")
+    plot_elbow(found.clustering, out_dir / "elbow.png")
+    plot_structure(found.structure, file.uncertainty.per_module, out_dir / "structure.png")
     atomic_write_json(out_dir / "structure.json", file_data)
-    return InferResult(
-        out_dir, structure, file, runs, time.perf_counter() - started, cluster_seconds
-    )
