@@ -17,7 +17,6 @@ with the same out folder, and an interrupted one (killed, crashed) continues fro
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,22 +24,15 @@ from typing import Any
 
 import numpy as np
 
+from .ddpg_baseline import ddpg_available, ddpg_run
 from .envs.make import ModuleInfo
 from .errors import PosetsearchError
 from .planner import Plan, make_plan
 from .spec import Spec
 from .structure import Structure, load_structure
-from .summaries import Evaluation, TrainedStructure, TrainSummary
+from .summaries import TrainSummary
 
 DEFAULT = ("parallel", "sequential", "independent", "inferred", "inverse")
-
-
-def _ddpg_available() -> bool:
-    try:
-        import stable_baselines3  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def resolve_structures(
@@ -62,7 +54,7 @@ def resolve_structures(
                 s if label == "inferred" else Structure(s.inverse().levels, False, label="inverse")
             )
         elif label == "ddpg":
-            if not _ddpg_available():
+            if not ddpg_available():
                 raise PosetsearchError(
                     "ddpg needs stable-baselines3: pip install 'posetsearch[baselines]'",
                     where="--structures ddpg",
@@ -104,94 +96,6 @@ def check_compare_args(spec: Spec, labels: Sequence[str], seeds: int, steps: int
     return n_steps
 
 
-def _ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> TrainSummary:
-    """DDPG from stable-baselines3 on the continuous env, recorded like our runs."""
-    from stable_baselines3 import DDPG
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.noise import NormalActionNoise
-
-    from .envs.make import make_env
-    from .runs import atomic_write_csv, atomic_write_json
-    from .stage2 import CURVE_HEADER
-
-    env = make_env(spec.env)
-    eval_env = make_env(spec.env)
-    eval_env.reset(seed=seed + 1_000_003)
-    m = env.action_space.shape[0]
-    rows: list[tuple[Any, ...]] = []
-    evals: list[tuple[int, int, float]] = []
-    clock = {"eval": 0.0}
-
-    def evaluate(model) -> float:
-        t0 = time.perf_counter()
-        total = []
-        for _ in range(spec.train.eval_games):
-            obs, _ = eval_env.reset()
-            ret, done = 0.0, False
-            while not done:
-                action, _ = model.predict(obs, deterministic=True)
-                obs, r, term, trunc, _ = eval_env.step(action)
-                ret += float(r)
-                done = term or trunc
-            total.append(ret)
-        clock["eval"] += time.perf_counter() - t0
-        return float(np.mean(total))
-
-    class Record(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.ret, self.len, self.episode = 0.0, 0, 0
-
-        def _on_step(self) -> bool:
-            self.ret += float(self.locals["rewards"][0])
-            self.len += 1
-            if self.locals["dones"][0]:
-                self.episode += 1
-                ev = None
-                if self.episode % spec.train.eval_every == 0:
-                    ev = evaluate(self.model)
-                    evals.append((self.episode, self.num_timesteps, ev))
-                rows.append((self.episode, self.num_timesteps, round(self.ret, 6), self.len, ev))
-                self.ret, self.len = 0.0, 0
-            return True
-
-    started = time.perf_counter()
-    model = DDPG(
-        "MlpPolicy",
-        env,
-        learning_rate=spec.agent.lr,
-        buffer_size=min(spec.agent.buffer_size, max(steps, 1)),
-        learning_starts=spec.agent.learning_starts,
-        batch_size=spec.agent.batch_size,
-        gamma=spec.agent.gamma,
-        action_noise=NormalActionNoise(np.zeros(m), 0.1 * np.ones(m)),
-        policy_kwargs={"net_arch": list(spec.network.trunk)},
-        seed=seed,
-        device="auto" if spec.device == "auto" else spec.device,
-        verbose=0,
-    )
-    model.learn(total_timesteps=steps, callback=Record())
-    wall = time.perf_counter() - started
-    final = evaluate(model)
-    evals.append((len(rows), steps, final))
-    atomic_write_csv(out_dir / "curve.csv", CURVE_HEADER, rows)
-    summary = TrainSummary(
-        steps=steps,
-        episodes=len(rows),
-        wall_seconds=round(time.perf_counter() - started, 3),
-        eval_seconds=round(clock["eval"], 3),
-        steps_per_second=round(steps / max(wall - clock["eval"], 1e-9), 2),
-        final_eval_return=final,
-        best_eval_return=max(e[2] for e in evals),
-        evaluations=[Evaluation(episode=e, step=s, ret=r) for e, s, r in evals],
-        structure=TrainedStructure(description="DDPG (stable-baselines3)", label="ddpg"),
-        seed=seed,
-        spec=spec.model_dump(mode="json"),
-    )
-    atomic_write_json(out_dir / "summary.json", summary.to_json())
-    return summary
-
-
 def compare_job(payload: dict[str, Any], progress: Any = None) -> tuple[str, int, TrainSummary]:
     """Executor entry point: one (structure, seed) run into its folder (plain-data
     arguments)."""
@@ -201,7 +105,7 @@ def compare_job(payload: dict[str, Any], progress: Any = None) -> tuple[str, int
     out_dir = Path(payload["out"])
     out_dir.mkdir(parents=True, exist_ok=True)
     if payload["levels"] is None:
-        summary = _ddpg_run(spec, payload["seed"], payload["steps"], out_dir)
+        summary = ddpg_run(spec, payload["seed"], payload["steps"], out_dir)
     else:
         structure = Structure(
             tuple(tuple(level) for level in payload["levels"]),
@@ -374,7 +278,7 @@ def run_compare(
     labels = (
         list(structures)
         if structures
-        else [*DEFAULT, *spec.reference_structures, *(["ddpg"] if _ddpg_available() else [])]
+        else [*DEFAULT, *spec.reference_structures, *(["ddpg"] if ddpg_available() else [])]
     )
     n_steps = check_compare_args(spec, labels, seeds, steps)  # before any folder is made
     plan = make_plan(spec, out_dir=out, command="compare")

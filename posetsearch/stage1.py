@@ -39,8 +39,8 @@ def probe_run(
     unfinished one continues from its last intact checkpoint.
     """
     from .agent.trainer import Trainer
+    from .dead_units import DeadUnitProbe
     from .probes import (
-        DeadUnitProbe,
         EpisodesStopRule,
         ScoreStopRule,
         SettledStopRule,

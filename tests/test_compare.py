@@ -208,3 +208,21 @@ def test_tianshou_trains_with_the_adapter(tmp_path):
     assert net.heads["thigh_joint"][0].in_features == 32 + 5
     assert len(out["losses"]) >= 20 and all(torch.isfinite(torch.tensor(out["losses"])))
     assert out["test_return"] > 0  # Hopper's healthy reward: greedy episodes ran
+
+
+def test_the_ddpg_baseline_is_recorded_like_our_runs(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    spec = write_spec(tmp_path, TINY_HOPPER, "tiny.yaml")
+    out = tmp_path / "cmp"
+    args = ["compare", spec, "--structures", "ddpg", "--seeds", "2", "--steps", "300"]
+    code, _, err = run_cli([*args, "--out", out, "--workers", "1", "-q"], capsys)
+    assert code == 0, err
+    runs = sorted((out / "runs" / "ddpg").glob("seed_*"))
+    assert len(runs) == 2
+    for run in runs:
+        summary = json.loads((run / "summary.json").read_text())
+        assert summary["steps"] == 300 and summary["structure"]["label"] == "ddpg"
+        assert summary["evaluations"] and summary["best_eval_return"] is not None
+        rows = list(csv.DictReader((run / "curve.csv").open()))
+        assert rows and int(rows[-1]["step"]) <= 300
+    assert "ddpg" in (out / "report.md").read_text()
