@@ -4,23 +4,18 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import hashlib
 import io
 import json
 import math
 import os
-import platform
 import sys
 import tempfile
 from collections.abc import Iterable, Iterator, Sequence
-from datetime import UTC, datetime
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from . import __version__
 from .errors import RunFolderError
-from .spec import Spec, spec_to_yaml
+from .spec import Spec
 
 
 def fresh_default_dir(path: Path) -> Path:
@@ -93,20 +88,6 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         raise _write_error(Path(path), exc) from None
 
 
-def _keep_copy(src: Path, dst: Path) -> None:
-    """``dst`` becomes a copy of ``src`` (a hard link where the filesystem has them), in one
-    rename: ``src`` stays where it is."""
-    import shutil
-
-    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-    tmp.unlink(missing_ok=True)
-    try:
-        os.link(src, tmp)
-    except OSError:
-        shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
-
-
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
@@ -137,87 +118,6 @@ def atomic_write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[
     writer.writerow(header)
     writer.writerows(rows)
     atomic_write_text(path, buf.getvalue())
-
-
-def save_checkpoint(state: Any, path: Path) -> None:
-    """Write ``path`` atomically with a sha256 sidecar; the previous one becomes ``.prev``.
-
-    The new checkpoint is complete on disk before anything is renamed, and ``path`` is never
-    absent: the previous copy is kept as ``.prev`` beside it (a link), the sidecar is
-    replaced, then the new file is renamed over ``path``. A failure at any point (a full disk)
-    leaves ``path`` or ``.prev`` intact with its sidecar; between the last two renames the
-    sidecar no longer matches ``path`` and :func:`load_checkpoint` uses ``.prev``, which
-    holds the same bytes.
-    """
-    import torch
-
-    path = Path(path)
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    data = buf.getvalue()
-    side = path.with_name(path.name + ".sha256")
-    tmp = _write_temporary(path, data)
-    try:
-        if path.exists() and side.exists():
-            _keep_copy(path, path.with_name(path.name + ".prev"))
-            _keep_copy(side, path.with_name(path.name + ".prev.sha256"))
-        atomic_write_text(side, hashlib.sha256(data).hexdigest() + "\n")
-        os.replace(tmp, path)
-    except OSError as exc:
-        raise _write_error(path, exc) from None
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def has_checkpoint(path: Path) -> bool:
-    """Whether :func:`load_checkpoint` has anything to try: ``path`` or its ``.prev`` (a kill
-    while a new checkpoint is written leaves only the previous copy)."""
-    path = Path(path)
-    return path.exists() or path.with_name(path.name + ".prev").exists()
-
-
-def load_checkpoint(path: Path) -> tuple[Any, list[str]]:
-    """The newest intact checkpoint at ``path`` (else its ``.prev``), and warnings.
-
-    A file whose sha256 does not match its sidecar is reported and skipped. Raises
-    :class:`RunFolderError` when neither is intact.
-    """
-    state, warnings, _source = load_checkpoint_and_source(path)
-    return state, warnings
-
-
-def load_checkpoint_and_source(path: Path) -> tuple[Any, list[str], Path]:
-    """:func:`load_checkpoint`, and the file it read (``path`` or its ``.prev``)."""
-    import torch
-
-    path = Path(path)
-    warnings: list[str] = []
-    for candidate in (path, path.with_name(path.name + ".prev")):
-        side = candidate.with_name(candidate.name + ".sha256")
-        if not candidate.exists():
-            continue
-        data = candidate.read_bytes()
-        expected = side.read_text().strip() if side.exists() else None
-        if expected != hashlib.sha256(data).hexdigest():
-            warnings.append(f"{candidate} is corrupt (checksum mismatch); skipped")
-            continue
-        try:  # weights_only: a checkpoint carrying code (any pickle) is refused, not run
-            state = torch.load(io.BytesIO(data), weights_only=True)
-        except Exception as exc:
-            first = (str(exc).splitlines() or ["(no message)"])[0][:200]
-            raise RunFolderError(
-                "is not a posetsearch checkpoint: torch.load(weights_only=True) refuses it "
-                f"({type(exc).__name__}: {first})",
-                where=str(candidate),
-            ) from None
-        if candidate != path:
-            missing = "is missing" if not path.exists() else "is not intact"
-            warnings.append(f"{path.name} {missing}; used its previous copy {candidate.name}")
-        return state, warnings, candidate
-    raise RunFolderError(
-        "no intact checkpoint to resume from" + (f" ({'; '.join(warnings)})" if warnings else ""),
-        where=str(path),
-    )
 
 
 def check_resumable(
@@ -429,49 +329,12 @@ class FolderLock:
             self._lock = None
 
 
-_PACKAGES = ("torch", "gymnasium", "mujoco", "numpy", "tslearn", "networkx", "pydantic", "optuna")
-
-
-def machine_description() -> str:
-    """``"<cores> cores, <CPU model>"``: what a measured figure was measured on (machines of
-    one kind differ in speed, so reports name the CPU)."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores, {cpu}"
-
-
-def provenance(spec: Spec, argv: Sequence[str] | None = None, **extra: Any) -> dict[str, Any]:
-    """What produced an artifact: version, command line, seed, packages, machine, time."""
-    versions = {}
-    for name in _PACKAGES:
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = None
-    return {
-        "posetsearch_version": __version__,
-        "command": list(argv) if argv is not None else None,
-        "seed": spec.seed,
-        "spec_name": spec.name,
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "machine": machine_description(),
-        "packages": versions,
-        **extra,
-    }
-
-
-def write_run_header(
-    out: Path, spec: Spec, argv: Sequence[str] | None, kind: str, **extra: Any
-) -> None:
-    """The resolved spec (YAML) and provenance (JSON, naming the ``kind`` of run) every run
-    folder starts with."""
-    atomic_write_text(out / "spec.resolved.yaml", spec_to_yaml(spec))
-    atomic_write_json(out / "provenance.json", provenance(spec, argv, kind=kind, **extra))
+# moved into modules of their own; imported from here too (they import this module)
+from .checkpoints import (  # noqa: E402, F401
+    _keep_copy,
+    has_checkpoint,
+    load_checkpoint,
+    load_checkpoint_and_source,
+    save_checkpoint,
+)
+from .provenance import _PACKAGES, machine_description, provenance, write_run_header  # noqa: E402, F401
