@@ -8,16 +8,16 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .api_arguments import _check_overrides, check_count
 from .errors import PosetsearchError
 from .planner import Plan, make_plan
 from .spec import Spec
 from .structure import Structure, read_structure_file
 from .structure import load_structure as load_structure_file
-from .summaries import TrainSummary
+from .train_result import TrainResult
 
 if TYPE_CHECKING:
     from .comparison import CompareResult
@@ -29,39 +29,10 @@ if TYPE_CHECKING:
 SpecLike = Spec | str | Path
 
 
-def check_count(value: Any, where: str, minimum: int = 1, optional: bool = True) -> None:
-    """Refuse an argument that is not a whole number (a bool, a string, a float) or is below
-    ``minimum``: the Python API's arguments get the CLI's checks, as a PosetsearchError,
-    before any folder is made."""
-    if value is None and optional:
-        return
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise PosetsearchError(
-            f"must be a whole number, not {type(value).__name__} {str(value)[:40]!r}", where
-        )
-    if value < minimum:
-        raise PosetsearchError(f"must be at least {minimum}, got {value}", where)
-
-
 def _preflight(spec: Spec) -> None:
     from .executors import preflight
 
     preflight(spec.executor, spec.ray_address)
-
-
-def _check_overrides(overrides: Any) -> None:
-    if isinstance(overrides, (str, bytes)) or not isinstance(overrides, Sequence):
-        raise PosetsearchError(
-            "overrides must be a list of 'path=value' strings (as --set), not "
-            f"{type(overrides).__name__}",
-            where="overrides",
-        )
-    for item in overrides:
-        if not isinstance(item, str):
-            raise PosetsearchError(
-                f"each override is a 'path=value' string, not {type(item).__name__}",
-                where="overrides",
-            )
 
 
 def as_spec(spec: SpecLike, overrides: Sequence[str] = ()) -> Spec:
@@ -137,48 +108,44 @@ def plan(spec: SpecLike, overrides: Sequence[str] = (), out: Path | None = None)
     return make_plan(as_spec(spec, overrides), out_dir=out)
 
 
+def init(name: str, out: str | Path | None = None) -> Path:
+    """Copy the shipped spec ``name`` into ``out`` (default ``NAME.yaml`` here), never over an
+    existing file (``posetsearch init``); returns the file written."""
+    from .runs import atomic_write_text
+    from .spec import SHIPPED_SPECS, shipped_specs
+
+    if name not in shipped_specs():
+        raise PosetsearchError(
+            f"no shipped spec {name!r}; choose one of {', '.join(shipped_specs())}", where="NAME"
+        )
+    target = Path(out) if out is not None else Path(f"{name}.yaml")
+    if target.exists():
+        raise PosetsearchError("exists already; choose another --out", where=str(target))
+    if not target.parent.is_dir():
+        raise PosetsearchError("its folder does not exist", where=str(target))
+    atomic_write_text(target, (SHIPPED_SPECS / f"{name}.yaml").read_text(encoding="utf-8"))
+    return target
+
+
+def schema(which: str) -> dict[str, Any]:
+    """The JSON Schema of the spec (``"spec"``) or of the structure file (``"structure"``)."""
+    if which == "spec":
+        from .spec import spec_json_schema
+
+        return spec_json_schema()
+    if which == "structure":
+        from .structure import structure_json_schema
+
+        return structure_json_schema()
+    raise PosetsearchError(f"unknown schema {which!r}; choose 'spec' or 'structure'", "schema")
+
+
 def show(path: str | Path, fmt: str = "text") -> str:
     """A structure file as ``posetsearch show`` prints it: text, or converted (``dot``,
     ``graphml``, ``node-link``; the registry is ``posetsearch.render.FORMATTERS``)."""
     from .render import render_structure
 
     return render_structure(Path(path), fmt)
-
-
-@dataclass(frozen=True)
-class TrainResult:
-    out_dir: Path
-    structure: Structure
-    summary: TrainSummary
-
-    def render(self) -> str:
-        s = self.summary
-        best = s.best_eval_return
-        return "\n".join(
-            [
-                f"trained {s.structure.description} for {s.steps:,} steps "
-                f"({s.episodes} episodes) in {s.wall_seconds:.0f} s "
-                f"({s.steps_per_second:.0f} training steps/s)",
-                f"  evaluation return: final {s.final_eval_return:.1f}, best "
-                + (f"{best:.1f}" if best is not None else "n/a"),
-                *([threads_line(s.threads)] if s.threads else []),
-                f"  outputs in {self.out_dir}: curve.csv, summary.json, checkpoint.pt (last), "
-                "best.pt (best evaluation)",
-                f"  play it: posetsearch evaluate {self.out_dir} --checkpoint best",
-            ]
-        )
-
-
-def threads_line(record: dict) -> str:
-    """What a run's summary says of its torch threads, in one line."""
-    chosen = record.get("chosen") or []
-    if not record.get("auto"):
-        return f"  torch threads: {record.get('cap')} (train.threads)"
-    counts = " -> ".join(str(n) for _, n in chosen) or "?"
-    return (
-        f"  torch threads: {counts} (train.threads: null: at most {record.get('cap')}, fewer "
-        "while other processes keep cores busy)"
-    )
 
 
 @contextlib.contextmanager

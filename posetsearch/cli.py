@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import io
 import json
 import os
 import sys
@@ -20,17 +19,31 @@ import typer
 
 from . import __version__
 from .cli_options import (
+    BatchOpt,
     CheckpointOpt,
+    CompareWorkersOpt,
     DeviceOpt,
     ExecutorOpt,
+    ExportFormatOpt,
     OutOpt,
+    PlayDeviceOpt,
+    PlaySeedOpt,
     QuietOpt,
     RayAddressOpt,
     RunDirArg,
     SeedOpt,
+    SeedsOpt,
     SetOpt,
     SpecArg,
+    StorageOpt,
+    StructureFileOpt,
+    StructuresOpt,
+    StudyOpt,
     TensorBoardOpt,
+    TrialsOpt,
+    TuneWorkersOpt,
+    VideoOpt,
+    emit,
     load_spec_for_command,
 )
 from .errors import PosetsearchError
@@ -84,9 +97,7 @@ def plan(
     from .api import plan as run_plan
 
     resolved = run_plan(load_spec_for_command(spec, set_), out=out)
-    from .runs import standard_json
-
-    emit(standard_json(resolved.to_dict()) if as_json else resolved.render())
+    emit(resolved.to_json() if as_json else resolved.render())
 
 
 @app.command()
@@ -97,19 +108,9 @@ def init(
     ] = None,
 ) -> None:
     """Copy a shipped spec into a file to edit (never over an existing file)."""
-    from .runs import atomic_write_text
-    from .spec import SHIPPED_SPECS, shipped_specs
+    from .api import init as run_init
 
-    if name not in shipped_specs():
-        raise PosetsearchError(
-            f"no shipped spec {name!r}; choose one of {', '.join(shipped_specs())}", where="NAME"
-        )
-    target = out if out is not None else Path(f"{name}.yaml")
-    if target.exists():
-        raise PosetsearchError("exists already; choose another --out", where=str(target))
-    if not target.parent.is_dir():
-        raise PosetsearchError("its folder does not exist", where=str(target))
-    atomic_write_text(target, (SHIPPED_SPECS / f"{name}.yaml").read_text(encoding="utf-8"))
+    target = run_init(name, out)
     emit(f"wrote {target} (posetsearch validate {target}; posetsearch infer {target})")
 
 
@@ -118,16 +119,9 @@ def schema(
     which: Annotated[str, typer.Argument(help="spec or structure.", show_default=False)],
 ) -> None:
     """Print the JSON Schema of the spec or of the structure file."""
-    if which == "spec":
-        from .spec import spec_json_schema
+    from .api import schema as run_schema
 
-        emit(json.dumps(spec_json_schema(), indent=2))
-    elif which == "structure":
-        from .structure import structure_json_schema
-
-        emit(json.dumps(structure_json_schema(), indent=2))
-    else:
-        raise PosetsearchError(f"unknown schema {which!r}; choose 'spec' or 'structure'", "schema")
+    emit(json.dumps(run_schema(which), indent=2))
 
 
 @app.command()
@@ -213,23 +207,13 @@ def infer(
     emit(result.render())
 
 
-PlayDeviceOpt = Annotated[
-    str, typer.Option("--device", help="auto | cpu | cuda: where the network runs.")
-]
-
-
 @app.command()
 def evaluate(
     run_dir: RunDirArg,
     episodes: Annotated[int, typer.Option("--episodes", "-n", help="Greedy episodes.")] = 10,
     checkpoint: CheckpointOpt = "best",
-    video: Annotated[
-        Path | None,
-        typer.Option("--video", help="Record every episode as MP4 into this (new) folder."),
-    ] = None,
-    seed: Annotated[
-        int | None, typer.Option("--seed", help="First episode's env seed (default: spec's).")
-    ] = None,
+    video: VideoOpt = None,
+    seed: PlaySeedOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
     device: PlayDeviceOpt = "cpu",
     quiet: QuietOpt = False,
@@ -248,24 +232,10 @@ def export(
     run_dir: RunDirArg,
     out: Annotated[Path, typer.Option("--out", help="The TorchScript file to write.")],
     checkpoint: CheckpointOpt = "best",
-    fmt: Annotated[
-        str,
-        typer.Option(
-            "--format",
-            help="torchscript (torch.jit.load; deprecated by torch 2.10+, still widest "
-            "support) or pt2 (torch.export.load(...).module()).",
-        ),
-    ] = "torchscript",
+    fmt: ExportFormatOpt = "torchscript",
     device: PlayDeviceOpt = "cpu",
     quiet: QuietOpt = False,
-    batch: Annotated[
-        bool,
-        typer.Option(
-            "--batch",
-            help="The file takes a batch of observations (B, obs) and returns (B, actions), "
-            "any B, instead of one observation.",
-        ),
-    ] = False,
+    batch: BatchOpt = False,
 ) -> None:
     """Write a trained policy as one file for torch alone: observation in, action out.
 
@@ -306,29 +276,11 @@ def show(
 @app.command()
 def compare(
     spec: SpecArg,
-    structures: Annotated[
-        str | None,
-        typer.Option(
-            "--structures",
-            help="Comma-separated: parallel, sequential, independent, inferred, inverse, ddpg, "
-            "or a name from reference_structures. Default: all of them (ddpg when "
-            "stable-baselines3 is installed).",
-        ),
-    ] = None,
-    structure_file: Annotated[
-        Path | None,
-        typer.Option(
-            "--structure-file", help="The inferred structure; without it, inference runs first."
-        ),
-    ] = None,
-    seeds: Annotated[int, typer.Option("--seeds", help="Seeds per structure.")] = 2,
+    structures: StructuresOpt = None,
+    structure_file: StructureFileOpt = None,
+    seeds: SeedsOpt = 2,
     steps: Annotated[int | None, typer.Option("--steps", help="Override train.steps.")] = None,
-    workers: Annotated[
-        int | None,
-        typer.Option(
-            "--workers", help="Worker processes (default: one per run, at most one per core)."
-        ),
-    ] = None,
+    workers: CompareWorkersOpt = None,
     out: OutOpt = None,
     seed: SeedOpt = None,
     device: DeviceOpt = None,
@@ -359,22 +311,10 @@ def compare(
 @app.command()
 def tune(
     spec: SpecArg,
-    trials: Annotated[
-        int | None, typer.Option("--trials", help="Total finished trials (not per worker).")
-    ] = None,
-    workers: Annotated[
-        int,
-        typer.Option(
-            "--workers",
-            help="Local worker processes, one trial each (default 1: a study is usually "
-            "shared by machines, each adding workers).",
-        ),
-    ] = 1,
-    storage: Annotated[
-        str | None,
-        typer.Option("--storage", help="Optuna storage URL (default: out/study.db, SQLite)."),
-    ] = None,
-    study: Annotated[str | None, typer.Option("--study", help="Study name.")] = None,
+    trials: TrialsOpt = None,
+    workers: TuneWorkersOpt = 1,
+    storage: StorageOpt = None,
+    study: StudyOpt = None,
     out: OutOpt = None,
     seed: SeedOpt = None,
     device: DeviceOpt = None,
@@ -397,33 +337,6 @@ def tune(
         argv=sys.argv,
     )
     emit(result.render())
-
-
-def emit(text: str) -> None:
-    """Print ``text`` on standard output, all of it or an error: a pipe or file that takes
-    only part (a file-size limit, a full disk) is reported, not left cut with exit 0. The
-    kernel answers such a write with a short count, and Python's buffered stdout drops the
-    error of the write after it, so the bytes go out with ``os.write`` in a loop."""
-    try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
-        typer.echo(text)  # a captured stdout (tests, notebooks): nothing to cut
-        return
-    sys.stdout.flush()
-    view = memoryview((text + "\n").encode("utf-8"))
-    try:
-        while view:
-            written = os.write(fd, view)
-            if written <= 0:
-                raise OSError(errno.EIO, "the output took no more bytes")
-            view = view[written:]
-    except BrokenPipeError:
-        raise  # a reader that stopped early (| head): handled in main
-    except OSError as exc:
-        raise PosetsearchError(
-            f"the output was cut: {exc.strerror} (a file-size limit or a full disk?)",
-            where="standard output",
-        ) from None
 
 
 def main() -> None:

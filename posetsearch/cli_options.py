@@ -3,7 +3,11 @@ flags become spec overrides: one definition for every command that takes them.""
 
 from __future__ import annotations
 
+import errno
+import io
 import json
+import os
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -98,3 +102,100 @@ def load_spec_for_command(
     if device is not None:
         overrides.append(f"device={device}")
     return load_spec(spec, overrides)
+
+
+# compare's and tune's own options
+StructuresOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--structures",
+        help="Comma-separated: parallel, sequential, independent, inferred, inverse, ddpg, "
+        "or a name from reference_structures. Default: all of them (ddpg when "
+        "stable-baselines3 is installed).",
+    ),
+]
+StructureFileOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--structure-file", help="The inferred structure; without it, inference runs first."
+    ),
+]
+SeedsOpt = Annotated[int, typer.Option("--seeds", help="Seeds per structure.")]
+CompareWorkersOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--workers", help="Worker processes (default: one per run, at most one per core)."
+    ),
+]
+TrialsOpt = Annotated[
+    int | None, typer.Option("--trials", help="Total finished trials (not per worker).")
+]
+TuneWorkersOpt = Annotated[
+    int,
+    typer.Option(
+        "--workers",
+        help="Local worker processes, one trial each (default 1: a study is usually "
+        "shared by machines, each adding workers).",
+    ),
+]
+StorageOpt = Annotated[
+    str | None,
+    typer.Option("--storage", help="Optuna storage URL (default: out/study.db, SQLite)."),
+]
+StudyOpt = Annotated[str | None, typer.Option("--study", help="Study name.")]
+
+
+# evaluate's and export's own options
+PlayDeviceOpt = Annotated[
+    str, typer.Option("--device", help="auto | cpu | cuda: where the network runs.")
+]
+VideoOpt = Annotated[
+    Path | None,
+    typer.Option("--video", help="Record every episode as MP4 into this (new) folder."),
+]
+PlaySeedOpt = Annotated[
+    int | None, typer.Option("--seed", help="First episode's env seed (default: spec's).")
+]
+ExportFormatOpt = Annotated[
+    str,
+    typer.Option(
+        "--format",
+        help="torchscript (torch.jit.load; deprecated by torch 2.10+, still widest "
+        "support) or pt2 (torch.export.load(...).module()).",
+    ),
+]
+BatchOpt = Annotated[
+    bool,
+    typer.Option(
+        "--batch",
+        help="The file takes a batch of observations (B, obs) and returns (B, actions), "
+        "any B, instead of one observation.",
+    ),
+]
+
+
+def emit(text: str) -> None:
+    """Print ``text`` on standard output, all of it or an error: a pipe or file that takes
+    only part (a file-size limit, a full disk) is reported, not left cut with exit 0. The
+    kernel answers such a write with a short count, and Python's buffered stdout drops the
+    error of the write after it, so the bytes go out with ``os.write`` in a loop."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        typer.echo(text)  # a captured stdout (tests, notebooks): nothing to cut
+        return
+    sys.stdout.flush()
+    view = memoryview((text + "\n").encode("utf-8"))
+    try:
+        while view:
+            written = os.write(fd, view)
+            if written <= 0:
+                raise OSError(errno.EIO, "the output took no more bytes")
+            view = view[written:]
+    except BrokenPipeError:
+        raise  # a reader that stopped early (| head): handled in main
+    except OSError as exc:
+        raise PosetsearchError(
+            f"the output was cut: {exc.strerror} (a file-size limit or a full disk?)",
+            where="standard output",
+        ) from None

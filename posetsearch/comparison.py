@@ -74,11 +74,10 @@ def check_compare_args(spec: Spec, labels: Sequence[str], seeds: int, steps: int
     """
     from .choices import BUILDERS
 
-    if seeds < 1:
-        raise PosetsearchError("must be at least 1", where="--seeds")
     n_steps = steps if steps is not None else spec.train.steps
-    if n_steps < 1:
-        raise PosetsearchError("must be at least 1", where="--steps")
+    for value, where in ((seeds, "--seeds"), (n_steps, "--steps")):
+        if value < 1:
+            raise PosetsearchError("must be at least 1", where=where)
     if n_steps <= spec.agent.learning_starts:
         raise PosetsearchError(
             f"{n_steps} steps is not past the warm-up (agent.learning_starts = "
@@ -305,30 +304,9 @@ def run_compare(
                 )
         resolved = resolve_structures(labels, plan, inferred)
         run_seeds = derive_seeds(spec.seed + 7919, seeds)  # a stream apart from stage 1's
-        cores = os.cpu_count() or 1
-        jobs, summaries, run_dirs = [], {}, {}
-        # seed-major: an interrupted comparison holds whole seeds, which pair by seed
-        for seed in run_seeds:
-            for label, s in resolved.items():
-                run_dir = out_dir / "runs" / label / f"seed_{seed}"
-                run_dirs[(label, seed)] = run_dir
-                done = run_dir / "summary.json"
-                if done.exists():
-                    summaries[(label, seed)] = TrainSummary.read(done)
-                    continue
-                jobs.append(
-                    {
-                        "spec": spec.model_dump(mode="json"),
-                        "modules": [m.__dict__ for m in plan.modules],
-                        "levels": None if s is None else [list(level) for level in s.levels],
-                        "independent": False if s is None else s.independent,
-                        "label": label,
-                        "seed": seed,
-                        "steps": n_steps,
-                        "out": str(run_dir),
-                    }
-                )
+        jobs, summaries, run_dirs = _compare_jobs(spec, plan, resolved, run_seeds, n_steps, out_dir)
         reused = len(summaries)
+        cores = os.cpu_count() or 1
         n_workers = max(1, min(workers or cores, len(jobs) or 1))
         on_ray = spec.executor == "ray"
         threads = spec.train.threads or (1 if on_ray else max(1, cores // n_workers))
@@ -342,6 +320,41 @@ def run_compare(
         plot_curves(labels, run_dirs, summaries, n_steps, out_dir / "curves.png")
         write_report(out_dir, spec, table, diffs, resolved, summaries, n_steps, run_seeds, argv)
     return CompareResult(out_dir, table, len(jobs), reused, diffs)
+
+
+def _compare_jobs(
+    spec: Spec,
+    plan: Any,
+    resolved: dict[str, Any],
+    run_seeds: Sequence[int],
+    n_steps: int,
+    out_dir: Path,
+) -> tuple[list[dict[str, Any]], dict[tuple[str, int], TrainSummary], dict[tuple[str, int], Path]]:
+    """The runs still to train (plain-data jobs), the summaries of those already finished,
+    and every run's folder. Seed-major: an interrupted comparison holds whole seeds, which
+    pair by seed."""
+    jobs, summaries, run_dirs = [], {}, {}
+    for seed in run_seeds:
+        for label, s in resolved.items():
+            run_dir = out_dir / "runs" / label / f"seed_{seed}"
+            run_dirs[(label, seed)] = run_dir
+            done = run_dir / "summary.json"
+            if done.exists():
+                summaries[(label, seed)] = TrainSummary.read(done)
+                continue
+            jobs.append(
+                {
+                    "spec": spec.model_dump(mode="json"),
+                    "modules": [m.__dict__ for m in plan.modules],
+                    "levels": None if s is None else [list(level) for level in s.levels],
+                    "independent": False if s is None else s.independent,
+                    "label": label,
+                    "seed": seed,
+                    "steps": n_steps,
+                    "out": str(run_dir),
+                }
+            )
+    return jobs, summaries, run_dirs
 
 
 def _run_all(

@@ -12,6 +12,7 @@ Run folder (``--out``, default ``runs/<spec name>/infer``)::
     settling.png            agreement with the final structure, inferred from the first t episodes
     structure.png           modules by level with their edges (paper Fig. 4)
     traces/run_<i>/series.csv    episode, step, return, u per module (appended live)
+    traces/run_<i>/dead_units.csv  per episode, each module's dead units (and sigmas at init)
     traces/run_<i>/summary.json  seed, steps, wall time, IS, S, whether S was reached
 """
 
@@ -29,62 +30,12 @@ from typing import Any
 import numpy as np
 
 from .errors import PosetsearchError
+from .inference_result import InferResult
 from .planner import Plan, make_plan
 from .spec import Spec
 from .stage1 import read_series, stage1_job, stage1_payload, stage1_report
 from .structure import Structure, StructureFile, build_file
 from .summaries import ProbeRunSummary
-
-
-def _fmt(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.1f}"
-
-
-@dataclass(frozen=True)
-class InferResult:
-    out_dir: Path
-    structure: Structure
-    file: StructureFile
-    runs: list[ProbeRunSummary]
-    wall_seconds: float
-    cluster_seconds: float
-
-    def render(self) -> str:
-        unc = self.file.uncertainty
-        lines = [f"inferred structure ({len(self.structure.levels)} level(s), top first):"]
-        for j, level in enumerate(self.structure.levels):
-            vals = ", ".join(f"{n} ({unc.per_module[n]:.4g})" for n in level)
-            lines.append(f"  L{j}: {vals}")
-        for r in self.runs:
-            flag = {
-                "score": "reached S",
-                "settled": "structure settled",
-                "episodes": "ran its probe.episodes"
-                + ("" if r.reached_target else " (S not reached)"),
-                "budget": "HIT THE STEP BUDGET before the stop rule ended it",
-            }[r.stopped_by]
-            lines.append(
-                f"  run {r.run} (seed {r.seed}): IS {_fmt(r.initial_score)}, "
-                f"S {_fmt(r.target_score)}, {r.steps:,} steps, {r.episodes} episodes, "
-                f"{r.wall_seconds:.0f} s, {flag}"
-            )
-        extra = self.file.model_dump(mode="json", exclude_none=True)
-        clustering = extra.get("clustering", {})
-        if self.file.stage1 is not None and self.file.stage1.warning:
-            lines.append(f"  WARNING: {self.file.stage1.warning}")
-        lines += [
-            f"  elbow: {clustering.get('rule', '')}",
-            f"  confidence: {extra.get('confidence', {}).get('verdict', 'n/a')}",
-            *_check_lines(extra.get("confidence", {})),
-            "  settling (episodes per run: agreement with the final structure): "
-            + ", ".join(
-                f"{p['episodes']}: {p['agreement']:.2f}" for p in extra.get("settling", [])
-            ),
-            f"  wall time {self.wall_seconds:.0f} s (clustering {self.cluster_seconds:.1f} s)",
-            f"  files in {self.out_dir}: structure.json, uncertainty.png, elbow.png, "
-            "structure.png, confidence.png, settling.png, series_mean.csv, traces/",
-        ]
-        return "\n".join(lines)
 
 
 def _earlier_stage1_seconds(out_dir: Path, resume: bool) -> float:
@@ -98,22 +49,6 @@ def _earlier_stage1_seconds(out_dir: Path, resume: bool) -> float:
         return float(prov.get("stage1_wall_seconds", prov.get("wall_seconds", 0.0)))
     except (OSError, ValueError, TypeError, AttributeError):
         return 0.0
-
-
-def _check_lines(confidence: dict[str, Any]) -> list[str]:
-    lines = [
-        f"    [{'ok' if c['ok'] else 'FAILED'}] {c['name']}: {c['detail']}"
-        for c in confidence.get("checks", [])
-    ]
-    subsets = confidence.get("subsets", [])
-    if subsets:
-        sizes = ", ".join(f"{s['size']} run(s) {s['exact']:.0%}" for s in subsets)
-        need = confidence.get("runs_for_90")
-        lines.append(
-            f"    subsets of runs giving this structure: {sizes}; 90% reached with "
-            + (f"{need} run(s)" if need else "no fewer than all the runs")
-        )
-    return lines
 
 
 def _run_stage1(

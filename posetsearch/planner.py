@@ -92,6 +92,12 @@ class Plan:
     def joint_actions(self) -> int:
         return math.prod(m.bins for m in self.modules)
 
+    def to_json(self) -> str:
+        """The plan as ``plan --json`` prints it (standard JSON: no NaN or Infinity)."""
+        from .runs import standard_json
+
+        return standard_json(self.to_dict())
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "name": self.spec.name,

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,21 +40,13 @@ def probe_run(
     unfinished one continues from its last intact checkpoint.
     """
     from .agent.trainer import Trainer
-    from .dead_units import DeadUnitProbe
-    from .probes import (
-        EpisodesStopRule,
-        ScoreStopRule,
-        SettledStopRule,
-        StageCheckpointer,
-        UncertaintyProbe,
-    )
-    from .runs import atomic_write_json, has_checkpoint, load_checkpoint
+    from .runs import atomic_write_json
+    from .tensorboard_log import tensorboard_callbacks
     from .trainer_plan import plan_trainer
 
     names = [m.name for m in modules]
     run_dir = Path(out_dir) / "traces" / f"run_{job.run}"
     summary_path = run_dir / "summary.json"
-    ckpt_path = run_dir / "checkpoint.pt"
     if resume and summary_path.exists():
         return ProbeRunSummary.read(summary_path)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -63,68 +56,21 @@ def probe_run(
             spec, modules, parallel(names), job.seed, agent=spec.probe_agent(), threads=threads
         )
     )
-    state = None
-    notes: list[str] = []
-    if resume and has_checkpoint(ckpt_path):
-        state, notes = load_checkpoint(ckpt_path)
-        trainer.restore(state, str(ckpt_path))
-        if not isinstance(state.get("stage1"), dict) or "episodes" not in state["stage1"]:
-            raise PosetsearchError(
-                "is not a stage-1 checkpoint (no 'stage1' record); start a new inference",
-                where=str(ckpt_path),
-            )
-    probe = UncertaintyProbe(
-        spec.probe.estimator,
-        names,
-        run_dir / "series.csv",
-        resume_episodes=state["stage1"]["episodes"] if state else None,
-        q_statistic=spec.probe.q_statistic,
-        sigma_statistic=spec.probe.sigma_statistic,
-    )
-    dead = DeadUnitProbe(
-        names,
-        initial_sigmas(trainer),
-        run_dir / "dead_units.csv",
-        resume_episodes=state["stage1"]["episodes"] if state else None,
-    )
-    score = ScoreStopRule(spec.probe.warmup_episodes, spec.probe.k, spec.probe.score_window)
-    rules: dict[str, Any] = {"score": score}
-    if spec.probe.stop == "settled":
-        # the score rule still measures IS and S (reported), but only settling stops the run
-        score.stops = False
-        rules["settled"] = SettledStopRule(
-            probe,
-            spec.cluster,
-            job.seed,
-            spec.probe.warmup_episodes,
-            spec.probe.settle_episodes,
-            spec.probe.settle_every,
-            spec.highest_u_on_top,
-        )
-    elif spec.probe.stop == "episodes":
-        score.stops = False  # IS and S are still measured and reported
-        rules["episodes"] = EpisodesStopRule(spec.probe.episodes)
-    if state:
-        for name, rule in rules.items():
-            rule.load_state_dict(state["stage1"][name])
-    checkpointer = StageCheckpointer(
-        ckpt_path, probe, rules, spec.probe.checkpoint_every, spec.probe.checkpoint_minutes
-    )
-    from .tensorboard_log import tensorboard_callbacks
-
-    loggers = tensorboard_callbacks(spec, run_dir, names, probe)
+    state, notes = _restore(trainer, run_dir / "checkpoint.pt", resume)
+    attached = _Stage1Callbacks.attach(spec, names, job, run_dir, trainer, state)
+    loggers = tensorboard_callbacks(spec, run_dir, names, attached.probe)
     try:
         stats = trainer.run(
             spec.probe.max_steps - trainer.step,
-            [probe, dead, *loggers, *rules.values(), checkpointer],
+            [attached.probe, attached.dead, *loggers, *attached.rules.values(), attached.saver],
             progress=progress,
         )
     finally:
-        probe.close()
-        dead.close()
+        attached.close()
         for logger in loggers:
             logger.close()
-    stop_rule = rules.get(spec.probe.stop, score)
+    score = attached.rules["score"]
+    stop_rule = attached.rules.get(spec.probe.stop, score)
     stopped_by = spec.probe.stop if stop_rule.reached else "budget"
     summary = ProbeRunSummary(
         run=job.run,
@@ -143,13 +89,102 @@ def probe_run(
         hit_budget=stopped_by == "budget",
         resumed_from_step=int(state["step"]) if state else None,
         note="; ".join([score.note, *notes]).strip("; "),
-        **dead.last(),
+        **attached.dead.last(),
     )
     atomic_write_json(summary_path, summary.to_json())
     # a finished run is never resumed: its checkpoints (replay included) only cost disk
     for leftover in run_dir.glob("checkpoint.pt*"):
         leftover.unlink(missing_ok=True)
     return summary
+
+
+def _restore(trainer: Any, ckpt_path: Path, resume: bool) -> tuple[dict | None, list[str]]:
+    """With ``resume`` and a checkpoint, the trainer continues from it: its state and notes."""
+    from .runs import has_checkpoint, load_checkpoint
+
+    if not (resume and has_checkpoint(ckpt_path)):
+        return None, []
+    state, notes = load_checkpoint(ckpt_path)
+    trainer.restore(state, str(ckpt_path))
+    if not isinstance(state.get("stage1"), dict) or "episodes" not in state["stage1"]:
+        raise PosetsearchError(
+            "is not a stage-1 checkpoint (no 'stage1' record); start a new inference",
+            where=str(ckpt_path),
+        )
+    return state, notes
+
+
+@dataclass
+class _Stage1Callbacks:
+    """A stage-1 run's callbacks: the uncertainty probe, the dead-unit probe, the stop rules
+    (``score`` always; ``settled`` or ``episodes`` when they stop the run) and the
+    checkpointer, which saves their state and must come last."""
+
+    probe: Any
+    dead: Any
+    rules: dict[str, Any]
+    saver: Any
+
+    @classmethod
+    def attach(
+        cls,
+        spec: Spec,
+        names: list[str],
+        job: ProbeJob,
+        run_dir: Path,
+        trainer: Any,
+        state: dict | None,
+    ) -> _Stage1Callbacks:
+        from .dead_units import DeadUnitProbe
+        from .probes import (
+            EpisodesStopRule,
+            ScoreStopRule,
+            SettledStopRule,
+            StageCheckpointer,
+            UncertaintyProbe,
+        )
+
+        p = spec.probe
+        episodes = state["stage1"]["episodes"] if state else None
+        probe = UncertaintyProbe(
+            p.estimator,
+            names,
+            run_dir / "series.csv",
+            resume_episodes=episodes,
+            q_statistic=p.q_statistic,
+            sigma_statistic=p.sigma_statistic,
+        )
+        dead = DeadUnitProbe(
+            names, initial_sigmas(trainer), run_dir / "dead_units.csv", resume_episodes=episodes
+        )
+        score = ScoreStopRule(p.warmup_episodes, p.k, p.score_window)
+        rules: dict[str, Any] = {"score": score}
+        if p.stop == "settled":
+            # the score rule still measures IS and S (reported), but only settling stops
+            score.stops = False
+            rules["settled"] = SettledStopRule(
+                probe,
+                spec.cluster,
+                job.seed,
+                p.warmup_episodes,
+                p.settle_episodes,
+                p.settle_every,
+                spec.highest_u_on_top,
+            )
+        elif p.stop == "episodes":
+            score.stops = False  # IS and S are still measured and reported
+            rules["episodes"] = EpisodesStopRule(p.episodes)
+        if state:
+            for name, rule in rules.items():
+                rule.load_state_dict(state["stage1"][name])
+        saver = StageCheckpointer(
+            run_dir / "checkpoint.pt", probe, rules, p.checkpoint_every, p.checkpoint_minutes
+        )
+        return cls(probe, dead, rules, saver)
+
+    def close(self) -> None:
+        self.probe.close()
+        self.dead.close()
 
 
 def initial_sigmas(trainer: Any) -> list[Any] | None:

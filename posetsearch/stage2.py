@@ -119,7 +119,7 @@ def train_run(
     one continues from its ``resume.pt``: same curve, same final weights as without the crash.
     """
     from .agent.trainer import Trainer
-    from .runs import atomic_write_csv, atomic_write_json, has_checkpoint, load_checkpoint
+    from .runs import atomic_write_csv, atomic_write_json
     from .trainer_plan import plan_trainer
 
     out_dir = Path(out_dir)
@@ -130,22 +130,7 @@ def train_run(
         plan_trainer(spec, modules, structure, seed, threads=threads or spec.train.threads)
     )
     recorder = CurveRecorder()
-    prior: dict[str, Any] = {"train_seconds": 0.0, "eval_seconds": 0.0, "evaluations": []}
-    resumed_from = None
-    if resume and has_checkpoint(out_dir / RESUME_FILE):
-        state, _notes = load_checkpoint(out_dir / RESUME_FILE)
-        trainer.restore(state, str(out_dir / RESUME_FILE))
-        try:
-            recorder.rows = [tuple(row) for row in state["train"]["rows"]]
-            prior = {k: state["train"][k] for k in prior}
-        except (KeyError, TypeError) as exc:
-            from .errors import RunFolderError
-
-            raise RunFolderError(
-                f"is not a complete training checkpoint (no {exc}); train into a new --out",
-                where=str(out_dir / RESUME_FILE),
-            ) from None
-        resumed_from = trainer.step
+    prior, resumed_from = _resume_training(trainer, recorder, out_dir, resume)
     saver = TrainCheckpointer(
         out_dir, recorder, spec.train.eval_every, spec.train.checkpoint_minutes, prior
     )
@@ -174,6 +159,53 @@ def train_run(
     best.offer(trainer, final)
     trainer.save_checkpoint(out_dir / LAST_FILE)
     atomic_write_csv(out_dir / "curve.csv", CURVE_HEADER, recorder.rows)
+    summary = _train_summary(
+        spec, trainer, structure, seed, stats, prior, final, resumed_from, started
+    )
+    atomic_write_json(out_dir / "summary.json", summary.to_json())
+    # a finished run is never resumed: its replay copy only costs disk
+    for leftover in out_dir.glob(RESUME_FILE + "*"):
+        leftover.unlink(missing_ok=True)
+    return summary
+
+
+def _resume_training(
+    trainer: Any, recorder: Any, out_dir: Path, resume: bool
+) -> tuple[dict[str, Any], int | None]:
+    """With ``resume`` and a ``resume.pt``, the trainer and the curve continue from it: the
+    time and evaluations before it, and the step it resumed from."""
+    from .runs import has_checkpoint, load_checkpoint
+
+    prior: dict[str, Any] = {"train_seconds": 0.0, "eval_seconds": 0.0, "evaluations": []}
+    if not (resume and has_checkpoint(out_dir / RESUME_FILE)):
+        return prior, None
+    state, _notes = load_checkpoint(out_dir / RESUME_FILE)
+    trainer.restore(state, str(out_dir / RESUME_FILE))
+    try:
+        recorder.rows = [tuple(row) for row in state["train"]["rows"]]
+        prior = {k: state["train"][k] for k in prior}
+    except (KeyError, TypeError) as exc:
+        from .errors import RunFolderError
+
+        raise RunFolderError(
+            f"is not a complete training checkpoint (no {exc}); train into a new --out",
+            where=str(out_dir / RESUME_FILE),
+        ) from None
+    return prior, trainer.step
+
+
+def _train_summary(
+    spec: Spec,
+    trainer: Any,
+    structure: Structure,
+    seed: int,
+    stats: Any,
+    prior: dict[str, Any],
+    final: float,
+    resumed_from: int | None,
+    started: float,
+) -> TrainSummary:
+    """The run's ``summary.json``: this run's figures joined to those before a resume."""
     evaluations = [tuple(e) for e in prior["evaluations"]] + stats.evaluations
     evals = [e[2] for e in evaluations]
     train_seconds = prior["train_seconds"] + stats.train_seconds
@@ -200,8 +232,4 @@ def train_run(
         resumed_from_step=resumed_from,
         spec=spec.model_dump(mode="json"),
     )
-    atomic_write_json(out_dir / "summary.json", summary.to_json())
-    # a finished run is never resumed: its replay copy only costs disk
-    for leftover in out_dir.glob(RESUME_FILE + "*"):
-        leftover.unlink(missing_ok=True)
     return summary

@@ -68,3 +68,55 @@ def test_the_manual_engine_and_the_spec_agree_on_the_autograd_only_options():
     from posetsearch.spec.learning import AUTOGRAD_ONLY
 
     assert tuple(AUTOGRAD_ONLY) == tuple(MANUAL_LACKS)
+
+
+def _modules():
+    return sorted(p for p in PACKAGE.rglob("*.py") if p.name != "__init__.py")
+
+
+def test_no_module_over_400_lines_and_no_function_over_80_outside_the_engine():
+    """Small modules with one job each; the engine's hand-written passes are exempt (a pass
+    written out in one place reads better than one cut into pieces)."""
+    long_modules, long_functions = [], []
+    for path in _modules():
+        if "agent" in path.relative_to(PACKAGE).parts:
+            continue
+        text = path.read_text(encoding="utf-8")
+        if len(text.splitlines()) > 400:
+            long_modules.append(f"{path.relative_to(ROOT)}: {len(text.splitlines())} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                length = node.end_lineno - node.lineno + 1
+                if length > 80:
+                    long_functions.append(f"{path.relative_to(ROOT)}:{node.name} ({length})")
+    assert not long_modules and not long_functions, (long_modules, long_functions)
+
+
+def test_the_architecture_page_names_every_module():
+    page = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    missing = [
+        str(path.relative_to(PACKAGE))
+        for path in _modules()
+        if path.name != "__main__.py" and path.name not in page
+    ]
+    assert not missing, f"docs/architecture.md does not name {missing}"
+
+
+def test_the_command_line_calls_only_the_api():
+    """cli.py parses and renders; every command's work is one call into api.py."""
+    allowed = {
+        "posetsearch",  # __version__
+        "posetsearch.__version__",
+        "posetsearch.api",
+        "posetsearch.cli_options",
+        "posetsearch.errors",
+        "posetsearch.render",  # the names of the show formats, for --help
+    }
+    imported = {
+        name
+        for name in imported_modules(PACKAGE / "cli.py")
+        if name.startswith("posetsearch")
+        and not any(name == a or name.startswith(a + ".") for a in allowed - {"posetsearch"})
+        and name != "posetsearch"
+    }
+    assert not imported, imported

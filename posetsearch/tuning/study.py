@@ -34,23 +34,8 @@ def run_tune(
     from ..planner import make_plan
     from ..runs import check_folder_kind, prepare_out_dir, write_run_header
 
-    if spec.search is None:
-        raise SpecError(
-            "the spec has no search section; add one (see docs/tuning.md)",
-            where=spec.where("search"),
-        )
-    if workers < 1:
-        raise PosetsearchError("must be at least 1", where="--workers")
-    updates = {
-        k: v
-        for k, v in {"trials": trials, "storage": storage, "study": study}.items()
-        if v is not None
-    }
-    spec = spec.model_copy(update={"search": spec.search.model_copy(update=updates)})
+    spec = _with_search_options(spec, workers, trials, storage, study)
     search = spec.search
-    check_search_space(spec)
-    if not search.space:
-        raise SpecError("nothing to search: the space is empty", where="search.space")
     plan = make_plan(spec, out_dir=out, command="tune")
     out_dir = prepare_out_dir(plan.out_dir)
     check_folder_kind(out_dir, "study")
@@ -103,6 +88,30 @@ def run_tune(
         fail_running(store, name, "interrupted (Ctrl-C)", driver)
         raise
     return write_outputs(spec, store, url, name, out_dir)
+
+
+def _with_search_options(
+    spec: Spec, workers: int, trials: int | None, storage: str | None, study: str | None
+) -> Spec:
+    """``spec`` with the command's --trials, --storage and --study in its search section,
+    checked: a search section, a space that names spec fields, at least one worker."""
+    if spec.search is None:
+        raise SpecError(
+            "the spec has no search section; add one (see docs/tuning.md)",
+            where=spec.where("search"),
+        )
+    if workers < 1:
+        raise PosetsearchError("must be at least 1", where="--workers")
+    updates = {
+        k: v
+        for k, v in {"trials": trials, "storage": storage, "study": study}.items()
+        if v is not None
+    }
+    spec = spec.model_copy(update={"search": spec.search.model_copy(update=updates)})
+    check_search_space(spec)
+    if not spec.search.space:
+        raise SpecError("nothing to search: the space is empty", where="search.space")
+    return spec
 
 
 def wait_for_other_machines(
