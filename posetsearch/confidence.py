@@ -34,6 +34,7 @@ import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -230,13 +231,22 @@ def subset_support(
     return out
 
 
-# the verdict lives in its own module (it imports this one)
-from .verdict import (  # noqa: E402, F401
-    Assessment,
-    Check,
-    _alternatives,
-    _separation,
-    _series,
-    assess,
-    episodes_for_series,
-)
+# Names that moved into modules of their own, which import this one: read from here too,
+# imported on first use (an import at either end of this module would be circular).
+_MOVED = {
+    "Assessment": "verdict",
+    "Check": "verdict",
+    "_alternatives": "verdict",
+    "_separation": "verdict",
+    "_series": "verdict",
+    "assess": "verdict",
+    "episodes_for_series": "verdict",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _MOVED:
+        import importlib
+
+        return getattr(importlib.import_module(f"{__package__}.{_MOVED[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -208,6 +208,8 @@ def preflight(executor: str, address: str | None) -> None:
     something answering at its address (the local executor needs nothing)."""
     if executor != "ray":
         return
+    from .ray_executor import probe_address, ray_available
+
     if not ray_available():
         raise PosetsearchError(
             "the ray executor needs Ray: pip install 'posetsearch[ray]'", where="--executor"
@@ -234,16 +236,21 @@ def make_executor(
         return LocalExecutor(workers, quiet, where, processes)
     if kind == "ray":
         gpus = 1.0 if device == "cuda" else 0.0
+        from .ray_executor import RayExecutor
+
         return RayExecutor(address, threads, gpus, quiet, where)
     raise PosetsearchError(f"unknown executor {kind!r}; choose local or ray", where="--executor")
 
 
-# the Ray executor lives in its own module (it imports this one)
-from .ray_executor import (  # noqa: E402, F401
-    PROBE_SECONDS,
-    RayExecutor,
-    _ray_entry,
-    _repath,
-    probe_address,
-    ray_available,
-)
+# The Ray executor lives in its own module, which imports this one; its names are read from
+# here too, imported on first use (an import at the top would be circular, and one at the
+# end breaks a Ray worker, which imports ray_executor first).
+_FROM_RAY_EXECUTOR = {"PROBE_SECONDS", "RayExecutor", "probe_address", "ray_available"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _FROM_RAY_EXECUTOR:
+        from . import ray_executor
+
+        return getattr(ray_executor, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -329,12 +329,24 @@ class FolderLock:
             self._lock = None
 
 
-# moved into modules of their own; imported from here too (they import this module)
-from .checkpoints import (  # noqa: E402, F401
-    _keep_copy,
-    has_checkpoint,
-    load_checkpoint,
-    load_checkpoint_and_source,
-    save_checkpoint,
-)
-from .provenance import _PACKAGES, machine_description, provenance, write_run_header  # noqa: E402, F401
+# Names that moved into modules of their own, which import this one: read from here too,
+# imported on first use (an import at either end of this module would be circular).
+_MOVED = {
+    "_PACKAGES": "provenance",
+    "_keep_copy": "checkpoints",
+    "has_checkpoint": "checkpoints",
+    "load_checkpoint": "checkpoints",
+    "load_checkpoint_and_source": "checkpoints",
+    "machine_description": "provenance",
+    "provenance": "provenance",
+    "save_checkpoint": "checkpoints",
+    "write_run_header": "provenance",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _MOVED:
+        import importlib
+
+        return getattr(importlib.import_module(f"{__package__}.{_MOVED[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

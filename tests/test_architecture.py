@@ -120,3 +120,28 @@ def test_the_command_line_calls_only_the_api():
         and name != "posetsearch"
     }
     assert not imported, imported
+
+
+def test_every_module_imports_first_on_its_own():
+    """A module imported before any other (as a Ray worker or a script may) must not meet a
+    partly initialised one: each is imported into a fresh posetsearch, in one subprocess."""
+    import subprocess
+    import sys
+
+    names = [
+        ".".join(path.relative_to(ROOT).with_suffix("").parts)
+        for path in _modules()
+        if path.name != "__main__.py"
+    ]
+    script = (
+        "import importlib, sys\n"
+        f"for name in {names!r}:\n"
+        "    for key in [k for k in sys.modules if k.split('.')[0] == 'posetsearch']:\n"
+        "        del sys.modules[key]\n"
+        "    try:\n"
+        "        importlib.import_module(name)\n"
+        "    except Exception as exc:\n"
+        "        print(name, type(exc).__name__, exc)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert proc.returncode == 0 and not proc.stdout, proc.stdout + proc.stderr
