@@ -376,6 +376,13 @@ class _quiet:
         return self._w.__exit__(*exc)
 
 
+def load_spec_name(name: str, overrides: list[str]) -> str:
+    """The ``name`` of a shipped spec or spec file: the study's folder names."""
+    import posetsearch
+
+    return posetsearch.load_spec(name, overrides).name
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -414,6 +421,12 @@ def main(argv: list[str] | None = None) -> int:
         help="the compare folders (checkpoints, replay: not kept)",
     )
     parser.add_argument("--render", action="store_true", help="only the tables and figure")
+    parser.add_argument(
+        "--record",
+        action="store_true",
+        help="copy every finished run's small outputs into the records now (a study still "
+        "running, a machine about to go), then render; trains nothing",
+    )
     parser.add_argument("-q", "--quiet", action="store_true")
     args = parser.parse_args(argv)
     args.spec = args.spec or ["hopper"]
@@ -424,7 +437,11 @@ def main(argv: list[str] | None = None) -> int:
             raise PosetsearchError("an interval over seeds needs at least 2", where="--seeds")
         if args.smooth < 1:
             raise PosetsearchError("must be at least 1", where="--smooth")
-        if not args.render:
+        if args.record:
+            for name in args.spec:
+                spec_name = load_spec_name(name, args.overrides)
+                record(args.work / spec_name, args.out / spec_name)
+        elif not args.render:
             given = sys.argv[1:] if argv is None else argv
             run(args, "python benchmarks/reproduce_figure8.py " + " ".join(given))
         print(render(args.out, args.smooth))

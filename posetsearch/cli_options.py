@@ -92,8 +92,9 @@ def load_spec_for_command(
     if tensorboard:
         overrides.append("log.tensorboard=true")
     if executor is not None:
-        if executor not in ("local", "ray"):
-            raise PosetsearchError(f"{executor!r}: choose local or ray", where="--executor")
+        from .executors import executor_kind
+
+        executor_kind(executor)  # an unknown name is refused, naming the known ones
         overrides.append(f"executor={executor}")
     if ray_address is not None:
         overrides.append(f"ray_address={json.dumps(ray_address)}")

@@ -306,10 +306,10 @@ def run_compare(
         run_seeds = derive_seeds(spec.seed + 7919, seeds)  # a stream apart from stage 1's
         jobs, summaries, run_dirs = _compare_jobs(spec, plan, resolved, run_seeds, n_steps, out_dir)
         reused = len(summaries)
-        cores = os.cpu_count() or 1
-        n_workers = max(1, min(workers or cores, len(jobs) or 1))
-        on_ray = spec.executor == "ray"
-        threads = spec.train.threads or (1 if on_ray else max(1, cores // n_workers))
+        from .executors import executor_kind
+
+        n_workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
+        threads = executor_kind(spec.executor).job_threads(spec.train.threads, n_workers)
         for job in jobs:
             job["threads"] = threads
         _run_all(spec, jobs, n_workers, threads, summaries, quiet, out_dir)
@@ -368,7 +368,7 @@ def _run_all(
 ) -> None:
     import sys
 
-    from .executors import Job, make_executor
+    from .executors import Job, executor_kind, make_executor
 
     def report(_job: Job, result: tuple[str, int, TrainSummary]) -> None:
         label, seed, s = result
@@ -382,7 +382,7 @@ def _run_all(
 
     if not jobs:
         return
-    where = "on Ray" if spec.executor == "ray" else f"on {workers} worker(s)"
+    where = executor_kind(spec.executor).where(workers)
     if not quiet:
         sys.stderr.write(f"posetsearch compare: {len(jobs)} runs {where}\n")
     executor = make_executor(

@@ -35,7 +35,54 @@ from .errors import PosetsearchError
 from .job_progress import Bars, QueueProgress
 
 ExecutorKind = Literal["local", "ray"]
-KINDS: tuple[str, ...] = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class ExecutorKindInfo:
+    """What an executor needs from a command: whether its jobs run on this machine's cores
+    (so a command splits them among its workers) and what it needs installed."""
+
+    name: str
+    on_this_machine: bool
+    needs: str | None = None  # the pip extra it needs, said when it is missing
+
+    def job_threads(self, spec_threads: int | None, workers: int) -> int:
+        """Each job's torch threads: the spec's, else this machine's cores split among the
+        workers, or 1 on a cluster (a Ray task asks for that many CPUs there)."""
+        if spec_threads:
+            return spec_threads
+        if not self.on_this_machine:
+            return 1
+        return max(1, (os.cpu_count() or 1) // max(1, workers))
+
+    def where(self, workers: int) -> str:
+        """Where a command's jobs run, for its first line."""
+        return f"on {workers} worker(s)" if self.on_this_machine else f"on {self.name.title()}"
+
+
+#: every executor, by the name ``--executor`` and the spec's ``executor`` take (the spec's
+#: field lists the same names; a test keeps them equal)
+EXECUTORS: dict[str, ExecutorKindInfo] = {
+    "local": ExecutorKindInfo("local", on_this_machine=True),
+    "ray": ExecutorKindInfo("ray", on_this_machine=False, needs="ray"),
+}
+KINDS: tuple[str, ...] = tuple(EXECUTORS)
+
+
+def installed(module: str) -> bool:
+    """Whether ``module`` can be imported here (without importing it)."""
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None
+
+
+def executor_kind(name: str) -> ExecutorKindInfo:
+    """The executor ``name`` names, or a clear error listing the known ones."""
+    if name not in EXECUTORS:
+        raise PosetsearchError(
+            f"unknown executor {name!r}; choose one of {', '.join(KINDS)}", where="--executor"
+        )
+    return EXECUTORS[name]
 
 
 @dataclass(frozen=True)
@@ -239,7 +286,8 @@ def make_executor(
         from .ray_executor import RayExecutor
 
         return RayExecutor(address, threads, gpus, quiet, where)
-    raise PosetsearchError(f"unknown executor {kind!r}; choose local or ray", where="--executor")
+    executor_kind(kind)  # names the known ones
+    raise AssertionError(f"executor {kind!r} is registered but not built here")
 
 
 # The Ray executor lives in its own module, which imports this one; its names are read from

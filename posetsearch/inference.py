@@ -146,7 +146,7 @@ def _start(
 ) -> tuple[Any, int]:
     """The executor for stage 1's runs and each run's threads; says where it writes and
     records the run's header (spec, provenance) on a fresh start."""
-    from .executors import make_executor
+    from .executors import executor_kind, make_executor
     from .runs import write_run_header
 
     n = len(plan.probe_jobs)
@@ -154,14 +154,13 @@ def _start(
     if workers is not None and workers < 1:
         raise PosetsearchError("must be at least 1", where="--workers")
     workers = min(workers or min(n, cores), n)
-    on_ray = spec.executor == "ray"
-    # a Ray task asks for train.threads CPUs (1 by default): the cluster's cores, not ours
-    threads = spec.train.threads or (1 if on_ray else max(1, cores // workers))
+    kind = executor_kind(spec.executor)
+    threads = kind.job_threads(spec.train.threads, workers)
     if not quiet:
         import sys
 
         verb = "resuming in" if resume else "writing to"
-        where = "on Ray" if on_ray else f"on {workers} worker(s)"
+        where = kind.where(workers)
         sys.stderr.write(f"posetsearch infer: {verb} {out_dir} ({n} runs {where})\n")
     if not resume:
         write_run_header(
@@ -170,7 +169,7 @@ def _start(
             argv,
             kind="inference",
             executor=spec.executor,
-            workers=None if on_ray else workers,
+            workers=workers if kind.on_this_machine else None,
             threads_per_worker=threads,
         )
     executor = make_executor(

@@ -271,14 +271,14 @@ def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
             where="env.id",
         )
     _check_resources(spec, int(obs_shape[0]), modules)
-    if spec.executor == "ray":
-        from .executors import ray_available
+    from .executors import executor_kind, installed
 
-        if not ray_available():  # before any run folder is written
-            raise PosetsearchError(
-                "the ray executor needs Ray: pip install 'posetsearch[ray]'",
-                where=spec.where("executor"),
-            )
+    kind = executor_kind(spec.executor)
+    if kind.needs and not installed(kind.needs):  # before any run folder is written
+        raise PosetsearchError(
+            f"the {kind.name} executor needs {kind.needs}: pip install 'posetsearch[{kind.needs}]'",
+            where=spec.where("executor"),
+        )
     probe = spec.probe
     jobs = tuple(ProbeJob(i, s) for i, s in enumerate(derive_seeds(spec.seed, probe.runs)))
     stop = StopRule(

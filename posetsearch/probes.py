@@ -54,6 +54,46 @@ def sigma_spread(net: Any, modules: int, statistic: str = "layers") -> np.ndarra
     return np.array(values)
 
 
+class QSpread:
+    """u_q: ``u_i = -mean over the episode's steps of spread_j q_ij``, the spread being the
+    ``std`` (the authors' code) or the ``variance`` (Eq. 6), from the Q-values acted on."""
+
+    def __init__(self, modules: int, q_statistic: str = "variance", **_: Any) -> None:
+        self.statistic = q_statistic
+        self._sum: torch.Tensor | None = None
+        self._count = 0
+
+    def on_step(self, trainer: Any, info: Any) -> None:
+        spread = q_spread_MK(info.q_MK, trainer.valid_MK, self.statistic)
+        self._sum = spread if self._sum is None else self._sum + spread
+        self._count += 1
+
+    def episode_values(self, trainer: Any) -> np.ndarray:
+        u = (-(self._sum / max(self._count, 1))).cpu().numpy()
+        self._sum, self._count = None, 0
+        return u
+
+
+class SigmaSpread:
+    """u_sigma: the spread of each module's noisy-layer sigmas (Eq. 5, :func:`sigma_spread`),
+    read from the network at the episode's end."""
+
+    def __init__(self, modules: int, sigma_statistic: str = "layers", **_: Any) -> None:
+        self.modules, self.statistic = modules, sigma_statistic
+
+    def on_step(self, trainer: Any, info: Any) -> None:
+        pass
+
+    def episode_values(self, trainer: Any) -> np.ndarray:
+        return sigma_spread(trainer.net, self.modules, self.statistic)
+
+
+#: ``probe.estimator`` NAME -> its class, built with the module count and the probe's
+#: statistics as keywords (each takes the ones it reads). A new estimator is one class with
+#: ``on_step`` and ``episode_values`` registered here (docs/contributing.md).
+ESTIMATORS: dict[str, Any] = {"q": QSpread, "sigma": SigmaSpread}
+
+
 class UncertaintyProbe:
     """Records one u value per module after every episode and appends it to a CSV at once.
 
@@ -74,11 +114,11 @@ class UncertaintyProbe:
         """``resume_episodes``: continue the series at ``path`` after its first that many
         episodes (rows written after the checkpoint are dropped: the run replays them)."""
         self.estimator = estimator
-        self.q_statistic, self.sigma_statistic = q_statistic, sigma_statistic
         self.names = list(names)
+        self.measure = ESTIMATORS[estimator](
+            len(self.names), q_statistic=q_statistic, sigma_statistic=sigma_statistic
+        )
         self.rows: list[tuple[int, int, float, list[float]]] = []  # episode, step, return, u
-        self._sum: torch.Tensor | None = None
-        self._count = 0
         self._file: TextIO | None = None
         if path is None:
             return
@@ -99,18 +139,10 @@ class UncertaintyProbe:
         self._file = path.open("a", encoding="utf-8")
 
     def on_step(self, trainer: Any, info: Any) -> None:
-        if self.estimator == "q":
-            spread = q_spread_MK(info.q_MK, trainer.valid_MK, self.q_statistic)
-            self._sum = spread if self._sum is None else self._sum + spread
-            self._count += 1
+        self.measure.on_step(trainer, info)
 
     def on_episode_end(self, trainer: Any, info: Any) -> bool:
-        if self.estimator == "q":
-            u = (-(self._sum / max(self._count, 1))).cpu().numpy()
-            self._sum, self._count = None, 0
-        else:
-            u = sigma_spread(trainer.net, len(self.names), self.sigma_statistic)
-        values = [float(v) for v in u]
+        values = [float(v) for v in self.measure.episode_values(trainer)]
         self.rows.append((info.episode, info.step, float(info.ret), values))
         if self._file is not None:
             cells = [str(info.episode), str(info.step), repr(float(info.ret))]

@@ -145,3 +145,22 @@ def test_every_module_imports_first_on_its_own():
     )
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
     assert proc.returncode == 0 and not proc.stdout, proc.stdout + proc.stderr
+
+
+def test_one_list_of_executors_read_by_the_spec_the_cli_and_the_planner():
+    import typing
+
+    from posetsearch.executors import EXECUTORS, KINDS, executor_kind
+    from posetsearch.spec import Spec
+
+    field = Spec.model_fields["executor"].annotation
+    assert tuple(typing.get_args(field)) == KINDS == tuple(EXECUTORS)
+    assert executor_kind("local").job_threads(None, 1) >= 1
+    assert executor_kind("ray").job_threads(None, 4) == 1  # a task asks the cluster for one
+    assert executor_kind("ray").job_threads(3, 4) == 3  # the spec's count wins
+    # no command compares executor names: each asks the registry what the executor needs
+    for path in _modules():
+        if path.name in ("executors.py", "ray_executor.py") or "spec" in path.parts:
+            continue
+        text = path.read_text(encoding="utf-8")
+        assert '== "ray"' not in text and '!= "ray"' not in text, path

@@ -113,3 +113,39 @@ def test_stop_rule_non_positive_initial_score_uses_the_absolute_value():
     stops = _feed(rule, [-10, -10, -8, -5, -4])
     assert rule.target == pytest.approx(-5.0) and "<= 0" in rule.note
     assert stops[-1] and not any(stops[:-1])
+
+
+def test_an_estimator_is_one_registered_class(tmp_path):
+    """The contributors' recipe for a new estimator (docs/contributing.md), followed once: a
+    class with ``on_step`` and ``episode_values`` registered in ``ESTIMATORS`` is recorded by
+    the probe like u_q and u_sigma, into the same series file."""
+    from posetsearch import probes
+
+    class GreedyGap:
+        """u: minus the mean gap between each module's best and second-best Q-value."""
+
+        def __init__(self, modules: int, **_) -> None:
+            self.gaps: list[torch.Tensor] = []
+
+        def on_step(self, trainer, info) -> None:
+            top2 = info.q_MK.topk(2, dim=-1).values
+            self.gaps.append(top2[:, 0] - top2[:, 1])
+
+        def episode_values(self, trainer) -> np.ndarray:
+            u = -torch.stack(self.gaps).mean(dim=0).numpy()
+            self.gaps = []
+            return u
+
+    probes.ESTIMATORS["greedy-gap"] = GreedyGap
+    try:
+        path = tmp_path / "series.csv"
+        probe = UncertaintyProbe("greedy-gap", ["a", "b"], path)
+        trainer = SimpleNamespace(valid_MK=None)
+        for q in (torch.tensor([[0.0, 2.0, 1.0], [1.0, 1.0, 0.0]]),):
+            probe.on_step(trainer, SimpleNamespace(q_MK=q))
+        probe.on_episode_end(trainer, SimpleNamespace(episode=1, step=1, ret=0.5))
+        probe.close()
+    finally:
+        del probes.ESTIMATORS["greedy-gap"]
+    np.testing.assert_allclose(probe.series_ME()[:, 0], [-1.0, -0.0])
+    assert path.read_text().splitlines() == ["episode,step,return,a,b", "1,1,0.5,-1.0,-0.0"]

@@ -69,7 +69,10 @@ def run_tune(
         for _ in range(workers)
     ]
     if not quiet:
-        where = "on Ray" if spec.executor == "ray" else "in local processes"
+        from ..executors import executor_kind
+
+        kind = executor_kind(spec.executor)
+        where = "in local processes" if kind.on_this_machine else kind.where(workers)
         sys.stderr.write(f"posetsearch tune: {workers} worker(s) {where}\n")
     shown = [""]
 
