@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .api_arguments import _check_overrides, check_count
+from .api_arguments import check_count, check_overrides
 from .errors import PosetsearchError
 from .planner import Plan, make_plan
 from .spec import Spec
@@ -38,7 +38,7 @@ def _preflight(spec: Spec) -> None:
 def as_spec(spec: SpecLike, overrides: Sequence[str] = ()) -> Spec:
     """A validated spec from a :class:`Spec`, a spec file or a shipped spec's bare name
     (``"hopper"``), with ``--set``-style overrides (``"probe.runs=5"``) applied."""
-    _check_overrides(overrides)
+    check_overrides(overrides)
     if not isinstance(spec, (Spec, str, Path)):
         raise PosetsearchError(
             f"a spec is a Spec, a spec file's path or a shipped spec's name, not "

@@ -23,7 +23,7 @@ def check_count(value: Any, where: str, minimum: int = 1, optional: bool = True)
         raise PosetsearchError(f"must be at least {minimum}, got {value}", where)
 
 
-def _check_overrides(overrides: Any) -> None:
+def check_overrides(overrides: Any) -> None:
     if isinstance(overrides, (str, bytes)) or not isinstance(overrides, Sequence):
         raise PosetsearchError(
             "overrides must be a list of 'path=value' strings (as --set), not "

@@ -34,11 +34,11 @@ import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from .cluster import infer_from_runs
+from .moved import moved_names
 from .spec import ClusterSpec
 
 
@@ -231,8 +231,7 @@ def subset_support(
     return out
 
 
-# Names that moved into modules of their own, which import this one: read from here too,
-# imported on first use (an import at either end of this module would be circular).
+# names that moved into modules of their own, still read from here (moved.py says why)
 _MOVED = {
     "Assessment": "verdict",
     "Check": "verdict",
@@ -244,9 +243,4 @@ _MOVED = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    if name in _MOVED:
-        import importlib
-
-        return getattr(importlib.import_module(f"{__package__}.{_MOVED[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = moved_names(__name__, _MOVED)

@@ -33,6 +33,7 @@ from typing import Any, Literal, Protocol
 
 from .errors import PosetsearchError
 from .job_progress import Bars, QueueProgress
+from .moved import moved_names
 
 ExecutorKind = Literal["local", "ray"]
 
@@ -70,10 +71,25 @@ KINDS: tuple[str, ...] = tuple(EXECUTORS)
 
 
 def installed(module: str) -> bool:
-    """Whether ``module`` can be imported here (without importing it)."""
-    import importlib.util
+    """Whether ``module`` imports here (an executor's optional extra)."""
+    import importlib
 
-    return importlib.util.find_spec(module) is not None
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        return False
+    return True
+
+
+def check_installed(name: str, where: str) -> ExecutorKindInfo:
+    """The executor ``name`` names, refused (at ``where``) when what it needs is missing."""
+    kind = executor_kind(name)
+    if kind.needs and not installed(kind.needs):
+        raise PosetsearchError(
+            f"the {kind.name} executor needs {kind.needs}: pip install 'posetsearch[{kind.needs}]'",
+            where=where,
+        )
+    return kind
 
 
 def executor_kind(name: str) -> ExecutorKindInfo:
@@ -253,14 +269,16 @@ def _stopped_on_interrupt(pool: ProcessPoolExecutor):
 def preflight(executor: str, address: str | None) -> None:
     """What an executor needs, checked before a command writes anything: Ray installed, and
     something answering at its address (the local executor needs nothing)."""
-    if executor != "ray":
-        return
-    from .ray_executor import probe_address, ray_available
-
-    if not ray_available():
+    kind = executor_kind(executor)
+    if kind.needs and not installed(kind.needs):
         raise PosetsearchError(
-            "the ray executor needs Ray: pip install 'posetsearch[ray]'", where="--executor"
+            f"the {kind.name} executor needs {kind.needs}: pip install 'posetsearch[{kind.needs}]'",
+            where="--executor",
         )
+    if kind.on_this_machine:
+        return
+    from .ray_executor import probe_address
+
     address = address or os.environ.get("RAY_ADDRESS")
     if address:
         probe_address(address)
@@ -290,15 +308,11 @@ def make_executor(
     raise AssertionError(f"executor {kind!r} is registered but not built here")
 
 
-# The Ray executor lives in its own module, which imports this one; its names are read from
-# here too, imported on first use (an import at the top would be circular, and one at the
-# end breaks a Ray worker, which imports ray_executor first).
-_FROM_RAY_EXECUTOR = {"PROBE_SECONDS", "RayExecutor", "probe_address", "ray_available"}
-
-
-def __getattr__(name: str) -> Any:
-    if name in _FROM_RAY_EXECUTOR:
-        from . import ray_executor
-
-        return getattr(ray_executor, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# the Ray executor's names, still read from here (moved.py says why)
+__getattr__ = moved_names(
+    __name__,
+    {
+        name: "ray_executor"
+        for name in ("PROBE_SECONDS", "RayExecutor", "probe_address", "ray_available")
+    },
+)

@@ -271,14 +271,9 @@ def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
             where="env.id",
         )
     _check_resources(spec, int(obs_shape[0]), modules)
-    from .executors import executor_kind, installed
+    from .executors import check_installed
 
-    kind = executor_kind(spec.executor)
-    if kind.needs and not installed(kind.needs):  # before any run folder is written
-        raise PosetsearchError(
-            f"the {kind.name} executor needs {kind.needs}: pip install 'posetsearch[{kind.needs}]'",
-            where=spec.where("executor"),
-        )
+    check_installed(spec.executor, where=spec.where("executor"))  # before any folder is made
     probe = spec.probe
     jobs = tuple(ProbeJob(i, s) for i, s in enumerate(derive_seeds(spec.seed, probe.runs)))
     stop = StopRule(

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import PosetsearchError
-from .executors import Job, interrupt_as_flag
+from .executors import Job, installed, interrupt_as_flag
 from .job_progress import Bars, QueueProgress
 
 
@@ -55,11 +55,8 @@ def _repath(value: Any, old: str, new: str) -> Any:
 
 
 def ray_available() -> bool:
-    try:
-        import ray  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    """Whether Ray imports here (the ``ray`` extra)."""
+    return installed("ray")
 
 
 PROBE_SECONDS = 10.0  # a cluster's head answers a TCP connect in milliseconds

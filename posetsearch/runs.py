@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import RunFolderError
+from .moved import moved_names
 from .spec import Spec
 
 
@@ -329,8 +330,7 @@ class FolderLock:
             self._lock = None
 
 
-# Names that moved into modules of their own, which import this one: read from here too,
-# imported on first use (an import at either end of this module would be circular).
+# names that moved into modules of their own, still read from here (moved.py says why)
 _MOVED = {
     "_PACKAGES": "provenance",
     "_keep_copy": "checkpoints",
@@ -344,9 +344,4 @@ _MOVED = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    if name in _MOVED:
-        import importlib
-
-        return getattr(importlib.import_module(f"{__package__}.{_MOVED[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = moved_names(__name__, _MOVED)
