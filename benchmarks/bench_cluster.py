@@ -29,7 +29,7 @@ def series(m: int = 17, length: int = 200, seed: int = 0) -> np.ndarray:
 
 
 def child() -> None:
-    from posetsearch.cluster import cluster_series
+    from posetsearch.clustering.cluster import cluster_series
 
     u = series()
     t0 = time.perf_counter()

@@ -17,7 +17,7 @@ import time
 from datetime import date
 from pathlib import Path
 
-from posetsearch.runs import machine_description
+from posetsearch.running.provenance import machine_description
 
 
 def main() -> None:

@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from posetsearch.runs import machine_description
+from posetsearch.running.provenance import machine_description
 
 ROOT = Path(__file__).resolve().parents[1]
 SIDES = ("posetsearch", "tianshou")
@@ -56,10 +56,10 @@ def _posetsearch_run(
     spec_name: str, overrides: list[str], seed: int, steps: int, every: int, games: int
 ) -> list[tuple[int, float]]:
     from posetsearch.agent.trainer import Trainer
-    from posetsearch.choices import resolve_structure
-    from posetsearch.planner import make_plan
+    from posetsearch.planning.choices import resolve_structure
+    from posetsearch.planning.planner import make_plan
+    from posetsearch.planning.trainer_plan import plan_trainer
     from posetsearch.spec import load_spec
-    from posetsearch.trainer_plan import plan_trainer
 
     spec = load_spec(spec_name, overrides)
     plan = make_plan(spec, command="train")
@@ -203,7 +203,7 @@ def _job(args: tuple) -> tuple[str, int, float]:
 
 
 def render(out: Path) -> str:
-    from posetsearch.seed_stats import difference, interval
+    from posetsearch.training.seed_stats import difference, interval
 
     records = [json.loads(p.read_text()) for p in sorted((out / "seeds").glob("*.json"))]
     if not records:
@@ -317,7 +317,7 @@ def _plot(by_side: dict, steps: list[int], meta: dict, path: Path) -> None:
     )
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    from posetsearch.reporting import save_figure
+    from posetsearch.outputs.reporting import save_figure
 
     save_figure(fig, path)
 

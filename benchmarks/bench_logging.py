@@ -21,8 +21,8 @@ from pathlib import Path
 def steps_per_second(spec, modules, steps: int, callbacks) -> float:
     """Training steps/s past the warm-up with ``callbacks(names)`` attached."""
     from posetsearch.agent.trainer import Trainer
+    from posetsearch.planning.trainer_plan import plan_trainer
     from posetsearch.structure import parallel
-    from posetsearch.trainer_plan import plan_trainer
 
     names = [m.name for m in modules]
     trainer = Trainer(plan_trainer(spec, modules, parallel(names), seed=0, threads=1))
@@ -37,15 +37,15 @@ def steps_per_second(spec, modules, steps: int, callbacks) -> float:
 def cases(what: str, tmp: Path, every: int):
     """(without, with): each a function of the module names to the callbacks."""
     if what == "tensorboard":
-        from posetsearch.tensorboard_log import TensorBoardLogger
+        from posetsearch.outputs.tensorboard_log import TensorBoardLogger
 
         runs = iter(range(10**6))
         return (
             lambda names: [],
             lambda names: [TensorBoardLogger(tmp / f"r{next(runs)}", names, every)],
         )
-    from posetsearch.dead_units import DeadUnitProbe
-    from posetsearch.probes import UncertaintyProbe
+    from posetsearch.probing.dead_units import DeadUnitProbe
+    from posetsearch.probing.probes import UncertaintyProbe
 
     return (
         lambda names: [UncertaintyProbe("q", names)],
@@ -59,7 +59,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=4000)
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
-    from posetsearch.planner import make_plan
+    from posetsearch.planning.planner import make_plan
     from posetsearch.spec import load_spec
 
     spec = load_spec("hopper", ["agent.learning_starts=1000"])

@@ -22,7 +22,7 @@ from pathlib import Path
 
 
 def write_file(folder: Path, m: int) -> Path:
-    from posetsearch.envs.make import ModuleInfo
+    from posetsearch.envs.discretise import ModuleInfo
     from posetsearch.structure import build_file, from_levels
 
     modules = [ModuleInfo(f"m{i}", i, 3, -1.0, 1.0) for i in range(m)]
@@ -58,7 +58,10 @@ def show_cli(path: Path) -> tuple[float, float, int]:
 
 
 def time_show(path: Path) -> float:
-    code = f"from posetsearch.render import render_structure; render_structure({str(path)!r})"
+    code = (
+        "from posetsearch.structure.render import render_structure; "
+        f"render_structure({str(path)!r})"
+    )
     start = time.perf_counter()
     subprocess.run([sys.executable, "-c", code], check=True)
     return time.perf_counter() - start

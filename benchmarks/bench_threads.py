@@ -83,7 +83,7 @@ def main() -> None:
                     if hog is not None:
                         hog.kill()
                         hog.wait()
-    from posetsearch.runs import machine_description
+    from posetsearch.running.provenance import machine_description
 
     head = (
         f"`python benchmarks/bench_threads.py {' '.join(sys.argv[1:])}`".replace(" `", "`")
@@ -113,7 +113,7 @@ def main() -> None:
     text = "\n".join([head, "", *rows]) + "\n"
     print("\n" + text)
     if args.markdown is not None:
-        from posetsearch.runs import atomic_write_text
+        from posetsearch.running.runs import atomic_write_text
 
         atomic_write_text(args.markdown, text)
         print(f"wrote {args.markdown}")

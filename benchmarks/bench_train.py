@@ -141,7 +141,7 @@ def make_trainer(
     env_id: str, levels, engine: str = "manual", algorithm: str = "ddqn", compile: str = "none"
 ):
     from posetsearch.agent.trainer import Trainer
-    from posetsearch.trainer_plan import plan_trainer
+    from posetsearch.planning.trainer_plan import plan_trainer
 
     spec = Spec.model_validate(
         {
@@ -266,7 +266,8 @@ DOC_LABELS = {
 
 def write_markdown(path: Path, rows: list[str], threads: int, peak: float) -> None:
     """The table as the docs show it, headed by what produced it."""
-    from posetsearch.runs import atomic_write_text, machine_description
+    from posetsearch.running.provenance import machine_description
+    from posetsearch.running.runs import atomic_write_text
 
     command = "python benchmarks/bench_train.py " + " ".join(sys.argv[1:])
     head = (

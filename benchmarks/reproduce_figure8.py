@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from posetsearch.runs import machine_description
+from posetsearch.running.provenance import machine_description
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "figure8"
@@ -51,7 +51,7 @@ PAPER_ORDER = ("inferred", "skeleton", "inverse")
 def structures_for(spec) -> list[str]:
     """The paper's set for ``spec``: inferred, parallel, skeleton (when the spec names one),
     inverse, and sequential unless the skeleton is the sequential order."""
-    from posetsearch.planner import make_plan
+    from posetsearch.planning.planner import make_plan
     from posetsearch.structure import from_levels, sequential
 
     labels = ["inferred", "parallel"]
@@ -126,7 +126,7 @@ def _record_pairs_reverse(records: Path, work: Path):
 
 def run(args: argparse.Namespace, command: str) -> None:
     import posetsearch
-    from posetsearch.comparison import check_compare_args
+    from posetsearch.training.comparison import check_compare_args
 
     specs = [posetsearch.load_spec(name, args.overrides) for name in args.spec]
     chosen = [args.structures or structures_for(spec) for spec in specs]
@@ -163,14 +163,14 @@ def run(args: argparse.Namespace, command: str) -> None:
 
 
 def _smooth(y: np.ndarray, window: int) -> np.ndarray:
-    from posetsearch.cluster import moving_mean
+    from posetsearch.clustering.cluster import moving_mean
 
     return moving_mean(y[None, :], window)[0] if len(y) else y
 
 
 def _study(folder: Path):
-    from posetsearch.comparison import aggregate, differences
-    from posetsearch.summaries import TrainSummary
+    from posetsearch.running.summaries import TrainSummary
+    from posetsearch.training.comparison import aggregate, differences
 
     header = (
         json.loads((folder / "provenance.json").read_text())
@@ -284,7 +284,7 @@ def render(out: Path, smooth: int) -> str:
                     ]
                 )
             lines.append("")
-        from posetsearch.reporting import difference_table
+        from posetsearch.outputs.reporting import difference_table
 
         lines += difference_table(diffs)
         lines += _order_lines(table)
@@ -323,7 +323,7 @@ def _plot(panels, smooth: int, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from posetsearch.reporting import save_figure
+    from posetsearch.outputs.reporting import save_figure
 
     fig, axes = plt.subplots(len(panels), 2, figsize=(12, 4.2 * len(panels)), squeeze=False)
     for row, (env, _name, budget, summaries, labels) in enumerate(panels):

@@ -82,7 +82,7 @@ def run_one(
 
 def row_of(env: str, estimator: str, seed: int, data: dict, references: dict) -> dict:
     """One inference's line of the table."""
-    from posetsearch.confidence import agreement
+    from posetsearch.inference.confidence import agreement
 
     levels = data["levels"]
     paper = references.get(f"paper_{estimator}")
@@ -210,7 +210,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.sets.append(f"executor={args.executor}")
 
     from posetsearch.errors import PosetsearchError
-    from posetsearch.runs import atomic_write_text
+    from posetsearch.running.runs import atomic_write_text
     from posetsearch.spec import load_spec
 
     rows = []

@@ -43,7 +43,7 @@ def _replace(text: str, name: str, block: str) -> str:
 
 
 def learning_block() -> str:
-    from posetsearch.seed_stats import interval
+    from posetsearch.training.seed_stats import interval
 
     rows = []
     for folder, side, label in SIDES:

@@ -19,7 +19,7 @@ __version__ = "0.1.0"
 _LAZY = {
     "load_spec": "spec",
     "load_structure": "api",
-    "make_plan": "planner",
+    "make_plan": "planning.planner",
     "validate": "api",
     "plan": "api",
     "infer": "api",
@@ -30,10 +30,10 @@ _LAZY = {
     "export": "api",
     "Spec": "spec",
     "Structure": "structure",
-    "Plan": "planner",
+    "Plan": "planning.planner",
 }
 # No submodule may share a name with a call above: importing ``posetsearch.<name>`` would
-# replace the call with the module (hence comparison.py, the tuning/ package, planner.py).
+# replace the call with the module (hence training/comparison.py, tuning/, planning/planner.py).
 __all__ = ["__version__", *_LAZY]
 
 

@@ -1,3 +1,3 @@
-from .cli import main
+from posetsearch.cli import main
 
 main()

@@ -11,26 +11,26 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .api_arguments import check_count, check_overrides
-from .errors import PosetsearchError
-from .planner import Plan, make_plan
-from .spec import Spec
-from .structure import Structure, read_structure_file
-from .structure import load_structure as load_structure_file
-from .train_result import TrainResult
+from posetsearch.api_arguments import check_count, check_overrides
+from posetsearch.errors import PosetsearchError
+from posetsearch.planning.planner import Plan, make_plan
+from posetsearch.spec import Spec
+from posetsearch.structure import Structure, read_structure_file
+from posetsearch.structure import load_structure as load_structure_file
+from posetsearch.training.train_result import TrainResult
 
 if TYPE_CHECKING:
-    from .comparison import CompareResult
-    from .evaluation import EvaluateResult
-    from .inference import InferResult
-    from .tuning import TuneResult
+    from posetsearch.inference.pipeline import InferResult
+    from posetsearch.training.comparison import CompareResult
+    from posetsearch.training.evaluation import EvaluateResult
+    from posetsearch.tuning import TuneResult
 
 
 SpecLike = Spec | str | Path
 
 
 def _preflight(spec: Spec) -> None:
-    from .executors import preflight
+    from posetsearch.running.executors import preflight
 
     preflight(spec.executor, spec.ray_address)
 
@@ -48,13 +48,13 @@ def as_spec(spec: SpecLike, overrides: Sequence[str] = ()) -> Spec:
     if isinstance(spec, Spec):
         if not overrides:
             return spec
-        from .spec import apply_override, validate_spec_data
+        from posetsearch.spec import apply_override, validate_spec_data
 
         raw = spec.model_dump(mode="json")
         for text in overrides:
             apply_override(raw, text)
         return validate_spec_data(raw, source=spec._source)
-    from .spec import load_spec
+    from posetsearch.spec import load_spec
 
     return load_spec(spec, list(overrides))
 
@@ -75,8 +75,8 @@ def _modules_to_check(path: str | Path, env: Any) -> list[Any]:
     import gymnasium as gym
 
     if isinstance(env, gym.Env):
-        from .envs.make import check_spaces, resolve_modules
-        from .spec import ActionsSpec
+        from posetsearch.envs.make import check_spaces, resolve_modules
+        from posetsearch.spec import ActionsSpec
 
         check_spaces(env, type(env.unwrapped).__name__, where="env")
         by_name = {m.name: m.bins for m in read_structure_file(path).modules}
@@ -111,8 +111,8 @@ def plan(spec: SpecLike, overrides: Sequence[str] = (), out: Path | None = None)
 def init(name: str, out: str | Path | None = None) -> Path:
     """Copy the shipped spec ``name`` into ``out`` (default ``NAME.yaml`` here), never over an
     existing file (``posetsearch init``); returns the file written."""
-    from .runs import atomic_write_text
-    from .spec import SHIPPED_SPECS, shipped_specs
+    from posetsearch.running.runs import atomic_write_text
+    from posetsearch.spec import SHIPPED_SPECS, shipped_specs
 
     if name not in shipped_specs():
         raise PosetsearchError(
@@ -130,11 +130,11 @@ def init(name: str, out: str | Path | None = None) -> Path:
 def schema(which: str) -> dict[str, Any]:
     """The JSON Schema of the spec (``"spec"``) or of the structure file (``"structure"``)."""
     if which == "spec":
-        from .spec import spec_json_schema
+        from posetsearch.spec import spec_json_schema
 
         return spec_json_schema()
     if which == "structure":
-        from .structure import structure_json_schema
+        from posetsearch.structure import structure_json_schema
 
         return structure_json_schema()
     raise PosetsearchError(f"unknown schema {which!r}; choose 'spec' or 'structure'", "schema")
@@ -142,8 +142,8 @@ def schema(which: str) -> dict[str, Any]:
 
 def show(path: str | Path, fmt: str = "text") -> str:
     """A structure file as ``posetsearch show`` prints it: text, or converted (``dot``,
-    ``graphml``, ``node-link``; the registry is ``posetsearch.render.FORMATTERS``)."""
-    from .render import render_structure
+    ``graphml``, ``node-link``; the registry is ``posetsearch.structure.render.FORMATTERS``)."""
+    from posetsearch.structure.render import render_structure
 
     return render_structure(Path(path), fmt)
 
@@ -153,7 +153,7 @@ def _progress(quiet: bool):
     if quiet:
         yield None
         return
-    from .progress import make_progress
+    from posetsearch.running.progress import make_progress
 
     progress = make_progress()
     with progress:
@@ -178,13 +178,14 @@ def train(
     check_count(steps, "--steps")
     spec = as_spec(spec, overrides)
     out = Path(out) if out is not None else None
-    from .runs import check_resumable, has_checkpoint, run_folder
-    from .stage2 import RESUME_FILE
+    from posetsearch.running.checkpoints import has_checkpoint
+    from posetsearch.running.runs import check_resumable, run_folder
+    from posetsearch.training.stage2 import RESUME_FILE
 
     if resume and out is None:
         raise PosetsearchError("--resume needs the --out folder of the run", "--resume")
     plan = make_plan(spec, out_dir=out, command="train")
-    from .choices import resolve_structure
+    from posetsearch.planning.choices import resolve_structure
 
     chosen = resolve_structure(structure, plan)
     folder = out if out is not None else plan.out_dir.parent / f"train-{_slug(chosen.label)}"
@@ -205,9 +206,9 @@ def _train_locked(
     argv: Sequence[str] | None,
     resume: bool = False,
 ) -> TrainResult:
-    from .progress import TaskProgress
-    from .runs import write_run_header
-    from .stage2 import train_run
+    from posetsearch.running.progress import TaskProgress
+    from posetsearch.running.provenance import write_run_header
+    from posetsearch.training.stage2 import train_run
 
     n_steps = steps if steps is not None else spec.train.steps
     if n_steps < 1:
@@ -235,13 +236,13 @@ def infer(
     resume: bool = False,
     overrides: Sequence[str] = (),
 ) -> InferResult:
-    """Stage 1 and structure inference (see :mod:`posetsearch.inference`): returns the
+    """Stage 1 and structure inference (see :mod:`posetsearch.inference.pipeline`): returns the
     inferred :class:`~posetsearch.structure.Structure`, the structure file and the runs.
 
     >>> result = posetsearch.infer("quickstart", overrides=["probe.runs=2"])  # doctest: +SKIP
     >>> result.structure.levels, result.file.confidence.verdict
     """
-    from .inference import run_inference
+    from posetsearch.inference.pipeline import run_inference
 
     check_count(workers, "--workers")
     spec = as_spec(spec, overrides)
@@ -271,7 +272,7 @@ def compare(
 ) -> CompareResult:
     """Train structures side by side over seeds (``posetsearch compare``): ``structures``
     as ``--structures`` names them (default: all), each for ``steps`` with ``seeds`` seeds."""
-    from .comparison import run_compare
+    from posetsearch.training.comparison import run_compare
 
     check_count(seeds, "--seeds", optional=False)
     check_count(steps, "--steps")
@@ -304,7 +305,7 @@ def tune(
     argv: Sequence[str] | None = None,
 ) -> TuneResult:
     """An Optuna study around the inference (``posetsearch tune``); re-running resumes it."""
-    from .tuning import run_tune
+    from posetsearch.tuning import run_tune
 
     check_count(trials, "--trials")
     check_count(workers, "--workers", optional=False)
@@ -333,7 +334,7 @@ def evaluate(
 ) -> EvaluateResult:
     """Play a training run's greedy policy (``posetsearch evaluate``): mean and std return;
     ``checkpoint`` is ``best`` (best.pt) or ``last`` (checkpoint.pt)."""
-    from .evaluation import evaluate_run
+    from posetsearch.training.evaluation import evaluate_run
 
     check_count(episodes, "--episodes", optional=False)
     check_count(seed, "--seed", minimum=0)
@@ -363,7 +364,7 @@ def export(
     continuous action out (with ``batch``: ``(B, I)`` in, ``(B, M)`` out, any B), as
     TorchScript (``torch.jit.load``) or ``pt2`` (``torch.export.load(path).module()``),
     loadable with torch alone."""
-    from .policy_file import export_run
+    from posetsearch.training.policy_file import export_run
 
     if checkpoint not in ("best", "last"):
         raise PosetsearchError(f"{checkpoint!r}: choose best or last", where="--checkpoint")

@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from .errors import PosetsearchError
+from posetsearch.errors import PosetsearchError
 
 
 def check_count(value: Any, where: str, minimum: int = 1, optional: bool = True) -> None:

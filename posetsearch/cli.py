@@ -17,8 +17,8 @@ from typing import Annotated
 
 import typer
 
-from . import __version__
-from .cli_options import (
+from posetsearch import __version__
+from posetsearch.cli_options import (
     BatchOpt,
     CheckpointOpt,
     CompareWorkersOpt,
@@ -46,8 +46,8 @@ from .cli_options import (
     emit,
     load_spec_for_command,
 )
-from .errors import PosetsearchError
-from .render import FORMATS as SHOW_FORMATS
+from posetsearch.errors import PosetsearchError
+from posetsearch.structure.render import FORMATS as SHOW_FORMATS
 
 app = typer.Typer(
     name="posetsearch",
@@ -78,7 +78,7 @@ def _root(
 @app.command()
 def validate(spec: SpecArg, set_: SetOpt = None) -> None:
     """Check a spec, its environment included, and say ok or what is wrong."""
-    from .api import validate as run_validate
+    from posetsearch.api import validate as run_validate
 
     plan = run_validate(load_spec_for_command(spec, set_))
     emit(f"ok: {spec} ({plan.env_id}, {len(plan.modules)} modules: {', '.join(plan.names)})")
@@ -94,7 +94,7 @@ def plan(
     out: OutOpt = None,
 ) -> None:
     """Print the explicit plan a spec compiles into: modules, bins, probe jobs, stop rule."""
-    from .api import plan as run_plan
+    from posetsearch.api import plan as run_plan
 
     resolved = run_plan(load_spec_for_command(spec, set_), out=out)
     emit(resolved.to_json() if as_json else resolved.render())
@@ -108,7 +108,7 @@ def init(
     ] = None,
 ) -> None:
     """Copy a shipped spec into a file to edit (never over an existing file)."""
-    from .api import init as run_init
+    from posetsearch.api import init as run_init
 
     target = run_init(name, out)
     emit(f"wrote {target} (posetsearch validate {target}; posetsearch infer {target})")
@@ -119,7 +119,7 @@ def schema(
     which: Annotated[str, typer.Argument(help="spec or structure.", show_default=False)],
 ) -> None:
     """Print the JSON Schema of the spec or of the structure file."""
-    from .api import schema as run_schema
+    from posetsearch.api import schema as run_schema
 
     emit(json.dumps(run_schema(which), indent=2))
 
@@ -152,7 +152,7 @@ def train(
     ] = False,
 ) -> None:
     """Train a (Noisy) Double DQN with a given structure; write curve.csv, summary.json."""
-    from .api import train as run_train
+    from posetsearch.api import train as run_train
 
     result = run_train(
         load_spec_for_command(spec, set_, seed, device, tensorboard),
@@ -194,7 +194,7 @@ def infer(
     ] = False,
 ) -> None:
     """Stage 1 and inference: probe uncertainty, cluster, write structure.json."""
-    from .api import infer as run_infer
+    from posetsearch.api import infer as run_infer
 
     result = run_infer(
         load_spec_for_command(spec, set_, seed, device, tensorboard, executor, ray_address),
@@ -221,7 +221,7 @@ def evaluate(
     """Play a trained run's greedy policy; print the mean and std return.
 
     Each episode's return goes to stderr as it ends, unless -q."""
-    from .api import evaluate as run_evaluate
+    from posetsearch.api import evaluate as run_evaluate
 
     result = run_evaluate(run_dir, episodes, checkpoint, video, seed, device, quiet)
     emit(json.dumps(result.to_dict(), indent=2) if as_json else result.render())
@@ -240,7 +240,7 @@ def export(
     """Write a trained policy as one file for torch alone: observation in, action out.
 
     The action is continuous; the file runs on the device it was exported on."""
-    from .api import export as run_export
+    from posetsearch.api import export as run_export
 
     path = run_export(run_dir, out, checkpoint, fmt, device, quiet, batch)
     load = (
@@ -268,7 +268,7 @@ def show(
     ] = "text",
 ) -> None:
     """Print a structure file as text, or convert it to dot, GraphML or node-link JSON."""
-    from .api import show as run_show
+    from posetsearch.api import show as run_show
 
     emit(run_show(file, fmt))
 
@@ -291,7 +291,7 @@ def compare(
     tensorboard: TensorBoardOpt = False,
 ) -> None:
     """Train several structures for the same budget and seeds; write report.md, curves.png."""
-    from .api import compare as run_compare
+    from posetsearch.api import compare as run_compare
 
     labels = [s.strip() for s in structures.split(",") if s.strip()] if structures else None
     result = run_compare(
@@ -324,7 +324,7 @@ def tune(
     quiet: QuietOpt = False,
 ) -> None:
     """Optuna study around bins, k, n (and any spec field); re-running resumes it."""
-    from .api import tune as run_tune
+    from posetsearch.api import tune as run_tune
 
     result = run_tune(
         load_spec_for_command(spec, set_, seed, device, executor=executor, ray_address=ray_address),

@@ -13,7 +13,7 @@ from typing import Annotated
 
 import typer
 
-from .errors import PosetsearchError
+from posetsearch.errors import PosetsearchError
 
 SpecArg = Annotated[
     Path,
@@ -86,13 +86,13 @@ def load_spec_for_command(
     executor: str | None = None,
     ray_address: str | None = None,
 ):
-    from .spec import load_spec
+    from posetsearch.spec import load_spec
 
     overrides = list(sets or [])
     if tensorboard:
         overrides.append("log.tensorboard=true")
     if executor is not None:
-        from .executors import executor_kind
+        from posetsearch.running.executors import executor_kind
 
         executor_kind(executor)  # an unknown name is refused, naming the known ones
         overrides.append(f"executor={executor}")

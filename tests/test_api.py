@@ -15,10 +15,10 @@ pytestmark = pytest.mark.slow  # the calls run real commands (infer, train) or s
 
 def test_the_package_exports_one_call_per_command():
     # the modules behind the commands, imported first: none may shadow a call
-    import posetsearch.comparison
-    import posetsearch.inference
-    import posetsearch.planner
-    import posetsearch.stage2
+    import posetsearch.inference.pipeline
+    import posetsearch.planning.planner
+    import posetsearch.training.comparison
+    import posetsearch.training.stage2
     import posetsearch.tuning  # noqa: F401
 
     calls = ("validate", "plan", "infer", "train", "compare", "tune", "evaluate", "export")

@@ -4,6 +4,7 @@ reads no spec model, and it imports nothing from the layers that drive it."""
 from __future__ import annotations
 
 import ast
+import re
 
 from conftest import ROOT
 
@@ -11,22 +12,23 @@ PACKAGE = ROOT / "posetsearch"
 # what drives the engine: it may not import any of these (the planner fills its configs)
 ABOVE_THE_ENGINE = (
     "posetsearch.spec",
-    "posetsearch.trainer_plan",
-    "posetsearch.planner",
+    "posetsearch.planning.trainer_plan",
+    "posetsearch.planning.planner",
     "posetsearch.api",
     "posetsearch.cli",
-    "posetsearch.inference",
-    "posetsearch.stage1",
-    "posetsearch.stage2",
-    "posetsearch.comparison",
+    "posetsearch.inference.pipeline",
+    "posetsearch.probing.stage1",
+    "posetsearch.training.stage2",
+    "posetsearch.training.comparison",
     "posetsearch.tuning",
-    "posetsearch.probes",
+    "posetsearch.probing.probes",
 )
 
 
-def imported_modules(path) -> set[str]:
-    """Every module a file imports, at the top or inside a function, relative ones resolved."""
-    module = ".".join(path.relative_to(ROOT).with_suffix("").parts)
+def imported_modules(path, module: str | None = None) -> set[str]:
+    """Every module a file imports, at the top or inside a function, relative ones resolved
+    (``module``: the file's dotted name, when it does not lie in the checkout)."""
+    module = module or ".".join(path.relative_to(ROOT).with_suffix("").parts)
     package = module.rsplit(".", 1)[0] if path.name != "__init__.py" else module
     found = set()
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
@@ -57,10 +59,15 @@ def test_the_engine_imports_no_spec_model_and_nothing_that_drives_it():
 
 
 def test_the_import_reader_sees_relative_and_function_level_imports(tmp_path):
-    # the reader the test above relies on: a relative import inside a function is found
+    # the reader the tests here rely on: an import inside a function is found...
     names = imported_modules(PACKAGE / "agent" / "trainer.py")
-    assert "posetsearch.runs" in names  # imported inside PeriodicCheckpoint.on_episode_end
+    assert "posetsearch.running.checkpoints" in names  # inside PeriodicCheckpoint
     assert "posetsearch.agent.config" in names
+    # ...and a relative one is resolved against the file's package
+    source = tmp_path / "stage1.py"
+    source.write_text("def f():\n    from ..running import runs\n    from .probes import x\n")
+    names = imported_modules(source, module="posetsearch.probing.stage1")
+    assert {"posetsearch.running.runs", "posetsearch.probing.probes"} <= names
 
 
 def test_the_manual_engine_and_the_spec_agree_on_the_autograd_only_options():
@@ -92,14 +99,75 @@ def test_no_module_over_400_lines_and_no_function_over_80_outside_the_engine():
     assert not long_modules and not long_functions, (long_modules, long_functions)
 
 
-def test_the_architecture_page_names_every_module():
+def test_the_architecture_page_names_every_package_and_module():
     page = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
     missing = [
-        str(path.relative_to(PACKAGE))
+        f"`{path.relative_to(PACKAGE).as_posix()}`"
         for path in _modules()
-        if path.name != "__main__.py" and path.name not in page
+        if path.name != "__main__.py" and f"`{path.relative_to(PACKAGE).as_posix()}`" not in page
     ]
+    missing += [f"`{d.name}/`" for d in _packages() if f"`{d.name}/`" not in page]
     assert not missing, f"docs/architecture.md does not name {missing}"
+
+
+def _packages():
+    return sorted(d for d in PACKAGE.iterdir() if (d / "__init__.py").exists())
+
+
+def _layers() -> list[set[str]]:
+    """The page's layers, bottom first: each a set of units (a package, or a top module)."""
+    page = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    block = page.split("<!-- layers")[1].split("<!-- /layers -->")[0]
+    layers = []
+    for line in block.splitlines():
+        if re.match(r"\d+\. ", line):
+            names = re.findall(r"`([\w]+)(?:/|\.py)`", line.split(":")[0])
+            layers.append(set(names))
+    return layers
+
+
+def _unit(module: str) -> str | None:
+    parts = module.split(".")
+    if parts[0] != "posetsearch" or len(parts) < 2:
+        return None
+    if (PACKAGE / parts[1]).is_dir() or (PACKAGE / f"{parts[1]}.py").exists():
+        return parts[1]
+    return None  # a name of posetsearch/__init__.py (__version__)
+
+
+def test_every_import_goes_down_the_layers_the_page_draws():
+    """The page's layering holds: a unit imports only its own layer and those below it
+    (so no two packages import each other)."""
+    layers = _layers()
+    layer_of = {unit: i for i, names in enumerate(layers) for unit in names}
+    units = {p.name for p in _packages()} | {
+        p.stem for p in PACKAGE.glob("*.py") if p.name != "__init__.py"
+    }
+    assert units == set(layer_of), (units - set(layer_of), set(layer_of) - units)
+    upward = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(PACKAGE).parts
+        if rel == ("__init__.py",):
+            continue
+        unit = rel[0].removesuffix(".py")
+        for name in imported_modules(path):
+            target = _unit(name)
+            if target is not None and layer_of[target] > layer_of[unit]:
+                upward.append(f"{path.relative_to(ROOT)} imports {name}")
+    assert not upward, sorted(set(upward))
+
+
+def test_importing_the_engine_loads_no_spec_module():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import posetsearch.agent.trainer, posetsearch.agent.learner, posetsearch.agent.config\n"
+        "print([m for m in sys.modules if m.startswith('posetsearch.spec')])\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == "[]", proc.stdout + proc.stderr
 
 
 def test_the_command_line_calls_only_the_api():
@@ -110,7 +178,7 @@ def test_the_command_line_calls_only_the_api():
         "posetsearch.api",
         "posetsearch.cli_options",
         "posetsearch.errors",
-        "posetsearch.render",  # the names of the show formats, for --help
+        "posetsearch.structure.render",  # the names of the show formats, for --help
     }
     imported = {
         name
@@ -150,7 +218,7 @@ def test_every_module_imports_first_on_its_own():
 def test_one_list_of_executors_read_by_the_spec_the_cli_and_the_planner():
     import typing
 
-    from posetsearch.executors import EXECUTORS, KINDS, executor_kind
+    from posetsearch.running.executors import EXECUTORS, KINDS, executor_kind
     from posetsearch.spec import Spec
 
     field = Spec.model_fields["executor"].annotation

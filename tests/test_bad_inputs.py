@@ -19,7 +19,8 @@ import sys
 import pytest
 from conftest import good_file, run_cli, write, write_spec
 
-from posetsearch.runs import FolderLock, save_checkpoint
+from posetsearch.running.checkpoints import save_checkpoint
+from posetsearch.running.runs import FolderLock
 
 HOPPER = "env: {id: Hopper-v5}\n"
 

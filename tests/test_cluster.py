@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from posetsearch.cluster import (
+from posetsearch.clustering.cluster import (
     average_runs,
     choose_clusters,
     choose_knee,
@@ -152,7 +152,7 @@ def test_tslearn_dtw_is_cached_on_disk_between_processes(tmp_path):
     # without a stable cache key the second process compiled (and saved) them again.
     code = (
         "import numpy as np\n"
-        "from posetsearch.cluster import cluster_series\n"
+        "from posetsearch.clustering.cluster import cluster_series\n"
         "cluster_series(np.array([[1.0, 2.0, 3.0, 4.0], [1.0, 2.0, 3.0, 5.0], [-5.0, -6.0,"
         " -7.0, -8.0]]), max_clusters=2, seed=0)\n"
     )
@@ -181,7 +181,7 @@ def test_two_identical_series_and_a_third_give_two_levels():
 
 
 def test_a_fractional_window_takes_the_same_share_of_runs_of_any_length():
-    from posetsearch.cluster import line_up
+    from posetsearch.clustering.cluster import line_up
 
     long_run = np.tile(np.arange(6000.0), (2, 1))  # u = the episode number
     short_run = np.tile(np.arange(600.0), (2, 1))

@@ -53,8 +53,8 @@ def test_compare_writes_its_report_and_curves(compared):
 
 
 def test_the_report_gives_intervals_and_the_paired_difference_to_parallel(compared):
-    from posetsearch.comparison import differences
-    from posetsearch.summaries import TrainSummary
+    from posetsearch.running.summaries import TrainSummary
+    from posetsearch.training.comparison import differences
 
     for r in compared.rows:  # every figure sits inside its own interval
         for mean, lo, hi in (

@@ -7,16 +7,16 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from posetsearch.cluster import infer_from_runs, relative
-from posetsearch.confidence import (
+from posetsearch.clustering.cluster import infer_from_runs, relative
+from posetsearch.inference.confidence import (
     agreement,
-    assess,
     bootstrap,
     infer_levels,
     settling,
     subset_support,
 )
-from posetsearch.probes import SettledStopRule
+from posetsearch.inference.verdict import assess
+from posetsearch.probing.probes import SettledStopRule
 from posetsearch.spec import ClusterSpec
 
 CLUSTER = ClusterSpec(smooth=5, length=40, max_clusters=4)

@@ -10,7 +10,7 @@ import torch
 from conftest import run_cli, write_spec
 
 from posetsearch.agent.network import BranchingQNetwork
-from posetsearch.dead_units import module_hidden_activity
+from posetsearch.probing.dead_units import module_hidden_activity
 
 
 def test_a_module_whose_units_cannot_fire_reads_all_dead():

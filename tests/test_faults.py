@@ -22,7 +22,8 @@ import pytest
 from conftest import ROOT, good_file, run_cli, run_cli_once, write, write_spec
 
 from posetsearch.errors import PosetsearchError, StructureError
-from posetsearch.runs import FolderLock, load_checkpoint, save_checkpoint
+from posetsearch.running.checkpoints import load_checkpoint, save_checkpoint
+from posetsearch.running.runs import FolderLock
 
 SUBPROCESS_ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "tests"), str(ROOT)])}
 
@@ -122,7 +123,7 @@ def test_a_full_disk_while_best_pt_is_written_leaves_the_old_one_in_place(traine
     before = (run / "best.pt").read_bytes()
     code = (
         "import resource, sys, torch\n"
-        "from posetsearch.runs import save_checkpoint\n"
+        "from posetsearch.running.checkpoints import save_checkpoint\n"
         f"limit = {len(before)} + 4096\n"
         "resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))\n"
         "big = {'weights': torch.zeros(4 * limit // 4)}\n"

@@ -11,8 +11,8 @@ from posetsearch.agent.replay import ReplayBuffer, ReplaySamples
 from posetsearch.agent.targets import double_dqn_targets
 from posetsearch.agent.trainer import epsilon_at
 from posetsearch.envs import DiscretiseActions, make_env, resolve_modules
+from posetsearch.planning.trainer_plan import plan_trainer
 from posetsearch.spec import ActionsSpec, AgentSpec, EnvSpec
-from posetsearch.trainer_plan import plan_trainer
 
 
 def test_double_dqn_target_by_hand_terminal_and_truncated():

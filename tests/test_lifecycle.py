@@ -57,7 +57,7 @@ def test_a_noisy_run_is_rebuilt_as_the_network_it_trained(tmp_path, capsys, tiny
     code, _, err = run_cli([*args, "--set", "agent.algorithm=noisy-ddqn"], capsys)
     assert code == 0, err
     assert torch.load(out / "checkpoint.pt", weights_only=True)["algorithm"] == "noisy-ddqn"
-    from posetsearch.evaluation import load_policy
+    from posetsearch.training.evaluation import load_policy
 
     policy = load_policy(out, "last")
     assert any("sigma" in name for name in policy.net.state_dict())  # not a plain network
@@ -98,7 +98,7 @@ print("ok", round(total, 3))
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("ok ")
     # the file acts as posetsearch's own greedy policy does
-    from posetsearch.evaluation import load_policy
+    from posetsearch.training.evaluation import load_policy
 
     policy = load_policy(trained, "best")
     scripted = torch.jit.load(str(path))

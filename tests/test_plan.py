@@ -7,7 +7,7 @@ import json
 import pytest
 from conftest import SPECS, run_cli, write_spec
 
-from posetsearch.planner import derive_seeds, make_plan
+from posetsearch.planning.planner import derive_seeds, make_plan
 from posetsearch.spec import load_spec
 
 EXPECTED = {

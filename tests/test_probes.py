@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from posetsearch.agent.network import BranchingQNetwork
-from posetsearch.probes import (
+from posetsearch.probing.probes import (
     EpisodesStopRule,
     ScoreStopRule,
     UncertaintyProbe,
@@ -119,7 +119,7 @@ def test_an_estimator_is_one_registered_class(tmp_path):
     """The contributors' recipe for a new estimator (docs/contributing.md), followed once: a
     class with ``on_step`` and ``episode_values`` registered in ``ESTIMATORS`` is recorded by
     the probe like u_q and u_sigma, into the same series file."""
-    from posetsearch import probes
+    from posetsearch.probing import probes
 
     class GreedyGap:
         """u: minus the mean gap between each module's best and second-best Q-value."""

@@ -7,7 +7,7 @@ import time
 
 from rich.console import Console
 
-from posetsearch.progress import TaskProgress, make_progress
+from posetsearch.running.progress import TaskProgress, make_progress
 
 
 def test_a_bar_counts_time_only_from_its_runs_first_step():

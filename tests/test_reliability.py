@@ -15,7 +15,8 @@ import torch
 from conftest import run_cli, write_spec
 
 from posetsearch.errors import RunFolderError
-from posetsearch.runs import FolderLock, load_checkpoint, save_checkpoint
+from posetsearch.running.checkpoints import load_checkpoint, save_checkpoint
+from posetsearch.running.runs import FolderLock
 
 pytestmark = pytest.mark.slow  # every test kills, resumes or races real runs and processes
 
@@ -340,7 +341,7 @@ def test_a_two_worker_inference_killed_three_times_resumes_to_the_same_structure
 
 
 def test_temporaries_of_interrupted_writes_are_cleaned_when_a_run_starts(tmp_path):
-    from posetsearch.runs import run_folder
+    from posetsearch.running.runs import run_folder
 
     folder = tmp_path / "o"
     (folder / "traces" / "run_0").mkdir(parents=True)
@@ -356,7 +357,7 @@ def test_temporaries_of_interrupted_writes_are_cleaned_when_a_run_starts(tmp_pat
 
 
 def test_json_outputs_are_standard_json():
-    from posetsearch.runs import standard_json
+    from posetsearch.running.runs import standard_json
 
     text = standard_json({"a": float("inf"), "b": [float("nan"), 1.5], "c": {"d": -float("inf")}})
     assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": {"d": None}}
@@ -364,7 +365,7 @@ def test_json_outputs_are_standard_json():
 
 
 def test_outputs_get_the_usual_file_mode(tmp_path):
-    from posetsearch.runs import atomic_write_json
+    from posetsearch.running.runs import atomic_write_json
 
     old = os.umask(0o022)
     try:

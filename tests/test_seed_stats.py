@@ -1,12 +1,12 @@
-"""Intervals and differences over seeds (``posetsearch.seed_stats``): what a comparison of a
-few seeds may claim."""
+"""Intervals and differences over seeds (``posetsearch.training.seed_stats``): what a
+comparison of a few seeds may claim."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from posetsearch.seed_stats import difference, interval, interval_of
+from posetsearch.training.seed_stats import difference, interval, interval_of
 
 
 def test_the_interval_holds_the_mean_and_stays_inside_the_seeds_range():

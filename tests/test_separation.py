@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from posetsearch.cluster import infer_from_runs
-from posetsearch.separation import group_gap_test, module_offsets, smallest_p
+from posetsearch.clustering.cluster import infer_from_runs
+from posetsearch.clustering.separation import group_gap_test, module_offsets, smallest_p
 from posetsearch.spec import ClusterSpec
 
 RUNS, EPISODES = 4, 120

@@ -101,7 +101,7 @@ def test_show_converts(fmt, tmp_path, capsys):
 def test_a_show_format_is_one_registered_function(tmp_path, capsys):
     """The contributors' recipe for a new ``show`` format (docs/contributing.md): one
     function registered with ``formatter``; the command and the API take it at once."""
-    from posetsearch import render
+    from posetsearch.structure import render
 
     @render.formatter("levels-csv")
     def _levels_csv(path, graph, data) -> str:
@@ -157,7 +157,7 @@ def test_a_file_of_20000_modules_is_read_and_checked(tmp_path, capsys):
 
     from conftest import run_cli
 
-    from posetsearch.envs.make import ModuleInfo
+    from posetsearch.envs.discretise import ModuleInfo
     from posetsearch.structure import build_file, from_levels
 
     modules = [ModuleInfo(f"m{i}", i, 3, -1.0, 1.0) for i in range(20_000)]

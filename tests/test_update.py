@@ -82,9 +82,9 @@ def test_the_trainer_plan_resolves_the_engine_the_network_would(option):
     be the one the update applies to the built network, and the Trainer must run it."""
     from posetsearch.agent.trainer import Trainer
     from posetsearch.envs import make_env, resolve_modules
+    from posetsearch.planning.trainer_plan import plan_trainer
     from posetsearch.spec import Spec
     from posetsearch.structure import parallel
-    from posetsearch.trainer_plan import plan_trainer
 
     network_spec = {"trunk": [16], "module_hidden": [8], **({option: True} if option else {})}
     spec = Spec.model_validate(

@@ -2,7 +2,7 @@
 
 Why: the engine (this package) trains a network; it should not know the YAML language that
 describes one. The spec's pydantic models stay in ``posetsearch.spec``; the planner
-(``posetsearch.trainer_plan.plan_trainer``) turns them into these dataclasses, and nothing
+(``posetsearch.planning.trainer_plan.plan_trainer``) turns them into these dataclasses, and nothing
 here imports the spec. ``as_agent_config`` and ``as_network_config`` also take any object
 with the same attribute names (a spec section among them), so a script can hand the engine
 either.

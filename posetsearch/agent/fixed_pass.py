@@ -24,7 +24,7 @@ from functools import partial as bound  # a step: the call with its arguments bo
 
 import torch
 
-from .network import BranchingQNetwork, ForwardPass, Weights
+from posetsearch.agent.network import BranchingQNetwork, ForwardPass, Weights
 
 
 def folded(w: torch.Tensor, b: torch.Tensor) -> torch.Tensor | None:

@@ -14,11 +14,11 @@ import math
 import numpy as np
 import torch
 
-from ..errors import TrainingError
-from .config import AgentConfig, as_agent_config
-from .network import BranchingQNetwork
-from .replay import ReplayBuffer, ReplaySamples
-from .update import make_update
+from posetsearch.agent.config import AgentConfig, as_agent_config
+from posetsearch.agent.network import BranchingQNetwork
+from posetsearch.agent.replay import ReplayBuffer, ReplaySamples
+from posetsearch.agent.update import make_update
+from posetsearch.errors import TrainingError
 
 
 class DoubleDQNLearner:

@@ -30,10 +30,17 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .fixed_pass import FixedBackward, FixedPass, folded
-from .network import BranchingQNetwork, Dense, ForwardPass, Pair, Weights, forward_pass
-from .noisy_weights import NoisyWeights
-from .targets import targets_at_argmax
+from posetsearch.agent.fixed_pass import FixedBackward, FixedPass, folded
+from posetsearch.agent.network import (
+    BranchingQNetwork,
+    Dense,
+    ForwardPass,
+    Pair,
+    Weights,
+    forward_pass,
+)
+from posetsearch.agent.noisy_weights import NoisyWeights
+from posetsearch.agent.targets import targets_at_argmax
 
 _threshold_backward = torch.ops.aten.threshold_backward  # ReLU's backward, as autograd's
 

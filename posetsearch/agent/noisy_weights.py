@@ -15,8 +15,8 @@ from collections.abc import Callable
 
 import torch
 
-from .fixed_pass import folded
-from .network import BranchingQNetwork, Dense, Pair, SoftmaxRows, Weights
+from posetsearch.agent.fixed_pass import folded
+from posetsearch.agent.network import BranchingQNetwork, Dense, Pair, SoftmaxRows, Weights
 
 
 class NoisyWeights:

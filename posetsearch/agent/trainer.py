@@ -17,10 +17,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from ..envs.discretise import DiscretiseActions
-from ..envs.make import ModuleInfo
-from ..structure import Structure
-from .config import (
+from posetsearch.agent.config import (
     AgentConfig,
     EpsilonConfig,
     NetworkConfig,
@@ -29,10 +26,12 @@ from .config import (
     as_epsilon_config,
     as_network_config,
 )
-from .learner import DoubleDQNLearner
-from .network import BranchingQNetwork
-from .replay import ReplayBuffer
-from .threads import ThreadChooser
+from posetsearch.agent.learner import DoubleDQNLearner
+from posetsearch.agent.network import BranchingQNetwork
+from posetsearch.agent.replay import ReplayBuffer
+from posetsearch.agent.threads import ThreadChooser
+from posetsearch.envs.discretise import DiscretiseActions, ModuleInfo
+from posetsearch.structure import Structure
 
 # 2: the network's action-module parameters are stacked over all modules (0.1.0 dev)
 CHECKPOINT_VERSION = 2
@@ -107,7 +106,7 @@ class PeriodicCheckpoint:
     def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
         if info.episode % self.every and time.monotonic() - self._last < self.seconds:
             return False
-        from ..runs import save_checkpoint
+        from posetsearch.running.checkpoints import save_checkpoint
 
         state = trainer.checkpoint_state(replay=True)
         state.update(self.extra(trainer))
@@ -237,7 +236,7 @@ def warn_cut_episode(env_id: str, cap: int) -> None:
 
 class Trainer:
     """A (Noisy) Double DQN agent with a given structure on an environment, as its
-    :class:`~posetsearch.trainer_plan.TrainerPlan` resolved them (``plan_trainer``)."""
+    :class:`~posetsearch.planning.trainer_plan.TrainerPlan` resolved them (``plan_trainer``)."""
 
     def __init__(self, plan: TrainerPlan) -> None:
         self.plan = plan
@@ -369,7 +368,8 @@ class Trainer:
     ) -> TrainStats:
         """Train for ``steps`` environment steps (or until a callback stops it).
 
-        ``progress`` is anything with ``update(step, info)`` (see :mod:`posetsearch.progress`).
+        ``progress`` is anything with ``update(step, info)``
+        (see :mod:`posetsearch.running.progress`).
         """
         torch.set_flush_denormal(True)  # this thread; see _flush_denormals_everywhere
         if self.threads is None:
@@ -464,7 +464,7 @@ class Trainer:
         return stats
 
     def _env_error(self, what: str) -> Exception:
-        from ..errors import EnvironmentSpecError
+        from posetsearch.errors import EnvironmentSpecError
 
         return EnvironmentSpecError(f"the environment {self.plan.env_id} {what}", where="env.id")
 
@@ -519,7 +519,7 @@ class Trainer:
         values = q_MK if self.valid_MK is None else q_MK[self.valid_MK]
         if bool(torch.isfinite(values).all()):
             return
-        from ..errors import TrainingError
+        from posetsearch.errors import TrainingError
 
         kind = "nan" if bool(torch.isnan(values).any()) else "infinite"
         obs_ok = bool(np.isfinite(obs).all())
@@ -590,11 +590,11 @@ class Trainer:
         the next ``run`` resets the env."""
         version = state.get("version") if isinstance(state, dict) else None
         if not isinstance(state, dict) or state.get("format") != "posetsearch.checkpoint":
-            from ..errors import RunFolderError
+            from posetsearch.errors import RunFolderError
 
             raise RunFolderError("is not a posetsearch checkpoint", where=source)
         if version != CHECKPOINT_VERSION:
-            from ..errors import RunFolderError
+            from posetsearch.errors import RunFolderError
 
             raise RunFolderError(
                 f"this checkpoint has format version {version}, and this posetsearch reads "
@@ -607,7 +607,7 @@ class Trainer:
         if isinstance(saved[0], list) and (
             [list(level) for level in saved[0]] != mine[0] or saved[1] != mine[1]
         ):
-            from ..errors import RunFolderError
+            from posetsearch.errors import RunFolderError
 
             def text(levels, independent):
                 return " > ".join("{" + ", ".join(map(str, lv)) + "}" for lv in levels) + (
@@ -622,7 +622,7 @@ class Trainer:
         try:
             self._restore(state)
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-            from ..errors import RunFolderError
+            from posetsearch.errors import RunFolderError
 
             raise RunFolderError(
                 f"is not a complete posetsearch checkpoint ({type(exc).__name__}: "
@@ -649,6 +649,6 @@ class Trainer:
         self._started = True
 
     def save_checkpoint(self, path: Path, replay: bool = False) -> None:
-        from ..runs import save_checkpoint
+        from posetsearch.running.checkpoints import save_checkpoint
 
         save_checkpoint(self.checkpoint_state(replay), path)

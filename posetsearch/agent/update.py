@@ -23,10 +23,10 @@ from typing import Any, Protocol
 import torch
 import torch.nn.functional as F
 
-from .config import MANUAL_LACKS, AgentConfig, as_agent_config
-from .network import BranchingQNetwork
-from .replay import ReplaySamples
-from .targets import targets_at_argmax
+from posetsearch.agent.config import MANUAL_LACKS, AgentConfig, as_agent_config
+from posetsearch.agent.network import BranchingQNetwork
+from posetsearch.agent.replay import ReplaySamples
+from posetsearch.agent.targets import targets_at_argmax
 
 Acting = tuple[torch.Tensor, list[int]] | None
 
@@ -101,7 +101,7 @@ class AutogradUpdate(_Optimised):
         self._passes = self._loss_and_acting
         if compile != "none":
             if compile == "cudagraph" and device.type != "cuda":
-                from ..errors import TrainingError
+                from posetsearch.errors import TrainingError
 
                 raise TrainingError(
                     f"agent.compile 'cudagraph' needs CUDA; this run is on {device.type}",
@@ -181,8 +181,8 @@ class ManualUpdate(_Optimised):
     def __init__(
         self, online: BranchingQNetwork, target: BranchingQNetwork, agent: AgentConfig
     ) -> None:
-        from .adam import FastAdam, as_views_of_one_tensor
-        from .manual_passes import ManualPasses
+        from posetsearch.agent.adam import FastAdam, as_views_of_one_tensor
+        from posetsearch.agent.manual_passes import ManualPasses
 
         agent = as_agent_config(agent)
         reason = manual_supports(online)

@@ -1,6 +1,24 @@
 """Environments: creation from a spec, module naming, discretisation, built-in toy envs."""
 
-from .discretise import DiscretiseActions, bin_values
-from .make import ModuleInfo, make_env, resolve_modules
+from __future__ import annotations
 
-__all__ = ["DiscretiseActions", "ModuleInfo", "bin_values", "make_env", "resolve_modules"]
+from typing import Any
+
+_NAMES = {
+    "DiscretiseActions": "discretise",
+    "ModuleInfo": "discretise",
+    "bin_values": "discretise",
+    "make_env": "make",
+    "resolve_modules": "make",
+}
+__all__ = sorted(_NAMES)
+
+
+def __getattr__(name: str) -> Any:
+    # Lazy, so that the engine can import the discretiser without the spec models that
+    # ``make`` reads.
+    if name in _NAMES:
+        import importlib
+
+        return getattr(importlib.import_module(f"{__name__}.{_NAMES[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

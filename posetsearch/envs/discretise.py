@@ -3,11 +3,21 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
 
-from .make import ModuleInfo
+
+@dataclass(frozen=True)
+class ModuleInfo:
+    """One action module: a dimension of the Box action space, discretised into ``bins``."""
+
+    name: str
+    index: int
+    bins: int
+    low: float
+    high: float
 
 
 def bin_values(module: ModuleInfo) -> np.ndarray:

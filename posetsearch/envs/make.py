@@ -9,26 +9,15 @@ from __future__ import annotations
 import importlib
 import os
 import sys
-from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from ..errors import EnvironmentSpecError
-from ..spec import DEFAULT_BINS, ActionsSpec, EnvSpec
-from .mujoco_messages import making_env
-
-
-@dataclass(frozen=True)
-class ModuleInfo:
-    """One action module: a dimension of the Box action space, discretised into ``bins``."""
-
-    name: str
-    index: int
-    bins: int
-    low: float
-    high: float
+from posetsearch.envs.discretise import ModuleInfo
+from posetsearch.envs.mujoco_messages import making_env
+from posetsearch.errors import EnvironmentSpecError
+from posetsearch.spec import DEFAULT_BINS, ActionsSpec, EnvSpec
 
 
 def _import_from_here(module_name: str):
@@ -231,7 +220,7 @@ def resolve_modules(env: gym.Env, actions: ActionsSpec) -> list[ModuleInfo]:
         bins = [actions.bins.get(n, DEFAULT_BINS) for n in names]
     else:
         bins = [int(actions.bins)] * m
-    from ..names import module_name_problem
+    from posetsearch.names import module_name_problem
 
     for name in names:
         if (problem := module_name_problem(name)) is not None:

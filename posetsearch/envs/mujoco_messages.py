@@ -10,7 +10,7 @@ Two kinds, because posetsearch's workers silence warnings: what MuJoCo says whil
 a model (:class:`MujocoModelWarning`, about the model file, the same in every process) is left
 to the driver, which makes the environment first; what it says while simulating
 (:class:`MujocoSimulationWarning`, e.g. an unstable simulation it has just reset) concerns
-that run and stays visible in workers too (``executors.py``).
+that run and stays visible in workers too (``running/executors.py``).
 """
 
 from __future__ import annotations

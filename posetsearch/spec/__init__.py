@@ -6,10 +6,10 @@ One module per part: ``base`` (what every section shares), ``environment``, ``le
 ``probing``, ``search``, ``root`` (the whole spec) and ``loading``.
 """
 
-from .base import Float, Int, PosInt, Section
-from .environment import DEFAULT_BINS, ActionsSpec, EnvSpec
-from .learning import AgentSpec, EpsilonSpec, LogSpec, NetworkSpec, TrainSpec
-from .loading import (
+from posetsearch.spec.base import Float, Int, PosInt, Section
+from posetsearch.spec.environment import DEFAULT_BINS, ActionsSpec, EnvSpec
+from posetsearch.spec.learning import AgentSpec, EpsilonSpec, LogSpec, NetworkSpec, TrainSpec
+from posetsearch.spec.loading import (
     MAX_DEPTH,
     MAX_NODES,
     MAX_SPEC_BYTES,
@@ -27,9 +27,9 @@ from .loading import (
     unwrap_model,
     validate_spec_data,
 )
-from .probing import ClusterSpec, ProbeSpec, needs_noisy
-from .root import Spec
-from .search import Levels, RangeSpec, SearchSpec
+from posetsearch.spec.probing import ClusterSpec, ProbeSpec, needs_noisy
+from posetsearch.spec.root import Spec
+from posetsearch.spec.search import Levels, RangeSpec, SearchSpec
 
 __all__ = [
     "DEFAULT_BINS",

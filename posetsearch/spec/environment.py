@@ -10,8 +10,8 @@ from pydantic import (
     field_validator,
 )
 
-from ..names import module_name_problem
-from .base import PosInt, Section, int_from_text
+from posetsearch.names import module_name_problem
+from posetsearch.spec.base import PosInt, Section, int_from_text
 
 DEFAULT_BINS = 17  # the paper's bins per action dimension
 

@@ -9,7 +9,7 @@ from pydantic import (
     model_validator,
 )
 
-from .base import Float, Int, PosInt, Section
+from posetsearch.spec.base import Float, Int, PosInt, Section
 
 # network options only the autograd update trains (see NetworkSpec.autograd_only)
 AUTOGRAD_ONLY: tuple[str, ...] = ("layer_norm", "dueling")

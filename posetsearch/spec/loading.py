@@ -14,9 +14,9 @@ from pydantic import (
     ValidationError,
 )
 
-from ..errors import SpecError
-from .root import Spec
-from .search import RangeSpec
+from posetsearch.errors import SpecError
+from posetsearch.spec.root import Spec
+from posetsearch.spec.search import RangeSpec
 
 # ---------------------------------------------------------------------------------------------
 # Loading

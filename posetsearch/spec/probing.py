@@ -12,7 +12,7 @@ from pydantic import (
     model_validator,
 )
 
-from .base import Float, Int, PosInt, Section, int_from_text
+from posetsearch.spec.base import Float, Int, PosInt, Section, int_from_text
 
 # a whole episode count, never a float: cluster.episodes tells fractions ([0.17, 0.83],
 # [0.0, 1.0]) from episode numbers ([0, 3500]) by this

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Literal
 
 from pydantic import (
     Field,
@@ -11,12 +11,12 @@ from pydantic import (
     model_validator,
 )
 
-from ..names import plain_name_problem
-from .base import Int, Section
-from .environment import ActionsSpec, EnvSpec
-from .learning import AgentSpec, LogSpec, NetworkSpec, TrainSpec
-from .probing import ClusterSpec, ProbeSpec, needs_noisy
-from .search import Levels, SearchSpec
+from posetsearch.names import plain_name_problem
+from posetsearch.spec.base import Int, Section
+from posetsearch.spec.environment import ActionsSpec, EnvSpec
+from posetsearch.spec.learning import AgentSpec, LogSpec, NetworkSpec, TrainSpec
+from posetsearch.spec.probing import ClusterSpec, ProbeSpec, needs_noisy
+from posetsearch.spec.search import Levels, SearchSpec
 
 
 class Spec(Section):
@@ -123,22 +123,6 @@ class Spec(Section):
         """Whether clustering puts the highest mean u on top: u_sigma in the authors'
         orientation. Everything else puts the lowest u (the most confident) on top."""
         return self.probe.estimator == "sigma" and self.probe.sigma_orientation == "highest-on-top"
-
-    def network_description(self) -> dict[str, Any]:
-        """The stage-1 network as the structure file's ``network`` section describes it."""
-        algorithm = self.probe_agent().algorithm
-        noisy = algorithm == "noisy-ddqn"
-        return {
-            "algorithm": algorithm,
-            "trunk": list(self.network.trunk),
-            "module_hidden": list(self.network.module_hidden),
-            "noisy_trunk": self.network.noisy_trunk if noisy else None,
-            "noisy_bias": self.network.noisy_bias if noisy else None,
-            "noisy_sigma0": self.network.noisy_sigma0 if noisy else None,
-            "layer_norm": self.network.layer_norm,
-            "dueling": self.network.dueling,
-            "module_bias": self.network.module_bias,
-        }
 
     def probe_agent(self) -> AgentSpec:
         """The agent stage 1 runs: the spec's, with noisy layers when the estimator needs them."""

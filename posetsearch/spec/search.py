@@ -9,7 +9,7 @@ from pydantic import (
     model_validator,
 )
 
-from .base import PosInt, Section
+from posetsearch.spec.base import PosInt, Section
 
 
 class RangeSpec(Section):

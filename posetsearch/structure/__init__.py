@@ -7,7 +7,7 @@ levels, the explicit edges, the modules with their bins and bounds, the uncertai
 produced it and its provenance; :func:`load_structure` checks all of it.
 """
 
-from .file_io import (
+from posetsearch.structure.file_io import (
     MAX_STRUCTURE_BYTES,
     build_file,
     check_against_modules,
@@ -17,8 +17,8 @@ from .file_io import (
     read_structure_file,
     write_schema_file,
 )
-from .file_model import FORMAT, VERSION, StructureFile, structure_json_schema
-from .levels import Structure, from_levels, independent, parallel, sequential
+from posetsearch.structure.file_model import FORMAT, VERSION, StructureFile, structure_json_schema
+from posetsearch.structure.levels import Structure, from_levels, independent, parallel, sequential
 
 __all__ = [
     "FORMAT",

@@ -11,20 +11,24 @@ from typing import Any
 import networkx as nx
 from pydantic import ValidationError
 
-from ..errors import StructureError
-from .file_model import (
+from posetsearch.errors import StructureError
+from posetsearch.structure.file_model import (
     FORMAT,
     VERSION,
+    FileClustering,
+    FileConfidence,
     FileEdge,
     FileEnv,
     FileModule,
     FileNetwork,
     FileProvenance,
+    FileSettlingPoint,
+    FileStage1,
     FileUncertainty,
     StructureFile,
     structure_json_schema,
 )
-from .levels import Structure, duplicates
+from posetsearch.structure.levels import Structure, duplicates
 
 
 def build_file(
@@ -36,9 +40,16 @@ def build_file(
     env_kwargs: dict[str, Any] | None = None,
     max_episode_steps: int | None = None,
     network: dict[str, Any] | None = None,
+    *,
+    clustering: FileClustering | dict[str, Any] | None = None,
+    stage1: FileStage1 | dict[str, Any] | None = None,
+    confidence: FileConfidence | dict[str, Any] | None = None,
+    settling: Sequence[FileSettlingPoint | dict[str, Any]] | None = None,
 ) -> StructureFile:
     """Assemble a structure file for ``modules`` (objects with name/index/bins/low/high);
-    ``network`` holds :class:`FileNetwork`'s fields."""
+    ``network`` holds :class:`FileNetwork`'s fields. The records of how the structure was
+    found (``clustering``, ``stage1``, ``confidence``, ``settling``) are typed parts, each
+    checked against its section's model here, so what is written is the model."""
     return StructureFile(
         format=FORMAT,
         version=VERSION,
@@ -52,8 +63,16 @@ def build_file(
         independent=structure.independent,
         uncertainty=FileUncertainty(**(uncertainty or {})),
         network=FileNetwork(**network) if network is not None else None,
+        clustering=_part(FileClustering, clustering),
+        confidence=_part(FileConfidence, confidence),
+        settling=None if settling is None else [_part(FileSettlingPoint, p) for p in settling],
+        stage1=_part(FileStage1, stage1),
         provenance=FileProvenance(**(provenance or {})),
     )
+
+
+def _part(model: type[Any], value: Any) -> Any:
+    return value if value is None or isinstance(value, model) else model.model_validate(value)
 
 
 def check_file(data: StructureFile, where: str) -> Structure:

@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from .levels import Structure, from_levels
+from posetsearch.structure.levels import Structure, from_levels
 
 FORMAT = "posetsearch.structure"
 VERSION = 1
@@ -49,7 +49,7 @@ class FileModule(_FileModel):
     @field_validator("name")
     @classmethod
     def _check_name(cls, value: str) -> str:
-        from ..names import module_name_problem
+        from posetsearch.names import module_name_problem
 
         if (problem := module_name_problem(value)) is not None:
             raise ValueError(f"module name {value[:60]!r} {problem}")

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import networkx as nx
 
-from ..errors import StructureError
+from posetsearch.errors import StructureError
 
 
 @dataclass(frozen=True)

@@ -23,10 +23,16 @@ Out folder (``--out``, default ``runs/<spec name>/tune``): ``study.db``, ``trial
 ``reference/`` (the reference inference) and ``trials/trial_<n>/`` (each trial's runs).
 """
 
-from .outputs import TuneResult, read_trials_csv
-from .space import apply, convert, most_expensive, sample
-from .storage import directions, make_sampler, open_storage, process_id, sampler_seed
-from .study import run_tune
+from posetsearch.tuning.outputs import TuneResult, read_trials_csv
+from posetsearch.tuning.space import apply, convert, most_expensive, sample
+from posetsearch.tuning.storage import (
+    directions,
+    make_sampler,
+    open_storage,
+    process_id,
+    sampler_seed,
+)
+from posetsearch.tuning.study import run_tune
 
 __all__ = [
     "TuneResult",

@@ -10,11 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from ..spec import (
-    Spec,
-)
-from .space import QUIET_INFERENCE, apply, convert, sample
-from .storage import sampler_seed
+from posetsearch.spec import Spec
+from posetsearch.tuning.space import QUIET_INFERENCE, apply, convert, sample
+from posetsearch.tuning.storage import sampler_seed
 
 # --- objectives ------------------------------------------------------------------------------
 
@@ -95,9 +93,9 @@ def admitted(trial: Any, n_trials: int) -> bool:
 
 def objective(trial: Any, ctx: dict[str, Any]) -> Any:
     """One trial: sample, convert, infer (and train, for score)."""
-    from ..confidence import agreement
-    from ..inference import run_inference
-    from ..planner import derive_seeds
+    from posetsearch.inference.confidence import agreement
+    from posetsearch.inference.pipeline import run_inference
+    from posetsearch.planning.planner import derive_seeds
 
     spec: Spec = ctx["spec"]
     search = spec.search
@@ -133,8 +131,8 @@ def objective(trial: Any, ctx: dict[str, Any]) -> Any:
         trial.set_user_attr("agreements", agree)
         values = (float(np.mean(agree)), float(np.mean(steps)))
     else:
-        from ..planner import make_plan
-        from ..stage2 import train_run
+        from posetsearch.planning.planner import make_plan
+        from posetsearch.training.stage2 import train_run
 
         res = run_inference(base, out=trial_dir / "infer", workers=1, quiet=True)
         trial.set_user_attr("levels", [[list(lv) for lv in res.structure.levels]])

@@ -9,10 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..spec import (
-    Spec,
-)
-from .storage import directions
+from posetsearch.spec import Spec
+from posetsearch.tuning.storage import directions
 
 # --- the command -----------------------------------------------------------------------------
 
@@ -52,8 +50,8 @@ def write_outputs(spec: Spec, store: Any, url: str, name: str, out_dir: Path) ->
     import optuna
     from optuna.trial import TrialState
 
-    from ..reporting import save_figure
-    from ..runs import atomic_write_csv, atomic_write_text
+    from posetsearch.outputs.reporting import save_figure
+    from posetsearch.running.runs import atomic_write_csv, atomic_write_text
 
     study = optuna.load_study(study_name=name, storage=store)
     trials = [t for t in study.get_trials() if "skipped" not in t.user_attrs]
@@ -90,7 +88,7 @@ def write_outputs(spec: Spec, store: Any, url: str, name: str, out_dir: Path) ->
         if complete and len(value_names) > 1
         else ([study.best_trial] if complete else [])
     )
-    from ..runs import atomic_write_json
+    from posetsearch.running.runs import atomic_write_json
 
     for t in best:
         target = best_dir / f"trial_{t.number}.json"

@@ -6,11 +6,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..spec import (
-    Spec,
-)
-from .space import apply, convert, most_expensive
-from .storage import claim
+from posetsearch.spec import Spec
+from posetsearch.tuning.space import apply, convert, most_expensive
+from posetsearch.tuning.storage import claim
 
 REFERENCE_ATTR = "reference_levels"
 
@@ -23,7 +21,7 @@ def study_reference(
     stores it, while the others wait for it and read it."""
     import optuna
 
-    from ..structure import load_structure
+    from posetsearch.structure import load_structure
 
     if spec.search.reference:
         return [list(lv) for lv in load_structure(spec.search.reference, plan.modules).levels]
@@ -68,8 +66,8 @@ def study_reference(
 
 
 def infer_reference(spec: Spec, out_dir: Path) -> list[list[str]]:
-    from ..inference import run_inference
-    from ..structure import load_structure
+    from posetsearch.inference.pipeline import run_inference
+    from posetsearch.structure import load_structure
 
     ref_dir = out_dir / "reference"
     if (ref_dir / "structure.json").exists():

@@ -5,12 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from ..spec import (
-    Spec,
-    apply_override,
-    spec_path,
-    validate_spec_data,
-)
+from posetsearch.spec import Spec, apply_override, spec_path, validate_spec_data
 
 # trials need the structure, not the confidence report or the settling curve
 QUIET_INFERENCE = {"cluster.bootstrap": 0, "cluster.settling": 0}

@@ -9,11 +9,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from ..errors import PosetsearchError
-from ..spec import (
-    SearchSpec,
-    Spec,
-)
+from posetsearch.errors import PosetsearchError
+from posetsearch.spec import SearchSpec, Spec
 
 # --- storage ---------------------------------------------------------------------------------
 

@@ -9,12 +9,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from ..errors import PosetsearchError, SpecError
-from ..spec import SearchSpec, Spec, check_search_space
-from .outputs import TuneResult, write_outputs
-from .reference import study_reference
-from .storage import directions, open_storage
-from .workers import run_workers
+from posetsearch.errors import PosetsearchError, SpecError
+from posetsearch.spec import SearchSpec, Spec, check_search_space
+from posetsearch.tuning.outputs import TuneResult, write_outputs
+from posetsearch.tuning.reference import study_reference
+from posetsearch.tuning.storage import directions, open_storage
+from posetsearch.tuning.workers import run_workers
 
 
 def run_tune(
@@ -31,8 +31,9 @@ def run_tune(
     write the outputs."""
     import optuna
 
-    from ..planner import make_plan
-    from ..runs import check_folder_kind, prepare_out_dir, write_run_header
+    from posetsearch.planning.planner import make_plan
+    from posetsearch.running.provenance import write_run_header
+    from posetsearch.running.runs import check_folder_kind, prepare_out_dir
 
     spec = _with_search_options(spec, workers, trials, storage, study)
     search = spec.search
@@ -69,7 +70,7 @@ def run_tune(
         for _ in range(workers)
     ]
     if not quiet:
-        from ..executors import executor_kind
+        from posetsearch.running.executors import executor_kind
 
         kind = executor_kind(spec.executor)
         where = "in local processes" if kind.on_this_machine else kind.where(workers)
@@ -136,8 +137,8 @@ def wait_for_other_machines(
     import optuna
     from optuna.trial import TrialState
 
-    from .objective import fail_silent_trials
-    from .workers import retry_pending
+    from posetsearch.tuning.objective import fail_silent_trials
+    from posetsearch.tuning.workers import retry_pending
 
     study = optuna.load_study(study_name=name, storage=store)
     said = False

@@ -6,13 +6,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ..envs.mujoco_messages import quiet_worker_warnings
-from ..errors import PosetsearchError
-from ..spec import (
-    Spec,
-)
-from .objective import NotFiniteObjective, SkippedTrial, objective
-from .storage import make_sampler, open_storage, process_id
+from posetsearch.envs.mujoco_messages import quiet_worker_warnings
+from posetsearch.errors import PosetsearchError
+from posetsearch.spec import Spec
+from posetsearch.tuning.objective import NotFiniteObjective, SkippedTrial, objective
+from posetsearch.tuning.storage import make_sampler, open_storage, process_id
 
 
 def study_worker(payload: dict[str, Any], progress: Any = None) -> None:
@@ -62,7 +60,7 @@ def run_workers(
     the driver can watch the study and stop them on Ctrl-C) or Ray tasks (each asks for
     train.threads CPUs, 1 by default, and a GPU on CUDA). They share the study through its
     storage; ``poll`` runs in the driver while they work."""
-    from ..executors import Job, make_executor
+    from posetsearch.running.executors import Job, make_executor
 
     executor = make_executor(
         spec.executor,

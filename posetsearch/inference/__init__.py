@@ -1,0 +1,1 @@
+"""Inference: stage-1 series clustered into levels, judged, and written as a structure file."""

@@ -1,0 +1,389 @@
+"""``posetsearch infer``: n stage-1 runs in worker processes, then clustering and the file.
+
+Run folder (``--out``, default ``runs/<spec name>/infer``)::
+
+    structure.json          the portable structure file
+    spec.resolved.yaml      the spec as validated, overrides applied
+    provenance.json         version, command line, seed, packages, machine, time
+    series_mean.csv         averaged series on the progress grid (mean and std per module)
+    uncertainty.png         per-module series, mean and spread over runs (paper Fig. 3)
+    elbow.png               inertia against the cluster count, the chosen c marked
+    confidence.png          bootstrap: how often each module is above / level with another
+    settling.png            agreement with the final structure, inferred from the first t episodes
+    structure.png           modules by level with their edges (paper Fig. 4)
+    traces/run_<i>/series.csv    episode, step, return, u per module (appended live)
+    traces/run_<i>/dead_units.csv  per episode, each module's dead units (and sigmas at init)
+    traces/run_<i>/summary.json  seed, steps, wall time, IS, S, whether S was reached
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from posetsearch.errors import PosetsearchError
+from posetsearch.inference.inference_result import InferResult
+from posetsearch.planning.planner import Plan, make_plan
+from posetsearch.planning.trainer_plan import network_section
+from posetsearch.probing.stage1 import read_series, stage1_job, stage1_payload, stage1_report
+from posetsearch.running.summaries import ProbeRunSummary
+from posetsearch.spec import Spec
+from posetsearch.structure import Structure, StructureFile, build_file
+
+
+def _earlier_stage1_seconds(out_dir: Path, resume: bool) -> float:
+    """The stage-1 wall time of the invocations before a resume (a re-clustering of a
+    finished inference keeps the time its stage 1 took)."""
+    path = out_dir / "structure.json"
+    if not resume or not path.is_file():
+        return 0.0
+    try:
+        prov = json.loads(path.read_text(encoding="utf-8")).get("provenance", {})
+        return float(prov.get("stage1_wall_seconds", prov.get("wall_seconds", 0.0)))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return 0.0
+
+
+def _run_stage1(
+    plan: Plan, out_dir: Path, executor: Any, threads: int, resume: bool
+) -> list[ProbeRunSummary]:
+    """Every probe job through the executor; results in run order."""
+    from posetsearch.running.executors import Job
+
+    jobs = [
+        Job(
+            f"run {j.run}",
+            stage1_job,
+            stage1_payload(plan, j, out_dir, threads, resume),
+            plan.spec.probe.max_steps,
+        )
+        for j in plan.probe_jobs
+    ]
+    return executor.run(jobs)
+
+
+def run_inference(
+    spec: Spec,
+    out: Path | None = None,
+    workers: int | None = None,
+    quiet: bool = False,
+    argv: Sequence[str] | None = None,
+    resume: bool = False,
+) -> InferResult:
+    """Probe, cluster, order; write ``structure.json`` and the figures into the run folder.
+
+    ``resume`` continues an interrupted inference in ``out``: finished runs are kept, the
+    others continue from their last checkpoint. The out folder is locked while this runs.
+    """
+    from posetsearch.running.runs import run_folder
+
+    if resume and out is None:
+        raise PosetsearchError("--resume needs the --out folder of the inference", "--resume")
+
+    plan = make_plan(spec, out_dir=out, command="infer")
+    with run_folder(plan.out_dir, fresh=out is None and not resume, kind="inference") as out_dir:
+        plan = dataclasses.replace(plan, out_dir=out_dir)
+        return _infer_locked(spec, plan, out_dir, workers, quiet, argv, resume)
+
+
+def _infer_locked(
+    spec: Spec,
+    plan: Plan,
+    out_dir: Path,
+    workers: int | None,
+    quiet: bool,
+    argv: Sequence[str] | None,
+    resume: bool,
+) -> InferResult:
+    """The recipe: check the folder, start the executor, run stage 1, read the series,
+    cluster and assess them, assemble the file, write it and the figures."""
+    started = time.perf_counter()
+    _check_folder(spec, out_dir, resume)
+    executor, threads = _start(spec, plan, out_dir, workers, quiet, argv, resume)
+    t_stage1 = time.perf_counter()
+    runs = _run_stage1(plan, out_dir, executor, threads, resume)
+    stage1_seconds = time.perf_counter() - t_stage1 + _earlier_stage1_seconds(out_dir, resume)
+    series = _read_all_series(spec, plan.names, out_dir, runs)
+    found = _cluster_and_assess(spec, plan, series, runs)
+    file = _assemble_file(spec, plan, argv, runs, found, started, stage1_seconds)
+    _write_outputs(spec, out_dir, plan.names, found, file)
+    wall = time.perf_counter() - started
+    return InferResult(out_dir, found.structure, file, runs, wall, found.cluster_seconds)
+
+
+def _check_folder(spec: Spec, out_dir: Path, resume: bool) -> None:
+    """Refuse a folder that holds another spec's inference (or one without --resume)."""
+    from posetsearch.running.runs import check_resumable
+
+    has_runs = (out_dir / "traces").exists()
+    # stage 1 does not read the clustering (unless its stop rule re-infers), so a finished or
+    # interrupted stage 1 can be clustered again with other cluster options
+    free = {"reference_structures", "search", "train"}
+    if spec.probe.stop != "settled":
+        # which end of u_sigma goes on top is read only when the levels are ordered
+        free |= {"cluster", "probe.sigma_orientation"}
+    check_resumable(
+        spec, out_dir, resume, started=has_runs, what="inference", may_differ=frozenset(free)
+    )
+
+
+def _start(
+    spec: Spec,
+    plan: Plan,
+    out_dir: Path,
+    workers: int | None,
+    quiet: bool,
+    argv: Sequence[str] | None,
+    resume: bool,
+) -> tuple[Any, int]:
+    """The executor for stage 1's runs and each run's threads; says where it writes and
+    records the run's header (spec, provenance) on a fresh start."""
+    from posetsearch.running.executors import executor_kind, make_executor
+    from posetsearch.running.provenance import write_run_header
+
+    n = len(plan.probe_jobs)
+    cores = os.cpu_count() or 1
+    if workers is not None and workers < 1:
+        raise PosetsearchError("must be at least 1", where="--workers")
+    workers = min(workers or min(n, cores), n)
+    kind = executor_kind(spec.executor)
+    threads = kind.job_threads(spec.train.threads, workers)
+    if not quiet:
+        import sys
+
+        verb = "resuming in" if resume else "writing to"
+        where = kind.where(workers)
+        sys.stderr.write(f"posetsearch infer: {verb} {out_dir} ({n} runs {where})\n")
+    if not resume:
+        write_run_header(
+            out_dir,
+            spec,
+            argv,
+            kind="inference",
+            executor=spec.executor,
+            workers=workers if kind.on_this_machine else None,
+            threads_per_worker=threads,
+        )
+    executor = make_executor(
+        spec.executor,
+        workers,
+        quiet,
+        spec.ray_address,
+        threads,
+        spec.device,
+        where=f"--out {out_dir}",
+    )
+    return executor, threads
+
+
+def _read_all_series(
+    spec: Spec, names: Sequence[str], out_dir: Path, runs: Sequence[ProbeRunSummary]
+) -> list[np.ndarray]:
+    """Each run's series (modules x episodes); a run of fewer than 2 episodes is refused."""
+    series = []
+    for r in runs:
+        u_ME = read_series(out_dir / "traces" / f"run_{r.run}" / "series.csv", names)
+        if u_ME.shape[1] < 2:
+            raise PosetsearchError(
+                f"run {r.run} finished {u_ME.shape[1]} episode(s) within probe.max_steps "
+                f"({spec.probe.max_steps}); at least 2 are needed to cluster a series",
+                where=spec.where("probe.max_steps"),
+            )
+        series.append(u_ME)
+    return series
+
+
+@dataclass
+class _Found:
+    """What clustering and its checks found, for the file and the figures."""
+
+    clustering: Any
+    mean_ML: np.ndarray
+    std_ML: np.ndarray
+    cluster_seconds: float
+    confidence: Any
+    settled: list
+    assessment: Any
+    stage1: Any
+    structure: Structure
+
+
+def _cluster_and_assess(
+    spec: Spec, plan: Plan, series: list[np.ndarray], runs: Sequence[ProbeRunSummary]
+) -> _Found:
+    """DTW k-means over the runs' series, then the confidence checks: the bootstrap over
+    runs, the settling curve, the support of subsets of runs, and the verdict."""
+    from posetsearch.clustering.cluster import infer_from_runs
+    from posetsearch.inference.confidence import bootstrap, settling, subset_support
+    from posetsearch.inference.verdict import assess
+
+    t0 = time.perf_counter()
+    top_high, cluster = spec.highest_u_on_top, spec.cluster
+    names = plan.names
+    clustering, mean_ML, std_ML = infer_from_runs(series, cluster, spec.seed, top_high)
+    cluster_seconds = time.perf_counter() - t0
+    levels = clustering.levels
+    confidence = None
+    if cluster.bootstrap > 0 and len(series) > 1:
+        confidence = bootstrap(
+            series, levels, cluster, spec.seed, cluster.bootstrap, names, highest_on_top=top_high
+        )
+    settled = []
+    if cluster.settling > 0:
+        settled = settling(
+            series, levels, cluster, spec.seed, cluster.settling, highest_on_top=top_high
+        )
+    subsets = []
+    if len(series) > 1:
+        subsets = subset_support(series, levels, cluster, spec.seed, highest_on_top=top_high)
+    stage1 = stage1_report(plan.stop, runs)
+    assessment = assess(
+        levels,
+        len(series),
+        confidence,
+        subsets,
+        settled,
+        stage1.runs_at_step_guard,
+        names,
+        episodes=[u_ME.shape[1] for u_ME in series],
+        smooth=cluster.smooth,
+        rule=clustering.rule,
+        clear_knee=clustering.clear,
+    )
+    structure = Structure(
+        tuple(tuple(names[i] for i in level) for level in levels), label="inferred"
+    )
+    return _Found(
+        clustering,
+        mean_ML,
+        std_ML,
+        cluster_seconds,
+        confidence,
+        settled,
+        assessment,
+        stage1,
+        structure,
+    )
+
+
+def _assemble_file(
+    spec: Spec,
+    plan: Plan,
+    argv: Sequence[str] | None,
+    runs: Sequence[ProbeRunSummary],
+    found: _Found,
+    started: float,
+    stage1_seconds: float,
+) -> StructureFile:
+    """The structure file: the portable part and the records of how it was found
+    (clustering, stage 1, confidence, settling, provenance), each a typed part."""
+    from posetsearch.running.provenance import provenance
+
+    names, clustering = plan.names, found.clustering
+    prov = provenance(
+        spec,
+        argv,
+        resolved_spec=spec.model_dump(mode="json"),
+        seeds=[j.seed for j in plan.probe_jobs],
+        k=spec.probe.k,
+        n=len(plan.probe_jobs),
+        runs=[r.to_json() for r in runs],
+        wall_seconds=round(time.perf_counter() - started, 3),
+        stage1_wall_seconds=round(stage1_seconds, 3),
+    )
+    return build_file(
+        found.structure,
+        spec.env.id,
+        plan.modules,
+        uncertainty={
+            "estimator": spec.probe.estimator,
+            "per_module": dict(zip(names, clustering.per_module, strict=True)),
+            "per_level": list(clustering.per_level),
+        },
+        provenance=prov,
+        env_kwargs=spec.env.kwargs,
+        max_episode_steps=spec.env.max_episode_steps,
+        network=network_section(spec),
+        clustering=_clustering_record(spec, clustering, found.cluster_seconds),
+        stage1=found.stage1,
+        confidence=found.assessment.to_json(names),
+        settling=[
+            {"episodes": t, "agreement": a, "levels": [[names[i] for i in lv] for lv in levels]}
+            for t, a, levels in found.settled
+        ],
+    )
+
+
+def _clustering_record(spec: Spec, clustering: Any, seconds: float) -> dict[str, Any]:
+    """How the levels were found: the method, the cluster count and the rule that chose it."""
+    return {
+        "method": "tslearn TimeSeriesKMeans(metric='dtw')",
+        "n_clusters": clustering.n_clusters,
+        "inertias": list(clustering.inertias),
+        "spread": clustering.spread,
+        "rule": clustering.rule,
+        "elbow": spec.cluster.elbow,
+        "candidates": list(clustering.candidates),
+        "knee_scores": list(clustering.knee_scores),
+        "clear_knee": clustering.clear,
+        "smooth": spec.cluster.smooth,
+        "smoothing": "full windows",
+        "align": spec.cluster.align,
+        "episodes": list(spec.cluster.episodes) if spec.cluster.episodes else None,
+        "grid": spec.cluster.length,
+        "order": "highest u on top" if spec.highest_u_on_top else "lowest u on top",
+        "seconds": round(seconds, 3),
+    }
+
+
+def _write_outputs(
+    spec: Spec,
+    out_dir: Path,
+    names: Sequence[str],
+    found: _Found,
+    file: StructureFile,
+) -> None:
+    """The averaged series, the figures, and last the structure file (its presence marks a
+    finished inference)."""
+    from posetsearch.outputs.reporting import (
+        plot_confidence,
+        plot_elbow,
+        plot_settling,
+        plot_structure,
+        plot_uncertainty,
+    )
+    from posetsearch.running.runs import atomic_write_csv, atomic_write_json
+
+    mean_ML, std_ML = found.mean_ML, found.std_ML
+    atomic_write_csv(
+        out_dir / "series_mean.csv",
+        ["progress", *[f"{n}_mean" for n in names], *[f"{n}_std" for n in names]],
+        [
+            [round(float(p), 6), *mean_ML[:, i].tolist(), *std_ML[:, i].tolist()]
+            for i, p in enumerate(np.linspace(0, 1, mean_ML.shape[1]))
+        ],
+    )
+    if found.confidence is not None:
+        plot_confidence(found.confidence, names, out_dir / "confidence.png")
+    if found.settled:
+        plot_settling(found.settled, out_dir / "settling.png")
+    plot_uncertainty(
+        mean_ML,
+        std_ML,
+        names,
+        spec.probe.estimator,
+        out_dir / "uncertainty.png",
+        spec.highest_u_on_top,
+        found.stage1.dead_units,
+    )
+    plot_elbow(found.clustering, out_dir / "elbow.png")
+    plot_structure(found.structure, file.uncertainty.per_module, out_dir / "structure.png")
+    atomic_write_json(out_dir / "structure.json", file.model_dump(mode="json"))

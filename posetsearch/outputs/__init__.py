@@ -1,0 +1,1 @@
+"""What runs show: figures and reports, and TensorBoard logging."""

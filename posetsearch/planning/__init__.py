@@ -1,0 +1,1 @@
+"""Planning: a spec resolved into everything a run will do, before any training starts."""

@@ -1,0 +1,289 @@
+"""A stage-1 run: the parallel-structure agent trained with the uncertainty probes and the
+stop rule attached, its series streamed to ``traces/run_<i>/`` (docs/concepts.md sections 4-5).
+
+:func:`stage1_job` is the executor's entry point (plain-data arguments, see
+:mod:`posetsearch.running.executors`); :func:`probe_run` does the work.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from posetsearch.envs.discretise import ModuleInfo
+from posetsearch.errors import PosetsearchError
+from posetsearch.planning.planner import Plan, ProbeJob, StopRule
+from posetsearch.running.summaries import ProbeRunSummary
+from posetsearch.spec import Spec
+from posetsearch.structure import parallel
+from posetsearch.structure.file_model import FileStage1
+
+
+def probe_run(
+    spec: Spec,
+    modules: Sequence[ModuleInfo],
+    job: ProbeJob,
+    stop: StopRule,
+    out_dir: Path,
+    threads: int | None,
+    progress: Any = None,
+    resume: bool = False,
+) -> ProbeRunSummary:
+    """One stage-1 run on the parallel structure, ended by ``stop`` (the plan's rule);
+    series go to ``traces/run_<i>/``.
+
+    With ``resume``, a finished run (its ``summary.json`` exists) is returned as it is, and an
+    unfinished one continues from its last intact checkpoint.
+    """
+    from posetsearch.agent.trainer import Trainer
+    from posetsearch.outputs.tensorboard_log import tensorboard_callbacks
+    from posetsearch.planning.trainer_plan import plan_trainer
+    from posetsearch.running.runs import atomic_write_json
+
+    names = [m.name for m in modules]
+    run_dir = Path(out_dir) / "traces" / f"run_{job.run}"
+    summary_path = run_dir / "summary.json"
+    if resume and summary_path.exists():
+        return ProbeRunSummary.read(summary_path)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    trainer = Trainer(
+        plan_trainer(
+            spec, modules, parallel(names), job.seed, agent=spec.probe_agent(), threads=threads
+        )
+    )
+    state, notes = _restore(trainer, run_dir / "checkpoint.pt", resume)
+    attached = _Stage1Callbacks.attach(spec, names, job, stop, run_dir, trainer, state)
+    loggers = tensorboard_callbacks(spec, run_dir, names, attached.probe)
+    try:
+        stats = trainer.run(
+            stop.max_steps - trainer.step,
+            [attached.probe, attached.dead, *loggers, *attached.rules.values(), attached.saver],
+            progress=progress,
+        )
+    finally:
+        attached.close()
+        for logger in loggers:
+            logger.close()
+    score = attached.rules["score"]
+    stop_rule = attached.rules.get(stop.kind, score)
+    stopped_by = stop.kind if stop_rule.reached else "budget"
+    summary = ProbeRunSummary(
+        run=job.run,
+        seed=job.seed,
+        steps=stats.steps,
+        episodes=stats.episodes,
+        wall_seconds=round(time.perf_counter() - started, 3),
+        steps_per_second=round(stats.steps_per_second, 1),
+        engine=trainer.learner.engine,
+        initial_score=score.initial_score,
+        target_score=score.target,
+        final_score=score.score,
+        reached_target=score.reached,
+        stop_rule=stop.kind,
+        stopped_by=stopped_by,
+        hit_budget=stopped_by == "budget",
+        resumed_from_step=int(state["step"]) if state else None,
+        note="; ".join([score.note, *notes]).strip("; "),
+        **attached.dead.last(),
+    )
+    atomic_write_json(summary_path, summary.to_json())
+    # a finished run is never resumed: its checkpoints (replay included) only cost disk
+    for leftover in run_dir.glob("checkpoint.pt*"):
+        leftover.unlink(missing_ok=True)
+    return summary
+
+
+def _restore(trainer: Any, ckpt_path: Path, resume: bool) -> tuple[dict | None, list[str]]:
+    """With ``resume`` and a checkpoint, the trainer continues from it: its state and notes."""
+    from posetsearch.running.checkpoints import has_checkpoint, load_checkpoint
+
+    if not (resume and has_checkpoint(ckpt_path)):
+        return None, []
+    state, notes = load_checkpoint(ckpt_path)
+    trainer.restore(state, str(ckpt_path))
+    if not isinstance(state.get("stage1"), dict) or "episodes" not in state["stage1"]:
+        raise PosetsearchError(
+            "is not a stage-1 checkpoint (no 'stage1' record); start a new inference",
+            where=str(ckpt_path),
+        )
+    return state, notes
+
+
+@dataclass
+class _Stage1Callbacks:
+    """A stage-1 run's callbacks: the uncertainty probe, the dead-unit probe, the stop rules
+    (``score`` always; ``settled`` or ``episodes`` when they stop the run) and the
+    checkpointer, which saves their state and must come last."""
+
+    probe: Any
+    dead: Any
+    rules: dict[str, Any]
+    saver: Any
+
+    @classmethod
+    def attach(
+        cls,
+        spec: Spec,
+        names: list[str],
+        job: ProbeJob,
+        stop: StopRule,
+        run_dir: Path,
+        trainer: Any,
+        state: dict | None,
+    ) -> _Stage1Callbacks:
+        from posetsearch.probing.dead_units import DeadUnitProbe
+        from posetsearch.probing.probes import (
+            EpisodesStopRule,
+            ScoreStopRule,
+            SettledStopRule,
+            StageCheckpointer,
+            UncertaintyProbe,
+        )
+
+        p = spec.probe
+        episodes = state["stage1"]["episodes"] if state else None
+        probe = UncertaintyProbe(
+            p.estimator,
+            names,
+            run_dir / "series.csv",
+            resume_episodes=episodes,
+            q_statistic=p.q_statistic,
+            sigma_statistic=p.sigma_statistic,
+        )
+        dead = DeadUnitProbe(
+            names, initial_sigmas(trainer), run_dir / "dead_units.csv", resume_episodes=episodes
+        )
+        score = ScoreStopRule(stop.warmup_episodes, stop.k, stop.score_window)
+        rules: dict[str, Any] = {"score": score}
+        if stop.kind == "settled":
+            # the score rule still measures IS and S (reported), but only settling stops
+            score.stops = False
+            rules["settled"] = SettledStopRule(
+                probe,
+                spec.cluster,
+                job.seed,
+                stop.warmup_episodes,
+                stop.settle_episodes,
+                stop.settle_every,
+                spec.highest_u_on_top,
+            )
+        elif stop.kind == "episodes":
+            score.stops = False  # IS and S are still measured and reported
+            rules["episodes"] = EpisodesStopRule(stop.episodes)
+        if state:
+            for name, rule in rules.items():
+                rule.load_state_dict(state["stage1"][name])
+        saver = StageCheckpointer(
+            run_dir / "checkpoint.pt", probe, rules, p.checkpoint_every, p.checkpoint_minutes
+        )
+        return cls(probe, dead, rules, saver)
+
+    def close(self) -> None:
+        self.probe.close()
+        self.dead.close()
+
+
+def initial_sigmas(trainer: Any) -> list[Any] | None:
+    """Each module's weight sigmas as a fresh network of the run's kind holds them (they are
+    set without randomness), flat; None for a network without noisy layers. The global torch
+    random state is put back, so the run's own stream is untouched."""
+    import torch
+
+    from posetsearch.agent.trainer import build_network
+
+    if not trainer.net.noisy:
+        return None
+    plan = trainer.plan
+    obs_dim = int(trainer.env.observation_space.shape[0])
+    with torch.random.fork_rng(devices=[]):
+        fresh = build_network(
+            plan.network, plan.agent.algorithm, plan.modules, plan.structure, obs_dim
+        )
+    return [
+        torch.cat([t.reshape(-1) for t in fresh.module_layer_sigmas(i)]).detach()
+        for i in range(len(plan.modules))
+    ]
+
+
+def stage1_job(payload: dict[str, Any], progress: Any = None) -> ProbeRunSummary:
+    """Executor entry point: one stage-1 run from plain data (``stage1_payload``)."""
+    spec = Spec.model_validate(payload["spec"])
+    modules = [ModuleInfo(**m) for m in payload["modules"]]
+    job, stop = ProbeJob(**payload["job"]), StopRule(**payload["stop"])
+    return probe_run(
+        spec,
+        modules,
+        job,
+        stop,
+        Path(payload["out"]),
+        payload["threads"],
+        progress,
+        payload["resume"],
+    )
+
+
+def stage1_payload(
+    plan: Plan, job: ProbeJob, out_dir: Path, threads: int, resume: bool
+) -> dict[str, Any]:
+    return {
+        "spec": plan.spec.model_dump(mode="json"),
+        "modules": [m.__dict__ for m in plan.modules],
+        "job": job.__dict__,
+        "stop": asdict(plan.stop),
+        "out": str(out_dir),
+        "threads": threads,
+        "resume": resume,
+    }
+
+
+def read_series(path: Path, names: Sequence[str]) -> np.ndarray:
+    """A run's ``series.csv`` as (modules, episodes)."""
+    with path.open(encoding="utf-8") as f:
+        reader = csv.DictReader(f)
+        rows = [[float(r[n]) for n in names] for r in reader]
+    return np.array(rows, dtype=np.float64).T.reshape(len(names), -1)
+
+
+def _mean_over_runs(values: Sequence[dict[str, float] | None]) -> dict[str, float] | None:
+    """Per module, the mean over the runs that recorded it (None when none did)."""
+    recorded = [v for v in values if v]
+    if not recorded:
+        return None
+    return {n: round(sum(v[n] for v in recorded) / len(recorded), 4) for n in recorded[0]}
+
+
+def stage1_report(stop: StopRule, runs: Sequence[ProbeRunSummary]) -> FileStage1:
+    """How stage 1's runs ended: by the stop rule, or at the step guard (``probe.max_steps``)
+    before it; written into ``structure.json`` and shown by ``infer``."""
+    at_guard = [r.run for r in runs if r.stopped_by == "budget"]
+    warning = None
+    if at_guard and len(at_guard) == len(runs):
+        warning = (
+            f"every run ({len(runs)}) ended at the step guard probe.max_steps "
+            f"({stop.max_steps:,}) before the stop rule '{stop.kind}' ended it: "
+            "this structure comes from a stage 1 the stop rule never ended"
+        )
+    elif at_guard:
+        warning = (
+            f"{len(at_guard)} of {len(runs)} runs (run {', '.join(map(str, at_guard))}) ended "
+            f"at the step guard probe.max_steps ({stop.max_steps:,}) before the stop rule "
+            f"'{stop.kind}' ended them"
+        )
+    return FileStage1(
+        dead_units=_mean_over_runs([r.dead_units for r in runs]),
+        sigma_at_init=_mean_over_runs([r.sigma_at_init for r in runs]),
+        stop_rule=stop.kind,
+        max_steps=stop.max_steps,
+        runs=len(runs),
+        ended_by_stop_rule=len(runs) - len(at_guard),
+        runs_at_step_guard=at_guard,
+        reached_target=sum(r.reached_target for r in runs),
+        warning=warning,
+    )

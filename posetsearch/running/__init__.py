@@ -1,0 +1,1 @@
+"""Running jobs: executors, worker processes, progress, run folders, checkpoints, provenance."""

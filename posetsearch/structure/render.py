@@ -1,0 +1,115 @@
+"""``posetsearch show``: a structure file as text, or converted by networkx."""
+
+from __future__ import annotations
+
+import io
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from posetsearch.errors import PosetsearchError
+from posetsearch.structure import read_structure_file
+
+if TYPE_CHECKING:  # networkx is imported when a file is shown, not with the CLI
+    import networkx as nx
+
+#: ``show --format`` NAME -> a function of (path, graph, file model) to the output text;
+#: a new format is one function and one entry here (the CLI's help and the check read it)
+Formatter = Callable[[Path, "nx.DiGraph", Any], str]
+FORMATTERS: dict[str, Formatter] = {}
+
+
+def formatter(name: str) -> Callable[[Formatter], Formatter]:
+    """Register a ``show`` format under ``name``."""
+
+    def register(fn: Formatter) -> Formatter:
+        FORMATTERS[name] = fn
+        return fn
+
+    return register
+
+
+def _graph(path: Path) -> tuple[nx.DiGraph, object]:
+    data = read_structure_file(path)
+    structure = data.structure()
+    graph = structure.to_networkx()
+    unc = data.uncertainty.per_module
+    for m in data.modules:
+        graph.nodes[m.name].update(
+            index=m.index,
+            bins=m.bins,
+            low=m.low,
+            high=m.high,
+            **({"uncertainty": unc[m.name]} if m.name in unc else {}),
+        )
+    return graph, data
+
+
+def render_structure(path: Path, fmt: str = "text") -> str:
+    """The file at ``path`` in ``fmt`` (one of :data:`FORMATTERS`)."""
+    if fmt not in FORMATTERS:
+        raise PosetsearchError(
+            f"unknown format {fmt!r}; choose one of {', '.join(FORMATTERS)}", where="--format"
+        )
+    graph, data = _graph(Path(path))
+    return FORMATTERS[fmt](Path(path), graph, data)
+
+
+@formatter("text")
+def _text(path: Path, graph: nx.DiGraph, data) -> str:
+    unc = data.uncertainty
+    prov = data.provenance.model_dump(exclude_none=True)
+    lines = [
+        f"{path}: {data.env.id}, {len(data.modules)} modules, {len(data.levels)} level(s)"
+        + (" (independent trunks)" if data.independent else ""),
+    ]
+    for j, level in enumerate(data.levels):
+        parts = [f"{n} ({unc.per_module[n]:.4g})" if n in unc.per_module else n for n in level]
+        lines.append(f"  L{j}: " + ", ".join(parts))
+    lines.append(f"  edges: {len(data.edges)} (every higher -> lower pair)")
+    if unc.estimator:
+        lines.append(f"  estimator: u_{unc.estimator}")
+    if data.confidence is not None:
+        lines.append(f"  confidence: {data.confidence.verdict}")
+    if prov:
+        lines.append(
+            f"  made by posetsearch {prov.get('posetsearch_version', '?')} on "
+            f"{prov.get('created', '?')}, seed {prov.get('seed', '?')}, "
+            f"n = {prov.get('n', '?')}, k = {prov.get('k', '?')}"
+        )
+    return "\n".join(lines)
+
+
+@formatter("dot")
+def _dot(path: Path, graph: nx.DiGraph, data) -> str:
+    try:
+        import pydot  # noqa: F401  (networkx writes dot through it)
+    except ImportError:
+        raise PosetsearchError(
+            "dot output needs pydot: pip install 'posetsearch[dot]' (or use --format "
+            "graphml or node-link)",
+            where="--format",
+        ) from None
+    import networkx as nx
+
+    return nx.nx_pydot.to_pydot(graph).to_string()
+
+
+@formatter("graphml")
+def _graphml(path: Path, graph: nx.DiGraph, data) -> str:
+    import networkx as nx
+
+    buf = io.BytesIO()
+    nx.write_graphml(graph, buf)
+    return buf.getvalue().decode("utf-8")
+
+
+@formatter("node-link")
+def _node_link(path: Path, graph: nx.DiGraph, data) -> str:
+    import networkx as nx
+
+    return json.dumps(nx.node_link_data(graph, edges="edges"), indent=2)
+
+
+FORMATS = tuple(FORMATTERS)  # the names, in registration order

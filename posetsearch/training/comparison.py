@@ -1,0 +1,400 @@
+"""``posetsearch compare``: train several structures for the same budget and seeds, report.
+
+Out folder (``--out``, default ``runs/<spec name>/compare``)::
+
+    report.md                 the table, the structures side by side, the figure, run times
+    table.csv                 per structure: max mean eval return (paper Table 2), its std, ...
+    curves.png                training return (smoothed over 20 episodes) and evaluation
+                              return, mean and std over seeds, against steps (paper Fig. 5)
+    runs/<structure>/seed_<s>/  curve.csv, summary.json, checkpoint.pt of each run
+    infer/                    the inference, when ``inferred`` had to be run first
+
+A finished run (its ``summary.json`` exists) is never repeated when the command is re-run
+with the same out folder, and an interrupted one (killed, crashed) continues from the
+``resume.pt`` it saved at its last evaluation. Re-running with a different spec is refused.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from posetsearch.envs.discretise import ModuleInfo
+from posetsearch.errors import PosetsearchError
+from posetsearch.planning.planner import Plan, derive_seeds, make_plan
+from posetsearch.running.summaries import TrainSummary
+from posetsearch.spec import Spec
+from posetsearch.structure import Structure, load_structure
+from posetsearch.training.ddpg_baseline import ddpg_available, ddpg_run
+
+DEFAULT = ("parallel", "sequential", "independent", "inferred", "inverse")
+
+
+def resolve_structures(
+    labels: Sequence[str], plan: Plan, inferred: Path | None
+) -> dict[str, Structure | None]:
+    """label -> Structure (``None`` for ddpg, the continuous-action baseline)."""
+    from posetsearch.planning.choices import BUILDERS, resolve_structure
+
+    out: dict[str, Structure | None] = {}
+    for label in labels:
+        if label in BUILDERS or label in plan.spec.reference_structures:
+            out[label] = resolve_structure(label, plan)
+        elif label in ("inferred", "inverse"):
+            if inferred is None:
+                raise PosetsearchError("needs the inferred structure file", where=label)
+            s = load_structure(inferred, plan.modules)
+            s = Structure(s.levels, s.independent, label="inferred")
+            out[label] = (
+                s if label == "inferred" else Structure(s.inverse().levels, False, label="inverse")
+            )
+        elif label == "ddpg":
+            if not ddpg_available():
+                raise PosetsearchError(
+                    "ddpg needs stable-baselines3: pip install 'posetsearch[baselines]'",
+                    where="--structures ddpg",
+                )
+            out[label] = None
+        else:
+            known = ", ".join([*DEFAULT, *plan.spec.reference_structures, "ddpg"])
+            raise PosetsearchError(f"unknown structure {label!r}; known: {known}", "--structures")
+    return out
+
+
+def check_compare_args(spec: Spec, labels: Sequence[str], seeds: int, steps: int | None) -> int:
+    """Refuse what compare cannot run, before anything is written; returns the budget.
+
+    Unknown or repeated structure names, fewer than one seed, and a budget that does not
+    pass the warm-up (``agent.learning_starts``: no update would run) are refused.
+    """
+    from posetsearch.planning.choices import BUILDERS
+
+    n_steps = steps if steps is not None else spec.train.steps
+    for value, where in ((seeds, "--seeds"), (n_steps, "--steps")):
+        if value < 1:
+            raise PosetsearchError("must be at least 1", where=where)
+    if n_steps <= spec.agent.learning_starts:
+        raise PosetsearchError(
+            f"{n_steps} steps is not past the warm-up (agent.learning_starts = "
+            f"{spec.agent.learning_starts}): no update would run",
+            where="--steps" if steps is not None else "train.steps",
+        )
+    if len(set(labels)) != len(labels):
+        raise PosetsearchError("a structure is named twice", where="--structures")
+    known = [*DEFAULT, *spec.reference_structures, "ddpg"]
+    for label in labels:
+        if label not in BUILDERS and label not in known:
+            raise PosetsearchError(
+                f"unknown structure {label!r}; known: {', '.join(known)}", "--structures"
+            )
+    return n_steps
+
+
+def compare_job(payload: dict[str, Any], progress: Any = None) -> tuple[str, int, TrainSummary]:
+    """Executor entry point: one (structure, seed) run into its folder (plain-data
+    arguments)."""
+    from posetsearch.training.stage2 import train_run
+
+    spec = Spec.model_validate(payload["spec"])
+    out_dir = Path(payload["out"])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if payload["levels"] is None:
+        summary = ddpg_run(spec, payload["seed"], payload["steps"], out_dir)
+    else:
+        structure = Structure(
+            tuple(tuple(level) for level in payload["levels"]),
+            payload["independent"],
+            payload["label"],
+        )
+        modules = [ModuleInfo(**m) for m in payload["modules"]]
+        summary = train_run(
+            spec,
+            modules,
+            structure,
+            payload["seed"],
+            payload["steps"],
+            out_dir,
+            progress=progress,
+            threads=payload["threads"],
+            resume=True,  # an interrupted run continues from its resume.pt
+        )
+    return payload["label"], payload["seed"], summary
+
+
+@dataclass(frozen=True)
+class CompareResult:
+    out_dir: Path
+    table: list[dict[str, Any]]
+    ran: int
+    reused: int
+    differences: list[dict[str, Any]] = ()  # type: ignore[assignment]
+
+    def render(self) -> str:
+        lines = [
+            f"compared {len(self.table)} structures ({self.ran} runs trained, "
+            f"{self.reused} reused) in {self.out_dir}:"
+        ]
+        lines.append(
+            f"  {'structure':<14}{'max mean eval':>14}{'std':>8}{'final':>9}{'steps/s':>9}"
+        )
+        for row in self.table:
+            lines.append(
+                f"  {row['structure']:<14}{row['max_mean_eval_return']:>14.1f}"
+                f"{row['std_at_max']:>8.1f}{row['final_mean_eval_return']:>9.1f}"
+                f"{row['mean_steps_per_second']:>9.0f}"
+            )
+        for d in self.differences:
+            lines.append(
+                f"  {d['structure']} - {d['reference']}: best {d['best_diff']:+.1f} "
+                f"[{d['best_low']:.1f}, {d['best_high']:.1f}] p = {d['best_p']:.3f} "
+                f"({d['seeds']} paired seeds)"
+            )
+        lines.append(f"  report: {self.out_dir / 'report.md'}")
+        return "\n".join(lines)
+
+
+def _eval_rows(runs: Sequence[TrainSummary]) -> np.ndarray:
+    """Seeds x evaluation points, cut to the points every seed has (evaluations come every
+    ``eval_every`` episodes, so point ``j`` is the same episode count in every seed)."""
+    per_seed = [[e.ret for e in s.evaluations] for s in runs]
+    n = min(len(p) for p in per_seed)
+    return np.array([p[:n] for p in per_seed], dtype=float)
+
+
+def area_under_curve(summary: TrainSummary) -> float:
+    """A run's mean evaluation return over the steps it was evaluated at: the trapezoid area
+    under return-against-steps divided by the steps it spans (a run evaluated once: that
+    return). Rewards learning early as well as high, unlike the maximum."""
+    steps = np.array([e.step for e in summary.evaluations], dtype=float)
+    rets = np.array([e.ret for e in summary.evaluations], dtype=float)
+    if len(steps) < 2 or steps[-1] <= steps[0]:
+        return float(rets.mean())
+    area = np.sum((rets[1:] + rets[:-1]) / 2 * np.diff(steps))  # trapezoids
+    return float(area / (steps[-1] - steps[0]))
+
+
+PER_SEED_METRICS = {
+    "best": lambda s: float(s.best_eval_return),
+    "final": lambda s: float(s.final_eval_return),
+    "auc": area_under_curve,
+}
+
+
+def aggregate(labels: Sequence[str], summaries: dict[tuple[str, int], TrainSummary]) -> list[dict]:
+    """Paper Table 2: per structure, the maximum over evaluation points of the mean over
+    seeds; with the final return and the area under the curve, each with a 95% bootstrap
+    interval over seeds (:mod:`posetsearch.training.seed_stats`)."""
+    from posetsearch.training.seed_stats import interval, interval_of
+
+    table = []
+    for label in labels:
+        runs = [s for (lab, _), s in sorted(summaries.items()) if lab == label]
+        grid = _eval_rows(runs)  # seeds x evaluation points
+        mean, std = grid.mean(axis=0), grid.std(axis=0)
+        k = int(np.argmax(mean))
+        best = interval_of(grid, lambda g: g.mean(axis=0).max())
+        final = interval([s.final_eval_return for s in runs])
+        auc = interval([area_under_curve(s) for s in runs])
+        table.append(
+            {
+                "structure": label,
+                "description": runs[0].structure.description,
+                "seeds": len(runs),
+                "max_mean_eval_return": float(mean[k]),
+                "std_at_max": float(std[k]),
+                "final_mean_eval_return": float(np.mean([s.final_eval_return for s in runs])),
+                "mean_steps_per_second": float(np.mean([s.steps_per_second for s in runs])),
+                "mean_wall_seconds": float(np.mean([s.wall_seconds for s in runs])),
+                "max_mean_low": best.low,
+                "max_mean_high": best.high,
+                "final_low": final.low,
+                "final_high": final.high,
+                "auc_mean": auc.mean,
+                "auc_low": auc.low,
+                "auc_high": auc.high,
+            }
+        )
+    return table
+
+
+def differences(
+    labels: Sequence[str],
+    summaries: dict[tuple[str, int], TrainSummary],
+    reference: str = "parallel",
+) -> list[dict]:
+    """Every other structure minus ``reference`` on each per-seed metric (the seed's best
+    evaluation, its final one, its area under the curve): the mean difference with its 95%
+    bootstrap interval and a two-sided permutation p-value, paired by seed (the runs of one
+    seed share their environment and exploration seeds; only the structure differs).
+    Empty when ``reference`` is not compared; a structure needs two seeds that both
+    finished to be listed."""
+    from posetsearch.training.seed_stats import difference
+
+    if reference not in labels:
+        return []
+    ref = {seed: s for (lab, seed), s in summaries.items() if lab == reference}
+    rows = []
+    for label in labels:
+        if label == reference or label == "ddpg":
+            continue
+        mine = {seed: s for (lab, seed), s in summaries.items() if lab == label}
+        seeds = sorted(set(mine) & set(ref))
+        if len(seeds) < 2:
+            continue
+        row: dict[str, Any] = {"structure": label, "reference": reference, "seeds": len(seeds)}
+        for name, metric in PER_SEED_METRICS.items():
+            d = difference(
+                [metric(mine[s]) for s in seeds], [metric(ref[s]) for s in seeds], paired=True
+            )
+            row[f"{name}_diff"] = d.interval.mean
+            row[f"{name}_low"] = d.interval.low
+            row[f"{name}_high"] = d.interval.high
+            row[f"{name}_p"] = d.p_value
+        rows.append(row)
+    return rows
+
+
+def run_compare(
+    spec: Spec,
+    structures: Sequence[str] | None = None,
+    seeds: int = 2,
+    steps: int | None = None,
+    workers: int | None = None,
+    out: Path | None = None,
+    structure_file: Path | None = None,
+    quiet: bool = False,
+    argv: Sequence[str] | None = None,
+) -> CompareResult:
+    """Train every structure for the same budget and seeds; write the report."""
+    from posetsearch.running.provenance import write_run_header
+    from posetsearch.running.runs import check_resumable, run_folder
+
+    labels = (
+        list(structures)
+        if structures
+        else [*DEFAULT, *spec.reference_structures, *(["ddpg"] if ddpg_available() else [])]
+    )
+    n_steps = check_compare_args(spec, labels, seeds, steps)  # before any folder is made
+    plan = make_plan(spec, out_dir=out, command="compare")
+    with run_folder(plan.out_dir, fresh=False, kind="comparison") as out_dir:
+        if (out_dir / "spec.resolved.yaml").exists():  # a re-run resumes: same spec only
+            check_resumable(spec, out_dir, resume=True, started=True, what="comparison")
+        write_run_header(
+            out_dir, spec, argv, kind="comparison", structures=labels, seeds=seeds, steps=n_steps
+        )
+        inferred = structure_file
+        if inferred is None and {"inferred", "inverse"} & set(labels):
+            inferred = out_dir / "infer" / "structure.json"
+            if not inferred.exists():
+                from posetsearch.inference.pipeline import run_inference
+
+                resume = (out_dir / "infer" / "traces").exists()
+                run_inference(
+                    spec,
+                    out=out_dir / "infer",
+                    workers=workers,
+                    quiet=quiet,
+                    argv=argv,
+                    resume=resume,
+                )
+        resolved = resolve_structures(labels, plan, inferred)
+        run_seeds = derive_seeds(spec.seed + 7919, seeds)  # a stream apart from stage 1's
+        jobs, summaries, run_dirs = _compare_jobs(spec, plan, resolved, run_seeds, n_steps, out_dir)
+        reused = len(summaries)
+        from posetsearch.running.executors import executor_kind
+
+        n_workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
+        threads = executor_kind(spec.executor).job_threads(spec.train.threads, n_workers)
+        for job in jobs:
+            job["threads"] = threads
+        _run_all(spec, jobs, n_workers, threads, summaries, quiet, out_dir)
+        table = aggregate(labels, summaries)
+        diffs = differences(labels, summaries)
+        from posetsearch.outputs.reporting import plot_curves, write_report
+
+        plot_curves(labels, run_dirs, summaries, n_steps, out_dir / "curves.png")
+        write_report(out_dir, spec, table, diffs, resolved, summaries, n_steps, run_seeds, argv)
+    return CompareResult(out_dir, table, len(jobs), reused, diffs)
+
+
+def _compare_jobs(
+    spec: Spec,
+    plan: Any,
+    resolved: dict[str, Any],
+    run_seeds: Sequence[int],
+    n_steps: int,
+    out_dir: Path,
+) -> tuple[list[dict[str, Any]], dict[tuple[str, int], TrainSummary], dict[tuple[str, int], Path]]:
+    """The runs still to train (plain-data jobs), the summaries of those already finished,
+    and every run's folder. Seed-major: an interrupted comparison holds whole seeds, which
+    pair by seed."""
+    jobs, summaries, run_dirs = [], {}, {}
+    for seed in run_seeds:
+        for label, s in resolved.items():
+            run_dir = out_dir / "runs" / label / f"seed_{seed}"
+            run_dirs[(label, seed)] = run_dir
+            done = run_dir / "summary.json"
+            if done.exists():
+                summaries[(label, seed)] = TrainSummary.read(done)
+                continue
+            jobs.append(
+                {
+                    "spec": spec.model_dump(mode="json"),
+                    "modules": [m.__dict__ for m in plan.modules],
+                    "levels": None if s is None else [list(level) for level in s.levels],
+                    "independent": False if s is None else s.independent,
+                    "label": label,
+                    "seed": seed,
+                    "steps": n_steps,
+                    "out": str(run_dir),
+                }
+            )
+    return jobs, summaries, run_dirs
+
+
+def _run_all(
+    spec: Spec,
+    jobs: list[dict],
+    workers: int,
+    threads: int,
+    summaries: dict,
+    quiet: bool,
+    out_dir: Path,
+) -> None:
+    import sys
+
+    from posetsearch.running.executors import Job, executor_kind, make_executor
+
+    def report(_job: Job, result: tuple[str, int, TrainSummary]) -> None:
+        label, seed, s = result
+        summaries[(label, seed)] = s
+        if not quiet:
+            sys.stderr.write(
+                f"  done {label} seed {seed}: best eval {s.best_eval_return:.1f}, "
+                f"{s.steps_per_second:.0f} steps/s, {s.wall_seconds:.0f} s "
+                f"({len(summaries)} runs finished)\n"
+            )
+
+    if not jobs:
+        return
+    where = executor_kind(spec.executor).where(workers)
+    if not quiet:
+        sys.stderr.write(f"posetsearch compare: {len(jobs)} runs {where}\n")
+    executor = make_executor(
+        spec.executor,
+        workers,
+        quiet=quiet,  # a bar per run, and a line as each run finishes
+        address=spec.ray_address,
+        threads=threads,
+        device=spec.device,
+        where=f"--out {out_dir}",
+    )
+    executor.run(
+        [Job(f"{j['label']} seed {j['seed']}", compare_job, j, j["steps"]) for j in jobs],
+        on_done=report,
+    )
