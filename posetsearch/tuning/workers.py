@@ -44,11 +44,19 @@ def study_worker(payload: dict[str, Any], progress: Any = None) -> None:
     # FAIL counts as finished: after a killed trial it stops before that point's retry (a
     # WAITING trial) has run, short of the total. Go on while such a retry is queued.
     while True:
-        study.optimize(
-            lambda t: objective(t, ctx),
-            catch=(SkippedTrial, NotFiniteObjective, PosetsearchError),
-            callbacks=[stop_when_done(spec.search.trials)],
-        )
+        try:
+            study.optimize(
+                lambda t: objective(t, ctx),
+                catch=(SkippedTrial, NotFiniteObjective, PosetsearchError),
+                callbacks=[stop_when_done(spec.search.trials)],
+            )
+        except ValueError as exc:
+            # this worker stalled past the heartbeat grace period (a loaded machine): another
+            # worker failed its running trial and queued the retry, and Optuna refuses the
+            # late result. The retry stands for it; go on with the study.
+            if "Cannot tell a FAIL trial" not in str(exc):
+                raise
+            continue
         if not retry_pending(study, spec.search.trials):
             break
 
