@@ -220,6 +220,34 @@ def test_a_trial_killed_before_its_first_heartbeat_is_failed_and_retried(tmp_pat
     assert killed.user_attrs["fail_reason"] == "killed before its first heartbeat"
 
 
+def test_a_worker_whose_running_trial_was_failed_by_heartbeat_goes_on(tmp_path):
+    # on a loaded machine a worker can stall past the grace period: another worker fails its
+    # running trial and queues the retry; the late result is refused by Optuna, and the
+    # worker must go on with the study rather than end the command
+    from posetsearch.spec import load_spec
+    from posetsearch.tuning.storage import open_storage
+    from posetsearch.tuning.workers import optimize_until_done
+
+    out = tmp_path / "t"
+    out.mkdir()
+    store, _ = open_storage(load_spec(write_spec(tmp_path, TUNE_SPEC)).search, out)
+    study = optuna.create_study(study_name="stalled", storage=store)
+    calls = []
+
+    def objective(trial):
+        calls.append(trial.number)
+        if len(calls) == 1:  # what another worker's heartbeat check does to a stalled trial
+            study._storage.set_trial_state_values(
+                trial._trial_id, state=optuna.trial.TrialState.FAIL
+            )
+        return float(trial.number)
+
+    optimize_until_done(study, objective, n_trials=2, catch=())
+    states = [t.state for t in study.get_trials()]
+    assert states.count(optuna.trial.TrialState.COMPLETE) == 2, states
+    assert states[0] == optuna.trial.TrialState.FAIL and len(calls) == 3
+
+
 POSTGRES = pytest.param(
     "postgresql",
     marks=pytest.mark.skipif(

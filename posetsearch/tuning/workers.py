@@ -40,24 +40,32 @@ def study_worker(payload: dict[str, Any], progress: Any = None) -> None:
         "process": me,
         "driver": payload.get("driver", ""),
     }
+    optimize_until_done(
+        study,
+        lambda t: objective(t, ctx),
+        spec.search.trials,
+        catch=(SkippedTrial, NotFiniteObjective, PosetsearchError),
+    )
+
+
+def optimize_until_done(
+    study: Any, func: Callable[[Any], Any], n_trials: int, catch: tuple[type, ...]
+) -> None:
+    """Optimise until the study holds ``n_trials`` finished trials (over all its workers)."""
     # Optuna's GridSampler stops the study once every grid point has a finished trial, and
     # FAIL counts as finished: after a killed trial it stops before that point's retry (a
     # WAITING trial) has run, short of the total. Go on while such a retry is queued.
     while True:
         try:
-            study.optimize(
-                lambda t: objective(t, ctx),
-                catch=(SkippedTrial, NotFiniteObjective, PosetsearchError),
-                callbacks=[stop_when_done(spec.search.trials)],
-            )
-        except ValueError as exc:
+            study.optimize(func, catch=catch, callbacks=[stop_when_done(n_trials)])
+        except (ValueError, AssertionError) as exc:
             # this worker stalled past the heartbeat grace period (a loaded machine): another
             # worker failed its running trial and queued the retry, and Optuna refuses the
             # late result. The retry stands for it; go on with the study.
-            if "Cannot tell a FAIL trial" not in str(exc):
+            if not _late_result_refused(exc):
                 raise
             continue
-        if not retry_pending(study, spec.search.trials):
+        if not retry_pending(study, n_trials):
             break
 
 
@@ -82,6 +90,16 @@ def run_workers(
     )
     jobs = [Job(f"worker {i}", study_worker, p) for i, p in enumerate(payloads)]
     executor.run(jobs, poll=poll)
+
+
+def _late_result_refused(exc: BaseException | None) -> bool:
+    """Whether ``exc`` (or what it was raised while handling: Optuna 5 asserts in a
+    ``finally`` after the refusal) is Optuna refusing the result of a trial already failed."""
+    while exc is not None:
+        if isinstance(exc, ValueError) and "Cannot tell a FAIL trial" in str(exc):
+            return True
+        exc = exc.__context__
+    return False
 
 
 def retry_pending(study: Any, n_trials: int) -> bool:
