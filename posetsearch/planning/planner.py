@@ -6,6 +6,7 @@ The environment is created once here, so a wrong id or an unusable action space 
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from collections.abc import Sequence
@@ -272,6 +273,30 @@ def _check_guard(spec: Spec, limit: int | None, to_limit: bool | None) -> list[s
     return notes
 
 
+EVIDENCE = Path(__file__).parent.parent / "specs" / "stage1_evidence.json"
+
+
+def guard_below_evidence(spec: Spec) -> list[str]:
+    """A note when the shipped studies saw stage-1 runs of this environment and estimator
+    end at a step guard at least as high as this spec's (``specs/stage1_evidence.json``):
+    the stop rule will likely not end its runs either."""
+    records = json.loads(EVIDENCE.read_text(encoding="utf-8"))["records"]
+    notes = []
+    for r in records:
+        at_guard = r["runs"] - r["reached"]
+        ran = (r["env"], r["estimator"], r["stop"])
+        if ran != (spec.env.id, spec.probe.estimator, spec.probe.stop) or not at_guard:
+            continue
+        if spec.probe.max_steps <= r["max_steps"]:
+            notes.append(
+                f"probe.max_steps ({spec.probe.max_steps:,}) is no higher than the guard under "
+                f"which {at_guard} of {r['runs']} stage-1 runs of {r['env']} (u_{r['estimator']}) "
+                f"ended before the stop rule ({r['source']}): expect runs that end at the "
+                "guard, and a verdict of 'not firm (stop)'; raise probe.max_steps"
+            )
+    return notes
+
+
 def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
     env = make_env(spec.env)
     try:
@@ -297,7 +322,7 @@ def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
     probe = spec.probe
     jobs = tuple(ProbeJob(i, s) for i, s in enumerate(derive_seeds(spec.seed, probe.runs)))
     stop = stop_rule(probe)
-    notes = list(_check_guard(spec, limit, to_limit))
+    notes = [*_check_guard(spec, limit, to_limit), *guard_below_evidence(spec)]
     if needs_noisy(spec.probe.estimator):
         notes.append("u_sigma needs noisy layers: stage 1 runs noisy-ddqn")
     return Plan(
