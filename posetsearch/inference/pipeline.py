@@ -63,7 +63,7 @@ def _run_stage1(
             f"run {j.run}",
             stage1_job,
             stage1_payload(plan, j, out_dir, threads, resume),
-            plan.spec.probe.max_steps,
+            plan.stop.max_steps,
         )
         for j in plan.probe_jobs
     ]
