@@ -112,7 +112,7 @@ def _infer_locked(
     runs = _run_stage1(plan, out_dir, executor, threads, resume)
     stage1_seconds = time.perf_counter() - t_stage1 + _earlier_stage1_seconds(out_dir, resume)
     series = _read_all_series(spec, plan.names, out_dir, runs)
-    found = _cluster_and_assess(spec, plan, series, runs)
+    found = _cluster_and_assess(plan, series, runs)
     file = _assemble_file(spec, plan, argv, runs, found, started, stage1_seconds)
     _write_outputs(spec, out_dir, plan.names, found, file)
     wall = time.perf_counter() - started
@@ -217,7 +217,7 @@ class _Found:
 
 
 def _cluster_and_assess(
-    spec: Spec, plan: Plan, series: list[np.ndarray], runs: Sequence[ProbeRunSummary]
+    plan: Plan, series: list[np.ndarray], runs: Sequence[ProbeRunSummary]
 ) -> _Found:
     """DTW k-means over the runs' series, then the confidence checks: the bootstrap over
     runs, the settling curve, the support of subsets of runs, and the verdict."""
@@ -226,8 +226,8 @@ def _cluster_and_assess(
     from posetsearch.inference.verdict import assess
 
     t0 = time.perf_counter()
+    spec, names = plan.spec, plan.names
     top_high, cluster = spec.highest_u_on_top, spec.cluster
-    names = plan.names
     clustering, mean_ML, std_ML = infer_from_runs(series, cluster, spec.seed, top_high)
     cluster_seconds = time.perf_counter() - t0
     levels = clustering.levels

@@ -19,7 +19,7 @@ import numpy as np
 from posetsearch.envs.discretise import ModuleInfo
 from posetsearch.envs.make import episodes_run_to_limit, make_env, resolve_modules
 from posetsearch.errors import PosetsearchError
-from posetsearch.spec import Spec, needs_noisy
+from posetsearch.spec import ProbeSpec, Spec, needs_noisy
 from posetsearch.structure import from_levels
 
 
@@ -71,7 +71,7 @@ class StopRule:
         return f"{measure}; stop when that mean reaches {target}, {guard}"
 
 
-def stop_rule(probe: Any) -> StopRule:
+def stop_rule(probe: ProbeSpec) -> StopRule:
     """The stop rule the spec's ``probe`` section names; stage 1's runs are built from it."""
     return StopRule(
         kind=probe.stop,
