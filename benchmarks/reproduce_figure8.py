@@ -67,61 +67,49 @@ def structures_for(spec) -> list[str]:
 
 
 RECORDED = ("spec.resolved.yaml", "provenance.json")
-INFER_RECORDED = (
-    "structure.json",
-    "spec.resolved.yaml",
-    "provenance.json",
-    "series_mean.csv",
-    "traces/run_*/series.csv",
-    "traces/run_*/summary.json",
-)
-
-
-def _copy_missing(pairs) -> None:
-    import shutil
-
-    for src, dst in pairs:
-        if src.is_file() and not dst.exists():
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            tmp = dst.with_name(dst.name + ".tmp")
-            shutil.copyfile(src, tmp)
-            tmp.replace(dst)
 
 
 def _record_pairs(work: Path, records: Path):
-    """(work file, record file) for every small output worth keeping."""
+    """(work file, record file) for the compare folder's own files and every finished run's
+    small outputs (the inference is recorded by ``posetsearch.running.records``)."""
+    from posetsearch.running.records import TRAINING_RECORD
+
     for name in RECORDED:
         yield work / name, records / name
-    for pattern in INFER_RECORDED:
-        for src in (work / "infer").glob(pattern):
-            yield src, records / "infer" / src.relative_to(work / "infer")
     for summary in work.glob("runs/*/seed_*/summary.json"):
         run = summary.parent
-        for name in ("summary.json", "curve.csv"):
+        for name in TRAINING_RECORD:
             yield run / name, records / "seeds" / run.parent.name / run.name / name
 
 
 def record(work: Path, records: Path) -> None:
     """Copy the study's small outputs from the compare folder into the records folder."""
-    _copy_missing(_record_pairs(work, records))
+    from posetsearch.running.records import copy_missing, record_inference
+
+    copy_missing(_record_pairs(work, records))
+    record_inference(work / "infer", records / "infer")
 
 
 def restore(records: Path, work: Path) -> None:
     """Seed a compare folder from the records (a new machine, a fresh clone)."""
-    pairs = [(r, w) for w, r in _record_pairs_reverse(records, work)]
-    _copy_missing(pairs)
+    from posetsearch.running.records import TRAINING_RECORD, copy_missing, restore_inference
 
-
-def _record_pairs_reverse(records: Path, work: Path):
-    for name in RECORDED:
-        yield work / name, records / name
-    for pattern in INFER_RECORDED:
-        for src in (records / "infer").glob(pattern):
-            yield work / "infer" / src.relative_to(records / "infer"), src
+    pairs = [(records / name, work / name) for name in RECORDED]
     for summary in records.glob("seeds/*/seed_*/summary.json"):
         run = summary.parent
-        for name in ("summary.json", "curve.csv"):
-            yield work / "runs" / run.parent.name / run.name / name, run / name
+        for name in TRAINING_RECORD:
+            pairs.append((run / name, work / "runs" / run.parent.name / run.name / name))
+    copy_missing(pairs)
+    restore_inference(records / "infer", work / "infer")
+
+
+def commands(out: Path) -> dict[str, str]:
+    """The command that made each spec's records in ``out`` (``study.json``)."""
+    path = out / "study.json"
+    meta = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
+    if "command" in meta and "commands" not in meta:  # a study.json of one command for all
+        return {p.parent.name: meta["command"] for p in out.glob("*/seeds")}
+    return dict(meta.get("commands", {}))
 
 
 def run(args: argparse.Namespace, command: str) -> None:
@@ -133,8 +121,9 @@ def run(args: argparse.Namespace, command: str) -> None:
     for spec, labels in zip(specs, chosen, strict=True):
         check_compare_args(spec, labels, args.seeds, args.steps)
     args.out.mkdir(parents=True, exist_ok=True)
-    study = {"command": command, "machine": machine_description()}
-    (args.out / "study.json").write_text(json.dumps(study, indent=1), encoding="utf-8")
+    made_by = commands(args.out) | {spec.name: command for spec in specs}
+    study = {"commands": made_by, "machine": machine_description()}
+    (args.out / "study.json").write_text(json.dumps(study, indent=1) + "\n", encoding="utf-8")
     for name, spec, labels in zip(args.spec, specs, chosen, strict=True):
         work, records = args.work / spec.name, args.out / spec.name
         restore(records, work)
@@ -204,11 +193,11 @@ def render(out: Path, smooth: int) -> str:
     if not folders:
         raise SystemExit(f"{out} holds no study records or compare folder with runs yet")
     meta = json.loads((out / "study.json").read_text()) if (out / "study.json").exists() else {}
+    made = commands(out)
     lines = [
         "# Figure 8 and Table 2 at this machine's budget",
         "",
-        f"Command: `{meta.get('command', 'python benchmarks/reproduce_figure8.py')}`; "
-        f"last rendered {date.today().isoformat()}; machine: "
+        f"Last rendered {date.today().isoformat()}; machine: "
         f"{meta.get('machine', machine_description())}.",
         "",
         "Per structure: the maximum over evaluation points of the seed-mean evaluation return "
@@ -229,8 +218,11 @@ def render(out: Path, smooth: int) -> str:
         eval_every = any_run.spec.get("train", {}).get("eval_every")
         eval_games = any_run.spec.get("train", {}).get("eval_games")
         started = {lab: sorted(s for (x, s) in summaries if x == lab) for lab in labels}
+        made_by = made.get(folder.name, "python benchmarks/reproduce_figure8.py")
         lines += [
             f"## {env} (spec `{folder.name}`)",
+            "",
+            f"Command: `{made_by}`.",
             "",
             f"Budget {budget:,} steps per run; evaluation every {eval_every} episodes over "
             f"{eval_games} greedy games. Seeds finished per structure: "

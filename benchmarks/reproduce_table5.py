@@ -9,6 +9,15 @@ estimator, the counts and the calibration of the "firm" verdicts) into ``--out``
     python benchmarks/reproduce_table5.py --envs Hopper-v5 --seeds 11 12 13
     python benchmarks/reproduce_table5.py --table-only         # rebuild the tables from --out
 
+Every finished inference's record (its structure file, resolved spec, provenance and each
+run's series and summary: kilobytes, ``posetsearch.running.records``) is copied into
+``--record/<env>/<u>/seed_<s>/``, kept in version control, and restored from there before
+each inference: a fresh clone or a new machine rebuilds the tables (``--table-only``) and
+clusters the runs again (``--recluster``) without a new stage 1, and an inference the
+records already hold is not rerun. A study with other settings (``--set``) takes its own
+``--record`` folder (or ``--no-record``): a record's stage 1 is refused by ``infer --resume``
+under settings that stage 1 depends on.
+
 Seeds 11-15 are used nowhere else in the repository. Each inference runs its ``n`` stage-1
 runs in ``--workers`` processes (the local executor); a Walker2d inference at the paper
 setting takes about a quarter of an hour on 2 cores.
@@ -65,11 +74,14 @@ def run_one(
     sets: Sequence[str],
     quiet: bool,
     recluster: bool,
+    record: Path | None = None,
 ) -> dict:
-    """One inference, or the one already in ``out``; returns its structure file. With
-    ``recluster`` a finished inference is clustered and assessed again from its series
-    (``infer --resume`` on a finished stage 1 repeats only that part)."""
+    """One inference, or the one already in ``out`` (restored there from its record);
+    returns its structure file, after recording it into ``record``. With ``recluster`` a
+    finished inference is clustered and assessed again from its series (``infer --resume``
+    on a finished stage 1 repeats only that part)."""
     from posetsearch.api import infer
+    from posetsearch.running.records import record_inference
     from posetsearch.spec import load_spec
 
     done = out / "structure.json"
@@ -77,6 +89,8 @@ def run_one(
         spec = load_spec(spec_path, [f"probe.estimator={estimator}", f"seed={seed}", *sets])
         resume = (out / "traces").exists()
         infer(spec, out=out, workers=workers, quiet=quiet, argv=sys.argv, resume=resume)
+    if record is not None:
+        record_inference(out, record, reassessed=recluster)
     return json.loads(done.read_text(encoding="utf-8"))
 
 
@@ -200,10 +214,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--record",
         type=Path,
         default=ROOT / "benchmarks" / "results" / "table5",
-        help="where table5.md and table5.csv are also copied, kept in version control "
-        "(benchmarks/update_docs.py puts table5.md on the reproduction page)",
+        help="kept in version control: every inference's record (series, summaries, "
+        "structure file) under <env>/<u>/seed_<s>/, restored from there on a new machine, "
+        "and table5.md and table5.csv (benchmarks/update_docs.py puts table5.md on the "
+        "reproduction page)",
     )
-    parser.add_argument("--no-record", action="store_true", help="do not copy the tables")
+    parser.add_argument(
+        "--no-record", action="store_true", help="neither read nor write the records"
+    )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     if args.executor is not None:
@@ -220,6 +238,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         for est in args.estimators:
             for seed in args.seeds:
                 out = args.out / env / est / f"seed_{seed}"
+                record = None if args.no_record else args.record / env / est / f"seed_{seed}"
+                if record is not None and (record / "structure.json").exists():
+                    from posetsearch.running.records import restore_inference
+
+                    restore_inference(record, out)
                 if args.table_only and not (out / "structure.json").exists():
                     continue
                 try:
@@ -232,6 +255,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         args.sets,
                         args.quiet,
                         args.recluster and (out / "structure.json").exists(),
+                        record,
                     )
                 except PosetsearchError as exc:
                     print(f"error: {exc}", file=sys.stderr)

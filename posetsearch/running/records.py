@@ -1,0 +1,68 @@
+"""Study records: the small outputs of an inference or a training run, copied into a folder
+kept in version control and back, so a fresh clone re-clusters or resumes a study instead of
+rerunning it.
+
+An inference folder is re-clustered (``infer --resume``) from its structure file, resolved
+spec, provenance and each run's ``series.csv``, ``summary.json`` and ``dead_units.csv``:
+those are its record (kilobytes). Checkpoints, replay and figures are not (megabytes, or
+remade). The runs' files are stage 1's measurements and are written once; the top-level
+files are the latest assessment of them, replaced when an inference is clustered again. A
+training run is read back from its ``summary.json`` and ``curve.csv``.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+INFERENCE_RECORD = (
+    "structure.json",
+    "spec.resolved.yaml",
+    "provenance.json",
+    "series_mean.csv",
+    "traces/run_*/series.csv",
+    "traces/run_*/summary.json",
+    "traces/run_*/dead_units.csv",
+)
+TRAINING_RECORD = ("summary.json", "curve.csv")
+
+
+def copy_missing(pairs: Iterable[tuple[Path, Path]], replace: bool = False) -> int:
+    """Copy each ``(source, destination)`` whose destination is missing (every one, with
+    ``replace``), through a temporary file renamed into place (an interrupted copy never
+    leaves half a record); returns how many were copied."""
+    copied = 0
+    for src, dst in pairs:
+        if src.is_file() and (replace or not dst.exists()):
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            tmp = dst.with_name(dst.name + ".tmp")
+            shutil.copyfile(src, tmp)
+            tmp.replace(dst)
+            copied += 1
+    return copied
+
+
+def inference_files(folder: Path) -> Iterator[Path]:
+    """The files of ``folder`` (an inference folder or its record) that make its record,
+    relative to it."""
+    for pattern in INFERENCE_RECORD:
+        for path in sorted(Path(folder).glob(pattern)):
+            yield path.relative_to(folder)
+
+
+def record_inference(folder: Path, records: Path, reassessed: bool = False) -> int:
+    """Copy an inference folder's record into ``records``: the files not recorded yet, and,
+    when ``reassessed`` (clustered again), its top-level files over the recorded ones."""
+    files = list(inference_files(folder))
+    copied = copy_missing((folder / rel, records / rel) for rel in files)
+    if reassessed:
+        top = [rel for rel in files if len(rel.parts) == 1 and (records / rel).exists()]
+        copied += copy_missing(((folder / rel, records / rel) for rel in top), replace=True)
+    return copied
+
+
+def restore_inference(records: Path, folder: Path) -> int:
+    """Seed an inference folder from its record (a new machine, a fresh clone): ``infer
+    --resume`` then clusters it again without a new stage 1."""
+    return copy_missing((records / rel, folder / rel) for rel in inference_files(records))

@@ -1,0 +1,53 @@
+"""Study records: an inference copied into a records folder and back re-clusters on a fresh
+folder without a new stage 1; a record is never overwritten."""
+
+from __future__ import annotations
+
+import json
+
+from conftest import TOY_SPEC, write_spec
+
+from posetsearch.api import infer
+from posetsearch.running.records import record_inference, restore_inference
+from posetsearch.spec import load_spec
+
+
+def test_a_recorded_inference_reclusters_from_its_record_alone(tmp_path):
+    spec = load_spec(write_spec(tmp_path, TOY_SPEC))
+    first_dir, records, fresh = tmp_path / "first", tmp_path / "records", tmp_path / "fresh"
+    first = infer(spec, out=first_dir, workers=1, quiet=True)
+    copied = record_inference(first_dir, records)
+    kept = sorted(p.relative_to(records).as_posix() for p in records.rglob("*") if p.is_file())
+    assert copied == len(kept) and "traces/run_0/series.csv" in kept
+    assert not any(name.endswith((".pt", ".png", ".lock")) for name in kept)  # small files only
+    assert record_inference(first_dir, records) == 0  # written once
+
+    assert restore_inference(records, fresh) == copied
+    restored_at = (fresh / "traces/run_0/series.csv").stat().st_mtime_ns
+    again = load_spec(write_spec(tmp_path, TOY_SPEC), ["cluster.elbow=explained"])
+    second = infer(again, out=fresh, workers=1, quiet=True, resume=True)
+    data = json.loads((fresh / "structure.json").read_text())
+    assert data["clustering"]["elbow"] == "explained"  # clustered again, with the new option
+    assert [r.steps for r in second.runs] == [r.steps for r in first.runs]  # no new stage 1
+    assert (fresh / "traces/run_0/series.csv").stat().st_mtime_ns == restored_at  # untouched
+    assert second.structure.levels == first.structure.levels
+
+
+def test_clustering_again_replaces_the_assessment_but_never_the_measurements(tmp_path):
+    spec = load_spec(write_spec(tmp_path, TOY_SPEC))
+    folder, records = tmp_path / "inf", tmp_path / "records"
+    infer(spec, out=folder, workers=1, quiet=True)
+    record_inference(folder, records)
+    series = (records / "traces/run_0/series.csv").read_bytes()
+    again = load_spec(write_spec(tmp_path, TOY_SPEC), ["cluster.elbow=explained"])
+    infer(again, out=folder, workers=1, quiet=True, resume=True)
+    record_inference(folder, records)  # not reassessed: the first assessment stays
+    assert json.loads((records / "structure.json").read_text())["clustering"]["elbow"] != (
+        "explained"
+    )
+    (folder / "traces/run_0/series.csv").write_text("tampered")
+    record_inference(folder, records, reassessed=True)
+    assert json.loads((records / "structure.json").read_text())["clustering"]["elbow"] == (
+        "explained"
+    )
+    assert (records / "traces/run_0/series.csv").read_bytes() == series
