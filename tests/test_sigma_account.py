@@ -1,0 +1,50 @@
+"""benchmarks/sigma_account.py: the account of a u_sigma inference read from its files, and
+the diffusion it sets the levels beside."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+
+import numpy as np
+import pytest
+from conftest import ROOT, run_cli
+
+SPEC = ROOT / "benchmarks" / "sigma_account.py"
+
+
+@pytest.fixture(scope="module")
+def sigma_account():
+    spec = importlib.util.spec_from_file_location("sigma_account", SPEC)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_adam_on_pure_noise_spreads_equal_parameters_by_lr_sqrt_updates(sigma_account):
+    for lr, updates in ((1e-3, 400), (1e-3, 1600)):
+        spread = sigma_account.adam_on_noise(lr, updates, size=2048)
+        assert spread == pytest.approx(lr * np.sqrt(updates), rel=0.1)
+
+
+def test_the_account_reads_each_modules_end_level_from_the_runs(
+    sigma_account, tmp_path, capsys, tiny_hopper
+):
+    out = tmp_path / "s"
+    args = ["infer", tiny_hopper, "--out", out, "--workers", "1", "-q"]
+    code, _, err = run_cli([*args, "--set", "probe.estimator=sigma"], capsys)
+    assert code == 0, err
+    text = sigma_account.account(out, (0.17, 0.83))
+    ends = []
+    for run in sorted((out / "traces").glob("run_*")):
+        with (run / "series.csv").open() as fh:
+            rows = list(csv.DictReader(fh))
+        tail = rows[-max(1, round(len(rows) * 0.1)) :]
+        ends.append(np.mean([float(r["foot_joint"]) for r in tail]))
+    row = next(line for line in text.splitlines() if line.startswith("| foot_joint |"))
+    assert float(row.split("|")[2]) == pytest.approx(np.mean(ends), abs=1e-5)
+    assert all(f"| {name} |" in text for name in ("thigh_joint", "leg_joint", "foot_joint"))
+    with pytest.raises(SystemExit, match="not a u_sigma inference"):
+        q = tmp_path / "q"
+        assert run_cli(["infer", tiny_hopper, "--out", q, "--workers", "1", "-q"], capsys)[0] == 0
+        sigma_account.account(q, (0.17, 0.83))
