@@ -278,7 +278,7 @@ def render(out: Path, smooth: int) -> str:
             lines.append("")
         from posetsearch.outputs.reporting import difference_table
 
-        lines += difference_table(diffs)
+        lines += ["#" + ln if ln.startswith("## ") else ln for ln in difference_table(diffs)]
         lines += _order_lines(table)
         panels.append((env, folder.name, budget, summaries, labels))
     lines += ["![Figure 8](figure8.png)", ""]

@@ -66,17 +66,34 @@ def figure8_blocks() -> tuple[str, str]:
     text = md.read_text()
     body = text[text.index("\n## ") + 1 :] if "\n## " in text else text
     body = body.replace("![Figure 8](figure8.png)", "![Figure 8](images/figure8.png)")
-    # the README: each env's heading line, budget line and per-structure table only
+    # the README: each env's heading, command, budget line and per-structure table, and
+    # whether the paper's order held
     short = []
     for section in re.split(r"\n(?=## )", body):
         lines = section.strip().splitlines()
-        if not lines or not lines[0].startswith("## ") or lines[0].startswith("## Against"):
+        if not lines or not lines[0].startswith("## "):
             continue
-        table = [ln for ln in lines if ln.startswith("|")][:8]
+        command = [ln for ln in lines if ln.startswith("Command:")]
+        tables: list[list[str]] = []  # each run of consecutive table rows
+        for k, ln in enumerate(lines):
+            if ln.startswith("|"):
+                if k == 0 or not lines[k - 1].startswith("|"):
+                    tables.append([])
+                tables[-1].append(ln)
         order = [ln for ln in lines if ln.startswith("Paper's order")]
-        short += [f"**{lines[0][3:]}**", "", *table, "", *order, ""]
+        paired = []
+        for row in tables[1] if len(tables) > 1 else []:
+            if row.startswith("| inferred |"):
+                best, p_best, final, p_final = (c.strip() for c in row.split("|")[3:7])
+                paired.append(
+                    f"Inferred - parallel, paired by seed: best eval {best}, p = {p_best}; "
+                    f"final eval {final}, p = {p_final}."
+                )
+        table = tables[0] if tables else []
+        short += [f"**{lines[0][3:]}**", "", *command, "", *table, "", *paired, "", *order, ""]
     header = text.splitlines()[2] if len(text.splitlines()) > 2 else ""
-    return "\n".join([header, "", *short]), "\n".join([header, "", body.replace("\n## ", "\n### ")])
+    page = re.sub(r"(?m)^(#+) ", r"#\1 ", body)  # one heading level down on the page
+    return "\n".join([header, "", *short]), "\n".join([header, "", page])
 
 
 def recorded(name: str) -> str:
