@@ -18,7 +18,8 @@ stage-1 series and summaries, and every finished run's ``summary.json`` and ``cu
 under ``<spec name>/seeds/<structure>/seed_<s>/``. Re-running restores those into the work
 folder first, so a study copied to a new machine (or a fresh clone) continues there: finished
 runs are never repeated, the inference is not rerun, and an interrupted run on the same
-machine resumes from its ``resume.pt``.
+machine resumes from its ``resume.pt``. The inference is run, and recorded, before the first
+seed's training, so a study stopped at any point after stage 1 keeps it.
 
 Written into ``--out`` from every spec found there:
 
@@ -132,6 +133,21 @@ def run(args: argparse.Namespace, command: str) -> None:
             f"{args.seeds} seeds x {args.steps:,} steps in {work}, records in {records}",
             flush=True,
         )
+        infer_dir = work / "infer"
+        if {"inferred", "inverse"} & set(labels) and not (infer_dir / "structure.json").exists():
+            # the inference first, recorded at once: a study stopped in its first seed's
+            # training still hands its stage 1 to the next machine
+            from posetsearch.running.records import record_inference
+
+            posetsearch.infer(
+                spec,
+                out=infer_dir,
+                workers=args.workers,
+                quiet=args.quiet,
+                resume=(infer_dir / "traces").exists(),
+                argv=["posetsearch", "infer", name, "--out", str(infer_dir)],
+            )
+            record_inference(infer_dir, records / "infer")
         for seeds in range(1, args.seeds + 1):  # one seed at a time: whole seeds recorded
             result = posetsearch.compare(
                 spec,

@@ -226,3 +226,60 @@ def test_the_ddpg_baseline_is_recorded_like_our_runs(tmp_path, capsys):
         rows = list(csv.DictReader((run / "curve.csv").open()))
         assert rows and int(rows[-1]["step"]) <= 300
     assert "ddpg" in (out / "report.md").read_text()
+
+
+def test_compare_starts_from_an_inference_already_in_its_infer_folder(tmp_path, capsys):
+    """A study that runs (or restores) its inference first: the comparison folder holds only
+    ``infer/``; compare takes that structure and does not infer again."""
+    spec = write_spec(tmp_path, TINY_HOPPER, "tiny.yaml")
+    out = tmp_path / "cmp"
+    code, _, err = run_cli(["infer", spec, "--out", out / "infer", "--workers", "1", "-q"], capsys)
+    assert code == 0, err
+    made = (out / "infer" / "structure.json").stat().st_mtime_ns
+    args = ["compare", spec, "--structures", "inferred,parallel", "--seeds", "1"]
+    code, _, err = run_cli([*args, "--steps", "300", "--out", out, "--workers", "1", "-q"], capsys)
+    assert code == 0, err
+    assert (out / "infer" / "structure.json").stat().st_mtime_ns == made
+    assert len(list(out.glob("runs/inferred/seed_*/summary.json"))) == 1
+    other = tmp_path / "other"
+    (other / "infer").mkdir(parents=True)  # an infer/ that holds no inference
+    code, _, err = run_cli([*args, "--steps", "300", "--out", other, "-q"], capsys)
+    assert code == 2 and "holds no posetsearch run" in err
+
+
+def test_figure8_continues_on_a_new_machine_from_its_records(tmp_path):
+    """The records folder alone (a fresh clone): finished runs are read back, not trained
+    again, and a record that holds only the inference trains without inferring again."""
+    import importlib.util
+    import shutil
+
+    path = ROOT / "benchmarks" / "reproduce_figure8.py"
+    module_spec = importlib.util.spec_from_file_location("reproduce_figure8", path)
+    figure8 = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(figure8)
+    spec = write_spec(tmp_path, TINY_HOPPER, "tiny.yaml")
+    records = tmp_path / "records"
+    study = ["--spec", str(spec), "--steps", "300", "--seeds", "2", "--workers", "1", "-q"]
+    study += ["--structures", "inferred,parallel", "--out", str(records)]
+    assert figure8.main([*study, "--work", str(tmp_path / "first")]) == 0
+    kept = records / "tiny-hopper"
+    summaries = sorted(kept.glob("seeds/*/seed_*/summary.json"))
+    assert len(summaries) == 4 and (kept / "infer" / "traces" / "run_0" / "series.csv").exists()
+    before = {p: p.read_bytes() for p in summaries}
+
+    assert figure8.main([*study, "--work", str(tmp_path / "second")]) == 0
+    second = tmp_path / "second" / "tiny-hopper"
+    assert {p: p.read_bytes() for p in summaries} == before
+    for p in summaries:  # restored from the records, not trained again
+        label, seed = p.parent.parent.name, p.parent.name
+        assert (second / "runs" / label / seed / "summary.json").read_bytes() == before[p]
+    assert not list(second.glob("runs/*/seed_*/resume.pt"))
+
+    only_infer = tmp_path / "only-infer"
+    shutil.copytree(kept / "infer", only_infer / "tiny-hopper" / "infer")
+    structure = (only_infer / "tiny-hopper" / "infer" / "structure.json").read_bytes()
+    only = [*study[:-1], str(only_infer), "--work", str(tmp_path / "third")]
+    assert figure8.main(only) == 0
+    third = tmp_path / "third" / "tiny-hopper"
+    assert (third / "infer" / "structure.json").read_bytes() == structure  # not inferred again
+    assert len(list(third.glob("runs/*/seed_*/summary.json"))) == 4

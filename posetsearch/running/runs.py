@@ -221,6 +221,13 @@ def check_folder_kind(folder: Path, kind: str) -> None:
         )
     if found is None:
         visible = sorted(p.name for p in Path(folder).iterdir() if not p.name.startswith("."))
+        starts_from_its_inference = (
+            kind == "comparison"
+            and visible == ["infer"]
+            and folder_kind(Path(folder) / "infer") == "inference"
+        )
+        if starts_from_its_inference:  # run (or restored) before the comparison
+            return
         if visible and not (Path(folder) / "spec.resolved.yaml").exists():
             shown = ", ".join(visible[:5]) + (", ..." if len(visible) > 5 else "")
             raise RunFolderError(
