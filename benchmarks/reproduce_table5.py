@@ -29,7 +29,6 @@ import argparse
 import csv
 import io
 import json
-import platform
 import sys
 from collections.abc import Sequence
 from datetime import UTC, datetime
@@ -269,7 +268,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_text(args.out / "table5.csv", buf.getvalue())
-    machine = f"{platform.processor() or platform.machine()}, {platform.system()}"
+    from posetsearch.running.provenance import machine_description
+
+    machine = machine_description()
     command = "python benchmarks/reproduce_table5.py " + " ".join(argv or sys.argv[1:])
     table = markdown(rows, machine, command.strip())
     atomic_write_text(args.out / "table5.md", table)

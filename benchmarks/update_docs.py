@@ -102,6 +102,12 @@ def recorded(name: str) -> str:
     return path.read_text(encoding="utf-8") if path.exists() else "Not measured yet."
 
 
+def _without_title(text: str) -> str:
+    """A study's Markdown output below its ``# `` title (the page has its own headings)."""
+    lines = text.splitlines()
+    return "\n".join(lines[2:] if lines and lines[0].startswith("# ") else lines) + "\n"
+
+
 def rendered() -> dict[Path, str]:
     """Each page's text with its measured blocks filled from the records (nothing written;
     a test checks the pages equal it)."""
@@ -111,7 +117,12 @@ def rendered() -> dict[Path, str]:
         (ROOT / "README.md", {"learning": learning, "figure8": readme_f8}),
         (
             ROOT / "docs" / "reproducing.md",
-            {"learning": learning, "figure8": page_f8, "table5": recorded("table5/table5.md")},
+            {
+                "learning": learning,
+                "figure8": page_f8,
+                "table5": _without_title(recorded("table5/table5.md")),
+                "table5-first": recorded("table5/table5-2026-12-15.md"),
+            },
         ),
         (
             ROOT / "docs" / "performance.md",
