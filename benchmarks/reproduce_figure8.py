@@ -333,7 +333,7 @@ def _plot(panels, smooth: int, path: Path) -> None:
 
     from posetsearch.outputs.reporting import save_figure
 
-    fig, axes = plt.subplots(len(panels), 2, figsize=(12, 4.2 * len(panels)), squeeze=False)
+    fig, axes = plt.subplots(len(panels), 2, figsize=(12, 4.6 * len(panels)), squeeze=False)
     for row, (env, _name, budget, summaries, labels) in enumerate(panels):
         ax_s, ax_e = axes[row]
         grid = np.linspace(0, budget, 200)
@@ -363,12 +363,15 @@ def _plot(panels, smooth: int, path: Path) -> None:
             )
         for ax, xlabel in ((ax_s, "environment steps"), (ax_e, "training episodes")):
             ax.set_xlabel(xlabel)
-            ax.set_ylabel(f"greedy evaluation return (smoothed over {smooth} evaluations)")
+            ax.set_ylabel("greedy evaluation return")
             ax.set_title(
-                f"{env}, {budget:,} steps per run: mean, band = std over seeds", fontsize=9
+                f"{env}, {budget:,} steps per run\nmean over seeds (band: std), trailing mean "
+                f"of {smooth} evaluations",
+                fontsize=9,
             )
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
+    fig.tight_layout()
     save_figure(fig, path)
 
 
