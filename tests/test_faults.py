@@ -288,6 +288,21 @@ def test_a_ray_address_that_does_not_answer_fails_fast(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_a_probe_time_that_is_no_number_of_seconds_is_refused_and_named(tmp_path):
+    pytest.importorskip("ray")
+    spec = write_spec(tmp_path, "env: {id: Hopper-v5}\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "posetsearch", "infer", str(spec), "--executor", "ray"]
+        + ["--ray-address", f"127.0.0.1:{_closed_port()}", "--out", str(tmp_path / "o"), "-q"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**SUBPROCESS_ENV, "POSETSEARCH_RAY_PROBE_SECONDS": "soon"},
+    )
+    _clean(proc.returncode, proc.stdout, proc.stderr, ["POSETSEARCH_RAY_PROBE_SECONDS", "soon"])
+    assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.slow
 def test_ctrl_c_while_waiting_for_a_ray_address_ends_it_at_once(tmp_path):
     """A listening socket with a full backlog takes no connection: the probe waits, and
@@ -309,15 +324,16 @@ def test_ctrl_c_while_waiting_for_a_ray_address_ends_it_at_once(tmp_path):
         + ["--ray-address", f"127.0.0.1:{port}", "--out", str(tmp_path / "o"), "-q"],
         stderr=subprocess.PIPE,
         text=True,
-        env=SUBPROCESS_ENV,
+        # a probe of 120 s: ending within 30 s of Ctrl-C is "at once" even on a loaded machine
+        env={**SUBPROCESS_ENV, "POSETSEARCH_RAY_PROBE_SECONDS": "120"},
     )
     try:
         time.sleep(6)  # imports done, the probe waiting
         assert proc.poll() is None, "the probe did not wait: the test's premise failed"
         proc.send_signal(signal.SIGINT)
         sent = time.monotonic()
-        proc.wait(timeout=20)
-        assert time.monotonic() - sent < 5
+        proc.wait(timeout=60)
+        assert time.monotonic() - sent < 30
         assert proc.returncode == 130 and "interrupted" in proc.stderr.read()
     finally:
         if proc.poll() is None:

@@ -60,17 +60,39 @@ def ray_available() -> bool:
 
 
 PROBE_SECONDS = 10.0  # a cluster's head answers a TCP connect in milliseconds
+PROBE_SECONDS_VARIABLE = "POSETSEARCH_RAY_PROBE_SECONDS"  # a slow link may need longer
 
 
-def probe_address(address: str, timeout: float = PROBE_SECONDS) -> None:
+def probe_seconds() -> float:
+    """How long the address probe waits: ``POSETSEARCH_RAY_PROBE_SECONDS``, else 10 s."""
+    import math
+    import os
+
+    text = os.environ.get(PROBE_SECONDS_VARIABLE)
+    if text is None:
+        return PROBE_SECONDS
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value <= 0:
+        raise PosetsearchError(
+            f"{text!r}: expected a number of seconds above 0", where=PROBE_SECONDS_VARIABLE
+        )
+    return value
+
+
+def probe_address(address: str, timeout: float | None = None) -> None:
     """Refuse a Ray address where nothing answers, within ``timeout`` seconds, before Ray
     tries: Ray's own client retries a closed port for tens of seconds (or reports it as an
-    authentication failure) and can wait on an unknown host past SIGTERM. The connect runs
+    authentication failure) and can wait on an unknown host past SIGTERM. ``timeout``
+    defaults to :func:`probe_seconds`. The connect runs
     in a thread so that the wait stays interruptible (Ctrl-C ends it at once); ``auto`` and
     ``local`` name no host and are left to Ray."""
     import socket
     import threading
 
+    timeout = probe_seconds() if timeout is None else timeout
     text = address.removeprefix("ray://")
     if text in ("auto", "local", ""):
         return
