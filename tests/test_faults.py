@@ -326,6 +326,9 @@ def test_ctrl_c_while_waiting_for_a_ray_address_ends_it_at_once(tmp_path):
         text=True,
         # a probe of 120 s: ending within 30 s of Ctrl-C is "at once" even on a loaded machine
         env={**SUBPROCESS_ENV, "POSETSEARCH_RAY_PROBE_SECONDS": "120"},
+        # Ctrl-C as at a terminal: a test run started in the background (`cmd &`) hands its
+        # children SIGINT ignored, and Python then installs no KeyboardInterrupt handler
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         time.sleep(6)  # imports done, the probe waiting
