@@ -270,14 +270,24 @@ def _closed_port() -> int:
         return s.getsockname()[1]  # closed again once this returns
 
 
+def _infer_on_ray(spec, port: int, out) -> list[str]:
+    """``posetsearch infer`` on the Ray executor at a local port (the probe tests' command)."""
+    return [sys.executable, "-m", "posetsearch", "infer", str(spec), "--executor", "ray"] + [
+        "--ray-address",
+        f"127.0.0.1:{port}",
+        "--out",
+        str(out),
+        "-q",
+    ]
+
+
 @pytest.mark.slow
 def test_a_ray_address_that_does_not_answer_fails_fast(tmp_path):
     pytest.importorskip("ray")
     spec = write_spec(tmp_path, "env: {id: Hopper-v5}\n")
     started = time.monotonic()
     proc = subprocess.run(
-        [sys.executable, "-m", "posetsearch", "infer", str(spec), "--executor", "ray"]
-        + ["--ray-address", f"127.0.0.1:{_closed_port()}", "--out", str(tmp_path / "o"), "-q"],
+        _infer_on_ray(spec, _closed_port(), tmp_path / "o"),
         capture_output=True,
         text=True,
         timeout=60,
@@ -292,8 +302,7 @@ def test_a_probe_time_that_is_no_number_of_seconds_is_refused_and_named(tmp_path
     pytest.importorskip("ray")
     spec = write_spec(tmp_path, "env: {id: Hopper-v5}\n")
     proc = subprocess.run(
-        [sys.executable, "-m", "posetsearch", "infer", str(spec), "--executor", "ray"]
-        + ["--ray-address", f"127.0.0.1:{_closed_port()}", "--out", str(tmp_path / "o"), "-q"],
+        _infer_on_ray(spec, _closed_port(), tmp_path / "o"),
         capture_output=True,
         text=True,
         timeout=60,
