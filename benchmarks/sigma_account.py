@@ -22,8 +22,11 @@ inference folder (``infer``'s output, or its record) this prints, per module:
 then the spread of the modules' end levels (max - min over their mean), the same over the
 episode window ``--window`` (fractions of each run: the authors' Walker2d window is 0.17-0.83),
 and how many runs put the same module lowest and highest; last, ``torch.optim.Adam`` on
-pure-noise gradients beside ``lr * sqrt(U)``, the diffusion alone. Reads the records; trains
-no agent.
+pure-noise gradients beside ``lr * sqrt(U)``, the diffusion alone. ``--lengths 1000 2000 ...``
+adds, per folder, the structure the spec's own clustering infers from only the first L
+episodes of every run (stage 1 as if it had stopped there), with the spread and the
+separation statistic it reports: whether a longer stage 1 (the authors ran Hopper for 4000
+episodes) would have told the modules apart. Reads the records; trains no agent.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from __future__ import annotations
 import argparse
 import csv
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -148,6 +152,44 @@ def account(folder: Path, window: tuple[float, float]) -> str:
     return "\n".join(lines)
 
 
+def by_length(folder: Path, lengths: list[int], sets: Sequence[str] = ()) -> str:
+    """The structure inferred from the first L episodes of every run, for each L, as Markdown
+    (``sets``: spec overrides for the clustering, e.g. ``cluster.separation=replicates``)."""
+    from posetsearch.clustering.cluster import infer_from_runs
+    from posetsearch.probing.stage1 import read_series
+    from posetsearch.spec import load_spec
+
+    spec = load_spec(folder / "spec.resolved.yaml", list(sets))
+    runs = sorted((folder / "traces").glob("run_*"))
+    names = _read_csv(runs[0] / "series.csv")[0][3:]
+    series = [read_series(run / "series.csv", names) for run in runs]
+    steps = [_read_csv(run / "series.csv")[1][:, 1] for run in runs]
+    shortest = min(u.shape[1] for u in series)
+    lines = [
+        f"Inferred from the first L episodes of each of the {len(runs)} runs "
+        f"(the spec's clustering{''.join(', ' + x for x in sets)}; cluster.separation "
+        f"{spec.cluster.separation}; the shortest run has {shortest:,} episodes):",
+        "",
+        "| L episodes | steps (mean over runs) | levels (top first) | spread | rule |",
+        "|---:|---:|---|---:|---|",
+    ]
+    for length in lengths:
+        if length > shortest:
+            lines.append(f"| {length:,} | - | (a run has only {shortest:,} episodes) | | |")
+            continue
+        found = infer_from_runs(
+            [u[:, :length] for u in series], spec.cluster, spec.seed, spec.highest_u_on_top
+        )[0]
+        levels = " > ".join(
+            "{" + ", ".join(names[i] for i in level) + "}" for level in found.levels
+        )
+        mean_steps = np.mean([s[length - 1] for s in steps])
+        lines.append(
+            f"| {length:,} | {mean_steps:,.0f} | {levels} | {found.spread:.4f} | {found.rule} |"
+        )
+    return "\n".join([*lines, ""])
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folders", nargs="+", type=Path, help="u_sigma inference folders")
@@ -159,14 +201,42 @@ def main(argv: list[str] | None = None) -> int:
         metavar=("START", "END"),
         help="an episode window as fractions of each run (default: the authors' Walker2d one)",
     )
+    parser.add_argument(
+        "--lengths",
+        nargs="+",
+        type=int,
+        default=[],
+        metavar="L",
+        help="also infer each folder's structure from the first L episodes of every run",
+    )
+    parser.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="a spec override for the --lengths re-inference (cluster.separation=replicates)",
+    )
     parser.add_argument("--out", type=Path, default=None, help="also write the account here")
     args = parser.parse_args(argv)
+    if any(length < 2 for length in args.lengths):
+        parser.error("--lengths: each L must be at least 2 episodes")
     if not 0 <= args.window[0] < args.window[1] <= 1:
         parser.error("--window: need 0 <= START < END <= 1")
     for folder in args.folders:
         if not (folder / "spec.resolved.yaml").is_file():
             parser.error(f"{folder}: no spec.resolved.yaml (not an inference folder or record)")
-    text = "\n".join(account(folder, tuple(args.window)) for folder in args.folders)
+    from posetsearch.errors import PosetsearchError
+
+    try:
+        text = "\n".join(
+            account(folder, tuple(args.window))
+            + (("\n" + by_length(folder, args.lengths, args.sets)) if args.lengths else "")
+            for folder in args.folders
+        )
+    except PosetsearchError as exc:  # a bad --set, or a record's spec no longer valid
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     lrs = sorted(
         {
             float(yaml.safe_load((f / "spec.resolved.yaml").read_text())["agent"]["lr"])
