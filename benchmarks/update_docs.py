@@ -10,8 +10,8 @@ typed by hand.
 - ``<!-- figure8:start/end -->``: ``reproduce_figure8.py``'s ``figure8.md`` (the README gets
   its per-structure tables, the reproduction page all of it and the figure, copied to
   ``docs/images/``);
-- ``<!-- table5:start/end -->``: ``reproduce_table5.py``'s ``table5.md`` (copied to
-  ``results/table5/`` by the study);
+- ``<!-- table5:start/end -->``: ``reproduce_table5.py``'s ``table5.md`` (written into
+  ``results/table5/`` by the study; the README and the reproduction page both get it);
 - ``<!-- bench:start/end -->``: ``bench_train.py --markdown results/bench_train.md``;
 - ``<!-- threads:start/end -->``: ``bench_threads.py --markdown results/bench_threads.md``.
 """
@@ -113,14 +113,18 @@ def rendered() -> dict[Path, str]:
     a test checks the pages equal it)."""
     learning = learning_block()
     readme_f8, page_f8 = figure8_blocks()
+    table5 = recorded("table5/table5.md")
     pages = (
-        (ROOT / "README.md", {"learning": learning, "figure8": readme_f8}),
+        (
+            ROOT / "README.md",
+            {"learning": learning, "figure8": readme_f8, "table5": _without_title(table5)},
+        ),
         (
             ROOT / "docs" / "reproducing.md",
             {
                 "learning": learning,
                 "figure8": page_f8,
-                "table5": _without_title(recorded("table5/table5.md")),
+                "table5": _without_title(table5),
                 "table5-first": recorded("table5/table5-2026-12-15.md"),
             },
         ),
