@@ -5,7 +5,8 @@ a finished inference is read back, an interrupted one continues with ``--resume`
 writes ``table5.csv`` (one row per inference) and ``table5.md`` (the rows and, per env x
 estimator, the counts and the calibration of the "firm" verdicts) into ``--out``.
 
-    python benchmarks/reproduce_table5.py                      # Hopper and Walker2d, q and sigma
+    python benchmarks/reproduce_table5.py                      # the whole plan: 4 envs, q and sigma
+    python benchmarks/reproduce_table5.py --status             # what is recorded, what is left
     python benchmarks/reproduce_table5.py --envs Hopper-v5 --seeds 11 12 13
     python benchmarks/reproduce_table5.py --table-only         # rebuild the tables from --out
 
@@ -41,6 +42,10 @@ SPECS = {
     "HalfCheetah-v5": "halfcheetah.yaml",
     "Humanoid-v5": "humanoid.yaml",
 }
+SEEDS = (11, 12, 13, 14, 15)
+# The study's plan when --seeds is not given: five seeds a row, except Humanoid-v5, whose
+# inferences cost several times a Walker2d one: two of u_q and one of u_sigma.
+PLAN_SEEDS = {("Humanoid-v5", "q"): (11, 12), ("Humanoid-v5", "sigma"): (11,)}
 COLUMNS = [
     "env",
     "estimator",
@@ -58,6 +63,45 @@ COLUMNS = [
     "failed_checks",
     "confirmed_by_other_seeds",
 ]
+
+
+def planned_seeds(env: str, estimator: str, seeds: Sequence[int] | None) -> Sequence[int]:
+    """The seeds of one row: ``--seeds`` when given, else the study's plan."""
+    if seeds is not None:
+        return seeds
+    return PLAN_SEEDS.get((env, estimator), SEEDS)
+
+
+def state_of(out: Path, record: Path | None) -> str:
+    """Where one planned inference stands: kept in the records, finished or interrupted in
+    the study folder, or not begun."""
+    if record is not None and (record / "structure.json").exists():
+        return "recorded"
+    if (out / "structure.json").exists():
+        return "finished (not recorded)"
+    if (out / "traces").exists():
+        return "interrupted (resumes)"
+    return "to run"
+
+
+def recorded_rows(record: Path) -> list[dict]:
+    """A row for every inference kept under ``record`` (every env, estimator and seed), so
+    that the record's table covers all of them whichever subset a command ran."""
+    from posetsearch.spec import load_spec
+
+    rows = []
+    for env, spec_name in SPECS.items():
+        if not (record / env).is_dir():
+            continue
+        references = load_spec(ROOT / "specs" / spec_name).reference_structures
+        for est in ("q", "sigma"):
+            folders = (record / env / est).glob("seed_*/structure.json")
+            for seed in sorted(int(f.parent.name.removeprefix("seed_")) for f in folders):
+                done = record / env / est / f"seed_{seed}" / "structure.json"
+                data = json.loads(done.read_text(encoding="utf-8"))
+                rows.append(row_of(env, est, seed, data, references))
+    calibrate(rows)
+    return rows
 
 
 def describe(levels: Sequence[Sequence[str]]) -> str:
@@ -140,10 +184,21 @@ def calibrate(rows: list[dict]) -> None:
             row["confirmed_by_other_seeds"] = round(same / len(others), 3)
 
 
-def markdown(rows: list[dict], machine: str, command: str) -> str:
+def markdown(rows: list[dict], machine: str, command: str, kept_in: Path | None = None) -> str:
+    """The per-inference table and the per-row counts; ``kept_in``: the rows are every
+    inference recorded there, and the command only the last one that wrote them."""
     out = io.StringIO()
     out.write("# Table 5, reproduced\n\n")
-    out.write(f"`{command}` on {machine}, {datetime.now(UTC).strftime('%Y-%m-%d')}.\n\n")
+    made = f"`{command}` on {machine}, {datetime.now(UTC).strftime('%Y-%m-%d')}"
+    if kept_in is None:
+        out.write(f"{made}.\n\n")
+    else:
+        where = kept_in.resolve()
+        shown = where.relative_to(ROOT) if where.is_relative_to(ROOT) else where
+        out.write(
+            f"Every inference recorded in `{shown}/`, as its record holds it (each row's "
+            f"seed, steps and wall time are its own); last written by {made}.\n\n"
+        )
     out.write(
         "| env | u | seed | levels (top first) | agree paper | paper answer | paper top "
         "| S reached | steps | wall s | verdict | other seeds agree |\n"
@@ -180,10 +235,16 @@ def markdown(rows: list[dict], machine: str, command: str) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
-        "--envs", nargs="+", default=["Hopper-v5", "Walker2d-v5"], choices=sorted(SPECS)
+        "--envs", nargs="+", default=list(SPECS), choices=sorted(SPECS), help="default: all four"
     )
     parser.add_argument("--estimators", nargs="+", default=["q", "sigma"], choices=["q", "sigma"])
-    parser.add_argument("--seeds", nargs="+", type=int, default=[11, 12, 13, 14, 15])
+    parser.add_argument(
+        "--seeds",
+        nargs="+",
+        type=int,
+        default=None,
+        help="seeds for every row (default: 11-15; Humanoid-v5 u_q 11-12, u_sigma 11)",
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/table5"))
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument(
@@ -215,11 +276,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=ROOT / "benchmarks" / "results" / "table5",
         help="kept in version control: every inference's record (series, summaries, "
         "structure file) under <env>/<u>/seed_<s>/, restored from there on a new machine, "
-        "and table5.md and table5.csv (benchmarks/update_docs.py puts table5.md on the "
-        "reproduction page)",
+        "and table5.md and table5.csv over every inference recorded there "
+        "(benchmarks/update_docs.py puts table5.md in the README and on the reproduction page)",
     )
     parser.add_argument(
         "--no-record", action="store_true", help="neither read nor write the records"
+    )
+    parser.add_argument(
+        "--status",
+        action="store_true",
+        help="list each planned inference and where it stands (recorded, finished, "
+        "interrupted, to run); runs nothing",
     )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
@@ -230,14 +297,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     from posetsearch.running.runs import atomic_write_text
     from posetsearch.spec import load_spec
 
-    rows = []
+    rows: list[dict] = []
+    states: list[tuple[str, str, int, str]] = []
     for env in args.envs:
         spec_path = ROOT / "specs" / SPECS[env]
         references = load_spec(spec_path).reference_structures
         for est in args.estimators:
-            for seed in args.seeds:
+            for seed in planned_seeds(env, est, args.seeds):
                 out = args.out / env / est / f"seed_{seed}"
                 record = None if args.no_record else args.record / env / est / f"seed_{seed}"
+                if args.status:
+                    states.append((env, est, seed, state_of(out, record)))
+                    continue
                 if record is not None and (record / "structure.json").exists():
                     from posetsearch.running.records import restore_inference
 
@@ -261,6 +332,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                     return 2
                 rows.append(row_of(env, est, seed, data, references))
                 print(f"{env} u_{est} seed {seed}: {rows[-1]['levels']}", file=sys.stderr)
+    if args.status:
+        print("| env | u | seed | state |\n|---|---|---:|---|")
+        for env, est, seed, state in states:
+            print(f"| {env} | {est} | {seed} | {state} |")
+        left = sum(state != "recorded" for *_, state in states)
+        print(f"\n{len(states) - left} of {len(states)} planned inferences recorded")
+        return 0
     calibrate(rows)
     args.out.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
@@ -276,10 +354,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     atomic_write_text(args.out / "table5.md", table)
     print(f"wrote {args.out / 'table5.md'} and table5.csv ({len(rows)} inferences)")
     if not args.no_record:
+        # The record's tables hold every recorded inference, not only this command's.
+        kept = recorded_rows(args.record)
+        kept_buf = io.StringIO()
+        kept_writer = csv.DictWriter(kept_buf, fieldnames=COLUMNS)
+        kept_writer.writeheader()
+        kept_writer.writerows(kept)
         args.record.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(args.record / "table5.md", table)
-        atomic_write_text(args.record / "table5.csv", buf.getvalue())
-        print(f"copied them to {args.record}")
+        atomic_write_text(
+            args.record / "table5.md", markdown(kept, machine, command.strip(), args.record)
+        )
+        atomic_write_text(args.record / "table5.csv", kept_buf.getvalue())
+        print(f"wrote every recorded inference's row ({len(kept)}) into {args.record}")
     return 0
 
 
