@@ -51,3 +51,28 @@ def test_clustering_again_replaces_the_assessment_but_never_the_measurements(tmp
         "explained"
     )
     assert (records / "traces/run_0/series.csv").read_bytes() == series
+
+
+def test_an_unfinished_inference_records_only_its_spec_and_its_finished_runs(tmp_path):
+    """Records are written once: a run still going must not leave half its series there."""
+    import shutil
+
+    spec = load_spec(write_spec(tmp_path, TOY_SPEC))
+    done, records = tmp_path / "done", tmp_path / "records"
+    infer(spec, out=done, workers=1, quiet=True)
+    going = tmp_path / "going"  # the same inference caught with its last run unfinished
+    shutil.copytree(done, going)
+    (going / "structure.json").unlink()
+    runs = sorted((going / "traces").glob("run_*"))
+    (runs[-1] / "summary.json").unlink()
+    record_inference(going, records)
+    kept = sorted(p.relative_to(records).as_posix() for p in records.rglob("*") if p.is_file())
+    last = runs[-1].name
+    assert "spec.resolved.yaml" in kept and "traces/run_0/series.csv" in kept
+    assert not any(k.startswith(f"traces/{last}/") for k in kept)
+    assert "structure.json" not in kept and "provenance.json" not in kept
+    record_inference(done, records)  # finished: the rest follows, nothing recorded twice
+    assert (records / "traces" / last / "series.csv").read_bytes() == (
+        done / "traces" / last / "series.csv"
+    ).read_bytes()
+    assert (records / "structure.json").exists()

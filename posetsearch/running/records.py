@@ -51,10 +51,21 @@ def inference_files(folder: Path) -> Iterator[Path]:
             yield path.relative_to(folder)
 
 
+def _settled(folder: Path, rel: Path) -> bool:
+    """Whether a record file of ``folder`` will not change any more: a run's files once the
+    run has finished (its ``summary.json`` is written), the resolved spec at once, the other
+    top-level files once the inference has finished (its ``structure.json`` is written)."""
+    if rel.parts[0] == "traces":
+        return (folder / rel.parent / "summary.json").is_file()
+    return rel.name == "spec.resolved.yaml" or (folder / "structure.json").is_file()
+
+
 def record_inference(folder: Path, records: Path, reassessed: bool = False) -> int:
     """Copy an inference folder's record into ``records``: the files not recorded yet, and,
-    when ``reassessed`` (clustered again), its top-level files over the recorded ones."""
-    files = list(inference_files(folder))
+    when ``reassessed`` (clustered again), its top-level files over the recorded ones. An
+    unfinished inference records only what will not change (its spec, its finished runs):
+    records are written once, so half a run's series must never become one."""
+    files = [rel for rel in inference_files(folder) if _settled(folder, rel)]
     copied = copy_missing((folder / rel, records / rel) for rel in files)
     if reassessed:
         top = [rel for rel in files if len(rel.parts) == 1 and (records / rel).exists()]
