@@ -65,6 +65,7 @@ def record_inference(folder: Path, records: Path, reassessed: bool = False) -> i
     when ``reassessed`` (clustered again), its top-level files over the recorded ones. An
     unfinished inference records only what will not change (its spec, its finished runs):
     records are written once, so half a run's series must never become one."""
+    folder, records = Path(folder), Path(records)
     files = [rel for rel in inference_files(folder) if _settled(folder, rel)]
     copied = copy_missing((folder / rel, records / rel) for rel in files)
     if reassessed:
