@@ -77,6 +77,9 @@ def state_of(out: Path, record: Path | None) -> str:
     the study folder, or not begun."""
     if record is not None and (record / "structure.json").exists():
         return "recorded"
+    if record is not None and (record / "spec.resolved.yaml").exists():
+        runs = len(list(record.glob("traces/run_*/summary.json")))
+        return f"partly recorded ({runs} finished run(s); resumes)"
     if (out / "structure.json").exists():
         return "finished (not recorded)"
     if (out / "traces").exists():
@@ -309,7 +312,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if args.status:
                     states.append((env, est, seed, state_of(out, record)))
                     continue
-                if record is not None and (record / "structure.json").exists():
+                if record is not None and (record / "spec.resolved.yaml").exists():
+                    # Finished, or partial (its spec and finished runs): infer --resume
+                    # reads those back and runs only what is missing.
                     from posetsearch.running.records import restore_inference
 
                     restore_inference(record, out)

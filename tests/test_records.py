@@ -53,26 +53,33 @@ def test_clustering_again_replaces_the_assessment_but_never_the_measurements(tmp
     assert (records / "traces/run_0/series.csv").read_bytes() == series
 
 
-def test_an_unfinished_inference_records_only_its_spec_and_its_finished_runs(tmp_path):
-    """Records are written once: a run still going must not leave half its series there."""
+def test_an_unfinished_inference_records_its_finished_runs_and_resumes_from_them(tmp_path):
+    """Records are written once, so a run still going must not leave half its series there;
+    carried to a new machine, the partial record resumes: the finished runs are read back
+    and only the unfinished one runs again."""
     import shutil
 
     spec = load_spec(write_spec(tmp_path, TOY_SPEC))
-    done, records = tmp_path / "done", tmp_path / "records"
-    infer(spec, out=done, workers=1, quiet=True)
+    done, records, fresh = tmp_path / "done", tmp_path / "records", tmp_path / "fresh"
+    first = infer(spec, out=done, workers=1, quiet=True)
     going = tmp_path / "going"  # the same inference caught with its last run unfinished
     shutil.copytree(done, going)
     (going / "structure.json").unlink()
-    runs = sorted((going / "traces").glob("run_*"))
-    (runs[-1] / "summary.json").unlink()
+    last = sorted((going / "traces").glob("run_*"))[-1].name
+    (going / "traces" / last / "summary.json").unlink()
     record_inference(going, records)
     kept = sorted(p.relative_to(records).as_posix() for p in records.rglob("*") if p.is_file())
-    last = runs[-1].name
     assert "spec.resolved.yaml" in kept and "traces/run_0/series.csv" in kept
     assert not any(k.startswith(f"traces/{last}/") for k in kept)
     assert "structure.json" not in kept and "provenance.json" not in kept
-    record_inference(done, records)  # finished: the rest follows, nothing recorded twice
+
+    restore_inference(records, fresh)
+    series = (fresh / "traces" / "run_0" / "series.csv").read_bytes()
+    second = infer(spec, out=fresh, workers=1, quiet=True, resume=True)
+    assert (fresh / "traces" / "run_0" / "series.csv").read_bytes() == series  # not rerun
+    assert [r.steps for r in second.runs] == [r.steps for r in first.runs]  # same seeds
+    record_inference(fresh, records)  # finished: the rest follows, nothing recorded twice
     assert (records / "traces" / last / "series.csv").read_bytes() == (
         done / "traces" / last / "series.csv"
     ).read_bytes()
-    assert (records / "structure.json").exists()
+    assert json.loads((records / "structure.json").read_text())["levels"]
