@@ -187,6 +187,15 @@ def calibrate(rows: list[dict]) -> None:
             row["confirmed_by_other_seeds"] = round(same / len(others), 3)
 
 
+def csv_text(rows: list[dict]) -> str:
+    """The rows as ``table5.csv``."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=COLUMNS)
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
 def markdown(rows: list[dict], machine: str, command: str, kept_in: Path | None = None) -> str:
     """The per-inference table and the per-row counts; ``kept_in``: the rows are every
     inference recorded there, and the command only the last one that wrote them."""
@@ -346,11 +355,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     calibrate(rows)
     args.out.mkdir(parents=True, exist_ok=True)
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=COLUMNS)
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic_write_text(args.out / "table5.csv", buf.getvalue())
+    atomic_write_text(args.out / "table5.csv", csv_text(rows))
     from posetsearch.running.provenance import machine_description
 
     machine = machine_description()
@@ -361,15 +366,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.no_record:
         # The record's tables hold every recorded inference, not only this command's.
         kept = recorded_rows(args.record)
-        kept_buf = io.StringIO()
-        kept_writer = csv.DictWriter(kept_buf, fieldnames=COLUMNS)
-        kept_writer.writeheader()
-        kept_writer.writerows(kept)
         args.record.mkdir(parents=True, exist_ok=True)
         atomic_write_text(
             args.record / "table5.md", markdown(kept, machine, command.strip(), args.record)
         )
-        atomic_write_text(args.record / "table5.csv", kept_buf.getvalue())
+        atomic_write_text(args.record / "table5.csv", csv_text(kept))
         print(f"wrote every recorded inference's row ({len(kept)}) into {args.record}")
     return 0
 

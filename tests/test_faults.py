@@ -329,8 +329,7 @@ def test_ctrl_c_while_waiting_for_a_ray_address_ends_it_at_once(tmp_path):
         fillers.append(c)
     spec = write_spec(tmp_path, "env: {id: Hopper-v5}\n")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "posetsearch", "infer", str(spec), "--executor", "ray"]
-        + ["--ray-address", f"127.0.0.1:{port}", "--out", str(tmp_path / "o"), "-q"],
+        _infer_on_ray(spec, port, tmp_path / "o"),
         stderr=subprocess.PIPE,
         text=True,
         # a probe of 120 s: ending within 30 s of Ctrl-C is "at once" even on a loaded machine
