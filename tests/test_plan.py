@@ -70,15 +70,18 @@ def test_validate_all_shipped_specs(capsys):
 
 
 def test_validate_warns_when_the_guard_is_one_under_which_shipped_runs_hit_it(capsys):
-    # the shipped Walker2d study: 12 of 15 u_q runs ended at the 200k guard before S
-    code, _, err = run_cli(["validate", "walker"], capsys)
+    # the first Walker2d study: 12 of 15 u_q runs ended at the 200k guard before S
+    code, _, err = run_cli(["validate", "walker", "--set", "probe.max_steps=200000"], capsys)
     assert code == 0 and "12 of 15 stage-1 runs of Walker2d-v5 (u_q)" in err
     assert "raise probe.max_steps" in err
-    # a higher guard, or another stop rule than the study's, is not what the study measured
-    for override in ("probe.max_steps=400000", "probe.stop=settled"):
+    # the shipped guard, a higher one, or another stop rule than the study's, is not what the
+    # study measured (the runs under the 1M guard all reached S: nothing to say either)
+    for override in ("probe.max_steps=400000", "probe.max_steps=1000000", "probe.stop=settled"):
         code, out, err = run_cli(["validate", "walker", "--set", override], capsys)
         assert code == 0 and out.startswith("ok:"), err
         assert "stage-1 runs of Walker2d-v5" not in err, override
+    code, out, err = run_cli(["validate", "walker"], capsys)
+    assert code == 0 and "stage-1 runs of Walker2d-v5" not in err, err
     # every Hopper run of the study reached S under the shipped guard: nothing to say
     code, _, err = run_cli(["validate", "hopper"], capsys)
     assert code == 0 and "stage-1 runs of" not in err
