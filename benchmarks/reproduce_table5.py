@@ -134,7 +134,15 @@ def run_one(
     if recluster or not done.exists():
         spec = load_spec(spec_path, [f"probe.estimator={estimator}", f"seed={seed}", *sets])
         resume = (out / "traces").exists()
-        infer(spec, out=out, workers=workers, quiet=quiet, argv=sys.argv, resume=resume)
+        try:
+            infer(spec, out=out, workers=workers, quiet=quiet, argv=sys.argv, resume=resume)
+        except KeyboardInterrupt:
+            # Stopped mid-inference (Ctrl-C, or a machine handed back): its finished runs go
+            # into the record, so another machine resumes from them instead of rerunning.
+            if record is not None:
+                record_inference(out, record)
+                print(f"recorded the finished runs of {out} into {record}", file=sys.stderr)
+            raise
     if record is not None:
         record_inference(out, record, reassessed=recluster)
     return json.loads(done.read_text(encoding="utf-8"))
@@ -344,6 +352,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 except PosetsearchError as exc:
                     print(f"error: {exc}", file=sys.stderr)
                     return 2
+                except KeyboardInterrupt:
+                    print("interrupted: run the same command again to resume", file=sys.stderr)
+                    return 130
                 rows.append(row_of(env, est, seed, data, references))
                 print(f"{env} u_{est} seed {seed}: {rows[-1]['levels']}", file=sys.stderr)
     if args.status:

@@ -5,7 +5,13 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 from conftest import ROOT
@@ -85,3 +91,56 @@ def test_the_plan_runs_five_seeds_a_row_and_fewer_on_humanoid(table5, tmp_path, 
     assert per_row[("Walker2d-v5", "sigma")] == 5 and per_row[("HalfCheetah-v5", "q")] == 5
     assert per_row[("Humanoid-v5", "q")] == 2 and per_row[("Humanoid-v5", "sigma")] == 1
     assert "0 of 33 planned inferences recorded" in out
+
+
+def test_ctrl_c_records_the_finished_runs_and_the_same_command_resumes_from_them(
+    table5, tmp_path, capsys
+):
+    """A study stopped mid-inference keeps what it measured: the finished runs go into the
+    record (never the unfinished one), and the same command on a fresh folder, as on a new
+    machine, runs only the missing run."""
+    record = tmp_path / "record"
+    # runs long enough that Ctrl-C lands in the second run, after the first has finished
+    sets = [s for s in TINY if not s.startswith("probe.max_steps")] + ["probe.max_steps=6000"]
+    args = ["--envs", "Hopper-v5", "--estimators", "q", "--seeds", "1", "--workers", "1"]
+    args += ["--record", str(record), "--quiet", *[a for s in sets for a in ("--set", s)]]
+    script = str(ROOT / "benchmarks" / "reproduce_table5.py")
+    first = tmp_path / "first" / "Hopper-v5" / "q" / "seed_1" / "traces"
+    proc = subprocess.Popen(
+        [sys.executable, script, *args, "--out", str(tmp_path / "first")],
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        # Ctrl-C as at a terminal (a background test run hands its children SIGINT ignored)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    try:
+        deadline = time.monotonic() + 300
+        while not (first / "run_0" / "summary.json").exists() and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.stderr.read()[-2000:]
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not (first.parent / "structure.json").exists(), "the inference ended before Ctrl-C"
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "run the same command again to resume" in err
+    kept = record / "Hopper-v5" / "q" / "seed_1"
+    assert (kept / "spec.resolved.yaml").exists()
+    assert (kept / "traces" / "run_0" / "summary.json").exists()
+    assert not (kept / "traces" / "run_1").exists() and not (kept / "structure.json").exists()
+
+    # a mark in the recorded run 0 that training it again would not reproduce
+    summary = kept / "traces" / "run_0" / "summary.json"
+    summary.write_text(json.dumps({**json.loads(summary.read_text()), "wall_seconds": 12345.5}))
+    assert table5.main([*args, "--out", str(tmp_path / "fresh")]) == 0
+    fresh = tmp_path / "fresh" / "Hopper-v5" / "q" / "seed_1" / "traces"
+    # run 0 came back from the record; only run 1 was trained here
+    assert json.loads((fresh / "run_0" / "summary.json").read_text())["wall_seconds"] == 12345.5
+    assert json.loads((fresh / "run_1" / "summary.json").read_text())["steps"] > 0
+    assert (kept / "structure.json").exists() and (kept / "traces" / "run_1").exists()
+    capsys.readouterr()
+    assert table5.main([*args, "--out", str(tmp_path / "fresh"), "--status"]) == 0
+    assert "| Hopper-v5 | q | 1 | recorded |" in capsys.readouterr().out
