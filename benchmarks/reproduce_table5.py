@@ -134,15 +134,7 @@ def run_one(
     if recluster or not done.exists():
         spec = load_spec(spec_path, [f"probe.estimator={estimator}", f"seed={seed}", *sets])
         resume = (out / "traces").exists()
-        try:
-            infer(spec, out=out, workers=workers, quiet=quiet, argv=sys.argv, resume=resume)
-        except KeyboardInterrupt:
-            # Stopped mid-inference (Ctrl-C, or a machine handed back): its finished runs go
-            # into the record, so another machine resumes from them instead of rerunning.
-            if record is not None:
-                record_inference(out, record)
-                print(f"recorded the finished runs of {out} into {record}", file=sys.stderr)
-            raise
+        infer(spec, out=out, workers=workers, quiet=quiet, argv=sys.argv, resume=resume)
     if record is not None:
         record_inference(out, record, reassessed=recluster)
     return json.loads(done.read_text(encoding="utf-8"))
@@ -353,6 +345,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                     print(f"error: {exc}", file=sys.stderr)
                     return 2
                 except KeyboardInterrupt:
+                    # Stopped mid-inference (Ctrl-C, or a machine handed back): its finished
+                    # runs go into the record, so another machine resumes from them.
+                    if record is not None:
+                        from posetsearch.running.records import record_inference
+
+                        record_inference(out, record)
+                        print(f"recorded the finished runs of {out} into {record}", file=sys.stderr)
                     print("interrupted: run the same command again to resume", file=sys.stderr)
                     return 130
                 rows.append(row_of(env, est, seed, data, references))

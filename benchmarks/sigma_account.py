@@ -156,14 +156,14 @@ def by_length(folder: Path, lengths: list[int], sets: Sequence[str] = ()) -> str
     """The structure inferred from the first L episodes of every run, for each L, as Markdown
     (``sets``: spec overrides for the clustering, e.g. ``cluster.separation=replicates``)."""
     from posetsearch.clustering.cluster import infer_from_runs
+    from posetsearch.probing.stage1 import read_series
     from posetsearch.spec import load_spec
 
     spec = load_spec(folder / "spec.resolved.yaml", list(sets))
     runs = sorted((folder / "traces").glob("run_*"))
-    tables = [_read_csv(run / "series.csv") for run in runs]  # episode, step, return, u...
-    names = tables[0][0][3:]
-    series = [rows[:, 3:].T for _, rows in tables]  # (modules, episodes), as infer reads them
-    steps = [rows[:, 1] for _, rows in tables]
+    names = _read_csv(runs[0] / "series.csv")[0][3:]  # episode, step, return, u per module
+    series = [read_series(run / "series.csv", names) for run in runs]  # as infer reads them
+    steps = [read_series(run / "series.csv", ["step"])[0] for run in runs]
     shortest = min(u.shape[1] for u in series)
     lines = [
         f"Inferred from the first L episodes of each of the {len(runs)} runs "
