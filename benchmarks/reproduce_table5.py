@@ -20,8 +20,8 @@ records already hold is not rerun. A study with other settings (``--set``) takes
 under settings that stage 1 depends on.
 
 Seeds 11-15 are used nowhere else in the repository. Each inference runs its ``n`` stage-1
-runs in ``--workers`` processes (the local executor); a Walker2d inference at the paper
-setting takes about a quarter of an hour on 2 cores.
+runs in ``--workers`` processes (the local executor); what each inference cost on this
+project's machine is in its row of the table (``docs/reproducing.md``).
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ COLUMNS = [
     "estimator",
     "seed",
     "levels",
+    "level_count",
     "agree_paper",
     "agree_skeleton",
     "paper_exact",
@@ -62,6 +63,7 @@ COLUMNS = [
     "firm",
     "failed_checks",
     "confirmed_by_other_seeds",
+    "contradicted_by_other_seeds",
 ]
 
 
@@ -155,6 +157,7 @@ def row_of(env: str, estimator: str, seed: int, data: dict, references: dict) ->
         "estimator": estimator,
         "seed": seed,
         "levels": describe(levels),
+        "level_count": len(levels),
         "agree_paper": round(agreement(levels, paper), 3) if paper else None,
         "agree_skeleton": round(agreement(levels, skeleton), 3) if skeleton else None,
         "paper_exact": paper is not None
@@ -169,12 +172,17 @@ def row_of(env: str, estimator: str, seed: int, data: dict, references: dict) ->
         "firm": bool(confidence.get("firm", False)),
         "failed_checks": " ".join(failed),
         "confirmed_by_other_seeds": None,
+        "contradicted_by_other_seeds": None,
     }
 
 
 def calibrate(rows: list[dict]) -> None:
-    """For each inference, the fraction of the other seeds (same env, estimator) that gave
-    the same structure: what a "firm" verdict promises."""
+    """For each inference, what the other seeds (same env, estimator) say of its structure:
+    the fraction that gave the same one (what a "firm" verdict promises at its strictest),
+    and how many found an order of their own that differs from it. A one-level answer is
+    the clustering's fallback when nothing separates the modules, not a claim that they
+    are alike (``posetsearch.inference.confidence``), so it does not contradict an order;
+    it is counted against the strict fraction all the same."""
     for row in rows:
         others = [
             r
@@ -185,6 +193,9 @@ def calibrate(rows: list[dict]) -> None:
         if others:
             same = sum(r["levels"] == row["levels"] for r in others)
             row["confirmed_by_other_seeds"] = round(same / len(others), 3)
+            row["contradicted_by_other_seeds"] = sum(
+                r["levels"] != row["levels"] and r["level_count"] > 1 for r in others
+            )
 
 
 def csv_text(rows: list[dict]) -> str:
@@ -213,33 +224,37 @@ def markdown(rows: list[dict], machine: str, command: str, kept_in: Path | None 
         )
     out.write(
         "| env | u | seed | levels (top first) | agree paper | paper answer | paper top "
-        "| S reached | steps | wall s | verdict | other seeds agree |\n"
+        "| S reached | steps | wall s | verdict | other seeds agree | other orders |\n"
     )
-    out.write("|---|---|---:|---|---:|:-:|:-:|:-:|---:|---:|---|---:|\n")
+    out.write("|---|---|---:|---|---:|:-:|:-:|:-:|---:|---:|---|---:|---:|\n")
     for r in rows:
         verdict = "firm" if r["firm"] else f"not firm ({r['failed_checks']})"
         confirmed = r["confirmed_by_other_seeds"]
+        contradicted = r["contradicted_by_other_seeds"]
         out.write(
             f"| {r['env']} | {r['estimator']} | {r['seed']} | {r['levels']} | "
             f"{r['agree_paper']} | {'yes' if r['paper_exact'] else 'no'} | "
             f"{'yes' if r['paper_top'] else 'no'} | {r['runs_reached_S']}/{r['runs']} | "
             f"{r['steps']:,} | {r['wall_seconds']} | {verdict} | "
-            f"{'' if confirmed is None else f'{confirmed:.0%}'} |\n"
+            f"{'' if confirmed is None else f'{confirmed:.0%}'} | "
+            f"{'' if contradicted is None else contradicted} |\n"
         )
     out.write(
         "\n| env | u | inferences | paper answer | paper top level | every run reached S "
-        "| firm | firm and every other seed agrees |\n|---|---|---:|---:|---:|---:|---:|---:|\n"
+        "| firm | firm and every other seed agrees | firm and no other seed finds another order "
+        "|\n|---|---|---:|---:|---:|---:|---:|---:|---:|\n"
     )
     groups = sorted({(r["env"], r["estimator"]) for r in rows})
     for env, est in groups:
         g = [r for r in rows if (r["env"], r["estimator"]) == (env, est)]
         firm = [r for r in g if r["firm"]]
         confirmed = sum(r["confirmed_by_other_seeds"] == 1.0 for r in firm)
+        uncontradicted = sum(not r["contradicted_by_other_seeds"] for r in firm)
         out.write(
             f"| {env} | {est} | {len(g)} | {sum(r['paper_exact'] for r in g)} | "
             f"{sum(r['paper_top'] for r in g)} | "
             f"{sum(r['runs_reached_S'] == r['runs'] for r in g)} | {len(firm)} | "
-            f"{confirmed} of {len(firm)} |\n"
+            f"{confirmed} of {len(firm)} | {uncontradicted} of {len(firm)} |\n"
         )
     return out.getvalue()
 

@@ -144,3 +144,31 @@ def test_ctrl_c_records_the_finished_runs_and_the_same_command_resumes_from_them
     capsys.readouterr()
     assert table5.main([*args, "--out", str(tmp_path / "fresh"), "--status"]) == 0
     assert "| Hopper-v5 | q | 1 | recorded |" in capsys.readouterr().out
+
+
+def test_calibration_counts_other_orders_apart_from_the_one_level_fallback(table5):
+    def row(seed, levels):
+        return {
+            "env": "Hopper-v5",
+            "estimator": "q",
+            "seed": seed,
+            "levels": table5.describe(levels),
+            "level_count": len(levels),
+        }
+
+    paper = [["foot_joint"], ["thigh_joint", "leg_joint"]]
+    rows = [
+        row(11, paper),
+        row(12, paper),
+        row(13, [["thigh_joint", "leg_joint", "foot_joint"]]),
+        row(14, [["thigh_joint"], ["leg_joint", "foot_joint"]]),
+    ]
+    table5.calibrate(rows)
+    by_seed = {r["seed"]: r for r in rows}
+    # Seed 11: one other seed agrees of three; the one-level seed finds no order, so only
+    # seed 14 gives another one.
+    assert by_seed[11]["confirmed_by_other_seeds"] == round(1 / 3, 3)
+    assert by_seed[11]["contradicted_by_other_seeds"] == 1
+    # The one-level seed is itself contradicted by every seed that found an order.
+    assert by_seed[13]["contradicted_by_other_seeds"] == 3
+    assert by_seed[14]["contradicted_by_other_seeds"] == 2
