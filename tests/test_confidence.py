@@ -62,24 +62,30 @@ def test_clear_order_is_firm():
     assert verdict.firm and verdict.verdict.startswith("firm") and verdict.runs_for_90 == 1
 
 
-def test_one_level_from_alike_modules_is_never_firm():
+@pytest.mark.parametrize(
+    ("separation", "decided_by"), [("spread", "min_spread"), ("replicates", "runs disagree")]
+)
+def test_one_level_from_alike_modules_is_never_firm(separation, decided_by):
     """Alike series give one level in every run, resample and subset, so the four signals
     that compare answers all agree; the verdict must still not be "firm" (u_sigma on
-    Hopper): one level is what the clustering answers when it finds no order."""
+    Hopper): one level is what the clustering answers when it finds no order. Under
+    ``replicates`` the bootstrap's resamples repeat runs; copies of a run must not pass for
+    replicates that agree on a gap, or resamples would split what the runs do not."""
+    cluster = CLUSTER.model_copy(update={"separation": separation})
     runs = runs_with([-2.0, -2.0, -2.0], n=4, noise=0.0, seed=1)
-    clustering = infer_from_runs(runs, CLUSTER, seed=0)[0]
+    clustering = infer_from_runs(runs, cluster, seed=0)[0]
     chosen = clustering.levels
     assert chosen == ((0, 1, 2),) and "one level" in clustering.rule
-    conf = bootstrap(runs, chosen, CLUSTER, seed=0, resamples=20, names=list("abc"))
-    subsets = subset_support(runs, chosen, CLUSTER, seed=0)
-    settled = settling(runs, chosen, CLUSTER, seed=0, points=4)
+    conf = bootstrap(runs, chosen, cluster, seed=0, resamples=20, names=list("abc"))
+    subsets = subset_support(runs, chosen, cluster, seed=0)
+    settled = settling(runs, chosen, cluster, seed=0, points=4)
     verdict = assess(
         chosen, 4, conf, subsets, settled, [], list("abc"), rule=clustering.rule, **LONG
     )
     by_name = {c.name: c for c in verdict.checks}
     assert all(by_name[n].ok for n in ("runs", "bootstrap", "settling", "stop"))
     assert not verdict.firm and "failed: separation" in verdict.verdict
-    assert "min_spread" in by_name["separation"].detail
+    assert decided_by in by_name["separation"].detail
     # two levels from a knee below knee_min: a weak split, not firm either
     weak = assess(((0,), (1, 2)), 1, None, [], [], [], list("abc"), clear_knee=False, **LONG)
     assert "separation" in weak.verdict.split("failed:")[1]

@@ -59,6 +59,20 @@ def test_with_too_few_runs_the_spread_rule_decides_and_says_so():
     assert result.levels == ((0, 1, 2),) and "the spread rule decided" in result.rule
 
 
+def test_copies_of_one_run_are_one_measurement_not_replicates():
+    """A bootstrap resample draws runs with replacement: four copies of one run that shows
+    a gap are one run, too few to decide, not four runs that agree on it."""
+    runs = _rising_runs([-0.03] * RUNS)
+    copies = [runs[0]] * RUNS
+    result = _levels(copies, "replicates")
+    assert "one run" in result.rule and "the spread rule decided" in result.rule
+    assert result.levels == _levels([runs[0]], "spread").levels
+    # two distinct runs of four, each drawn twice: the test sees 2 runs, whose least p is
+    # 1/6, and leaves the decision to the spread rule as it does for 2 runs
+    twice = [runs[0], runs[1], runs[0], runs[1]]
+    assert "2 runs of 3 modules" in _levels(twice, "replicates").rule
+
+
 def test_the_smallest_p_a_partition_allows():
     assert smallest_p([1, 1, 1], 3) == pytest.approx(1 / 36)
     assert smallest_p([1, 1, 1], 2) == pytest.approx(1 / 6)

@@ -368,9 +368,9 @@ def infer_levels(
 
 
 def _replicates_can_test(grids_RML: np.ndarray, level: float) -> bool:
-    from posetsearch.clustering.separation import smallest_p
+    from posetsearch.clustering.separation import distinct_runs, module_offsets, smallest_p
 
-    runs, m = grids_RML.shape[:2]
+    runs, m = distinct_runs(module_offsets(grids_RML))[0].shape  # copies of a run count once
     return runs >= 2 and smallest_p([1] * m, runs) <= level
 
 

@@ -15,6 +15,11 @@ curve up with the curve and hides it):
   distribution permutes them within every run independently; ``p`` is the share of
   permutations at least as extreme (observed counted in, seeded Monte Carlo).
 
+A run that appears more than once (a bootstrap resample of the runs draws with
+replacement) is one measurement counted more than once: its copies weigh in the statistic
+and share one relabelling, so that copies of one run cannot agree with each other as if
+they were replicates; the test counts distinct runs.
+
 A gap every run shows survives only the few permutations that map groups onto groups in
 every run; a gap that flips is matched by many. The smallest p a test can give is that share,
 ``(group-preserving relabellings) / (m!)^R``: with 2 runs of 3 modules it is 1/6, so no gap
@@ -52,9 +57,19 @@ def module_offsets(u_RML: np.ndarray) -> np.ndarray:
     return (u_RML - u_RML.mean(axis=1, keepdims=True)).mean(axis=2)
 
 
-def _between(o_RM: np.ndarray, labels: np.ndarray) -> float:
-    """Between-group sum of squares of the run-mean offsets (``labels``: a group per column)."""
-    mean_M = o_RM.mean(axis=0)
+def distinct_runs(o_RM: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct rows of ``o_RM`` and how many times each appears: copies of a run (a
+    resample drawn with replacement) are one measurement."""
+    o_RM = np.asarray(o_RM, dtype=np.float64)
+    _, first, counts = np.unique(o_RM, axis=0, return_index=True, return_counts=True)
+    keep = np.argsort(first)  # in the runs' own order: distinct runs test as before
+    return o_RM[first[keep]], counts[keep].astype(np.float64)
+
+
+def _between(o_RM: np.ndarray, labels: np.ndarray, weights_R: np.ndarray | None = None) -> float:
+    """Between-group sum of squares of the run-mean offsets (``labels``: a group per column;
+    ``weights_R``: how many times each run counts)."""
+    mean_M = np.average(o_RM, axis=0, weights=weights_R)
     grand = mean_M.mean()
     total = 0.0
     for g in np.unique(labels):
@@ -77,20 +92,22 @@ def group_gap_test(
     groups: Sequence[Sequence[int]],
     seed: int = 0,
     permutations: int = PERMUTATIONS,
+    weights_R: np.ndarray | None = None,
 ) -> SeparationTest:
     """Do the ``groups`` of modules (columns of ``o_RM``) differ by more than the runs
-    disagree? Modules outside every group are left out."""
+    disagree? Modules outside every group are left out; ``weights_R``: how many times each
+    (distinct) run counts."""
     columns = [i for g in groups for i in g]
     sub_RM = np.asarray(o_RM, dtype=np.float64)[:, columns]
     labels = np.array([j for j, g in enumerate(groups) for _ in g])
-    observed = _between(sub_RM, labels)
+    observed = _between(sub_RM, labels, weights_R)
     rng = np.random.default_rng(seed)
     runs, m = sub_RM.shape
     at_least = 0
     for _ in range(permutations):
         order = np.argsort(rng.random((runs, m)), axis=1)  # an independent shuffle per run
         shuffled = np.take_along_axis(sub_RM, order, axis=1)
-        at_least += _between(shuffled, labels) >= observed * (1 - 1e-12)
+        at_least += _between(shuffled, labels, weights_R) >= observed * (1 - 1e-12)
     p = (1 + at_least) / (1 + permutations)
     return SeparationTest(observed, float(p), smallest_p([len(g) for g in groups], runs), runs)
 
@@ -123,7 +140,7 @@ def separate(
        boundary left is significant. A boundary too small for its test to reach ``level``
        (two single modules over 3 runs) is kept as the elbow chose it, and said so.
     """
-    o_RM = module_offsets(u_RML)
+    o_RM, weights_R = distinct_runs(module_offsets(u_RML))
     runs, m = o_RM.shape
     levels = [tuple(int(i) for i in lv) for lv in levels]
     if runs < 2 or smallest_p([1] * m, runs) > level:
@@ -140,7 +157,7 @@ def separate(
     while len(levels) > 1:
         tests = []
         for j in range(len(levels) - 1):
-            t = group_gap_test(o_RM, [levels[j], levels[j + 1]], seed + j, permutations)
+            t = group_gap_test(o_RM, [levels[j], levels[j + 1]], seed + j, permutations, weights_R)
             tests.append((j, t))
         weak = [(j, t) for j, t in tests if t.p_value > level and t.smallest_p <= level]
         if not weak:
