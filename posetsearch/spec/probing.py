@@ -189,10 +189,11 @@ class ClusterSpec(Section):
         default=0.01,
         ge=0,
         description="If the RMS DTW distance of the series to their common centroid is below "
-        "this fraction of their mean |u|, the modules are alike: one level (parallel).",
+        "this fraction of their mean |u|, the modules are alike: one level (parallel). The "
+        "rule of separation spread, and of replicates when the runs are too few to decide.",
     )
     separation: Literal["spread", "replicates"] = Field(
-        default="spread",
+        default="replicates",
         description="What decides that modules (and two adjacent levels) differ. spread: the "
         "min_spread gate on the averaged series. replicates: the runs themselves: per run, "
         "each module's mean offset from the modules' mean on the lined-up (not DTW-warped) "
