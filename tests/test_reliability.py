@@ -328,8 +328,20 @@ def test_a_two_worker_inference_killed_three_times_resumes_to_the_same_structure
         with FolderLock(out):
             pass
         assert not (out / "structure.json").exists()
+    # the time a run had spent when its checkpoint was written travels with it
+    from posetsearch.running.checkpoints import has_checkpoint, load_checkpoint
+
+    spent = {}
+    for run in (0, 1):
+        ckpt = out / "traces" / f"run_{run}" / "checkpoint.pt"
+        if has_checkpoint(ckpt):
+            spent[run] = load_checkpoint(ckpt)[0]["stage1"]["elapsed"]["wall_seconds"]
+    assert spent and all(seconds > 0 for seconds in spent.values())
     code, _, err = run_cli(["infer", spec, "--out", out, "--resume", "-q"], capsys)
     assert code == 0, err
+    for run, seconds in spent.items():  # a resumed run's summary counts its time before
+        summary = json.loads((out / "traces" / f"run_{run}" / "summary.json").read_text())
+        assert summary["resumed_from_step"] and summary["wall_seconds"] >= seconds
     assert not list(out.rglob(".*.tmp"))  # temporaries of interrupted writes are gone
     for run in (0, 1):
         a = (ref / "traces" / f"run_{run}" / "series.csv").read_text()

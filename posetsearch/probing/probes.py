@@ -7,6 +7,7 @@ Higher u = less confident = lower in the hierarchy, for both estimators.
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from pathlib import Path
 from typing import Any, TextIO
@@ -318,15 +319,35 @@ class StageCheckpointer(PeriodicCheckpoint):
     """
 
     def __init__(
-        self, path: Path, probe: UncertaintyProbe, rules: dict[str, Any], every: int, minutes: float
+        self,
+        path: Path,
+        probe: UncertaintyProbe,
+        rules: dict[str, Any],
+        every: int,
+        minutes: float,
+        earlier: dict | None = None,
     ) -> None:
         super().__init__(path, every, minutes)
         self.probe, self.rules = probe, rules
+        # the run's wall and training time before a resume (the checkpoint it resumed from),
+        # so that a resumed run's summary counts all of its time, not only the last part
+        earlier = earlier or {}
+        self.earlier_wall = float(earlier.get("wall_seconds", 0.0))
+        self.earlier_train = float(earlier.get("train_seconds", 0.0))
+        self._started = time.perf_counter()
+
+    def wall_seconds(self) -> float:
+        """The run's wall time so far, before a resume included."""
+        return self.earlier_wall + time.perf_counter() - self._started
 
     def extra(self, trainer: Any) -> dict:
         return {
             "stage1": {
                 "episodes": len(self.probe.rows),
                 **{name: rule.state_dict() for name, rule in self.rules.items()},
+                "elapsed": {
+                    "wall_seconds": self.wall_seconds(),
+                    "train_seconds": self.earlier_train + trainer.train_seconds_so_far(),
+                },
             }
         }

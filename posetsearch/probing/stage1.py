@@ -8,7 +8,6 @@ stop rule attached, its series streamed to ``traces/run_<i>/`` (docs/concepts.md
 from __future__ import annotations
 
 import csv
-import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -52,7 +51,6 @@ def probe_run(
     if resume and summary_path.exists():
         return ProbeRunSummary.read(summary_path)
     run_dir.mkdir(parents=True, exist_ok=True)
-    started = time.perf_counter()
     trainer = Trainer(
         plan_trainer(
             spec, modules, parallel(names), job.seed, agent=spec.probe_agent(), threads=threads
@@ -74,13 +72,14 @@ def probe_run(
     score = attached.rules["score"]
     stop_rule = attached.rules.get(stop.kind, score)
     stopped_by = stop.kind if stop_rule.reached else "budget"
+    train_seconds = attached.saver.earlier_train + stats.train_seconds  # a resume's too
     summary = ProbeRunSummary(
         run=job.run,
         seed=job.seed,
         steps=stats.steps,
         episodes=stats.episodes,
-        wall_seconds=round(time.perf_counter() - started, 3),
-        steps_per_second=round(stats.steps_per_second, 1),
+        wall_seconds=round(attached.saver.wall_seconds(), 3),
+        steps_per_second=round(stats.steps / train_seconds, 1) if train_seconds else 0.0,
         engine=trainer.learner.engine,
         initial_score=score.initial_score,
         target_score=score.target,
@@ -181,7 +180,12 @@ class _Stage1Callbacks:
             for name, rule in rules.items():
                 rule.load_state_dict(state["stage1"][name])
         saver = StageCheckpointer(
-            run_dir / "checkpoint.pt", probe, rules, p.checkpoint_every, p.checkpoint_minutes
+            run_dir / "checkpoint.pt",
+            probe,
+            rules,
+            p.checkpoint_every,
+            p.checkpoint_minutes,
+            earlier=state["stage1"].get("elapsed") if state else None,
         )
         return cls(probe, dead, rules, saver)
 
