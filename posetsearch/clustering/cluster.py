@@ -342,7 +342,9 @@ def infer_from_runs(runs: Sequence[np.ndarray], cluster, seed: int, highest_on_t
         grids_RML = grids_RML / _shared_scale(grids_RML.mean(axis=0))
     mean_ML, std_ML = grids_RML.mean(axis=0), grids_RML.std(axis=0)
     replicates = getattr(cluster, "separation", "spread") == "replicates"
-    testable = replicates and _replicates_can_test(grids_RML, cluster.separation_level)
+    from posetsearch.clustering.separation import can_decide
+
+    testable = replicates and can_decide(grids_RML, cluster.separation_level)
     result = cluster_series(
         mean_ML,
         cluster.max_clusters,
@@ -365,13 +367,6 @@ def infer_levels(
 ) -> tuple[tuple[int, ...], ...]:
     """Averaging, clustering and ordering of a set of runs' series (M, E_r) -> levels."""
     return infer_from_runs(runs, cluster, seed, highest_on_top)[0].levels
-
-
-def _replicates_can_test(grids_RML: np.ndarray, level: float) -> bool:
-    from posetsearch.clustering.separation import distinct_runs, module_offsets, smallest_p
-
-    runs, m = distinct_runs(module_offsets(grids_RML))[0].shape  # copies of a run count once
-    return runs >= 2 and smallest_p([1] * m, runs) <= level
 
 
 def _apply_separation(result: Clustering, grids_RML: np.ndarray, level: float, seed: int):

@@ -87,6 +87,17 @@ def smallest_p(sizes: Sequence[int], runs: int) -> float:
     return same_size * within**runs / math.factorial(m) ** runs
 
 
+def _decidable(runs: int, modules: int, level: float) -> bool:
+    """Whether ``runs`` distinct runs of ``modules`` modules can give a p at ``level``."""
+    return runs >= 2 and smallest_p([1] * modules, runs) <= level
+
+
+def can_decide(u_RML: np.ndarray, level: float) -> bool:
+    """Whether the replicates rule can decide on these runs (copies of a run count once), or
+    leaves the decision to the spread rule."""
+    return _decidable(*distinct_runs(module_offsets(u_RML))[0].shape, level)
+
+
 def group_gap_test(
     o_RM: np.ndarray,
     groups: Sequence[Sequence[int]],
@@ -143,7 +154,7 @@ def separate(
     o_RM, weights_R = distinct_runs(module_offsets(u_RML))
     runs, m = o_RM.shape
     levels = [tuple(int(i) for i in lv) for lv in levels]
-    if runs < 2 or smallest_p([1] * m, runs) > level:
+    if not _decidable(runs, m, level):
         why = "one run" if runs < 2 else f"{runs} runs of {m} modules"
         floor = 1.0 if runs < 2 else smallest_p([1] * m, runs)
         return Separation(
