@@ -169,6 +169,8 @@ def test_train_resumes_after_kill_with_the_same_curve_and_weights(tmp_path, caps
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not (out / "summary.json").exists()
+    spent = load_checkpoint(out / "resume.pt")[0]["train"]["wall_seconds"]
+    assert spent > 0
 
     code, _, err = run_cli(["train", spec, "--out", out, "-s", "sequential", "-q"], capsys)
     assert code == 2 and "--resume" in err  # never overwritten by accident
@@ -179,6 +181,7 @@ def test_train_resumes_after_kill_with_the_same_curve_and_weights(tmp_path, caps
     assert (ref / "curve.csv").read_text() == (out / "curve.csv").read_text()
     a, b = (json.loads((d / "summary.json").read_text()) for d in (ref, out))
     assert 0 < b["resumed_from_step"] < b["steps"] == a["steps"]
+    assert b["wall_seconds"] >= spent  # the time before the kill is counted too
     assert a["evaluations"] == b["evaluations"]
     wa = load_checkpoint(ref / "checkpoint.pt")[0]["learner"]["online"]
     wb = load_checkpoint(out / "checkpoint.pt")[0]["learner"]["online"]

@@ -7,7 +7,6 @@ Higher u = less confident = lower in the hierarchy, for both estimators.
 
 from __future__ import annotations
 
-import time
 from collections import deque
 from pathlib import Path
 from typing import Any, TextIO
@@ -327,18 +326,12 @@ class StageCheckpointer(PeriodicCheckpoint):
         minutes: float,
         earlier: dict | None = None,
     ) -> None:
-        super().__init__(path, every, minutes)
-        self.probe, self.rules = probe, rules
         # the run's wall and training time before a resume (the checkpoint it resumed from),
         # so that a resumed run's summary counts all of its time, not only the last part
         earlier = earlier or {}
-        self.earlier_wall = float(earlier.get("wall_seconds", 0.0))
+        super().__init__(path, every, minutes, float(earlier.get("wall_seconds", 0.0)))
+        self.probe, self.rules = probe, rules
         self.earlier_train = float(earlier.get("train_seconds", 0.0))
-        self._started = time.perf_counter()
-
-    def wall_seconds(self) -> float:
-        """The run's wall time so far, before a resume included."""
-        return self.earlier_wall + time.perf_counter() - self._started
 
     def extra(self, trainer: Any) -> dict:
         return {

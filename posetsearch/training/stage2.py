@@ -56,7 +56,7 @@ class TrainCheckpointer(PeriodicCheckpoint):
         minutes: float,
         prior: dict[str, Any],
     ) -> None:
-        super().__init__(Path(out_dir) / RESUME_FILE, every, minutes)
+        super().__init__(Path(out_dir) / RESUME_FILE, every, minutes, prior["wall_seconds"])
         self.out_dir, self.recorder = Path(out_dir), recorder
         self.prior = prior  # what earlier (resumed-from) parts of this run spent
 
@@ -65,6 +65,7 @@ class TrainCheckpointer(PeriodicCheckpoint):
         return {
             "train": {
                 "rows": [list(row) for row in self.recorder.rows],
+                "wall_seconds": self.wall_seconds(),
                 "train_seconds": self.prior["train_seconds"] + trainer.train_seconds_so_far(),
                 "eval_seconds": self.prior["eval_seconds"] + stats.eval_seconds,
                 "evaluations": self.prior["evaluations"] + [list(e) for e in stats.evaluations],
@@ -178,12 +179,14 @@ def _resume_training(
 
     prior: dict[str, Any] = {"train_seconds": 0.0, "eval_seconds": 0.0, "evaluations": []}
     if not (resume and has_checkpoint(out_dir / RESUME_FILE)):
-        return prior, None
+        return {**prior, "wall_seconds": 0.0}, None
     state, _notes = load_checkpoint(out_dir / RESUME_FILE)
     trainer.restore(state, str(out_dir / RESUME_FILE))
     try:
         recorder.rows = [tuple(row) for row in state["train"]["rows"]]
         prior = {k: state["train"][k] for k in prior}
+        # a checkpoint written before it carried wall time: its earlier part counts as 0
+        prior["wall_seconds"] = float(state["train"].get("wall_seconds", 0.0))
     except (KeyError, TypeError) as exc:
         from posetsearch.errors import RunFolderError
 
@@ -212,7 +215,7 @@ def _train_summary(
     summary = TrainSummary(
         steps=stats.steps,
         episodes=stats.episodes,
-        wall_seconds=round(time.perf_counter() - started, 3),
+        wall_seconds=round(prior["wall_seconds"] + time.perf_counter() - started, 3),
         train_seconds=round(train_seconds, 3),
         eval_seconds=round(prior["eval_seconds"] + stats.eval_seconds, 3),
         steps_per_second=round(stats.steps / train_seconds, 2) if train_seconds else 0.0,
