@@ -64,6 +64,14 @@ def test_the_account_reads_each_modules_end_level_from_the_runs(
     written = " > ".join("{" + ", ".join(level) + "}" for level in levels)
     assert f"| {shortest:,} |" in lengths and f"| {written} |" in lengths
     assert f"a run has only {shortest:,} episodes" in lengths
+    assert "cluster.separation replicates" in lengths  # the shipped default
+
+    # Clustered again under another rule, the lengths use that rule, not stage 1's spec.
+    again = ["--set", "probe.estimator=sigma", *fixed, "--set", "cluster.separation=spread"]
+    code, _, err = run_cli([*args, "--resume", *again], capsys)
+    assert code == 0, err
+    assert "separation: replicates" in (out / "spec.resolved.yaml").read_text()
+    assert "cluster.separation spread" in sigma_account.by_length(out, [shortest])
     with pytest.raises(SystemExit, match="not a u_sigma inference"):
         q = tmp_path / "q"
         assert run_cli(["infer", tiny_hopper, "--out", q, "--workers", "1", "-q"], capsys)[0] == 0
