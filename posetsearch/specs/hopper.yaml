@@ -33,7 +33,9 @@ probe:
   warmup_episodes: 350
   k: 1.5
   score_window: 20
-  max_steps: 200_000
+  # Ours, from the runs (docs/reproducing.md): of 33 Hopper-v5 runs recorded, 32 reached S
+  # by 154,021 steps; one u_sigma run was 6 points short of S at the earlier 200k guard.
+  max_steps: 400_000
 cluster:
   max_clusters: 6
   length: 200
