@@ -82,6 +82,14 @@ def test_validate_warns_when_the_guard_is_one_under_which_shipped_runs_hit_it(ca
         assert "stage-1 runs of Walker2d-v5" not in err, override
     code, out, err = run_cli(["validate", "walker"], capsys)
     assert code == 0 and "stage-1 runs of Walker2d-v5" not in err, err
-    # every Hopper run of the study reached S under the shipped guard: nothing to say
-    code, _, err = run_cli(["validate", "hopper"], capsys)
-    assert code == 0 and "stage-1 runs of" not in err
+    # one recorded Hopper u_sigma run ended at the old 200k guard: that guard is noted, the
+    # shipped one (above it) is not, for either estimator
+    sigma = ["--set", "probe.estimator=sigma"]
+    code, _, err = run_cli(
+        ["validate", "hopper", *sigma, "--set", "probe.max_steps=200000"], capsys
+    )
+    assert code == 0 and "1 of 15 stage-1 runs of Hopper-v5 (u_sigma)" in err
+    for name in ("hopper", "walker", "halfcheetah", "humanoid"):
+        for estimator in ([], sigma):
+            code, _, err = run_cli(["validate", name, *estimator], capsys)
+            assert code == 0 and "stage-1 runs of" not in err, (name, estimator, err)
