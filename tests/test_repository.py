@@ -44,6 +44,30 @@ def test_no_tracked_file_points_outside_the_repository():
     assert not found, "\n".join(found)
 
 
+# a file of the repository named in prose (a shipped spec may be named by its short path,
+# specs/ and its name)
+NAMED_FILE = re.compile(
+    r"(?<![\w/.])((?:posetsearch|tests|benchmarks|docs|specs)/[\w/-]+"
+    r"\.(?:py|md|yaml|json|csv|png))"
+)
+
+
+def test_every_repository_file_the_docs_and_code_name_is_there():
+    """A module moved or renamed leaves no page or comment pointing at its old path."""
+    missing = []
+    for name in _tracked():
+        if not name.endswith((".md", ".py", ".yaml", ".toml")) or name.startswith(
+            "benchmarks/results"  # records say what produced them, at that time
+        ):
+            continue
+        text = (ROOT / name).read_text(encoding="utf-8", errors="ignore")
+        for number, line in enumerate(text.splitlines(), 1):
+            for named in NAMED_FILE.findall(line):
+                if not ((ROOT / named).exists() or (ROOT / "posetsearch" / named).exists()):
+                    missing.append(f"{name}:{number}: {named}")
+    assert not missing, "\n".join(missing)
+
+
 def test_the_method_page_the_code_points_at_is_there():
     text = (ROOT / "docs" / "concepts.md").read_text(encoding="utf-8")
     sections = re.findall(r"^## (\d+)\. ", text, flags=re.M)
