@@ -88,18 +88,30 @@ class PeriodicCheckpoint:
 
     Stage 1 and stage 2 subclass it with what each needs to continue. Put it after the
     callbacks whose state it saves; the trainer calls it before the env resets.
-    ``earlier_wall`` is the run's wall time before a resume (read from the checkpoint it
-    resumed from), so that :meth:`wall_seconds` and a resumed run's summary count all of it.
+    ``earlier_wall`` and ``earlier_train`` are the run's wall and training time before a
+    resume (read from the checkpoint it resumed from), so that :meth:`wall_seconds`,
+    :meth:`train_seconds` and a resumed run's summary count all of it.
     """
 
-    def __init__(self, path: Path, every: int, minutes: float, earlier_wall: float = 0.0) -> None:
+    def __init__(
+        self,
+        path: Path,
+        every: int,
+        minutes: float,
+        earlier_wall: float = 0.0,
+        earlier_train: float = 0.0,
+    ) -> None:
         self.path, self.every, self.seconds = Path(path), int(every), 60.0 * minutes
-        self.earlier_wall = float(earlier_wall)
+        self.earlier_wall, self.earlier_train = float(earlier_wall), float(earlier_train)
         self._last = self._started = time.monotonic()
 
     def wall_seconds(self) -> float:
         """The run's wall time so far, the parts before a resume included."""
         return self.earlier_wall + time.monotonic() - self._started
+
+    def train_seconds(self, trainer: Trainer) -> float:
+        """The run's training time so far, the parts before a resume included."""
+        return self.earlier_train + trainer.train_seconds_so_far()
 
     def extra(self, trainer: Trainer) -> dict:
         return {}

@@ -329,9 +329,14 @@ class StageCheckpointer(PeriodicCheckpoint):
         # the run's wall and training time before a resume (the checkpoint it resumed from),
         # so that a resumed run's summary counts all of its time, not only the last part
         earlier = earlier or {}
-        super().__init__(path, every, minutes, float(earlier.get("wall_seconds", 0.0)))
+        super().__init__(
+            path,
+            every,
+            minutes,
+            float(earlier.get("wall_seconds", 0.0)),
+            float(earlier.get("train_seconds", 0.0)),
+        )
         self.probe, self.rules = probe, rules
-        self.earlier_train = float(earlier.get("train_seconds", 0.0))
 
     def extra(self, trainer: Any) -> dict:
         return {
@@ -340,7 +345,7 @@ class StageCheckpointer(PeriodicCheckpoint):
                 **{name: rule.state_dict() for name, rule in self.rules.items()},
                 "elapsed": {
                     "wall_seconds": self.wall_seconds(),
-                    "train_seconds": self.earlier_train + trainer.train_seconds_so_far(),
+                    "train_seconds": self.train_seconds(trainer),
                 },
             }
         }

@@ -56,7 +56,13 @@ class TrainCheckpointer(PeriodicCheckpoint):
         minutes: float,
         prior: dict[str, Any],
     ) -> None:
-        super().__init__(Path(out_dir) / RESUME_FILE, every, minutes, prior["wall_seconds"])
+        super().__init__(
+            Path(out_dir) / RESUME_FILE,
+            every,
+            minutes,
+            prior["wall_seconds"],
+            prior["train_seconds"],
+        )
         self.out_dir, self.recorder = Path(out_dir), recorder
         self.prior = prior  # what earlier (resumed-from) parts of this run spent
 
@@ -66,7 +72,7 @@ class TrainCheckpointer(PeriodicCheckpoint):
             "train": {
                 "rows": [list(row) for row in self.recorder.rows],
                 "wall_seconds": self.wall_seconds(),
-                "train_seconds": self.prior["train_seconds"] + trainer.train_seconds_so_far(),
+                "train_seconds": self.train_seconds(trainer),
                 "eval_seconds": self.prior["eval_seconds"] + stats.eval_seconds,
                 "evaluations": self.prior["evaluations"] + [list(e) for e in stats.evaluations],
             }
