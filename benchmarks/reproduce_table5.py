@@ -104,7 +104,7 @@ def recorded_rows(record: Path) -> list[dict]:
             for seed in sorted(int(f.parent.name.removeprefix("seed_")) for f in folders):
                 done = record / env / est / f"seed_{seed}" / "structure.json"
                 data = json.loads(done.read_text(encoding="utf-8"))
-                rows.append(row_of(env, est, seed, data, references))
+                rows.append(row_of(env, est, seed, data, references, workers_of(done.parent)))
     calibrate(rows)
     return rows
 
@@ -142,8 +142,31 @@ def run_one(
     return json.loads(done.read_text(encoding="utf-8"))
 
 
-def row_of(env: str, estimator: str, seed: int, data: dict, references: dict) -> dict:
-    """One inference's line of the table."""
+def workers_of(folder: Path) -> int | None:
+    """How many worker processes an inference's stage 1 ran on (its ``provenance.json``);
+    None when unknown (a cluster, or no header)."""
+    try:
+        workers = json.loads((folder / "provenance.json").read_text(encoding="utf-8"))["workers"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return int(workers) if workers else None
+
+
+def stage1_seconds(provenance: dict, workers: int | None) -> float:
+    """Stage 1's wall time: what the inference counted, or, when its runs' own clocks say it
+    took longer, their least possible time on its workers (an inference resumed by a version
+    without ``stage1_clock.json`` counted only its last invocation)."""
+    from posetsearch.running.stage_clock import least_stage_seconds
+
+    counted = float(provenance.get("stage1_wall_seconds", provenance["wall_seconds"]))
+    runs = [float(r["wall_seconds"]) for r in provenance.get("runs", [])]
+    return max(counted, least_stage_seconds(runs, workers))
+
+
+def row_of(
+    env: str, estimator: str, seed: int, data: dict, references: dict, workers: int | None = None
+) -> dict:
+    """One inference's line of the table (``workers``: its stage 1's worker processes)."""
     from posetsearch.inference.confidence import agreement
 
     levels = data["levels"]
@@ -166,9 +189,7 @@ def row_of(env: str, estimator: str, seed: int, data: dict, references: dict) ->
         "runs_reached_S": sum(bool(r.get("reached_target")) for r in runs),
         "runs": len(runs),
         "steps": sum(int(r["steps"]) for r in runs),
-        "wall_seconds": round(
-            float(data["provenance"].get("stage1_wall_seconds", data["provenance"]["wall_seconds"]))
-        ),
+        "wall_seconds": round(stage1_seconds(data["provenance"], workers)),
         "firm": bool(confidence.get("firm", False)),
         "failed_checks": " ".join(failed),
         "confirmed_by_other_seeds": None,
@@ -369,7 +390,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         print(f"recorded the finished runs of {out} into {record}", file=sys.stderr)
                     print("interrupted: run the same command again to resume", file=sys.stderr)
                     return 130
-                rows.append(row_of(env, est, seed, data, references))
+                rows.append(row_of(env, est, seed, data, references, workers_of(out)))
                 print(f"{env} u_{est} seed {seed}: {rows[-1]['levels']}", file=sys.stderr)
     if args.status:
         print("| env | u | seed | state |\n|---|---|---:|---|")

@@ -80,6 +80,46 @@ def test_resume_after_kill_gives_the_same_series_and_structure(tmp_path, capsys)
     s_out = json.loads((out / "structure.json").read_text())
     assert s_ref["levels"] == s_out["levels"]
     assert s_ref["uncertainty"] == s_out["uncertainty"]
+    # stage 1's wall time counts the killed invocation too: on one worker, at least the
+    # runs' own (resume-proof) times, whatever the clock file kept of the killed invocation
+    prov = s_out["provenance"]
+    assert prov["stage1_wall_seconds"] >= sum(r["wall_seconds"] for r in prov["runs"])
+    clock = json.loads((out / "stage1_clock.json").read_text())["wall_seconds"]
+    assert 0 < clock <= prov["stage1_wall_seconds"] + 0.5
+
+
+def test_the_stage_clock_keeps_the_time_of_a_killed_invocation(tmp_path):
+    from posetsearch.running.stage_clock import StageClock
+
+    path = tmp_path / "stage1_clock.json"
+    code = (
+        "import sys, time; from pathlib import Path\n"
+        "from posetsearch.running.stage_clock import StageClock\n"
+        "StageClock(Path(sys.argv[1]), resume=False, every=0.05).__enter__()\n"
+        "time.sleep(120)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code, str(path)])
+    deadline = time.monotonic() + 60
+
+    def written() -> float:
+        try:
+            return json.loads(path.read_text())["wall_seconds"]
+        except (OSError, ValueError):
+            return 0.0
+
+    while written() < 0.5 and time.monotonic() < deadline:
+        assert proc.poll() is None, "the clock's process ended early"
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = written()
+    assert before >= 0.5
+    with StageClock(path, resume=True, every=0.05) as clock:
+        assert clock.seconds() >= before  # a resume adds the killed invocation's time
+    assert written() >= before
+    with StageClock(path, resume=False) as fresh:
+        assert fresh.seconds() < before  # a fresh start does not
+    assert written() < before
 
 
 def test_a_second_process_on_one_folder_is_refused(tmp_path, capsys, tiny_hopper):

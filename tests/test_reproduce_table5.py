@@ -172,3 +172,14 @@ def test_calibration_counts_other_orders_apart_from_the_one_level_fallback(table
     # The one-level seed is itself contradicted by every seed that found an order.
     assert by_seed[13]["contradicted_by_other_seeds"] == 3
     assert by_seed[14]["contradicted_by_other_seeds"] == 2
+
+
+def test_stage1_wall_time_is_at_least_what_the_runs_own_clocks_say(table5):
+    """An inference resumed by a version without the stage clock counted only its last
+    invocation; its runs' summaries kept their time, and the table takes the larger."""
+    prov = {"wall_seconds": 12.0, "stage1_wall_seconds": 10.0}
+    prov["runs"] = [{"wall_seconds": 20.0}, {"wall_seconds": 30.0}]
+    assert table5.stage1_seconds(prov, workers=1) == 50.0
+    assert table5.stage1_seconds(prov, workers=2) == 30.0  # the longest run bounds it
+    assert table5.stage1_seconds({**prov, "stage1_wall_seconds": 70.0}, workers=1) == 70.0
+    assert table5.stage1_seconds({**prov, "runs": []}, workers=None) == 10.0

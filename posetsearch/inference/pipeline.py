@@ -14,6 +14,7 @@ Run folder (``--out``, default ``runs/<spec name>/infer``)::
     traces/run_<i>/series.csv    episode, step, return, u per module (appended live)
     traces/run_<i>/dead_units.csv  per episode, each module's dead units (and sigmas at init)
     traces/run_<i>/summary.json  seed, steps, wall time, IS, S, whether S was reached
+    stage1_clock.json       stage 1's wall time so far, so that a resume counts all of it
 """
 
 from __future__ import annotations
@@ -34,14 +35,15 @@ from posetsearch.inference.inference_result import InferResult
 from posetsearch.planning.planner import Plan, make_plan
 from posetsearch.planning.trainer_plan import network_section
 from posetsearch.probing.stage1 import read_series, stage1_job, stage1_payload, stage1_report
+from posetsearch.running.stage_clock import CLOCK_FILE, StageClock, least_stage_seconds
 from posetsearch.running.summaries import ProbeRunSummary
 from posetsearch.spec import Spec
 from posetsearch.structure import Structure, StructureFile, build_file
 
 
 def _earlier_stage1_seconds(out_dir: Path, resume: bool) -> float:
-    """The stage-1 wall time of the invocations before a resume (a re-clustering of a
-    finished inference keeps the time its stage 1 took)."""
+    """The stage-1 wall time a finished inference's file records, for a re-clustering of
+    one made before ``stage1_clock.json`` existed (the clock file is read first)."""
     path = out_dir / "structure.json"
     if not resume or not path.is_file():
         return 0.0
@@ -107,10 +109,15 @@ def _infer_locked(
     cluster and assess them, assemble the file, write it and the figures."""
     started = time.perf_counter()
     _check_folder(spec, out_dir, resume)
-    executor, threads = _start(spec, plan, out_dir, workers, quiet, argv, resume)
-    t_stage1 = time.perf_counter()
-    runs = _run_stage1(plan, out_dir, executor, threads, resume)
-    stage1_seconds = time.perf_counter() - t_stage1 + _earlier_stage1_seconds(out_dir, resume)
+    executor, threads, workers = _start(spec, plan, out_dir, workers, quiet, argv, resume)
+    earlier = _earlier_stage1_seconds(out_dir, resume)
+    with StageClock(out_dir / CLOCK_FILE, resume, earlier) as clock:
+        runs = _run_stage1(plan, out_dir, executor, threads, resume)
+    # an inference interrupted before the clock file existed kept no time of its own, but
+    # its runs kept theirs
+    stage1_seconds = max(
+        clock.seconds(), least_stage_seconds([r.wall_seconds for r in runs], workers)
+    )
     series = _read_all_series(spec, plan.names, out_dir, runs)
     found = _cluster_and_assess(plan, series, runs)
     file = _assemble_file(spec, plan, argv, runs, found, started, stage1_seconds)
@@ -143,9 +150,10 @@ def _start(
     quiet: bool,
     argv: Sequence[str] | None,
     resume: bool,
-) -> tuple[Any, int]:
-    """The executor for stage 1's runs and each run's threads; says where it writes and
-    records the run's header (spec, provenance) on a fresh start."""
+) -> tuple[Any, int, int | None]:
+    """The executor for stage 1's runs, each run's threads and the number of worker
+    processes on this machine (None on a cluster); says where it writes and records the
+    run's header (spec, provenance) on a fresh start."""
     from posetsearch.running.executors import executor_kind, make_executor
     from posetsearch.running.provenance import write_run_header
 
@@ -181,7 +189,7 @@ def _start(
         spec.device,
         where=f"--out {out_dir}",
     )
-    return executor, threads
+    return executor, threads, workers if kind.on_this_machine else None
 
 
 def _read_all_series(
