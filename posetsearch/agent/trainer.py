@@ -90,7 +90,9 @@ class PeriodicCheckpoint:
     callbacks whose state it saves; the trainer calls it before the env resets.
     ``earlier_wall`` and ``earlier_train`` are the run's wall and training time before a
     resume (read from the checkpoint it resumed from), so that :meth:`wall_seconds`,
-    :meth:`train_seconds` and a resumed run's summary count all of it.
+    :meth:`train_seconds` and a resumed run's summary count all of it. ``started`` (a
+    ``time.monotonic()`` reading) is when this part of the run began, if before the callback
+    was made (building the trainer is part of the run's time).
     """
 
     def __init__(
@@ -100,10 +102,12 @@ class PeriodicCheckpoint:
         minutes: float,
         earlier_wall: float = 0.0,
         earlier_train: float = 0.0,
+        started: float | None = None,
     ) -> None:
         self.path, self.every, self.seconds = Path(path), int(every), 60.0 * minutes
         self.earlier_wall, self.earlier_train = float(earlier_wall), float(earlier_train)
-        self._last = self._started = time.monotonic()
+        self._last = time.monotonic()
+        self._started = self._last if started is None else float(started)
 
     def wall_seconds(self) -> float:
         """The run's wall time so far, the parts before a resume included."""

@@ -55,6 +55,7 @@ class TrainCheckpointer(PeriodicCheckpoint):
         every: int,
         minutes: float,
         prior: dict[str, Any],
+        started: float | None = None,
     ) -> None:
         super().__init__(
             Path(out_dir) / RESUME_FILE,
@@ -62,6 +63,7 @@ class TrainCheckpointer(PeriodicCheckpoint):
             minutes,
             prior["wall_seconds"],
             prior["train_seconds"],
+            started,
         )
         self.out_dir, self.recorder = Path(out_dir), recorder
         self.prior = prior  # what earlier (resumed-from) parts of this run spent
@@ -132,14 +134,14 @@ def train_run(
     out_dir = Path(out_dir)
     if resume and (out_dir / "summary.json").exists():
         return TrainSummary.read(out_dir / "summary.json")
-    started = time.perf_counter()
+    started = time.monotonic()  # the clock of resume.pt's wall time and of the summary's
     trainer = Trainer(
         plan_trainer(spec, modules, structure, seed, threads=threads or spec.train.threads)
     )
     recorder = CurveRecorder()
     prior, resumed_from = _resume_training(trainer, recorder, out_dir, resume)
     saver = TrainCheckpointer(
-        out_dir, recorder, spec.train.eval_every, spec.train.checkpoint_minutes, prior
+        out_dir, recorder, spec.train.eval_every, spec.train.checkpoint_minutes, prior, started
     )
     earlier = [e[2] for e in prior["evaluations"]]
     best = BestCheckpoint(out_dir, max(earlier) if earlier else None)
@@ -167,7 +169,7 @@ def train_run(
     trainer.save_checkpoint(out_dir / LAST_FILE)
     atomic_write_csv(out_dir / "curve.csv", CURVE_HEADER, recorder.rows)
     summary = _train_summary(
-        spec, trainer, structure, seed, stats, prior, final, resumed_from, started
+        spec, trainer, structure, seed, stats, prior, final, resumed_from, saver.wall_seconds()
     )
     atomic_write_json(out_dir / "summary.json", summary.to_json())
     # a finished run is never resumed: its replay copy only costs disk
@@ -212,7 +214,7 @@ def _train_summary(
     prior: dict[str, Any],
     final: float,
     resumed_from: int | None,
-    started: float,
+    wall_seconds: float,
 ) -> TrainSummary:
     """The run's ``summary.json``: this run's figures joined to those before a resume."""
     evaluations = [tuple(e) for e in prior["evaluations"]] + stats.evaluations
@@ -221,7 +223,7 @@ def _train_summary(
     summary = TrainSummary(
         steps=stats.steps,
         episodes=stats.episodes,
-        wall_seconds=round(prior["wall_seconds"] + time.perf_counter() - started, 3),
+        wall_seconds=round(wall_seconds, 3),
         train_seconds=round(train_seconds, 3),
         eval_seconds=round(prior["eval_seconds"] + stats.eval_seconds, 3),
         steps_per_second=round(stats.steps / train_seconds, 2) if train_seconds else 0.0,
