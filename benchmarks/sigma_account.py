@@ -33,11 +33,9 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import yaml
@@ -154,29 +152,14 @@ def account(folder: Path, window: tuple[float, float]) -> str:
     return "\n".join(lines)
 
 
-def _clustering_spec(folder: Path, sets: Sequence[str]) -> Any:
-    """The spec the folder's structure was clustered under, with ``sets`` applied: after a
-    re-clustering that is ``structure.json``'s ``provenance.resolved_spec``, while
-    ``spec.resolved.yaml`` keeps stage 1's; a folder with no structure has only the latter."""
-    from posetsearch.spec import load_spec
-    from posetsearch.spec.loading import apply_override, validate_spec_data
-
-    structure = folder / "structure.json"
-    if not structure.exists():
-        return load_spec(folder / "spec.resolved.yaml", list(sets))
-    raw = json.loads(structure.read_text(encoding="utf-8"))["provenance"]["resolved_spec"]
-    for override in sets:
-        apply_override(raw, override)
-    return validate_spec_data(raw, source=str(structure))
-
-
 def by_length(folder: Path, lengths: list[int], sets: Sequence[str] = ()) -> str:
     """The structure inferred from the first L episodes of every run, for each L, as Markdown
     (``sets``: spec overrides for the clustering, e.g. ``cluster.separation=replicates``)."""
     from posetsearch.clustering.cluster import infer_from_runs
     from posetsearch.probing.stage1 import read_series
+    from posetsearch.running.records import clustered_spec
 
-    spec = _clustering_spec(folder, sets)
+    spec = clustered_spec(folder, sets)
     runs = sorted((folder / "traces").glob("run_*"))
     with (runs[0] / "series.csv").open(encoding="utf-8", newline="") as fh:
         names = next(csv.reader(fh))[3:]  # episode, step, return, u per module

@@ -12,9 +12,11 @@ training run is read back from its ``summary.json`` and ``curve.csv``.
 
 from __future__ import annotations
 
+import json
 import shutil
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 INFERENCE_RECORD = (
     "structure.json",
@@ -78,3 +80,20 @@ def restore_inference(records: Path, folder: Path) -> int:
     """Seed an inference folder from its record (a new machine, a fresh clone): ``infer
     --resume`` then clusters it again without a new stage 1."""
     return copy_missing((records / rel, folder / rel) for rel in inference_files(records))
+
+
+def clustered_spec(folder: Path, sets: Sequence[str] = ()) -> Any:
+    """The spec an inference folder's (or record's) structure was clustered under, with the
+    overrides ``sets`` applied: after a re-clustering that is ``structure.json``'s
+    ``provenance.resolved_spec``, while ``spec.resolved.yaml`` keeps stage 1's; a folder
+    with no structure yet has only the latter."""
+    from posetsearch.spec import load_spec
+    from posetsearch.spec.loading import apply_override, validate_spec_data
+
+    structure = Path(folder) / "structure.json"
+    if not structure.exists():
+        return load_spec(Path(folder) / "spec.resolved.yaml", list(sets))
+    raw = json.loads(structure.read_text(encoding="utf-8"))["provenance"]["resolved_spec"]
+    for override in sets:
+        apply_override(raw, override)
+    return validate_spec_data(raw, source=str(structure))

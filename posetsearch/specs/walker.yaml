@@ -33,8 +33,8 @@ probe:
   warmup_episodes: 350
   k: 1.5
   score_window: 20
-  # Ours, from the runs (docs/reproducing.md): five runs reached S at 63,919-307,011 steps;
-  # the earlier 200k guard ended 12 of 15 runs before S. 500k leaves 1.6x over the slowest.
+  # Ours, from the runs (docs/reproducing.md): the earlier 200k guard ended 12 of 15 u_q runs
+  # before S; under 500k every recorded run reached S, at 63,919-488,228 steps.
   max_steps: 500_000
 cluster:
   max_clusters: 6
