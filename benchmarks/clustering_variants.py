@@ -3,7 +3,7 @@ clustered again under other ``cluster`` settings, from their series alone.
 
     python benchmarks/clustering_variants.py benchmarks/results/table5/Walker2d-v5/q/seed_* \\
         --variant "cluster.episodes=[0.17,0.83]" --variant "cluster.smooth=20" \\
-        --out benchmarks/results/walker_q_clustering_variants.md
+        --out benchmarks/results/clustering_variants_walker_q.md
 
 Each folder (an ``infer`` output or its record) is clustered as it was recorded (the spec in
 its ``structure.json``) and then once per ``--variant`` (spec overrides, several separated by

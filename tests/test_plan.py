@@ -74,9 +74,12 @@ def test_validate_warns_when_the_guard_is_one_under_which_shipped_runs_hit_it(ca
     code, _, err = run_cli(["validate", "walker", "--set", "probe.max_steps=200000"], capsys)
     assert code == 0 and "12 of 15 stage-1 runs of Walker2d-v5 (u_q)" in err
     assert "raise probe.max_steps" in err
+    # under 500k the records' u_q seed 15 had a run still short of S: 500k is noted too
+    code, _, err = run_cli(["validate", "walker", "--set", "probe.max_steps=500000"], capsys)
+    assert code == 0 and "1 of 11 stage-1 runs of Walker2d-v5 (u_q)" in err
     # the shipped guard, a higher one, or another stop rule than the study's, is not what the
     # study measured (the runs under the 1M guard all reached S: nothing to say either)
-    for override in ("probe.max_steps=400000", "probe.max_steps=1000000", "probe.stop=settled"):
+    for override in ("probe.max_steps=600000", "probe.max_steps=1000000", "probe.stop=settled"):
         code, out, err = run_cli(["validate", "walker", "--set", override], capsys)
         assert code == 0 and out.startswith("ok:"), err
         assert "stage-1 runs of Walker2d-v5" not in err, override

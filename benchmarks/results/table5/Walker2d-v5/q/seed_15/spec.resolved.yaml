@@ -71,7 +71,7 @@ probe:
   warmup_episodes: 350
   k: 1.5
   score_window: 20
-  max_steps: 500000
+  max_steps: 1000000
   stop: score
   episodes: null
   settle_episodes: 100
