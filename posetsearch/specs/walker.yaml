@@ -34,8 +34,8 @@ probe:
   k: 1.5
   score_window: 20
   # Ours, from the runs (docs/reproducing.md): the earlier 200k guard ended 12 of 15 u_q runs
-  # before S; under 500k, 14 runs reached S at 63,919-488,228 steps and one was still short
-  # of S at 472,561. 1M leaves 2x over the slowest run that reached S under 500k.
+  # before S; under 500k, 14 runs reached S at 63,919-488,228 steps and one would have ended
+  # at the guard: it went on under 1M and reached S at 514,437. 1M leaves 1.9x over it.
   max_steps: 1_000_000
 cluster:
   max_clusters: 6
