@@ -21,6 +21,7 @@ import argparse
 import csv
 import sys
 from collections.abc import Sequence
+from datetime import UTC, datetime
 from pathlib import Path
 
 RECORDED = "as recorded"
@@ -73,7 +74,8 @@ def _same(levels: Sequence[Sequence[str]], other: Sequence[Sequence[str]]) -> bo
 def markdown(rows: Sequence[dict], command: str) -> str:
     """The per-folder lines and the count per variant."""
     lines = [
-        f"Made by `{command}`.",
+        f"Made by `{command}` on {datetime.now(UTC):%Y-%m-%d} (clustering only: no stage 1, "
+        "so the machine does not change the answers).",
         "",
         "| inference | seed | clustering | levels (top first) | paper answer | paper top |",
         "|---|---:|---|---|---|---|",
