@@ -74,8 +74,7 @@ def _same(levels: Sequence[Sequence[str]], other: Sequence[Sequence[str]]) -> bo
 def markdown(rows: Sequence[dict], command: str) -> str:
     """The per-folder lines and the count per variant."""
     lines = [
-        f"Made by `{command}` on {datetime.now(UTC):%Y-%m-%d} (clustering only: no stage 1, "
-        "so the machine does not change the answers).",
+        f"Made by `{command}` on {datetime.now(UTC):%Y-%m-%d} (clustering only, no stage 1).",
         "",
         "| inference | seed | clustering | levels (top first) | paper answer | paper top |",
         "|---|---:|---|---|---|---|",
