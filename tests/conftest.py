@@ -21,6 +21,19 @@ from posetsearch.cli import main
 torch.set_num_threads(1)
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_benchmark(name: str):
+    """A script of ``benchmarks/`` (not a package) imported by its path, to test its functions."""
+    import importlib.util
+
+    path = ROOT / "benchmarks" / f"{name}.py"
+    module_spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(module)
+    return module
+
+
 SPECS = ROOT / "specs"
 
 TOY_SPEC = """

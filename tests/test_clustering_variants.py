@@ -3,21 +3,15 @@ cluster settings, from their series alone."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 
 import pytest
-from conftest import ROOT, run_cli
-
-SCRIPT = ROOT / "benchmarks" / "clustering_variants.py"
+from conftest import load_benchmark, run_cli
 
 
 @pytest.fixture(scope="module")
 def variants():
-    spec = importlib.util.spec_from_file_location("clustering_variants", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("clustering_variants")
 
 
 def test_the_recorded_clustering_is_what_infer_wrote_and_a_variant_is_applied(

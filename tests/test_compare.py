@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import ROOT, TINY_HOPPER, run_cli, run_cli_once, write_spec
+from conftest import TINY_HOPPER, load_benchmark, run_cli, run_cli_once, write_spec
 
 from posetsearch.envs.sailing import SailingEnv
 
@@ -83,12 +83,7 @@ def test_the_report_gives_intervals_and_the_paired_difference_to_parallel(compar
 
 
 def test_figure8_renders_its_tables_and_figure_from_a_compare_folder(compared, tmp_path):
-    import importlib.util
-
-    path = ROOT / "benchmarks" / "reproduce_figure8.py"
-    spec = importlib.util.spec_from_file_location("reproduce_figure8", path)
-    figure8 = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(figure8)
+    figure8 = load_benchmark("reproduce_figure8")
     assert figure8.main(["--render", "--out", str(compared.out.parent)]) == 0
     text = (compared.out.parent / "figure8.md").read_text()
     assert "## Hopper-v5" in text and "| parallel | 2 |" in text and "sequential" in text
@@ -250,13 +245,9 @@ def test_compare_starts_from_an_inference_already_in_its_infer_folder(tmp_path, 
 def test_figure8_continues_on_a_new_machine_from_its_records(tmp_path):
     """The records folder alone (a fresh clone): finished runs are read back, not trained
     again, and a record that holds only the inference trains without inferring again."""
-    import importlib.util
     import shutil
 
-    path = ROOT / "benchmarks" / "reproduce_figure8.py"
-    module_spec = importlib.util.spec_from_file_location("reproduce_figure8", path)
-    figure8 = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(figure8)
+    figure8 = load_benchmark("reproduce_figure8")
     spec = write_spec(tmp_path, TINY_HOPPER, "tiny.yaml")
     records = tmp_path / "records"
     study = ["--spec", str(spec), "--steps", "300", "--seeds", "2", "--workers", "1", "-q"]

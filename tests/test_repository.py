@@ -6,7 +6,7 @@ from __future__ import annotations
 import re
 import subprocess
 
-from conftest import ROOT
+from conftest import ROOT, load_benchmark
 
 # built from parts, so that this file does not name what it looks for
 OUTSIDE = re.compile(
@@ -124,13 +124,7 @@ def test_the_measured_blocks_are_those_the_records_give():
     """README.md, the reproduction and performance pages show what the tracked records in
     benchmarks/results/ say (``python benchmarks/update_docs.py`` fills them): a figure
     typed by hand, or a record added without updating the pages, fails here."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(
-        "update_docs", ROOT / "benchmarks" / "update_docs.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_benchmark("update_docs")
     stale = [
         str(path.relative_to(ROOT))
         for path, text in module.rendered().items()

@@ -4,7 +4,6 @@ records on a fresh machine, lists what is left, and keeps one table over every r
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import os
 import shutil
@@ -14,7 +13,7 @@ import sys
 import time
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, load_benchmark
 
 # The shipped Hopper spec made tiny: the study itself, with the paper specs, is hours.
 TINY = [
@@ -34,11 +33,7 @@ TINY = [
 
 @pytest.fixture(scope="module")
 def table5():
-    path = ROOT / "benchmarks" / "reproduce_table5.py"
-    module_spec = importlib.util.spec_from_file_location("reproduce_table5", path)
-    module = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(module)
-    return module
+    return load_benchmark("reproduce_table5")
 
 
 def _rows(path):

@@ -4,22 +4,16 @@ the diffusion it sets the levels beside."""
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 
 import numpy as np
 import pytest
-from conftest import ROOT, run_cli
-
-SPEC = ROOT / "benchmarks" / "sigma_account.py"
+from conftest import load_benchmark, run_cli
 
 
 @pytest.fixture(scope="module")
 def sigma_account():
-    spec = importlib.util.spec_from_file_location("sigma_account", SPEC)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("sigma_account")
 
 
 def test_adam_on_pure_noise_spreads_equal_parameters_by_lr_sqrt_updates(sigma_account):

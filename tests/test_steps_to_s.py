@@ -3,11 +3,10 @@ which the run itself stopped, and the IS and S it recorded."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 
 import pytest
-from conftest import ROOT, run_cli, write_spec
+from conftest import load_benchmark, run_cli, write_spec
 
 SPEC = """
 name: reach
@@ -20,10 +19,7 @@ cluster: {smooth: 3, length: 20}
 
 
 def test_replaying_a_runs_series_gives_where_the_stop_rule_ended_it(tmp_path, capsys):
-    path = ROOT / "benchmarks" / "steps_to_s.py"
-    module_spec = importlib.util.spec_from_file_location("steps_to_s", path)
-    steps_to_s = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(steps_to_s)
+    steps_to_s = load_benchmark("steps_to_s")
     out = tmp_path / "inf"
     code, _, err = run_cli(["infer", write_spec(tmp_path, SPEC), "--out", out, "-q"], capsys)
     assert code == 0, err
