@@ -31,10 +31,6 @@ def _levels(names: Sequence[str], levels: Sequence[Sequence[int]]) -> list[list[
     return [[names[i] for i in level] for level in levels]
 
 
-def describe(levels: Sequence[Sequence[str]]) -> str:
-    return " > ".join("{" + ", ".join(level) + "}" for level in levels)
-
-
 def variants_of(folder: Path, variants: Sequence[Sequence[str]]) -> list[dict]:
     """One row per variant (the recorded clustering first) for one inference folder."""
     from posetsearch.clustering.cluster import infer_from_runs
@@ -73,6 +69,8 @@ def _same(levels: Sequence[Sequence[str]], other: Sequence[Sequence[str]]) -> bo
 
 def markdown(rows: Sequence[dict], command: str) -> str:
     """The per-folder lines and the count per variant."""
+    from posetsearch.structure import from_levels
+
     lines = [
         f"Made by `{command}` on {datetime.now(UTC):%Y-%m-%d} (clustering only, no stage 1).",
         "",
@@ -81,8 +79,9 @@ def markdown(rows: Sequence[dict], command: str) -> str:
     ]
     yes = {True: "yes", False: "no"}
     for r in rows:
+        levels = from_levels(r["levels"]).describe()
         lines.append(
-            f"| {r['folder']} | {r['seed']} | {r['variant']} | {describe(r['levels'])} | "
+            f"| {r['folder']} | {r['seed']} | {r['variant']} | {levels} | "
             f"{yes[r['paper']]} | {yes[r['paper_top']]} |"
         )
     lines += ["", "| clustering | paper answer | paper top |", "|---|---:|---:|"]

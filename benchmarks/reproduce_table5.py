@@ -110,7 +110,10 @@ def recorded_rows(record: Path) -> list[dict]:
 
 
 def describe(levels: Sequence[Sequence[str]]) -> str:
-    return " > ".join("{" + ", ".join(level) + "}" for level in levels)
+    """Levels as the CLI prints a structure: ``{a, b} > {c}``."""
+    from posetsearch.structure import from_levels
+
+    return from_levels(levels).describe()
 
 
 def run_one(
