@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -12,6 +13,7 @@ from posetsearch.agent.network import BranchingQNetwork
 from posetsearch.probing.probes import (
     EpisodesStopRule,
     ScoreStopRule,
+    StageCheckpointer,
     UncertaintyProbe,
     q_spread_MK,
     sigma_spread,
@@ -81,6 +83,15 @@ def test_episodes_stop_rule_stops_at_its_count():
     rule = EpisodesStopRule(3)
     stops = [rule.on_episode_end(None, SimpleNamespace(episode=i, ret=0.0)) for i in (1, 2, 3)]
     assert stops == [False, False, True] and rule.reached
+
+
+def test_a_stage1_runs_clock_counts_from_when_the_run_began_and_before_a_resume(tmp_path):
+    # the run starts before its trainer is built; a resume adds the checkpoint's time
+    began = time.monotonic() - 5.0
+    saver = StageCheckpointer(
+        tmp_path / "checkpoint.pt", None, {}, 10, 5.0, {"wall_seconds": 7.0}, started=began
+    )
+    assert 12.0 <= saver.wall_seconds() < 13.0
 
 
 def test_probe_appends_every_episode_to_disk_as_it_goes(tmp_path):

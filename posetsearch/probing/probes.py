@@ -325,6 +325,7 @@ class StageCheckpointer(PeriodicCheckpoint):
         every: int,
         minutes: float,
         earlier: dict | None = None,
+        started: float | None = None,
     ) -> None:
         # the run's wall and training time before a resume (the checkpoint it resumed from),
         # so that a resumed run's summary counts all of its time, not only the last part
@@ -335,6 +336,7 @@ class StageCheckpointer(PeriodicCheckpoint):
             minutes,
             float(earlier.get("wall_seconds", 0.0)),
             float(earlier.get("train_seconds", 0.0)),
+            started,
         )
         self.probe, self.rules = probe, rules
 

@@ -8,6 +8,7 @@ stop rule attached, its series streamed to ``traces/run_<i>/`` (docs/concepts.md
 from __future__ import annotations
 
 import csv
+import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -45,6 +46,7 @@ def probe_run(
     from posetsearch.planning.trainer_plan import plan_trainer
     from posetsearch.running.runs import atomic_write_json
 
+    started = time.monotonic()  # building the trainer is part of the run's time
     names = [m.name for m in modules]
     run_dir = Path(out_dir) / "traces" / f"run_{job.run}"
     summary_path = run_dir / "summary.json"
@@ -57,7 +59,7 @@ def probe_run(
         )
     )
     state, notes = _restore(trainer, run_dir / "checkpoint.pt", resume)
-    attached = _Stage1Callbacks.attach(spec, names, job, stop, run_dir, trainer, state)
+    attached = _Stage1Callbacks.attach(spec, names, job, stop, run_dir, trainer, state, started)
     loggers = tensorboard_callbacks(spec, run_dir, names, attached.probe)
     try:
         stats = trainer.run(
@@ -136,6 +138,7 @@ class _Stage1Callbacks:
         run_dir: Path,
         trainer: Any,
         state: dict | None,
+        started: float | None = None,
     ) -> _Stage1Callbacks:
         from posetsearch.probing.dead_units import DeadUnitProbe
         from posetsearch.probing.probes import (
@@ -186,6 +189,7 @@ class _Stage1Callbacks:
             p.checkpoint_every,
             p.checkpoint_minutes,
             earlier=state["stage1"].get("elapsed") if state else None,
+            started=started,
         )
         return cls(probe, dead, rules, saver)
 
