@@ -74,10 +74,19 @@ def planned_seeds(env: str, estimator: str, seeds: Sequence[int] | None) -> Sequ
     return PLAN_SEEDS.get((env, estimator), SEEDS)
 
 
-def state_of(out: Path, record: Path | None) -> str:
+def recorded_runs(folder: Path) -> int:
+    """How many runs the finished inference in ``folder`` (or its record) was clustered from."""
+    data = json.loads((folder / "structure.json").read_text(encoding="utf-8"))
+    return int(data["stage1"]["runs"])
+
+
+def state_of(out: Path, record: Path | None, runs: int) -> str:
     """Where one planned inference stands: kept in the records, finished or interrupted in
-    the study folder, or not begun."""
+    the study folder, or not begun. ``runs`` is the spec's ``probe.runs``: a finished
+    inference of fewer runs resumes, keeping them."""
     if record is not None and (record / "structure.json").exists():
+        if recorded_runs(record) < runs:
+            return f"recorded with {recorded_runs(record)} runs of {runs} (resumes)"
         return "recorded"
     if record is not None and (record / "spec.resolved.yaml").exists():
         runs = len(list(record.glob("traces/run_*/summary.json")))
@@ -126,6 +135,7 @@ def run_one(
     quiet: bool,
     recluster: bool,
     record: Path | None = None,
+    table_only: bool = False,
 ) -> dict:
     """One inference, or the one already in ``out`` (restored there from its record);
     returns its structure file, after recording it into ``record``. With ``recluster`` a
@@ -136,12 +146,15 @@ def run_one(
     from posetsearch.spec import load_spec
 
     done = out / "structure.json"
-    if recluster or not done.exists():
-        spec = load_spec(spec_path, [f"probe.estimator={estimator}", f"seed={seed}", *sets])
+    spec = load_spec(spec_path, [f"probe.estimator={estimator}", f"seed={seed}", *sets])
+    # a spec that asks for more runs than were clustered: infer --resume keeps those and
+    # adds the rest (run i's seed depends only on the spec's seed and i)
+    grow = not table_only and done.exists() and recorded_runs(out) < spec.probe.runs
+    if recluster or grow or not done.exists():
         resume = (out / "traces").exists()
         infer(spec, out=out, workers=workers, quiet=quiet, argv=sys.argv, resume=resume)
     if record is not None:
-        record_inference(out, record, reassessed=recluster)
+        record_inference(out, record, reassessed=recluster or grow)
     return json.loads(done.read_text(encoding="utf-8"))
 
 
@@ -353,12 +366,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     for env in args.envs:
         spec_path = ROOT / "specs" / SPECS[env]
         references = load_spec(spec_path).reference_structures
+        try:
+            runs = load_spec(spec_path, list(args.sets)).probe.runs
+        except PosetsearchError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
         for est in args.estimators:
             for seed in planned_seeds(env, est, args.seeds):
                 out = args.out / env / est / f"seed_{seed}"
                 record = None if args.no_record else args.record / env / est / f"seed_{seed}"
                 if args.status:
-                    states.append((env, est, seed, state_of(out, record)))
+                    states.append((env, est, seed, state_of(out, record, runs)))
                     continue
                 if record is not None and (record / "spec.resolved.yaml").exists():
                     # Finished, or partial (its spec and finished runs): infer --resume
@@ -379,6 +397,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         args.quiet,
                         args.recluster and (out / "structure.json").exists(),
                         record,
+                        args.table_only,
                     )
                 except PosetsearchError as exc:
                     print(f"error: {exc}", file=sys.stderr)

@@ -217,6 +217,34 @@ def test_resume_orders_a_finished_sigma_inference_the_other_way(tmp_path, capsys
     assert second["levels"] == first["levels"][::-1]  # the same clusters, the other way up
 
 
+def test_resume_with_more_runs_keeps_the_finished_ones_and_equals_a_fresh_inference(
+    tmp_path, capsys, tiny_hopper
+):
+    """probe.runs may grow on --resume: the runs made are the first runs of the larger
+    inference (each run's seed depends on the spec's seed and its index alone), so only
+    the new runs are made, and the result is what the larger inference gives from scratch."""
+    grown, fresh = tmp_path / "grown", tmp_path / "fresh"
+    base = ["infer", tiny_hopper, "--workers", "1", "-q"]
+    code, _, err = run_cli([*base, "--out", grown], capsys)
+    assert code == 0, err
+    made = {r: (grown / f"traces/run_{r}/series.csv").read_text() for r in (0, 1)}
+    code, _, err = run_cli([*base, "--out", grown, "--resume", "--set", "probe.runs=3"], capsys)
+    assert code == 0, err
+    assert {r: (grown / f"traces/run_{r}/series.csv").read_text() for r in (0, 1)} == made
+    data = json.loads((grown / "structure.json").read_text())
+    assert data["stage1"]["runs"] == 3
+    assert load_spec(grown / "spec.resolved.yaml").probe.runs == 3  # a later resume sees 3
+    code, _, err = run_cli([*base, "--out", fresh, "--set", "probe.runs=3"], capsys)
+    assert code == 0, err
+    for r in (0, 1, 2):
+        name = f"traces/run_{r}/series.csv"
+        assert (grown / name).read_text() == (fresh / name).read_text()
+    assert json.loads((fresh / "structure.json").read_text())["levels"] == data["levels"]
+    # fewer runs than the folder holds is refused, naming the field
+    code, _, err = run_cli([*base, "--out", grown, "--resume", "--set", "probe.runs=2"], capsys)
+    assert code == 2 and "probe.runs" in err and "only grow" in err
+
+
 def test_validate_notes_a_warm_up_that_may_not_fit_the_step_guard(tmp_path, capsys):
     path = write_spec(tmp_path, "env: {id: Hopper-v5}\nprobe: {warmup_episodes: 350}\n")
     code, _, err = run_cli(["validate", path, "--set", "probe.max_steps=200000"], capsys)

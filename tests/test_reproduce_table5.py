@@ -68,10 +68,23 @@ def test_the_study_records_resumes_from_its_records_and_tables_every_record(
     assert "Every inference recorded in" in (record / "table5.md").read_text()
     capsys.readouterr()
 
-    assert table5.main([*common, "--seeds", "1", "2", "3", "--status"]) == 0
+    assert table5.main([*common, *sets, "--seeds", "1", "2", "3", "--status"]) == 0
     out = capsys.readouterr().out
     assert "| Hopper-v5 | q | 1 | recorded |" in out and "| Hopper-v5 | q | 3 | to run |" in out
     assert "2 of 3 planned inferences recorded" in out
+
+    # A spec that asks for more runs: the recorded inference resumes, keeps its two runs
+    # and adds the third, and the record holds all three.
+    more = [*sets, "--set", "probe.runs=3"]
+    assert table5.main([*common, *more, "--seeds", "1", "--status"]) == 0
+    assert "| 1 | recorded with 2 runs of 3 (resumes) |" in capsys.readouterr().out
+    series = (kept / "traces" / "run_0" / "series.csv").read_bytes()
+    grown = [*common, *more, "--workers", "1", "--out", str(tmp_path / "more"), "--seeds", "1"]
+    assert table5.main(grown) == 0
+    assert json.loads((kept / "structure.json").read_text())["stage1"]["runs"] == 3
+    assert (kept / "traces" / "run_2" / "summary.json").exists()
+    assert (kept / "traces" / "run_0" / "series.csv").read_bytes() == series
+    assert "runs: 3" in (kept / "spec.resolved.yaml").read_text()
 
 
 def test_the_plan_runs_five_seeds_a_row_and_fewer_on_humanoid(table5, tmp_path, capsys):

@@ -137,9 +137,29 @@ def _check_folder(spec: Spec, out_dir: Path, resume: bool) -> None:
     if spec.probe.stop != "settled":
         # which end of u_sigma goes on top is read only when the levels are ordered
         free |= {"cluster", "probe.sigma_orientation"}
-    check_resumable(
-        spec, out_dir, resume, started=has_runs, what="inference", may_differ=frozenset(free)
+    saved = check_resumable(
+        spec,
+        out_dir,
+        resume,
+        started=has_runs,
+        what="inference",
+        may_differ=frozenset(free),
+        may_grow=frozenset({"probe.runs"}),
     )
+    if saved is not None and saved.probe.runs < spec.probe.runs:
+        _grow_runs(saved, spec.probe.runs, out_dir)
+
+
+def _grow_runs(saved: Spec, runs: int, out_dir: Path) -> None:
+    """A resume that asks for more runs keeps the finished ones: run ``i``'s seed depends
+    only on the spec's seed and ``i`` (:func:`posetsearch.planning.planner.derive_seeds`), so
+    they are the first runs of the larger inference. The folder's spec says how many it now
+    holds, so that a later resume compares with that."""
+    from posetsearch.running.runs import atomic_write_text
+    from posetsearch.spec import spec_to_yaml
+
+    grown = saved.model_copy(update={"probe": saved.probe.model_copy(update={"runs": runs})})
+    atomic_write_text(out_dir / "spec.resolved.yaml", spec_to_yaml(grown))
 
 
 def _start(

@@ -70,6 +70,10 @@ def record_inference(folder: Path, records: Path, reassessed: bool = False) -> i
     folder, records = Path(folder), Path(records)
     files = [rel for rel in inference_files(folder) if _settled(folder, rel)]
     copied = copy_missing((folder / rel, records / rel) for rel in files)
+    # the resolved spec changes only when a resume adds runs (probe.runs grows)
+    spec, kept = folder / "spec.resolved.yaml", records / "spec.resolved.yaml"
+    if spec.is_file() and kept.is_file() and spec.read_bytes() != kept.read_bytes():
+        copied += copy_missing([(spec, kept)], replace=True)
     if reassessed:
         top = [rel for rel in files if len(rel.parts) == 1 and (records / rel).exists()]
         copied += copy_missing(((folder / rel, records / rel) for rel in top), replace=True)

@@ -127,11 +127,14 @@ def check_resumable(
     started: bool,
     what: str,
     may_differ: frozenset[str] = frozenset(),
-) -> None:
+    may_grow: frozenset[str] = frozenset(),
+) -> Spec | None:
     """Refuse to overwrite an earlier run (``started``), or to resume one made from another
     spec; ``what`` names the kind of run in the messages. ``may_differ`` names the top-level
     spec sections (or ``section.field``) the resumed work does not depend on (an inference's
-    clustering, say)."""
+    clustering, say); ``may_grow`` the ``section.field`` numbers that may rise on a resume
+    (an inference's ``probe.runs``: the runs it has are the first runs of the larger one).
+    Returns the saved spec when resuming, else None."""
     saved = out_dir / "spec.resolved.yaml"
     if not resume:
         if started:
@@ -139,7 +142,7 @@ def check_resumable(
                 f"holds an earlier {what}; pass --resume to continue it, or choose another --out",
                 where=f"--out {out_dir}",
             )
-        return
+        return None
     if not saved.exists():
         raise RunFolderError(
             "nothing to resume here (no spec.resolved.yaml)", where=f"--out {out_dir}"
@@ -154,8 +157,20 @@ def check_resumable(
             f"{what}",
             where=f"--resume {out_dir}",
         ) from None
+    saved_spec = before
     before = before.model_dump(mode="json")
     now = spec.model_dump(mode="json")
+    for path in may_grow:
+        section, field = path.split(".", 1)
+        was, asked = before[section][field], now[section][field]
+        if asked < was:
+            raise RunFolderError(
+                f"{path} is {asked}, fewer than the {was} this {what} started with; it may "
+                "only grow on a resume (or start a new --out)",
+                where=f"--resume {out_dir}",
+            )
+        before[section].pop(field)
+        now[section].pop(field)
     free = may_differ | {"log", "executor", "ray_address"}  # where or how logged: same result
     for path in (f for f in free if "." in f):  # a field of a section ("probe.x")
         section, field = path.split(".", 1)
@@ -171,6 +186,7 @@ def check_resumable(
             "resume with the same spec and overrides",
             where=f"--resume {out_dir}",
         )
+    return saved_spec
 
 
 def remove_temporaries(folder: Path) -> None:
