@@ -30,7 +30,7 @@ train:
 probe:
   estimator: q
   runs: 3
-  warmup_episodes: 350
+  warmup_episodes: 650         # ours: IS after epsilon's fall to 0.1 (docs/how-it-works.md); the paper's 350 games end near step 8k here
   k: 1.5
   score_window: 20
   max_steps: 1_000_000

@@ -68,7 +68,7 @@ probe:
   sigma_statistic: layers
   sigma_orientation: highest-on-top
   runs: 3
-  warmup_episodes: 350
+  warmup_episodes: 650
   k: 1.5
   score_window: 20
   max_steps: 1000000
@@ -93,7 +93,7 @@ cluster:
   bootstrap: 30
   settling: 10
   min_spread: 0.01
-  separation: spread
+  separation: replicates
   separation_level: 0.05
 log:
   tensorboard: false
