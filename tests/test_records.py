@@ -71,7 +71,9 @@ def test_an_unfinished_inference_records_its_finished_runs_and_resumes_from_them
     kept = sorted(p.relative_to(records).as_posix() for p in records.rglob("*") if p.is_file())
     assert "spec.resolved.yaml" in kept and "traces/run_0/series.csv" in kept
     assert not any(k.startswith(f"traces/{last}/") for k in kept)
-    assert "structure.json" not in kept and "provenance.json" not in kept
+    assert "structure.json" not in kept and "series_mean.csv" not in kept
+    # the header written at the start travels with it, so the resumed folder has one
+    assert "provenance.json" in kept
 
     restore_inference(records, fresh)
     series = (fresh / "traces" / "run_0" / "series.csv").read_bytes()
@@ -83,3 +85,4 @@ def test_an_unfinished_inference_records_its_finished_runs_and_resumes_from_them
         done / "traces" / last / "series.csv"
     ).read_bytes()
     assert json.loads((records / "structure.json").read_text())["levels"]
+    assert (fresh / "provenance.json").read_bytes() == (done / "provenance.json").read_bytes()

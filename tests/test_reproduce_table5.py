@@ -136,7 +136,7 @@ def test_ctrl_c_records_the_finished_runs_and_the_same_command_resumes_from_them
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "run the same command again to resume" in err
     kept = record / "Hopper-v5" / "q" / "seed_1"
-    assert (kept / "spec.resolved.yaml").exists()
+    assert (kept / "spec.resolved.yaml").exists() and (kept / "provenance.json").exists()
     assert (kept / "traces" / "run_0" / "summary.json").exists()
     assert not (kept / "traces" / "run_1").exists() and not (kept / "structure.json").exists()
 
@@ -149,6 +149,8 @@ def test_ctrl_c_records_the_finished_runs_and_the_same_command_resumes_from_them
     assert json.loads((fresh / "run_0" / "summary.json").read_text())["wall_seconds"] == 12345.5
     assert json.loads((fresh / "run_1" / "summary.json").read_text())["steps"] > 0
     assert (kept / "structure.json").exists() and (kept / "traces" / "run_1").exists()
+    # the header written when the inference started is the one the record keeps
+    assert json.loads((kept / "provenance.json").read_text())["workers"] == 1
     capsys.readouterr()
     assert table5.main([*args, "--out", str(tmp_path / "fresh"), "--status"]) == 0
     assert "| Hopper-v5 | q | 1 | recorded |" in capsys.readouterr().out

@@ -55,11 +55,14 @@ def inference_files(folder: Path) -> Iterator[Path]:
 
 def _settled(folder: Path, rel: Path) -> bool:
     """Whether a record file of ``folder`` will not change any more: a run's files once the
-    run has finished (its ``summary.json`` is written), the resolved spec at once, the other
-    top-level files once the inference has finished (its ``structure.json`` is written)."""
+    run has finished (its ``summary.json`` is written), the resolved spec and the provenance
+    at once (both are written when the inference starts, so a machine that resumes it from a
+    partial record has them), the other top-level files once the inference has finished (its
+    ``structure.json`` is written)."""
     if rel.parts[0] == "traces":
         return (folder / rel.parent / "summary.json").is_file()
-    return rel.name == "spec.resolved.yaml" or (folder / "structure.json").is_file()
+    at_start = ("spec.resolved.yaml", "provenance.json")
+    return rel.name in at_start or (folder / "structure.json").is_file()
 
 
 def record_inference(folder: Path, records: Path, reassessed: bool = False) -> int:
