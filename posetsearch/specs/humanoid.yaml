@@ -30,7 +30,10 @@ train:
 probe:
   estimator: q
   runs: 3
-  warmup_episodes: 650         # ours: IS after epsilon's fall to 0.1 (docs/how-it-works.md); the paper's 350 games end near step 8k here
+  # The paper's 350 games ("15k iterations") end near step 8k on Humanoid's short falling
+  # episodes, before epsilon reaches 0.1 (step 10k), so the falling epsilon alone lifted the
+  # score past S. 650 episodes end at steps 21-25k (docs/how-it-works.md, whose choice).
+  warmup_episodes: 650
   k: 1.5
   score_window: 20
   max_steps: 1_000_000
