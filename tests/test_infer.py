@@ -224,24 +224,24 @@ def test_resume_with_more_runs_keeps_the_finished_ones_and_equals_a_fresh_infere
     inference (each run's seed depends on the spec's seed and its index alone), so only
     the new runs are made, and the result is what the larger inference gives from scratch."""
     grown, fresh = tmp_path / "grown", tmp_path / "fresh"
-    base = ["infer", tiny_hopper, "--workers", "1", "-q"]
-    code, _, err = run_cli([*base, "--out", grown], capsys)
+    base = ["infer", tiny_hopper, "--workers", "1", "-q"]  # the spec's probe.runs is 2
+    code, _, err = run_cli([*base, "--out", grown, "--set", "probe.runs=1"], capsys)
     assert code == 0, err
-    made = {r: (grown / f"traces/run_{r}/series.csv").read_text() for r in (0, 1)}
-    code, _, err = run_cli([*base, "--out", grown, "--resume", "--set", "probe.runs=3"], capsys)
+    made = (grown / "traces/run_0/series.csv").read_text()
+    code, _, err = run_cli([*base, "--out", grown, "--resume"], capsys)
     assert code == 0, err
-    assert {r: (grown / f"traces/run_{r}/series.csv").read_text() for r in (0, 1)} == made
+    assert (grown / "traces/run_0/series.csv").read_text() == made
     data = json.loads((grown / "structure.json").read_text())
-    assert data["stage1"]["runs"] == 3
-    assert load_spec(grown / "spec.resolved.yaml").probe.runs == 3  # a later resume sees 3
-    code, _, err = run_cli([*base, "--out", fresh, "--set", "probe.runs=3"], capsys)
+    assert data["stage1"]["runs"] == 2
+    assert load_spec(grown / "spec.resolved.yaml").probe.runs == 2  # a later resume sees 2
+    code, _, err = run_cli([*base, "--out", fresh], capsys)
     assert code == 0, err
-    for r in (0, 1, 2):
+    for r in (0, 1):
         name = f"traces/run_{r}/series.csv"
         assert (grown / name).read_text() == (fresh / name).read_text()
     assert json.loads((fresh / "structure.json").read_text())["levels"] == data["levels"]
     # fewer runs than the folder holds is refused, naming the field
-    code, _, err = run_cli([*base, "--out", grown, "--resume", "--set", "probe.runs=2"], capsys)
+    code, _, err = run_cli([*base, "--out", grown, "--resume", "--set", "probe.runs=1"], capsys)
     assert code == 2 and "probe.runs" in err and "only grow" in err
 
 
