@@ -160,11 +160,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PosetsearchError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    argv_text = " ".join(sys.argv[1:] if argv is None else argv)
-    text = markdown(pooled, rows, f"python benchmarks/pooled_runs.py {argv_text}")
-    print(text, end="")
-    if args.out:
-        args.out.write_text(text, encoding="utf-8")
+    from posetsearch.running.runs import atomic_write_text
+
+    shown = " ".join(sys.argv[1:] if argv is None else argv)
+    text = markdown(pooled, rows, f"python benchmarks/pooled_runs.py {shown}")
+    if args.out:  # whole or not at all: a stopped run leaves the last table as it was
+        atomic_write_text(args.out, text)
+    sys.stdout.write(text)
     return 0
 
 
