@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from posetsearch.errors import PosetsearchError
+from posetsearch.inference.folder import check_folder
 from posetsearch.inference.inference_result import InferResult
 from posetsearch.planning.planner import Plan, make_plan
 from posetsearch.planning.trainer_plan import network_section
@@ -108,7 +109,7 @@ def _infer_locked(
     """The recipe: check the folder, start the executor, run stage 1, read the series,
     cluster and assess them, assemble the file, write it and the figures."""
     started = time.perf_counter()
-    _check_folder(spec, out_dir, resume)
+    check_folder(spec, out_dir, resume)
     executor, threads, workers = _start(spec, plan, out_dir, workers, quiet, argv, resume)
     earlier = _earlier_stage1_seconds(out_dir, resume)
     with StageClock(out_dir / CLOCK_FILE, resume, earlier) as clock:
@@ -124,42 +125,6 @@ def _infer_locked(
     _write_outputs(spec, out_dir, plan.names, found, file)
     wall = time.perf_counter() - started
     return InferResult(out_dir, found.structure, file, runs, wall, found.cluster_seconds)
-
-
-def _check_folder(spec: Spec, out_dir: Path, resume: bool) -> None:
-    """Refuse a folder that holds another spec's inference (or one without --resume)."""
-    from posetsearch.running.runs import check_resumable
-
-    has_runs = (out_dir / "traces").exists()
-    # stage 1 does not read the clustering (unless its stop rule re-infers), so a finished or
-    # interrupted stage 1 can be clustered again with other cluster options
-    free = {"reference_structures", "search", "train"}
-    if spec.probe.stop != "settled":
-        # which end of u_sigma goes on top is read only when the levels are ordered
-        free |= {"cluster", "probe.sigma_orientation"}
-    saved = check_resumable(
-        spec,
-        out_dir,
-        resume,
-        started=has_runs,
-        what="inference",
-        may_differ=frozenset(free),
-        may_grow=frozenset({"probe.runs"}),
-    )
-    if saved is not None and saved.probe.runs < spec.probe.runs:
-        _grow_runs(saved, spec.probe.runs, out_dir)
-
-
-def _grow_runs(saved: Spec, runs: int, out_dir: Path) -> None:
-    """A resume that asks for more runs keeps the finished ones: run ``i``'s seed depends
-    only on the spec's seed and ``i`` (:func:`posetsearch.planning.planner.derive_seeds`), so
-    they are the first runs of the larger inference. The folder's spec says how many it now
-    holds, so that a later resume compares with that."""
-    from posetsearch.running.runs import atomic_write_text
-    from posetsearch.spec import spec_to_yaml
-
-    grown = saved.model_copy(update={"probe": saved.probe.model_copy(update={"runs": runs})})
-    atomic_write_text(out_dir / "spec.resolved.yaml", spec_to_yaml(grown))
 
 
 def _start(
