@@ -85,9 +85,8 @@ def state_of(out: Path, record: Path | None, runs: int) -> str:
     the study folder, or not begun. ``runs`` is the spec's ``probe.runs``: a finished
     inference of fewer runs resumes, keeping them."""
     if record is not None and (record / "structure.json").exists():
-        if recorded_runs(record) < runs:
-            return f"recorded with {recorded_runs(record)} runs of {runs} (resumes)"
-        return "recorded"
+        made = recorded_runs(record)
+        return f"recorded with {made} runs of {runs} (resumes)" if made < runs else "recorded"
     if record is not None and (record / "spec.resolved.yaml").exists():
         runs = len(list(record.glob("traces/run_*/summary.json")))
         return f"partly recorded ({runs} finished run(s); resumes)"

@@ -157,8 +157,7 @@ def check_resumable(
             f"{what}",
             where=f"--resume {out_dir}",
         ) from None
-    saved_spec = before
-    before = before.model_dump(mode="json")
+    saved_spec, before = before, before.model_dump(mode="json")
     now = spec.model_dump(mode="json")
     for path in may_grow:
         section, field = path.split(".", 1)
