@@ -245,6 +245,40 @@ def test_resume_with_more_runs_keeps_the_finished_ones_and_equals_a_fresh_infere
     assert code == 2 and "probe.runs" in err and "only grow" in err
 
 
+def test_resume_may_raise_the_step_guard_only_while_no_run_ended_at_it(
+    tmp_path, capsys, tiny_hopper
+):
+    """The guard only ends a run: runs that ended by their stop rule are the same runs
+    under a larger guard, so a resume may raise it (and grow the runs); a run that ended at
+    the guard would have gone on, so raising it there is refused and the folder kept."""
+    by_rule, at_guard = tmp_path / "by_rule", tmp_path / "at_guard"
+    base = ["infer", tiny_hopper, "--workers", "1", "-q", "--set", "cluster.bootstrap=0"]
+    episodes = [*base, "--set", "probe.stop=episodes", "--set", "probe.episodes=8"]
+    code, _, err = run_cli([*episodes, "--out", by_rule, "--set", "probe.runs=1"], capsys)
+    assert code == 0, err
+    summary = json.loads((by_rule / "traces/run_0/summary.json").read_text())
+    assert not summary["hit_budget"]  # (ended by its 8 episodes, under the 600-step guard)
+    made = (by_rule / "traces/run_0/series.csv").read_text()
+    raised = ["--set", "probe.max_steps=900"]
+    code, _, err = run_cli([*episodes, "--out", by_rule, "--resume", *raised], capsys)
+    assert code == 0, err
+    assert (by_rule / "traces/run_0/series.csv").read_text() == made
+    saved = load_spec(by_rule / "spec.resolved.yaml").probe
+    assert (saved.runs, saved.max_steps) == (2, 900)
+    # a lower guard than the folder's is refused
+    code, _, err = run_cli([*episodes, "--out", by_rule, "--resume"], capsys)
+    assert code == 2 and "probe.max_steps" in err and "only grow" in err
+
+    short = [*base, "--set", "probe.runs=1", "--set", "probe.max_steps=150"]
+    code, _, err = run_cli([*short, "--out", at_guard], capsys)
+    assert code == 0, err
+    assert json.loads((at_guard / "traces/run_0/summary.json").read_text())["hit_budget"]
+    before = (at_guard / "spec.resolved.yaml").read_text()
+    code, _, err = run_cli([*short, "--out", at_guard, "--resume", *raised], capsys)
+    assert code == 2 and "run_0 ended at the step guard" in err and "Traceback" not in err
+    assert (at_guard / "spec.resolved.yaml").read_text() == before
+
+
 def test_validate_notes_a_warm_up_that_may_not_fit_the_step_guard(tmp_path, capsys):
     path = write_spec(tmp_path, "env: {id: Hopper-v5}\nprobe: {warmup_episodes: 350}\n")
     code, _, err = run_cli(["validate", path, "--set", "probe.max_steps=200000"], capsys)

@@ -1,6 +1,7 @@
 """Which folder an inference may write or resume in, and how a resume may grow it: the
-spec it started with decides, except for what stage 1 does not read (the clustering) and
-the number of runs, which may rise."""
+spec it started with decides, except for what stage 1 does not read (the clustering), the
+number of runs, which may rise, and the step guard, which may rise while no run has ended
+at it."""
 
 from __future__ import annotations
 
@@ -27,19 +28,47 @@ def check_folder(spec: Spec, out_dir: Path, resume: bool) -> None:
         started=has_runs,
         what="inference",
         may_differ=frozenset(free),
-        may_grow=frozenset({"probe.runs"}),
+        may_grow=frozenset({"probe.runs", "probe.max_steps"}),
     )
-    if saved is not None and saved.probe.runs < spec.probe.runs:
-        _grow_runs(saved, spec.probe.runs, out_dir)
+    if saved is None:
+        return
+    if saved.probe.max_steps < spec.probe.max_steps:
+        _check_no_run_at_the_guard(saved.probe.max_steps, out_dir)
+    if (saved.probe.runs, saved.probe.max_steps) != (spec.probe.runs, spec.probe.max_steps):
+        _grow(saved, spec, out_dir)
 
 
-def _grow_runs(saved: Spec, runs: int, out_dir: Path) -> None:
+def _check_no_run_at_the_guard(guard: int, out_dir: Path) -> None:
+    """The step guard only ends a run, so a run that ended by the stop rule (or is still
+    going, below the guard) is the same run under a larger one; a run that ended at the
+    guard is not, and would have to go on."""
+    import json
+
+    from posetsearch.errors import RunFolderError
+
+    for path in sorted(out_dir.glob("traces/run_*/summary.json")):
+        try:
+            at_guard = bool(json.loads(path.read_text(encoding="utf-8")).get("hit_budget"))
+        except (OSError, ValueError, AttributeError):
+            raise RunFolderError("is not a readable run summary", where=str(path)) from None
+        if at_guard:
+            raise RunFolderError(
+                f"{path.parent.name} ended at the step guard probe.max_steps ({guard:,}); "
+                "a larger guard would have run it on, so it cannot grow here: start a new --out",
+                where=f"--resume {out_dir}",
+            )
+
+
+def _grow(saved: Spec, spec: Spec, out_dir: Path) -> None:
     """A resume that asks for more runs keeps the finished ones: run ``i``'s seed depends
     only on the spec's seed and ``i`` (:func:`posetsearch.planning.planner.derive_seeds`), so
     they are the first runs of the larger inference. The folder's spec says how many it now
-    holds, so that a later resume compares with that."""
+    holds and its guard, so that a later resume compares with those."""
     from posetsearch.running.runs import atomic_write_text
     from posetsearch.spec import spec_to_yaml
 
-    grown = saved.model_copy(update={"probe": saved.probe.model_copy(update={"runs": runs})})
+    probe = saved.probe.model_copy(
+        update={"runs": spec.probe.runs, "max_steps": spec.probe.max_steps}
+    )
+    grown = saved.model_copy(update={"probe": probe})
     atomic_write_text(out_dir / "spec.resolved.yaml", spec_to_yaml(grown))
