@@ -44,8 +44,8 @@ SPECS = {
 }
 SEEDS = (11, 12, 13, 14, 15)
 # The study's plan when --seeds is not given: five seeds a row, except Humanoid-v5, whose
-# inferences cost several times a Walker2d one: two of u_q and one of u_sigma.
-PLAN_SEEDS = {("Humanoid-v5", "q"): (11, 12), ("Humanoid-v5", "sigma"): (11,)}
+# inferences cost several times a Walker2d one: three of u_q and one of u_sigma.
+PLAN_SEEDS = {("Humanoid-v5", "q"): (11, 12, 13), ("Humanoid-v5", "sigma"): (11,)}
 COLUMNS = [
     "env",
     "estimator",
@@ -306,7 +306,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         nargs="+",
         type=int,
         default=None,
-        help="seeds for every row (default: 11-15; Humanoid-v5 u_q 11-12, u_sigma 11)",
+        help="seeds for every row (default: 11-15; Humanoid-v5 u_q 11-13, u_sigma 11)",
     )
     parser.add_argument("--out", type=Path, default=Path("runs/table5"))
     parser.add_argument("--workers", type=int, default=None)

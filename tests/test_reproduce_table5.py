@@ -97,8 +97,8 @@ def test_the_plan_runs_five_seeds_a_row_and_fewer_on_humanoid(table5, tmp_path, 
         env, est = line.split("|")[1].strip(), line.split("|")[2].strip()
         per_row[env, est] = per_row.get((env, est), 0) + 1
     assert per_row[("Walker2d-v5", "sigma")] == 5 and per_row[("HalfCheetah-v5", "q")] == 5
-    assert per_row[("Humanoid-v5", "q")] == 2 and per_row[("Humanoid-v5", "sigma")] == 1
-    assert "0 of 33 planned inferences recorded" in out
+    assert per_row[("Humanoid-v5", "q")] == 3 and per_row[("Humanoid-v5", "sigma")] == 1
+    assert "0 of 34 planned inferences recorded" in out
 
 
 def test_ctrl_c_records_the_finished_runs_and_the_same_command_resumes_from_them(
