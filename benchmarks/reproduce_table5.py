@@ -86,7 +86,13 @@ def state_of(out: Path, record: Path | None, runs: int) -> str:
     inference of fewer runs resumes, keeping them."""
     if record is not None and (record / "structure.json").exists():
         made = recorded_runs(record)
-        return f"recorded with {made} runs of {runs} (resumes)" if made < runs else "recorded"
+        if made >= runs:
+            return "recorded"
+        # a grown inference that was interrupted keeps its new finished runs beside the
+        # smaller inference's structure file until it is clustered again
+        finished = len(list(record.glob("traces/run_*/summary.json")))
+        more = f", {finished} finished" if finished > made else ""
+        return f"recorded with {made} runs of {runs}{more} (resumes)"
     if record is not None and (record / "spec.resolved.yaml").exists():
         runs = len(list(record.glob("traces/run_*/summary.json")))
         return f"partly recorded ({runs} finished run(s); resumes)"

@@ -78,6 +78,11 @@ def test_the_study_records_resumes_from_its_records_and_tables_every_record(
     more = [*sets, "--set", "probe.runs=3"]
     assert table5.main([*common, *more, "--seeds", "1", "--status"]) == 0
     assert "| 1 | recorded with 2 runs of 3 (resumes) |" in capsys.readouterr().out
+    # an interrupted growth records its finished runs before the structure is made again
+    other = record / "Hopper-v5" / "q" / "seed_2" / "traces"
+    shutil.copytree(other / "run_1", other / "run_2")
+    assert table5.main([*common, *more, "--seeds", "2", "--status"]) == 0
+    assert "| 2 | recorded with 2 runs of 3, 3 finished (resumes) |" in capsys.readouterr().out
     series = (kept / "traces" / "run_0" / "series.csv").read_bytes()
     grown = [*common, *more, "--workers", "1", "--out", str(tmp_path / "more"), "--seeds", "1"]
     assert table5.main(grown) == 0
