@@ -42,14 +42,13 @@ def _check_no_run_at_the_guard(guard: int, out_dir: Path) -> None:
     """The step guard only ends a run, so a run that ended by the stop rule (or is still
     going, below the guard) is the same run under a larger one; a run that ended at the
     guard is not, and would have to go on."""
-    import json
-
     from posetsearch.errors import RunFolderError
+    from posetsearch.running.summaries import ProbeRunSummary
 
     for path in sorted(out_dir.glob("traces/run_*/summary.json")):
         try:
-            at_guard = bool(json.loads(path.read_text(encoding="utf-8")).get("hit_budget"))
-        except (OSError, ValueError, AttributeError):
+            at_guard = ProbeRunSummary.read(path).hit_budget
+        except (OSError, ValueError):  # pydantic's ValidationError is a ValueError
             raise RunFolderError("is not a readable run summary", where=str(path)) from None
         if at_guard:
             raise RunFolderError(
