@@ -84,18 +84,17 @@ def state_of(out: Path, record: Path | None, runs: int) -> str:
     """Where one planned inference stands: kept in the records, finished or interrupted in
     the study folder, or not begun. ``runs`` is the spec's ``probe.runs``: a finished
     inference of fewer runs resumes, keeping them."""
-    if record is not None and (record / "structure.json").exists():
+    if record is not None and (record / "spec.resolved.yaml").exists():
+        finished = len(list(record.glob("traces/run_*/summary.json")))
+        if not (record / "structure.json").exists():
+            return f"partly recorded ({finished} finished run(s); resumes)"
         made = recorded_runs(record)
         if made >= runs:
             return "recorded"
         # a grown inference that was interrupted keeps its new finished runs beside the
         # smaller inference's structure file until it is clustered again
-        finished = len(list(record.glob("traces/run_*/summary.json")))
         more = f", {finished} finished" if finished > made else ""
         return f"recorded with {made} runs of {runs}{more} (resumes)"
-    if record is not None and (record / "spec.resolved.yaml").exists():
-        runs = len(list(record.glob("traces/run_*/summary.json")))
-        return f"partly recorded ({runs} finished run(s); resumes)"
     if (out / "structure.json").exists():
         return "finished (not recorded)"
     if (out / "traces").exists():
