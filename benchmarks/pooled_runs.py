@@ -32,8 +32,9 @@ from pathlib import Path
 
 def pooled_runs(folders: Sequence[Path]) -> tuple[list[str], list[tuple[str, object]]]:
     """The module names and every recorded run's series, labelled ``<folder>/run_<i>``.
-    Refuses folders whose specs differ in anything but the seed (and ``probe.max_steps``
-    where the stop rule ended every run): their runs are not one population."""
+    Refuses folders whose specs differ in anything but the seed, ``probe.runs`` (and
+    ``probe.max_steps`` where the stop rule ended every run): their runs are not one
+    population."""
     from posetsearch.errors import PosetsearchError
     from posetsearch.probing.stage1 import read_series
     from posetsearch.running.records import clustered_spec
@@ -47,6 +48,9 @@ def pooled_runs(folders: Sequence[Path]) -> tuple[list[str], list[tuple[str, obj
             raise PosetsearchError("holds no traces/run_*/series.csv", where=str(folder))
         spec = clustered_spec(folder).model_dump(mode="json")
         spec.pop("seed")
+        # how many runs an inference made changes none of them (run i's seed is the spec's
+        # seed and i): a grown inference pools with the ones it was grown beside
+        spec["probe"].pop("runs")
         guards.add(spec["probe"].pop("max_steps"))
         cut = cut or any(
             json.loads(s.read_text(encoding="utf-8"))["hit_budget"]

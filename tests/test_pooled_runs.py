@@ -51,6 +51,10 @@ def test_runs_of_another_spec_or_a_subset_larger_than_the_pool_are_exit_2(pooled
     data["provenance"]["resolved_spec"]["probe"]["max_steps"] = 123_456
     structure.write_text(json.dumps(data))
     assert len(pooled.pooled_runs([SEEDS[0], other])[1]) == 6  # every run ended by S
+    # an inference grown to more runs pools with the smaller ones beside it
+    data["provenance"]["resolved_spec"]["probe"]["runs"] = 6
+    structure.write_text(json.dumps(data))
+    assert len(pooled.pooled_runs([SEEDS[0], other])[1]) == 6
     summary = other / "traces" / "run_0" / "summary.json"
     summary.write_text(json.dumps({**json.loads(summary.read_text()), "hit_budget": True}))
     assert pooled.main([str(SEEDS[0]), str(other)]) == 2
