@@ -1,5 +1,5 @@
 name: walker
-seed: 11
+seed: 13
 device: auto
 executor: local
 ray_address: null
@@ -67,11 +67,11 @@ probe:
   q_statistic: std
   sigma_statistic: layers
   sigma_orientation: highest-on-top
-  runs: 6
+  runs: 3
   warmup_episodes: 350
   k: 1.5
   score_window: 20
-  max_steps: 1000000
+  max_steps: 500000
   stop: score
   episodes: null
   settle_episodes: 100
@@ -93,7 +93,7 @@ cluster:
   bootstrap: 30
   settling: 10
   min_spread: 0.01
-  separation: replicates
+  separation: spread
   separation_level: 0.05
 log:
   tensorboard: false
