@@ -29,7 +29,9 @@ train:
   eval_games: 30
 probe:
   estimator: q
-  runs: 3
+  # Ours, from the runs (docs/reproducing.md): the paper's 3 put both hips alone on top in 2
+  # of 5 Walker2d-v5 seeds, 6 (the same runs and three more) in 4 of 5
+  runs: 6
   warmup_episodes: 350
   k: 1.5
   score_window: 20
