@@ -83,7 +83,8 @@ def test_resume_after_kill_gives_the_same_series_and_structure(tmp_path, capsys)
     # stage 1's wall time counts the killed invocation too: on one worker, at least the
     # runs' own (resume-proof) times, whatever the clock file kept of the killed invocation
     prov = s_out["provenance"]
-    assert prov["stage1_wall_seconds"] >= sum(r["wall_seconds"] for r in prov["runs"])
+    # (all written rounded to the millisecond, so their float sum may exceed it by a hair)
+    assert prov["stage1_wall_seconds"] >= sum(r["wall_seconds"] for r in prov["runs"]) - 1e-3
     clock = json.loads((out / "stage1_clock.json").read_text())["wall_seconds"]
     assert 0 < clock <= prov["stage1_wall_seconds"] + 0.5
 
