@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import random
 import sys
 from collections import Counter
@@ -38,6 +37,7 @@ def pooled_runs(folders: Sequence[Path]) -> tuple[list[str], list[tuple[str, obj
     from posetsearch.errors import PosetsearchError
     from posetsearch.probing.stage1 import read_series
     from posetsearch.running.records import clustered_spec
+    from posetsearch.running.summaries import ProbeRunSummary
 
     names: list[str] | None = None
     first, guards, cut = None, set(), False
@@ -53,7 +53,7 @@ def pooled_runs(folders: Sequence[Path]) -> tuple[list[str], list[tuple[str, obj
         spec["probe"].pop("runs")
         guards.add(spec["probe"].pop("max_steps"))
         cut = cut or any(
-            json.loads(s.read_text(encoding="utf-8"))["hit_budget"]
+            ProbeRunSummary.read(s).hit_budget
             for s in (folder / "traces").glob("run_*/summary.json")
         )
         if first is None:
