@@ -67,11 +67,11 @@ probe:
   q_statistic: std
   sigma_statistic: layers
   sigma_orientation: highest-on-top
-  runs: 3
+  runs: 6
   warmup_episodes: 350
   k: 1.5
   score_window: 20
-  max_steps: 500000
+  max_steps: 1000000
   stop: score
   episodes: null
   settle_episodes: 100
