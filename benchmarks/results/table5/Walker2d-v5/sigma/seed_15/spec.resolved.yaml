@@ -67,7 +67,7 @@ probe:
   q_statistic: std
   sigma_statistic: layers
   sigma_orientation: highest-on-top
-  runs: 3
+  runs: 6
   warmup_episodes: 350
   k: 1.5
   score_window: 20
