@@ -43,10 +43,28 @@ from pathlib import Path
 import numpy as np
 
 from posetsearch.running.provenance import machine_description
+from posetsearch.training.scores import DEFINITIONS, TABLE_COLUMNS, episodes_grid
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "figure8"
 PAPER_ORDER = ("inferred", "skeleton", "inverse")
+# figure8.csv: its column name -> the table row's field
+CSV_COLUMNS = {
+    "max_mean": "max_mean_eval_return",
+    "max_mean_low": "max_mean_low",
+    "max_mean_high": "max_mean_high",
+    "max_at_episode": "max_at_episode",
+    "max_mean_steps": "max_mean_steps_return",
+    "max_mean_steps_low": "max_mean_steps_low",
+    "max_mean_steps_high": "max_mean_steps_high",
+    "final": "final_mean_eval_return",
+    "final_low": "final_low",
+    "final_high": "final_high",
+    "auc": "auc_mean",
+    "auc_low": "auc_low",
+    "auc_high": "auc_high",
+}
+CSV_NAMES, CSV_FIGURES = tuple(CSV_COLUMNS), tuple(CSV_COLUMNS.values())
 
 
 def structures_for(spec) -> list[str]:
@@ -104,6 +122,71 @@ def restore(records: Path, work: Path) -> None:
     restore_inference(records / "infer", work / "infer")
 
 
+# the spec sections that decide an inference: a recorded one is adopted only when they equal
+# the study's (its seed, name and training budget may differ)
+INFERENCE_SECTIONS = ("env", "actions", "network", "agent", "probe", "cluster")
+ADOPTED = "inferred_from.json"
+
+
+def adopt_inference(record: Path, spec, records: Path, infer_dir: Path) -> None:
+    """Make the recorded inference ``record`` (a Table 5 record, say) the study's
+    ``inferred``: its ``structure.json`` is copied into the study's records and compare
+    folder, and ``inferred_from.json`` names the record, its levels and its stage-1 cost
+    (the steps of all its runs, the "total steps" view's offset). Refused when the record's
+    inference was made under other settings than the study's spec, or when the study
+    already adopted another record."""
+    from posetsearch.errors import PosetsearchError
+    from posetsearch.running.records import clustered_spec, copy_missing
+    from posetsearch.running.summaries import ProbeRunSummary
+
+    record = Path(record)
+    if not (record / "structure.json").is_file():
+        raise PosetsearchError("holds no structure.json: give a recorded inference", str(record))
+    theirs = clustered_spec(record).model_dump(mode="json")
+    mine = spec.model_dump(mode="json")
+    differ = [k for k in INFERENCE_SECTIONS if theirs.get(k) != mine.get(k)]
+    if differ:
+        raise PosetsearchError(
+            f"was inferred under other settings than spec {spec.name!r}: {', '.join(differ)} "
+            "differ",
+            where=f"--inferred {record}",
+        )
+    runs = [ProbeRunSummary.read(p) for p in sorted(record.glob("traces/run_*/summary.json"))]
+    data = json.loads((record / "structure.json").read_text(encoding="utf-8"))
+    adopted = {
+        "record": _relative(record),
+        "levels": data["levels"],
+        "stage1_runs": len(runs),
+        "stage1_steps": sum(r.steps for r in runs),
+    }
+    path = records / ADOPTED
+    if path.exists():
+        earlier = json.loads(path.read_text(encoding="utf-8"))
+        if earlier.get("record") != adopted["record"]:
+            raise PosetsearchError(
+                f"this study's inferred structure is {earlier.get('record')}'s; a study does "
+                "not change it midway (use a new --out)",
+                where=f"--inferred {record}",
+            )
+    records.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(adopted, indent=1) + "\n", encoding="utf-8")
+    copy_missing(
+        [
+            (record / "structure.json", records / "infer" / "structure.json"),
+            (record / "structure.json", infer_dir / "structure.json"),
+        ]
+    )
+
+
+def _relative(path: Path) -> str:
+    """``path`` relative to the repository where it lies inside it (records name records by
+    their place in the clone)."""
+    try:
+        return Path(path).resolve().relative_to(ROOT).as_posix()
+    except ValueError:
+        return str(path)
+
+
 def commands(out: Path) -> dict[str, str]:
     """The command that made each spec's records in ``out`` (``study.json``)."""
     path = out / "study.json"
@@ -134,6 +217,8 @@ def run(args: argparse.Namespace, command: str) -> None:
             flush=True,
         )
         infer_dir = work / "infer"
+        if args.inferred is not None:
+            adopt_inference(args.inferred, spec, records, infer_dir)
         if {"inferred", "inverse"} & set(labels) and not (infer_dir / "structure.json").exists():
             # the inference first, recorded at once: a study stopped in its first seed's
             # training still hands its stage 1 to the next machine
@@ -216,10 +301,8 @@ def render(out: Path, smooth: int) -> str:
         f"Last rendered {date.today().isoformat()}; machine: "
         f"{meta.get('machine', machine_description())}.",
         "",
-        "Per structure: the maximum over evaluation points of the seed-mean evaluation return "
-        "(the paper's Table 2 figure), the final evaluation and the area under the curve (mean "
-        "evaluation return over the run), each as mean [95% bootstrap interval over seeds]; "
-        "only seeds that every structure finished enter the tables. Differences are paired by "
+        f"Per structure: {DEFINITIONS} Only seeds that every structure finished enter the "
+        "tables. Differences are paired by "
         "seed (the runs of one seed share env and exploration seeds), with a two-sided "
         "sign-flip permutation p-value (its smallest value with n seeds is 2 / 2^n).",
         "",
@@ -258,41 +341,15 @@ def render(out: Path, smooth: int) -> str:
             ]
         if table:
             lines += [
-                "| structure | seeds | max mean eval | final eval | area under curve |",
-                "|---|---:|---:|---:|---:|",
+                "| structure | seeds | " + " | ".join(TABLE_COLUMNS) + " |",
+                "|---|---:|" + "---:|" * len(TABLE_COLUMNS),
             ]
             for r in table:
-                lines.append(
-                    f"| {r['structure']} | {r['seeds']} | "
-                    f"{r['max_mean_eval_return']:.1f} [{r['max_mean_low']:.1f}, "
-                    f"{r['max_mean_high']:.1f}] | {r['final_mean_eval_return']:.1f} "
-                    f"[{r['final_low']:.1f}, {r['final_high']:.1f}] | {r['auc_mean']:.1f} "
-                    f"[{r['auc_low']:.1f}, {r['auc_high']:.1f}] |"
-                )
-                csv_rows.append(
-                    [
-                        env,
-                        r["structure"],
-                        r["seeds"],
-                        budget,
-                        *(
-                            round(r[k], 2)
-                            for k in (
-                                "max_mean_eval_return",
-                                "max_mean_low",
-                                "max_mean_high",
-                                "final_mean_eval_return",
-                                "final_low",
-                                "final_high",
-                                "auc_mean",
-                                "auc_low",
-                                "auc_high",
-                            )
-                        ),
-                    ]
-                )
+                lines.append(f"| {r.structure} | {r.seeds} | " + " | ".join(r.cells()) + " |")
+                figures = [getattr(r, k) for k in CSV_FIGURES]
+                csv_rows.append([env, r.structure, r.seeds, budget, *map(_csv_value, figures)])
             lines.append("")
-        from posetsearch.outputs.reporting import difference_table
+        from posetsearch.training.compare_report import difference_table
 
         lines += ["#" + ln if ln.startswith("## ") else ln for ln in difference_table(diffs)]
         lines += _order_lines(table)
@@ -300,10 +357,7 @@ def render(out: Path, smooth: int) -> str:
     lines += ["![Figure 8](figure8.png)", ""]
     text = "\n".join(lines)
     (out / "figure8.md").write_text(text, encoding="utf-8")
-    head = (
-        "env,structure,seeds,budget,max_mean,max_mean_low,max_mean_high,final,final_low,"
-        "final_high,auc,auc_low,auc_high"
-    )
+    head = "env,structure,seeds,budget," + ",".join(CSV_NAMES)
     (out / "figure8.csv").write_text(
         head + "\n" + "".join(",".join(map(str, r)) + "\n" for r in csv_rows), encoding="utf-8"
     )
@@ -311,11 +365,18 @@ def render(out: Path, smooth: int) -> str:
     return text
 
 
+def _csv_value(value: float | int | None) -> str:
+    """A figure as figure8.csv writes it: rounded to 0.01, empty where there is none."""
+    if value is None or (isinstance(value, float) and np.isnan(value)):
+        return ""
+    return str(round(value, 2))
+
+
 def _order_lines(table: list[dict]) -> list[str]:
-    by = {r["structure"]: r for r in table}
+    by = {r.structure: r for r in table}
     if not all(k in by for k in PAPER_ORDER):
         return []
-    inf, ske, inv = (by[k]["max_mean_eval_return"] for k in PAPER_ORDER)
+    inf, ske, inv = (by[k].max_mean_eval_return for k in PAPER_ORDER)
     holds = inf >= ske > inv
     return [
         f"Paper's order inferred >= skeleton > inverse (max mean eval): {inf:.1f}, {ske:.1f}, "
@@ -339,20 +400,20 @@ def _plot(panels, smooth: int, path: Path) -> None:
         grid = np.linspace(0, budget, 200)
         for label in labels:
             runs = [s for (lab, _), s in sorted(summaries.items()) if lab == label]
-            by_steps, by_eps = [], []
+            by_steps = []
             for s in runs:
                 x = np.array([e.step for e in s.evaluations], dtype=float)
                 y = _smooth(np.array([e.ret for e in s.evaluations], dtype=float), smooth)
                 by_steps.append(np.interp(grid, x, y, left=np.nan, right=np.nan))
-                by_eps.append(y)
             ys = np.array(by_steps)
             with np.errstate(invalid="ignore"), _quiet():
                 mean, std = np.nanmean(ys, 0), np.nanstd(ys, 0)
             line = ax_s.plot(grid, mean, label=f"{label} ({len(runs)} seeds)")[0]
             ax_s.fill_between(grid, mean - std, mean + std, alpha=0.15, color=line.get_color())
-            n = min(len(y) for y in by_eps)
-            ep = np.array([y[:n] for y in by_eps])
-            episodes = [e.episode for e in runs[0].evaluations[:n]]
+            # the episodes every seed was evaluated at (final evaluations left out), as the
+            # table's maximum reads them
+            episodes, ep = episodes_grid(runs)
+            ep = np.array([_smooth(row, smooth) for row in ep]).reshape(ep.shape)
             ax_e.plot(episodes, ep.mean(0), color=line.get_color(), label=label)
             ax_e.fill_between(
                 episodes,
@@ -417,6 +478,14 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="comma-separated, as compare's --structures (default: the paper's)",
     )
+    parser.add_argument(
+        "--inferred",
+        type=Path,
+        default=None,
+        help="a recorded inference folder (e.g. benchmarks/results/table5/Walker2d-v5/q/"
+        "seed_11) whose structure is the study's inferred one: no stage 1 is run; its "
+        "settings must be the spec's (one --spec)",
+    )
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--smooth", type=int, default=20, help="evaluations per trailing mean")
     parser.add_argument(
@@ -448,6 +517,8 @@ def main(argv: list[str] | None = None) -> int:
             raise PosetsearchError("an interval over seeds needs at least 2", where="--seeds")
         if args.smooth < 1:
             raise PosetsearchError("must be at least 1", where="--smooth")
+        if args.inferred is not None and len(args.spec) != 1:
+            raise PosetsearchError("names the inference of one spec: give one --spec", "--inferred")
         if args.record:
             for name in args.spec:
                 spec_name = load_spec_name(name, args.overrides)

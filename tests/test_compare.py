@@ -37,12 +37,16 @@ def test_compare_tables_every_structure_over_its_seeds(compared):
 
 
 def test_the_tables_figure_is_the_best_mean_over_seeds(compared):
-    # the paper's Table 2: the max over evaluation points of the mean over seeds
+    # the paper's Table 2: the max over the episode counts every seed was evaluated at (the
+    # evaluations every eval_every episodes; each run's final one is left out) of the mean
     runs = sorted((compared.out / "runs" / "parallel").glob("seed_*/summary.json"))
-    evals = [[e["return"] for e in json.loads(p.read_text())["evaluations"]] for p in runs]
-    n = min(len(e) for e in evals)
-    best = np.array([e[:n] for e in evals]).mean(0).max()
+    evals = [json.loads(p.read_text())["evaluations"] for p in runs]
+    assert all(e[-1]["final"] and not any(x["final"] for x in e[:-1]) for e in evals)
+    by_episode = [{x["episode"]: x["return"] for x in e[:-1]} for e in evals]
+    common = sorted(set(by_episode[0]) & set(by_episode[1]))
+    best = np.array([[b[k] for k in common] for b in by_episode]).mean(0).max()
     assert float(compared.rows[0]["max_mean_eval_return"]) == pytest.approx(best)
+    assert int(compared.rows[0]["max_at_episode"]) in common
 
 
 def test_compare_writes_its_report_and_curves(compared):

@@ -68,9 +68,18 @@ def test_train_summarises_the_run(trained):
 
 def test_train_writes_the_learning_curve_with_its_evaluations(trained):
     rows = list(csv.DictReader((trained / "curve.csv").open()))
-    assert rows and set(rows[0]) == {"episode", "step", "return", "length", "eval_return"}
-    assert int(rows[-1]["step"]) <= 400
-    assert any(r["eval_return"] for r in rows)  # evaluated every 10 episodes
+    header = {"episode", "step", "return", "length", "eval_return", "evaluation"}
+    assert rows and set(rows[0]) == header
+    *episodes, final = rows
+    assert all(int(r["step"]) < 400 and r["return"] for r in episodes)
+    periodic = [r for r in episodes if r["eval_return"]]  # evaluated every 10 episodes
+    assert periodic and all(r["evaluation"] == "periodic" for r in periodic)
+    assert all(int(r["episode"]) % 10 == 0 for r in periodic)
+    # the last row is the final evaluation at the budget, where no episode ended
+    assert final["evaluation"] == "final" and int(final["step"]) == 400 and final["return"] == ""
+    summary = json.loads((trained / "summary.json").read_text())
+    assert float(final["eval_return"]) == pytest.approx(summary["final_eval_return"])
+    assert [e["final"] for e in summary["evaluations"]] == [False] * len(periodic) + [True]
 
 
 def test_train_writes_its_checkpoint_spec_and_provenance(trained):

@@ -1,13 +1,11 @@
 """Reporting: figures people would rather look at than read (matplotlib, written atomically
-as PNG) and the written reports beside them (compare's ``report.md``).
+as PNG).
 
 :func:`save_figure` is the one way every command saves a figure."""
 
 from __future__ import annotations
 
-import csv
 import io
-import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -18,8 +16,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from posetsearch.running.runs import atomic_write_bytes  # noqa: E402
-from posetsearch.running.summaries import TrainSummary  # noqa: E402
-from posetsearch.spec import Spec  # noqa: E402
 from posetsearch.structure import Structure  # noqa: E402
 
 
@@ -186,152 +182,3 @@ def plot_settling(points, path: Path) -> None:
     ax.set_title("when did the order settle?")
     ax.grid(alpha=0.3)
     save_figure(fig, path)
-
-
-# --- compare ---------------------------------------------------------------------------------
-
-
-def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    with path.open(encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
-    return (
-        np.array([float(r["step"]) for r in rows]),
-        np.array([float(r["return"]) for r in rows]),
-    )
-
-
-def plot_curves(
-    labels: Sequence[str],
-    run_dirs: dict[tuple[str, int], Path],
-    summaries: dict[tuple[str, int], TrainSummary],
-    steps: int,
-    path: Path,
-) -> None:
-    from posetsearch.clustering.cluster import moving_mean
-
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    grid = np.linspace(0, steps, 100)
-    for label in labels:
-        keys = [k for k in run_dirs if k[0] == label]
-        curves = []
-        for key in keys:
-            x, y = _read_curve(run_dirs[key] / "curve.csv")
-            if len(x) == 0:
-                continue
-            smooth = moving_mean(y[None, :], 20)[0]
-            curves.append(np.interp(grid, x, smooth, left=np.nan))
-        if curves:
-            c = np.array(curves)
-            with warnings.catch_warnings():  # grid points before any seed's first episode
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mean, std = np.nanmean(c, axis=0), np.nanstd(c, axis=0)
-            line = ax1.plot(grid, mean, label=label)[0]
-            ax1.fill_between(grid, mean - std, mean + std, alpha=0.2, color=line.get_color())
-        evals = [summaries[k].evaluations for k in keys]
-        n = min(len(e) for e in evals)
-        xs = np.mean([[p.step for p in e[:n]] for e in evals], axis=0)
-        ys = np.array([[p.ret for p in e[:n]] for e in evals])
-        line = ax2.plot(xs, ys.mean(axis=0), "o-", ms=3, label=label)[0]
-        ax2.fill_between(
-            xs, ys.mean(0) - ys.std(0), ys.mean(0) + ys.std(0), alpha=0.2, color=line.get_color()
-        )
-    ax1.set_title("training return (moving mean over 20 episodes)")
-    ax2.set_title("evaluation return (greedy)")
-    for ax in (ax1, ax2):
-        ax.set_xlabel("environment steps")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    ax1.set_ylabel("return, mean and std over seeds")
-    save_figure(fig, path)
-
-
-def _ci(mean: float, low: float, high: float) -> str:
-    return f"{mean:.1f} [{low:.1f}, {high:.1f}]"
-
-
-def difference_table(diffs: list[dict]) -> list[str]:
-    """Markdown rows of :func:`posetsearch.training.comparison.differences` (empty: no rows)."""
-    if not diffs:
-        return []
-    lines = [
-        f"## Against {diffs[0]['reference']}, paired by seed",
-        "",
-        "Mean over seeds of (structure - reference) per seed, [95% bootstrap interval], and "
-        "the two-sided sign-flip permutation p-value. With n seeds the smallest p-value is "
-        "2 / 2^n (0.0625 with 5 seeds): a small study cannot be more sure than that.",
-        "",
-        "| structure | seeds | best eval | p | final eval | p | area under curve | p |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    for d in diffs:
-        cells = [
-            f"{_ci(d[f'{m}_diff'], d[f'{m}_low'], d[f'{m}_high'])} | {d[f'{m}_p']:.3f}"
-            for m in ("best", "final", "auc")
-        ]
-        lines.append(f"| {d['structure']} | {d['seeds']} | " + " | ".join(cells) + " |")
-    return [*lines, ""]
-
-
-def write_report(
-    out_dir: Path,
-    spec: Spec,
-    table: list[dict],
-    diffs: list[dict],
-    structures: dict,
-    summaries: dict[tuple[str, int], TrainSummary],
-    steps: int,
-    seeds: list[int],
-    argv: Sequence[str] | None,
-) -> None:
-    from posetsearch.running.runs import atomic_write_csv, atomic_write_text
-
-    atomic_write_csv(out_dir / "table.csv", list(table[0]), [list(r.values()) for r in table])
-    if diffs:
-        atomic_write_csv(
-            out_dir / "differences.csv", list(diffs[0]), [list(r.values()) for r in diffs]
-        )
-    lines = [
-        f"# posetsearch compare: {spec.name} ({spec.env.id})",
-        "",
-        f"{len(seeds)} seeds ({', '.join(map(str, seeds))}), {steps:,} steps per run, evaluation "
-        f"every {spec.train.eval_every} episodes over {spec.train.eval_games} greedy games.",
-        "",
-        f"Command: `{' '.join(['posetsearch', *argv[1:]]) if argv else 'posetsearch compare'}`",
-        "",
-        "## Maximum mean evaluation return (as the paper's Table 2)",
-        "",
-        "Each figure with its 95% bootstrap interval over seeds. *max mean*: the maximum over "
-        "evaluation points of the mean over seeds (the paper's figure); *final*: the last "
-        "evaluation; *area*: the mean evaluation return over the run (area under the curve "
-        "divided by its steps).",
-        "",
-        "| structure | max mean eval return | std over seeds | final mean eval | area under "
-        "curve | steps/s |",
-        "|---|---:|---:|---:|---:|---:|",
-    ]
-    for r in table:
-        lines.append(
-            f"| {r['structure']} | "
-            f"{_ci(r['max_mean_eval_return'], r['max_mean_low'], r['max_mean_high'])} | "
-            f"{r['std_at_max']:.1f} | "
-            f"{_ci(r['final_mean_eval_return'], r['final_low'], r['final_high'])} | "
-            f"{_ci(r['auc_mean'], r['auc_low'], r['auc_high'])} | "
-            f"{r['mean_steps_per_second']:.0f} |"
-        )
-    lines += ["", *difference_table(diffs)]
-    lines += ["![learning curves](curves.png)", "", "## Structures", ""]
-    for label, s in structures.items():
-        lines.append(f"- **{label}**: {s.describe() if s is not None else 'DDPG (continuous)'}")
-    lines += [
-        "",
-        "## Runs",
-        "",
-        "| structure | seed | steps | wall s | steps/s | best eval |",
-        "|---|---:|---:|---:|---:|---:|",
-    ]
-    for (label, seed), s in sorted(summaries.items()):
-        lines.append(
-            f"| {label} | {seed} | {s.steps:,} | {s.wall_seconds:.0f} | "
-            f"{s.steps_per_second:.0f} | {s.best_eval_return:.1f} |"
-        )
-    atomic_write_text(out_dir / "report.md", "\n".join(lines) + "\n")

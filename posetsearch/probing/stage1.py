@@ -19,6 +19,7 @@ import numpy as np
 from posetsearch.envs.discretise import ModuleInfo
 from posetsearch.errors import PosetsearchError
 from posetsearch.planning.planner import Plan, ProbeJob, StopRule
+from posetsearch.running.provenance import source_revision
 from posetsearch.running.summaries import ProbeRunSummary
 from posetsearch.spec import Spec
 from posetsearch.structure import parallel
@@ -92,6 +93,7 @@ def probe_run(
         hit_budget=stopped_by == "budget",
         resumed_from_step=int(state["step"]) if state else None,
         note="; ".join([score.note, *notes]).strip("; "),
+        source=source_revision(),
         **attached.dead.last(),
     )
     atomic_write_json(summary_path, summary.to_json())

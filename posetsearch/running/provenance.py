@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
+import subprocess
 import sys
 from collections.abc import Sequence
 from datetime import UTC, datetime
@@ -32,6 +34,35 @@ def machine_description() -> str:
     return f"{os.cpu_count()} cores, {cpu}"
 
 
+@functools.cache
+def source_revision() -> dict[str, Any] | None:
+    """The git commit of the checkout this package runs from and whether its tracked files
+    differ from it (``{"commit": ..., "dirty": ...}``); ``None`` for an installed package or
+    where git cannot say. Read once per process: a long study names the code it started
+    with."""
+    root = Path(__file__).resolve().parents[2]
+    if not (root / ".git").exists():
+        return None
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {"commit": commit, "dirty": bool(status.strip())}
+
+
 def provenance(spec: Spec, argv: Sequence[str] | None = None, **extra: Any) -> dict[str, Any]:
     """What produced an artifact: version, command line, seed, packages, machine, time."""
     versions = {}
@@ -42,6 +73,7 @@ def provenance(spec: Spec, argv: Sequence[str] | None = None, **extra: Any) -> d
             versions[name] = None
     return {
         "posetsearch_version": __version__,
+        "source": source_revision(),
         "command": list(argv) if argv is not None else None,
         "seed": spec.seed,
         "spec_name": spec.name,

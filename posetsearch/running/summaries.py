@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Summary = TypeVar("Summary", bound="_Summary")
 
@@ -46,12 +46,19 @@ class ProbeRunSummary(_Summary):
     # per module, over the last episode: hidden units never active, weight sigmas at init
     dead_units: dict[str, float] | None = None
     sigma_at_init: dict[str, float] | None = None
+    # the git commit (and whether the checkout differed from it) of the code that ran it
+    source: dict[str, Any] | None = None
 
 
 class Evaluation(_Summary):
+    """One greedy evaluation: after ``episode`` training episodes and ``step`` env steps.
+    ``final`` marks the evaluation at the step budget, after the run's last (cut) episode;
+    the others come every ``train.eval_every`` episodes."""
+
     episode: int
     step: int
     ret: float | None = Field(alias="return")  # "return" is a Python keyword
+    final: bool = False
 
 
 class TrainedStructure(_Summary):
@@ -81,3 +88,28 @@ class TrainSummary(_Summary):
     threads: dict[str, Any] | None = None
     resumed_from_step: int | None = None
     spec: dict[str, Any] = {}
+    # the git commit (and whether the checkout differed from it) of the code that ran it
+    source: dict[str, Any] | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _mark_final(cls, data: Any) -> Any:
+        # a finished run always appends its final evaluation last; summaries written before
+        # the mark existed get it there
+        evaluations = data.get("evaluations") if isinstance(data, dict) else None
+        if (
+            isinstance(evaluations, list)
+            and evaluations
+            and all(isinstance(e, dict) and not e.get("final") for e in evaluations)
+        ):
+            data = {**data, "evaluations": [*evaluations[:-1], {**evaluations[-1], "final": True}]}
+        return data
+
+    @property
+    def periodic_evaluations(self) -> list[Evaluation]:
+        """The evaluations every ``train.eval_every`` episodes (the final one left out)."""
+        return [e for e in self.evaluations if not e.final]
+
+    @property
+    def final_evaluation(self) -> Evaluation | None:
+        return next((e for e in reversed(self.evaluations) if e.final), None)

@@ -3,7 +3,9 @@
 Out folder (``--out``, default ``runs/<spec name>/compare``)::
 
     report.md                 the table, the structures side by side, the figure, run times
-    table.csv                 per structure: max mean eval return (paper Table 2), its std, ...
+    table.csv                 per structure: the figures of posetsearch.training.scores (the
+                              paper's Table 2 maximum on the episodes grid, the same on the
+                              steps grid, final evaluation, area under the curve), intervals
     curves.png                training return (smoothed over 20 episodes) and evaluation
                               return, mean and std over seeds, against steps (paper Fig. 5)
     runs/<structure>/seed_<s>/  curve.csv, summary.json, checkpoint.pt of each run
@@ -22,8 +24,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from posetsearch.envs.discretise import ModuleInfo
 from posetsearch.errors import PosetsearchError
 from posetsearch.planning.planner import Plan, derive_seeds, make_plan
@@ -31,6 +31,7 @@ from posetsearch.running.summaries import TrainSummary
 from posetsearch.spec import Spec
 from posetsearch.structure import Structure, load_structure
 from posetsearch.training.ddpg_baseline import ddpg_available, ddpg_run
+from posetsearch.training.scores import StructureScores, area_under_curve, score
 
 DEFAULT = ("parallel", "sequential", "independent", "inferred", "inverse")
 
@@ -129,7 +130,7 @@ def compare_job(payload: dict[str, Any], progress: Any = None) -> tuple[str, int
 @dataclass(frozen=True)
 class CompareResult:
     out_dir: Path
-    table: list[dict[str, Any]]
+    table: list[StructureScores]
     ran: int
     reused: int
     differences: list[dict[str, Any]] = ()  # type: ignore[assignment]
@@ -140,13 +141,14 @@ class CompareResult:
             f"{self.reused} reused) in {self.out_dir}:"
         ]
         lines.append(
-            f"  {'structure':<14}{'max mean eval':>14}{'std':>8}{'final':>9}{'steps/s':>9}"
+            f"  {'structure':<14}{'max mean (episodes)':>20}{'(steps)':>9}{'final':>9}"
+            f"{'area':>9}{'steps/s':>9}"
         )
         for row in self.table:
             lines.append(
-                f"  {row['structure']:<14}{row['max_mean_eval_return']:>14.1f}"
-                f"{row['std_at_max']:>8.1f}{row['final_mean_eval_return']:>9.1f}"
-                f"{row['mean_steps_per_second']:>9.0f}"
+                f"  {row.structure:<14}{row.max_mean_eval_return:>20.1f}"
+                f"{row.max_mean_steps_return:>9.1f}{row.final_mean_eval_return:>9.1f}"
+                f"{row.auc_mean:>9.1f}{row.mean_steps_per_second:>9.0f}"
             )
         for d in self.differences:
             lines.append(
@@ -158,26 +160,6 @@ class CompareResult:
         return "\n".join(lines)
 
 
-def _eval_rows(runs: Sequence[TrainSummary]) -> np.ndarray:
-    """Seeds x evaluation points, cut to the points every seed has (evaluations come every
-    ``eval_every`` episodes, so point ``j`` is the same episode count in every seed)."""
-    per_seed = [[e.ret for e in s.evaluations] for s in runs]
-    n = min(len(p) for p in per_seed)
-    return np.array([p[:n] for p in per_seed], dtype=float)
-
-
-def area_under_curve(summary: TrainSummary) -> float:
-    """A run's mean evaluation return over the steps it was evaluated at: the trapezoid area
-    under return-against-steps divided by the steps it spans (a run evaluated once: that
-    return). Rewards learning early as well as high, unlike the maximum."""
-    steps = np.array([e.step for e in summary.evaluations], dtype=float)
-    rets = np.array([e.ret for e in summary.evaluations], dtype=float)
-    if len(steps) < 2 or steps[-1] <= steps[0]:
-        return float(rets.mean())
-    area = np.sum((rets[1:] + rets[:-1]) / 2 * np.diff(steps))  # trapezoids
-    return float(area / (steps[-1] - steps[0]))
-
-
 PER_SEED_METRICS = {
     "best": lambda s: float(s.best_eval_return),
     "final": lambda s: float(s.final_eval_return),
@@ -185,41 +167,15 @@ PER_SEED_METRICS = {
 }
 
 
-def aggregate(labels: Sequence[str], summaries: dict[tuple[str, int], TrainSummary]) -> list[dict]:
-    """Paper Table 2: per structure, the maximum over evaluation points of the mean over
-    seeds; with the final return and the area under the curve, each with a 95% bootstrap
-    interval over seeds (:mod:`posetsearch.training.seed_stats`)."""
-    from posetsearch.training.seed_stats import interval, interval_of
-
-    table = []
-    for label in labels:
-        runs = [s for (lab, _), s in sorted(summaries.items()) if lab == label]
-        grid = _eval_rows(runs)  # seeds x evaluation points
-        mean, std = grid.mean(axis=0), grid.std(axis=0)
-        k = int(np.argmax(mean))
-        best = interval_of(grid, lambda g: g.mean(axis=0).max())
-        final = interval([s.final_eval_return for s in runs])
-        auc = interval([area_under_curve(s) for s in runs])
-        table.append(
-            {
-                "structure": label,
-                "description": runs[0].structure.description,
-                "seeds": len(runs),
-                "max_mean_eval_return": float(mean[k]),
-                "std_at_max": float(std[k]),
-                "final_mean_eval_return": float(np.mean([s.final_eval_return for s in runs])),
-                "mean_steps_per_second": float(np.mean([s.steps_per_second for s in runs])),
-                "mean_wall_seconds": float(np.mean([s.wall_seconds for s in runs])),
-                "max_mean_low": best.low,
-                "max_mean_high": best.high,
-                "final_low": final.low,
-                "final_high": final.high,
-                "auc_mean": auc.mean,
-                "auc_low": auc.low,
-                "auc_high": auc.high,
-            }
-        )
-    return table
+def aggregate(
+    labels: Sequence[str], summaries: dict[tuple[str, int], TrainSummary]
+) -> list[StructureScores]:
+    """The comparison table: per structure, the figures of
+    :mod:`posetsearch.training.scores` over its seeds."""
+    return [
+        score(label, [s for (lab, _), s in sorted(summaries.items()) if lab == label])
+        for label in labels
+    ]
 
 
 def differences(
@@ -315,7 +271,7 @@ def run_compare(
         _run_all(spec, jobs, n_workers, threads, summaries, quiet, out_dir)
         table = aggregate(labels, summaries)
         diffs = differences(labels, summaries)
-        from posetsearch.outputs.reporting import plot_curves, write_report
+        from posetsearch.training.compare_report import plot_curves, write_report
 
         plot_curves(labels, run_dirs, summaries, n_steps, out_dir / "curves.png")
         write_report(out_dir, spec, table, diffs, resolved, summaries, n_steps, run_seeds, argv)

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from posetsearch.running.summaries import Evaluation, TrainedStructure, TrainSummary
+from posetsearch.running.summaries import TrainedStructure, TrainSummary
 from posetsearch.spec import Spec
 
 
@@ -30,7 +30,7 @@ def ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> TrainSummary:
 
     from posetsearch.envs.make import make_env
     from posetsearch.running.runs import atomic_write_csv, atomic_write_json
-    from posetsearch.training.stage2 import CURVE_HEADER
+    from posetsearch.training.stage2 import CURVE_HEADER, curve_rows, marked_evaluations
 
     env = make_env(spec.env)
     eval_env = make_env(spec.env)
@@ -69,7 +69,7 @@ def ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> TrainSummary:
     wall = time.perf_counter() - started
     final = evaluate(model)
     evals.append((len(rows), steps, final))
-    atomic_write_csv(out_dir / "curve.csv", CURVE_HEADER, rows)
+    atomic_write_csv(out_dir / "curve.csv", CURVE_HEADER, curve_rows(rows, evals[-1]))
     summary = TrainSummary(
         steps=steps,
         episodes=len(rows),
@@ -78,7 +78,7 @@ def ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> TrainSummary:
         steps_per_second=round(steps / max(wall - clock["eval"], 1e-9), 2),
         final_eval_return=final,
         best_eval_return=max(e[2] for e in evals),
-        evaluations=[Evaluation(episode=e, step=s, ret=r) for e, s, r in evals],
+        evaluations=marked_evaluations(evals),
         structure=TrainedStructure(description="DDPG (stable-baselines3)", label="ddpg"),
         seed=seed,
         spec=spec.model_dump(mode="json"),

@@ -13,14 +13,37 @@ from typing import Any
 
 from posetsearch.agent.trainer import PeriodicCheckpoint
 from posetsearch.envs.discretise import ModuleInfo
+from posetsearch.running.provenance import source_revision
 from posetsearch.running.summaries import Evaluation, TrainedStructure, TrainSummary
 from posetsearch.spec import Spec
 from posetsearch.structure import Structure
 
-CURVE_HEADER = ["episode", "step", "return", "length", "eval_return"]
+# one row per training episode; ``evaluation`` says "periodic" on the rows of an evaluation
+# every ``train.eval_every`` episodes, and the last row is the "final" evaluation at the step
+# budget (no episode ended there: its return and length are empty)
+CURVE_HEADER = ["episode", "step", "return", "length", "eval_return", "evaluation"]
 RESUME_FILE = "resume.pt"  # the resumable state of an unfinished run
 BEST_FILE = "best.pt"  # the weights at the best evaluation so far (what `evaluate` plays)
 LAST_FILE = "checkpoint.pt"
+
+
+def curve_rows(
+    episode_rows: Sequence[Sequence[Any]], final: tuple[int, int, float]
+) -> list[tuple[Any, ...]]:
+    """``curve.csv``'s rows: each ``(episode, step, return, length, eval_return)`` with its
+    evaluation kind, then the final evaluation ``(episode, step, return)``."""
+    rows = [(*row, "periodic" if row[4] is not None else "") for row in episode_rows]
+    episode, step, ret = final
+    return [*rows, (episode, step, "", "", ret, "final")]
+
+
+def marked_evaluations(triples: Sequence[Sequence[Any]]) -> list[Evaluation]:
+    """``(episode, step, return)`` of a finished run, periodic ones first and the final one
+    last, as the summary's evaluations."""
+    last = len(triples) - 1
+    return [
+        Evaluation(episode=e, step=s, ret=r, final=i == last) for i, (e, s, r) in enumerate(triples)
+    ]
 
 
 class CurveRecorder:
@@ -167,7 +190,8 @@ def train_run(
             logger.close()
     best.offer(trainer, final)
     trainer.save_checkpoint(out_dir / LAST_FILE)
-    atomic_write_csv(out_dir / "curve.csv", CURVE_HEADER, recorder.rows)
+    final_row = (trainer.episode, trainer.step, final)
+    atomic_write_csv(out_dir / "curve.csv", CURVE_HEADER, curve_rows(recorder.rows, final_row))
     summary = _train_summary(
         spec, trainer, structure, seed, stats, prior, final, resumed_from, saver.wall_seconds()
     )
@@ -229,7 +253,7 @@ def _train_summary(
         steps_per_second=round(stats.steps / train_seconds, 2) if train_seconds else 0.0,
         final_eval_return=final,
         best_eval_return=max(evals),
-        evaluations=[Evaluation(episode=e, step=s, ret=r) for e, s, r in evaluations],
+        evaluations=marked_evaluations(evaluations),
         structure=TrainedStructure(
             description=structure.describe(),
             label=structure.label,
@@ -242,5 +266,6 @@ def _train_summary(
         threads=trainer.threads_record(),
         resumed_from_step=resumed_from,
         spec=spec.model_dump(mode="json"),
+        source=source_revision(),
     )
     return summary
