@@ -169,11 +169,15 @@ def train(
     argv: Sequence[str] | None = None,
     resume: bool = False,
     overrides: Sequence[str] = (),
+    from_stage1: str | Path | None = None,
 ) -> TrainResult:
     """Stage 2: train ``spec``'s agent with a structure; write curve, summary, checkpoint.
 
     ``resume`` continues the run in ``out`` from its last resumable state (or returns it when
     it is finished); without it an earlier run in ``out`` is never overwritten.
+    ``from_stage1``: a kept stage-1 run folder (``<infer --out>/traces/run_<i>`` of an
+    inference made with ``keep_checkpoints``) to start from: its network, replay and
+    exploration schedule (:mod:`posetsearch.training.warm_start`).
     """
     check_count(steps, "--steps")
     spec = as_spec(spec, overrides)
@@ -188,12 +192,17 @@ def train(
     from posetsearch.planning.choices import resolve_structure
 
     chosen = resolve_structure(structure, plan)
+    start = None
+    if from_stage1 is not None:
+        from posetsearch.training.warm_start import read_stage1_start
+
+        start = read_stage1_start(Path(from_stage1), plan.modules, spec.agent.algorithm)
     folder = out if out is not None else plan.out_dir.parent / f"train-{_slug(chosen.label)}"
     with run_folder(folder, fresh=out is None, kind="training run") as out_dir:
         started = (out_dir / "summary.json").exists() or has_checkpoint(out_dir / RESUME_FILE)
         check_resumable(spec, out_dir, resume, started=started, what="training run")
         plan = dataclasses.replace(plan, out_dir=out_dir)
-        return _train_locked(spec, plan, chosen, out_dir, steps, quiet, argv, resume)
+        return _train_locked(spec, plan, chosen, out_dir, steps, quiet, argv, resume, start)
 
 
 def _train_locked(
@@ -205,6 +214,7 @@ def _train_locked(
     quiet: bool,
     argv: Sequence[str] | None,
     resume: bool = False,
+    start: Any = None,
 ) -> TrainResult:
     from posetsearch.running.progress import TaskProgress
     from posetsearch.running.provenance import write_run_header
@@ -218,7 +228,7 @@ def _train_locked(
     with _progress(quiet) as progress:
         bar = TaskProgress(progress, f"train {chosen.label}", n_steps) if progress else None
         summary = train_run(
-            spec, plan.modules, chosen, spec.seed, n_steps, out_dir, bar, resume=resume
+            spec, plan.modules, chosen, spec.seed, n_steps, out_dir, bar, resume=resume, start=start
         )
     return TrainResult(out_dir, chosen, summary)
 
@@ -235,9 +245,12 @@ def infer(
     argv: Sequence[str] | None = None,
     resume: bool = False,
     overrides: Sequence[str] = (),
+    keep_checkpoints: bool = False,
 ) -> InferResult:
     """Stage 1 and structure inference (see :mod:`posetsearch.inference.pipeline`): returns the
     inferred :class:`~posetsearch.structure.Structure`, the structure file and the runs.
+    ``keep_checkpoints`` keeps every stage-1 run's weights and replay
+    (``traces/run_<i>/final.pt``), which ``train(from_stage1=...)`` starts from.
 
     >>> result = posetsearch.infer("quickstart", overrides=["probe.runs=2"])  # doctest: +SKIP
     >>> result.structure.levels, result.file.confidence.verdict
@@ -254,6 +267,7 @@ def infer(
         quiet=quiet,
         argv=argv,
         resume=resume,
+        keep_checkpoints=keep_checkpoints,
     )
 
 
@@ -269,6 +283,7 @@ def compare(
     overrides: Sequence[str] = (),
     quiet: bool = False,
     argv: Sequence[str] | None = None,
+    from_stage1: str | Path | None = None,
 ) -> CompareResult:
     """Train structures side by side over seeds (``posetsearch compare``): ``structures``
     as ``--structures`` names them (default: all), each for ``steps`` with ``seeds`` seeds."""
@@ -289,6 +304,7 @@ def compare(
         structure_file=Path(structure_file) if structure_file is not None else None,
         quiet=quiet,
         argv=argv,
+        from_stage1=Path(from_stage1) if from_stage1 is not None else None,
     )
 
 

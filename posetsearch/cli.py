@@ -150,6 +150,16 @@ def train(
             "(resume.pt, saved at every evaluation and every train.checkpoint_minutes).",
         ),
     ] = False,
+    from_stage1: Annotated[
+        Path | None,
+        typer.Option(
+            "--from-stage1",
+            help="Start from a kept stage-1 run (<infer --out>/traces/run_<i> of an inference "
+            "made with --keep-checkpoints): its trunk and module heads, the rows that read "
+            "the parents at zero (so it starts as that network's function), its replay and "
+            "its exploration schedule.",
+        ),
+    ] = None,
 ) -> None:
     """Train a (Noisy) Double DQN with a given structure; write curve.csv, summary.json."""
     from posetsearch.api import train as run_train
@@ -162,6 +172,7 @@ def train(
         quiet=quiet,
         argv=sys.argv,
         resume=resume,
+        from_stage1=from_stage1,
     )
     emit(result.render())
 
@@ -192,6 +203,15 @@ def infer(
             "only the clustering, with the spec's current cluster options.",
         ),
     ] = False,
+    keep_checkpoints: Annotated[
+        bool,
+        typer.Option(
+            "--keep-checkpoints",
+            help="Keep every stage-1 run's weights and replay (traces/run_<i>/final.pt; the "
+            "replay takes 4 x obs dims + modules + 9 bytes a step it holds), which `train "
+            "--from-stage1` and `compare --from-stage1` start stage 2 from.",
+        ),
+    ] = False,
 ) -> None:
     """Stage 1 and inference: probe uncertainty, cluster, write structure.json."""
     from posetsearch.api import infer as run_infer
@@ -203,6 +223,7 @@ def infer(
         quiet=quiet,
         argv=sys.argv,
         resume=resume,
+        keep_checkpoints=keep_checkpoints,
     )
     emit(result.render())
 
@@ -289,6 +310,16 @@ def compare(
     ray_address: RayAddressOpt = None,
     quiet: QuietOpt = False,
     tensorboard: TensorBoardOpt = False,
+    from_stage1: Annotated[
+        Path | None,
+        typer.Option(
+            "--from-stage1",
+            help="An inference made with --keep-checkpoints: a structure named X+stage1 "
+            "(e.g. inferred+stage1) trains X from its kept runs (seed k from run k mod n), "
+            "and inferred is its structure. Without it, X+stage1 uses the comparison's own "
+            "inference, which then keeps its runs.",
+        ),
+    ] = None,
 ) -> None:
     """Train several structures for the same budget and seeds; write report.md, curves.png."""
     from posetsearch.api import compare as run_compare
@@ -304,6 +335,7 @@ def compare(
         structure_file=structure_file,
         quiet=quiet,
         argv=sys.argv,
+        from_stage1=from_stage1,
     )
     emit(result.render())
 

@@ -111,8 +111,9 @@ StructuresOpt = Annotated[
     typer.Option(
         "--structures",
         help="Comma-separated: parallel, sequential, independent, inferred, inverse, ddpg, "
-        "or a name from reference_structures. Default: all of them (ddpg when "
-        "stable-baselines3 is installed).",
+        "or a name from reference_structures; any but ddpg and independent with +stage1 "
+        "(inferred+stage1) starts from a kept stage-1 run (--from-stage1). Default: all of "
+        "them (ddpg when stable-baselines3 is installed).",
     ),
 ]
 StructureFileOpt = Annotated[

@@ -129,6 +129,11 @@ class PeriodicCheckpoint:
     def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
         if info.episode % self.every and time.monotonic() - self._last < self.seconds:
             return False
+        self.save(trainer)
+        return False
+
+    def save(self, trainer: Trainer) -> None:
+        """Save the resumable state now (at an episode boundary, before the env resets)."""
         from posetsearch.running.checkpoints import save_checkpoint
 
         state = trainer.checkpoint_state(replay=True)
@@ -136,7 +141,6 @@ class PeriodicCheckpoint:
         save_checkpoint(state, self.path)
         self.after_save(trainer)
         self._last = time.monotonic()
-        return False
 
 
 @dataclass
@@ -295,6 +299,10 @@ class Trainer:
         )
         self.step = 0
         self.episode = 0
+        # steps an earlier run already spent on this agent's exploration (a run that starts
+        # from a stage-1 run: its epsilon and warm-up continue from there, not from step 0)
+        self.schedule_offset = 0
+        self.started_from: dict | None = None  # that earlier run, as its summary records it
         self._obs: np.ndarray | None = None
         self._started = False
         self._check_every_update = self.device.type == "cpu"
@@ -339,14 +347,14 @@ class Trainer:
     @property
     def warming_up(self) -> bool:
         """Before learning starts every module plays a uniformly random bin."""
-        return self.step < self.agent.learning_starts
+        return self.step + self.schedule_offset < self.agent.learning_starts
 
     @property
     def epsilon(self) -> float:
         """The per-module exploration probability now (1 while warming up: random)."""
         if self.warming_up:
             return 1.0
-        return 0.0 if self._epsilon is None else self._epsilon(self.step)
+        return 0.0 if self._epsilon is None else self._epsilon(self.step + self.schedule_offset)
 
     def _ensure_eval_env(self) -> DiscretiseActions:
         if self._eval_env is None:
@@ -430,7 +438,10 @@ class Trainer:
             # the update that follows this env step (step + 1) starts with acting; the
             # learner decides whether acting rides in its forward pass (begin_step)
             upcoming = self.step + 1
-            updating = upcoming >= agent.learning_starts and upcoming % agent.train_every == 0
+            updating = (
+                upcoming + self.schedule_offset >= agent.learning_starts
+                and upcoming % agent.train_every == 0
+            )
             q_MK, greedy = self.learner.begin_step(obs, self.buffer, updating)
             action = self.choose(q_MK, greedy)
             next_obs, reward, terminated, truncated = self._step(action)
@@ -590,6 +601,8 @@ class Trainer:
             "learner": self.learner.state_dict(),
             "step": self.step,
             "episode": self.episode,
+            "schedule_offset": self.schedule_offset,
+            "started_from": self.started_from,
             "rng": {
                 "numpy": self.rng.bit_generator.state,
                 "buffer": self.buffer.rng.bit_generator.state,
@@ -657,6 +670,8 @@ class Trainer:
         self.learner.load_state_dict(state["learner"])
         self.step = int(state["step"])
         self.episode = int(state["episode"])
+        self.schedule_offset = int(state.get("schedule_offset", 0))
+        self.started_from = state.get("started_from")
         self.rng.bit_generator.state = state["rng"]["numpy"]
         self.buffer.rng.bit_generator.state = state["rng"]["buffer"]
         torch.set_rng_state(state["rng"]["torch"])

@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from posetsearch.clustering.separation import Separation, can_decide, separate
+
 
 def moving_mean(u_ME: np.ndarray, window: int) -> np.ndarray:
     """Trailing mean over up to ``window`` episodes (the first episodes use what exists), one
@@ -136,6 +138,10 @@ class Clustering:
     candidates: tuple[int, ...] = ()  # the cluster counts the rule could answer
     knee_scores: tuple[float, ...] = ()  # knee: Kneedle's difference curve per fitted c
     clear: bool = True  # False: the rule found no clear knee (the summary says so)
+    # with cluster.separation: replicates, what the runs' own test kept of the proposed
+    # levels (``proposed``: the elbow's levels before it)
+    separation: Separation | None = None
+    proposed: tuple[tuple[int, ...], ...] | None = None
 
 
 def _kmeans(u_NL: np.ndarray, c: int, seed: int):
@@ -342,8 +348,6 @@ def infer_from_runs(runs: Sequence[np.ndarray], cluster, seed: int, highest_on_t
         grids_RML = grids_RML / _shared_scale(grids_RML.mean(axis=0))
     mean_ML, std_ML = grids_RML.mean(axis=0), grids_RML.std(axis=0)
     replicates = getattr(cluster, "separation", "spread") == "replicates"
-    from posetsearch.clustering.separation import can_decide
-
     testable = replicates and can_decide(grids_RML, cluster.separation_level)
     result = cluster_series(
         mean_ML,
@@ -373,8 +377,6 @@ def _apply_separation(result: Clustering, grids_RML: np.ndarray, level: float, s
     """The clustering with the levels the replicates support (merged where they do not)."""
     import dataclasses
 
-    from posetsearch.clustering.separation import separate
-
     sep = separate(grids_RML, result.levels, level, seed=seed)
     per_module = np.asarray(result.per_module)
     per_level = tuple(float(per_module[list(lv)].mean()) for lv in sep.levels)
@@ -385,4 +387,6 @@ def _apply_separation(result: Clustering, grids_RML: np.ndarray, level: float, s
         per_level=per_level,
         rule=f"{result.rule}; {sep.detail}",
         clear=result.clear and (sep.separated or sep.fallback or len(sep.levels) == 1),
+        separation=sep,
+        proposed=result.levels,
     )

@@ -131,6 +131,14 @@ class Separation:
     detail: str
     separated: bool  # every boundary kept was significant at the level
     fallback: bool = False  # the runs could not decide: the spread rule stands
+    # each kept boundary's permutation p-value, top boundary first (empty: one level, or
+    # the runs could not decide)
+    p_values: tuple[float, ...] = ()
+
+    @property
+    def weakest_p(self) -> float | None:
+        """The largest p-value of a kept boundary: how close the answer is to losing one."""
+        return max(self.p_values) if self.p_values else None
 
 
 def separate(
@@ -176,7 +184,12 @@ def separate(
             notes += [f"runs agree on L{j}|L{j + 1}: {t.text()}" for j, t in tests]
             if untestable:
                 notes.append(f"boundary {untestable} too small to test, kept")
-            return Separation(tuple(levels), "; ".join(notes), separated=not untestable)
+            return Separation(
+                tuple(levels),
+                "; ".join(notes),
+                separated=not untestable,
+                p_values=tuple(t.p_value for _, t in tests),
+            )
         j, t = max(weak, key=lambda jt: jt[1].p_value)
         notes.append(
             f"merged L{j} and L{j + 1}: they differ by no more than the runs disagree "

@@ -35,6 +35,7 @@ class InferResult:
                 "settled": "structure settled",
                 "episodes": "ran its probe.episodes"
                 + ("" if r.reached_target else " (S not reached)"),
+                "joint": "ended with the others when their answer settled",
                 "budget": "HIT THE STEP BUDGET before the stop rule ended it",
             }[r.stopped_by]
             lines.append(
@@ -46,6 +47,11 @@ class InferResult:
         clustering = extra.get("clustering", {})
         if self.file.stage1 is not None and self.file.stage1.warning:
             lines.append(f"  WARNING: {self.file.stage1.warning}")
+        if self.file.stage1 is not None and self.file.stage1.ended:
+            lines.append(
+                f"  stage 1 ({self.file.stage1.steps or 0:,} steps in all): "
+                f"{self.file.stage1.ended}"
+            )
         lines += [
             f"  elbow: {clustering.get('rule', '')}",
             f"  confidence: {extra.get('confidence', {}).get('verdict', 'n/a')}",

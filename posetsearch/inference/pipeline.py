@@ -33,6 +33,7 @@ import numpy as np
 from posetsearch.errors import PosetsearchError
 from posetsearch.inference.folder import check_folder
 from posetsearch.inference.inference_result import InferResult
+from posetsearch.inference.joint_stage1 import JointState, file_checks, run_joint_stage1
 from posetsearch.planning.planner import Plan, make_plan
 from posetsearch.planning.trainer_plan import network_section
 from posetsearch.probing.stage1 import read_series, stage1_job, stage1_payload, stage1_report
@@ -56,21 +57,30 @@ def _earlier_stage1_seconds(out_dir: Path, resume: bool) -> float:
 
 
 def _run_stage1(
-    plan: Plan, out_dir: Path, executor: Any, threads: int, resume: bool
-) -> list[ProbeRunSummary]:
-    """Every probe job through the executor; results in run order."""
+    plan: Plan,
+    out_dir: Path,
+    executor: Any,
+    threads: int,
+    resume: bool,
+    quiet: bool,
+    keep: bool = False,
+) -> tuple[list[ProbeRunSummary], JointState | None]:
+    """Every probe job through the executor (under stop ``joint``, in rounds until the
+    answer settles); results in run order, and the rounds' state."""
     from posetsearch.running.executors import Job
 
+    if plan.stop.kind == "joint":
+        return run_joint_stage1(plan, out_dir, executor, threads, quiet, keep)
     jobs = [
         Job(
             f"run {j.run}",
             stage1_job,
-            stage1_payload(plan, j, out_dir, threads, resume),
+            stage1_payload(plan, j, out_dir, threads, resume, keep=keep),
             plan.stop.max_steps,
         )
         for j in plan.probe_jobs
     ]
-    return executor.run(jobs)
+    return executor.run(jobs), None
 
 
 def run_inference(
@@ -80,8 +90,11 @@ def run_inference(
     quiet: bool = False,
     argv: Sequence[str] | None = None,
     resume: bool = False,
+    keep_checkpoints: bool = False,
 ) -> InferResult:
     """Probe, cluster, order; write ``structure.json`` and the figures into the run folder.
+    ``keep_checkpoints``: every run ends with its weights and replay in
+    ``traces/run_<i>/final.pt`` (for ``train --from-stage1``).
 
     ``resume`` continues an interrupted inference in ``out``: finished runs are kept, the
     others continue from their last checkpoint. The out folder is locked while this runs.
@@ -94,7 +107,7 @@ def run_inference(
     plan = make_plan(spec, out_dir=out, command="infer")
     with run_folder(plan.out_dir, fresh=out is None and not resume, kind="inference") as out_dir:
         plan = dataclasses.replace(plan, out_dir=out_dir)
-        return _infer_locked(spec, plan, out_dir, workers, quiet, argv, resume)
+        return _infer_locked(spec, plan, out_dir, workers, quiet, argv, resume, keep_checkpoints)
 
 
 def _infer_locked(
@@ -105,6 +118,7 @@ def _infer_locked(
     quiet: bool,
     argv: Sequence[str] | None,
     resume: bool,
+    keep: bool = False,
 ) -> InferResult:
     """The recipe: check the folder, start the executor, run stage 1, read the series,
     cluster and assess them, assemble the file, write it and the figures."""
@@ -113,7 +127,7 @@ def _infer_locked(
     executor, threads, workers = _start(spec, plan, out_dir, workers, quiet, argv, resume)
     earlier = _earlier_stage1_seconds(out_dir, resume)
     with StageClock(out_dir / CLOCK_FILE, resume, earlier) as clock:
-        runs = _run_stage1(plan, out_dir, executor, threads, resume)
+        runs, joint = _run_stage1(plan, out_dir, executor, threads, resume, quiet, keep)
     # an inference interrupted before the clock file existed kept no time of its own, but
     # its runs kept theirs
     stage1_seconds = max(
@@ -121,6 +135,13 @@ def _infer_locked(
     )
     series = _read_all_series(spec, plan.names, out_dir, runs)
     found = _cluster_and_assess(plan, series, runs)
+    if joint is not None:
+        found.stage1 = found.stage1.model_copy(
+            update={
+                "ended": joint.ended,
+                "joint_checks": file_checks(joint.checks, plan.names),
+            }
+        )
     file = _assemble_file(spec, plan, argv, runs, found, started, stage1_seconds)
     _write_outputs(spec, out_dir, plan.names, found, file)
     wall = time.perf_counter() - started
@@ -285,9 +306,9 @@ def _assemble_file(
         spec,
         argv,
         resolved_spec=spec.model_dump(mode="json"),
-        seeds=[j.seed for j in plan.probe_jobs],
+        seeds=[j.seed for j in plan.probe_jobs[: len(runs)]],
         k=spec.probe.k,
-        n=len(plan.probe_jobs),
+        n=len(runs),
         runs=[r.to_json() for r in runs],
         wall_seconds=round(time.perf_counter() - started, 3),
         stage1_wall_seconds=round(stage1_seconds, 3),

@@ -42,7 +42,7 @@ class StopRule:
     """What ends a stage-1 run (docs/concepts.md section 5): ``kind`` is ``probe.stop``; the step
     guard ``max_steps`` ends it in every case."""
 
-    kind: str  # score | settled | episodes
+    kind: str  # score | settled | episodes | joint
     warmup_episodes: int
     k: float
     score_window: int
@@ -50,6 +50,13 @@ class StopRule:
     settle_episodes: int | None = None
     settle_every: int | None = None
     episodes: int | None = None
+    # joint: checks every check_every episodes from first_check on, stable_checks to stop;
+    # runs from min_runs up to max_runs
+    check_every: int | None = None
+    stable_checks: int | None = None
+    first_check: int | None = None
+    min_runs: int | None = None
+    max_runs: int | None = None
 
     def describe(self) -> str:
         measure = (
@@ -68,6 +75,20 @@ class StopRule:
             return (
                 f"stop after {self.episodes} episodes, {guard}; {measure} and {target} are reported"
             )
+        if self.kind == "joint":
+            runs = (
+                f"{self.min_runs} runs"
+                if self.max_runs == self.min_runs
+                else f"{self.min_runs} runs, up to {self.max_runs} while the runs cannot "
+                "confirm the levels the elbow proposes"
+            )
+            return (
+                f"the runs advance together ({runs}); from episode {self.first_check} on, "
+                f"every {self.check_every} episodes, the levels are inferred from all runs' "
+                f"series; stop once {self.stable_checks} checks in a row gave the same levels "
+                f"(at least two), every boundary passing the replicates test, {guard}; "
+                f"IS and {target} are reported"
+            )
         return f"{measure}; stop when that mean reaches {target}, {guard}"
 
 
@@ -82,6 +103,17 @@ def stop_rule(probe: ProbeSpec) -> StopRule:
         settle_episodes=probe.settle_episodes if probe.stop == "settled" else None,
         settle_every=probe.settle_every if probe.stop == "settled" else None,
         episodes=probe.episodes if probe.stop == "episodes" else None,
+        **(
+            {
+                "check_every": probe.check_every,
+                "stable_checks": probe.stable_checks,
+                "first_check": probe.first_check,
+                "min_runs": probe.runs,
+                "max_runs": probe.max_runs or probe.runs,
+            }
+            if probe.stop == "joint"
+            else {}
+        ),
     )
 
 
@@ -320,7 +352,9 @@ def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
 
     check_installed(spec.executor, where=spec.where("executor"))  # before any folder is made
     probe = spec.probe
-    jobs = tuple(ProbeJob(i, s) for i, s in enumerate(derive_seeds(spec.seed, probe.runs)))
+    # joint with max_runs: every run it may add is planned (the first probe.runs start)
+    planned = max(probe.runs, probe.max_runs or 0)
+    jobs = tuple(ProbeJob(i, s) for i, s in enumerate(derive_seeds(spec.seed, planned)))
     stop = stop_rule(probe)
     notes = [*_check_guard(spec, limit, to_limit), *guard_below_evidence(spec)]
     if needs_noisy(spec.probe.estimator):
@@ -335,6 +369,6 @@ def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
         probe_jobs=jobs,
         stop=stop,
         out_dir=Path(out_dir) if out_dir is not None else default_out_dir(spec, command),
-        step_estimate=probe.runs * probe.max_steps,
+        step_estimate=planned * probe.max_steps,
         notes=tuple(notes),
     )

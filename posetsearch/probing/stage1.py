@@ -25,6 +25,8 @@ from posetsearch.spec import Spec
 from posetsearch.structure import parallel
 from posetsearch.structure.file_model import FileStage1
 
+FINAL_FILE = "final.pt"  # a kept run's weights and replay when it ended (--keep-checkpoints)
+
 
 def probe_run(
     spec: Spec,
@@ -35,14 +37,20 @@ def probe_run(
     threads: int | None,
     progress: Any = None,
     resume: bool = False,
+    pause_at: int | None = None,
+    keep: bool = False,
 ) -> ProbeRunSummary:
     """One stage-1 run on the parallel structure, ended by ``stop`` (the plan's rule);
     series go to ``traces/run_<i>/``.
 
     With ``resume``, a finished run (its ``summary.json`` exists) is returned as it is, and an
-    unfinished one continues from its last intact checkpoint.
+    unfinished one continues from its last intact checkpoint. With ``pause_at`` (stop
+    ``joint``: one round), the run trains until it has that many episodes, saves its
+    checkpoint there and returns a summary with ``stopped_by`` ``"paused"`` without writing
+    it: the next round continues from that checkpoint. A run that reaches the step guard
+    first ends there as any run does.
     """
-    from posetsearch.agent.trainer import Trainer
+    from posetsearch.agent.trainer import Trainer, TrainStats
     from posetsearch.outputs.tensorboard_log import tensorboard_callbacks
     from posetsearch.planning.trainer_plan import plan_trainer
     from posetsearch.running.runs import atomic_write_json
@@ -62,12 +70,30 @@ def probe_run(
     state, notes = _restore(trainer, run_dir / "checkpoint.pt", resume)
     attached = _Stage1Callbacks.attach(spec, names, job, stop, run_dir, trainer, state, started)
     loggers = tensorboard_callbacks(spec, run_dir, names, attached.probe)
+    pause = [] if pause_at is None else [PauseAt(pause_at)]
+    # a run already at its pause (a round resumed after its runs paused) does not train:
+    # even a run of no steps would reset the env and move its random stream
+    at_pause = pause_at is not None and trainer.episode >= pause_at
     try:
-        stats = trainer.run(
-            stop.max_steps - trainer.step,
-            [attached.probe, attached.dead, *loggers, *attached.rules.values(), attached.saver],
-            progress=progress,
-        )
+        if at_pause:
+            stats = TrainStats(steps=trainer.step, episodes=trainer.episode)
+        else:
+            stats = trainer.run(
+                stop.max_steps - trainer.step,
+                [
+                    attached.probe,
+                    attached.dead,
+                    *loggers,
+                    *attached.rules.values(),
+                    *pause,
+                    attached.saver,
+                ],
+                progress=progress,
+            )
+        paused = pause_at is not None and trainer.episode >= pause_at
+        paused = paused and trainer.step < stop.max_steps
+        if paused and not at_pause:
+            attached.saver.save(trainer)  # the next round starts exactly here
     finally:
         attached.close()
         for logger in loggers:
@@ -75,6 +101,8 @@ def probe_run(
     score = attached.rules["score"]
     stop_rule = attached.rules.get(stop.kind, score)
     stopped_by = stop.kind if stop_rule.reached else "budget"
+    if paused:
+        stopped_by = "paused"
     train_seconds = attached.saver.earlier_train + stats.train_seconds  # a resume's too
     summary = ProbeRunSummary(
         run=job.run,
@@ -96,6 +124,12 @@ def probe_run(
         source=source_revision(),
         **attached.dead.last(),
     )
+    if paused:
+        return summary
+    if keep:
+        from posetsearch.running.checkpoints import save_checkpoint
+
+        save_checkpoint(trainer.checkpoint_state(replay=True), run_dir / FINAL_FILE)
     atomic_write_json(summary_path, summary.to_json())
     # a finished run is never resumed: its checkpoints (replay included) only cost disk
     for leftover in run_dir.glob("checkpoint.pt*"):
@@ -181,6 +215,8 @@ class _Stage1Callbacks:
         elif stop.kind == "episodes":
             score.stops = False  # IS and S are still measured and reported
             rules["episodes"] = EpisodesStopRule(stop.episodes)
+        elif stop.kind == "joint":
+            score.stops = False  # the checks across the runs stop them; IS and S reported
         if state:
             for name, rule in rules.items():
                 rule.load_state_dict(state["stage1"][name])
@@ -198,6 +234,40 @@ class _Stage1Callbacks:
     def close(self) -> None:
         self.probe.close()
         self.dead.close()
+
+
+class PauseAt:
+    """Ends this part of a run once it has ``episodes`` episodes (a round of stop
+    ``joint``); holds no state of its own, so a checkpoint resumes under any later pause."""
+
+    def __init__(self, episodes: int) -> None:
+        self.episodes = int(episodes)
+
+    def on_step(self, trainer: Any, info: Any) -> None:
+        pass
+
+    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+        return info.episode >= self.episodes
+
+
+def finish_paused(
+    out_dir: Path, summary: ProbeRunSummary, stopped_by: str, keep: bool = False
+) -> ProbeRunSummary:
+    """End a paused run (stop ``joint`` settled): its summary written with ``stopped_by``,
+    its checkpoints removed (with ``keep``, its state kept as ``final.pt`` first), as a run
+    its own stop rule ended."""
+    from posetsearch.running.checkpoints import load_checkpoint, save_checkpoint
+    from posetsearch.running.runs import atomic_write_json
+
+    run_dir = Path(out_dir) / "traces" / f"run_{summary.run}"
+    if keep and (run_dir / "checkpoint.pt").exists():
+        state, _notes = load_checkpoint(run_dir / "checkpoint.pt")
+        save_checkpoint(state, run_dir / FINAL_FILE)
+    done = summary.model_copy(update={"stopped_by": stopped_by, "hit_budget": False})
+    atomic_write_json(run_dir / "summary.json", done.to_json())
+    for leftover in run_dir.glob("checkpoint.pt*"):
+        leftover.unlink(missing_ok=True)
+    return done
 
 
 def initial_sigmas(trainer: Any) -> list[Any] | None:
@@ -236,13 +306,23 @@ def stage1_job(payload: dict[str, Any], progress: Any = None) -> ProbeRunSummary
         payload["threads"],
         progress,
         payload["resume"],
+        payload.get("pause_at"),
+        payload.get("keep", False),
     )
 
 
 def stage1_payload(
-    plan: Plan, job: ProbeJob, out_dir: Path, threads: int, resume: bool
+    plan: Plan,
+    job: ProbeJob,
+    out_dir: Path,
+    threads: int,
+    resume: bool,
+    pause_at: int | None = None,
+    keep: bool = False,
 ) -> dict[str, Any]:
     return {
+        "pause_at": pause_at,
+        "keep": keep,
         "spec": plan.spec.model_dump(mode="json"),
         "modules": [m.__dict__ for m in plan.modules],
         "job": job.__dict__,
@@ -291,6 +371,7 @@ def stage1_report(stop: StopRule, runs: Sequence[ProbeRunSummary]) -> FileStage1
         sigma_at_init=_mean_over_runs([r.sigma_at_init for r in runs]),
         stop_rule=stop.kind,
         max_steps=stop.max_steps,
+        steps=sum(r.steps for r in runs),
         runs=len(runs),
         ended_by_stop_rule=len(runs) - len(at_guard),
         runs_at_step_guard=at_guard,

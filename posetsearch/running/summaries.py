@@ -90,6 +90,8 @@ class TrainSummary(_Summary):
     spec: dict[str, Any] = {}
     # the git commit (and whether the checkout differed from it) of the code that ran it
     source: dict[str, Any] | None = None
+    # the kept stage-1 run it started from (train --from-stage1): its folder, index, steps
+    started_from: dict[str, Any] | None = None
 
     @model_validator(mode="before")
     @classmethod

@@ -54,7 +54,17 @@ class ProbeSpec(Section):
         "paper's prose (Section 3.2: low sigma spread = low uncertainty). u_q has no such "
         "conflict: the largest Q spread is on top in both.",
     )
-    runs: PosInt = Field(default=3, description="n: independent stage-1 runs, averaged.")
+    runs: PosInt = Field(
+        default=3,
+        description="n: independent stage-1 runs, averaged (stop joint with max_runs: the "
+        "runs it starts with).",
+    )
+    max_runs: PosInt | None = Field(
+        default=None,
+        description="stop joint only: add a run (up to this many) while the elbow keeps "
+        "proposing levels that the runs cannot confirm at cluster.separation_level; null: "
+        "always probe.runs runs.",
+    )
     warmup_episodes: PosInt = Field(
         default=350, description="W: episodes before the initial score IS is measured."
     )
@@ -70,11 +80,25 @@ class ProbeSpec(Section):
         default=1_000_000,
         description="Step budget per run; hitting it ends the run with a warning.",
     )
-    stop: Literal["score", "settled", "episodes"] = Field(
+    stop: Literal["score", "settled", "episodes", "joint"] = Field(
         default="score",
         description="score: stop at S (Algorithm 1). settled: stop once the structure inferred "
         "from the run's series so far has not changed for settle_episodes (after warm-up). "
-        "episodes: a fixed length of probe.episodes episodes (the authors' protocol).",
+        "episodes: a fixed length of probe.episodes episodes (the authors' protocol). joint: "
+        "the runs advance together, checked every check_every episodes from check_from on; "
+        "stop once stable_checks checks in a row gave the same levels (at least two), every "
+        "boundary passing the replicates test at cluster.separation_level.",
+    )
+    check_every: PosInt = Field(
+        default=10, description="joint: episodes each run trains between two checks."
+    )
+    stable_checks: PosInt = Field(
+        default=3,
+        description="joint: checks in a row that must give the same decided levels to stop.",
+    )
+    check_from: PosInt | None = Field(
+        default=None,
+        description="joint: the episode (per run) of the first check; null: warmup_episodes.",
     )
     episodes: PosInt | None = Field(
         default=None,
@@ -100,7 +124,30 @@ class ProbeSpec(Section):
     def _check(self) -> ProbeSpec:
         if self.stop == "episodes" and self.episodes is None:
             raise ValueError("stop 'episodes' needs probe.episodes (episodes per run)")
+        if self.max_runs is not None:
+            if self.stop != "joint":
+                raise ValueError(
+                    f"max_runs adds runs under stop 'joint' only (stop is {self.stop!r})"
+                )
+            if self.max_runs < self.runs:
+                raise ValueError(
+                    f"max_runs ({self.max_runs}) is below runs ({self.runs}), the runs stage 1 "
+                    "starts with"
+                )
+        if self.max_steps < self.warmup_episodes:
+            raise ValueError(
+                f"max_steps ({self.max_steps:,}) is below warmup_episodes "
+                f"({self.warmup_episodes:,}): every run would end at the step guard before its "
+                "warm-up did"
+            )
+        if self.stop == "joint" and self.check_from is not None and self.check_from < 2:
+            raise ValueError("check_from must be at least 2 (a series of 2 episodes)")
         return self
+
+    @property
+    def first_check(self) -> int:
+        """joint: the episode of the first check."""
+        return self.warmup_episodes if self.check_from is None else self.check_from
 
 
 class ClusterSpec(Section):

@@ -94,6 +94,11 @@ class Spec(Section):
                     "(the sigmas exist only in noisy layers)"
                 )
             self.agent.algorithm = "noisy-ddqn"
+        if self.probe.stop == "joint" and self.cluster.separation != "replicates":
+            raise ValueError(
+                "probe.stop 'joint' stops when the runs' own test confirms every boundary: it "
+                "needs cluster.separation 'replicates' (not 'spread')"
+            )
         if self.agent.compile != "none" and self.agent.engine == "manual":
             raise ValueError(
                 f"agent.compile '{self.agent.compile}' compiles the autograd update; "

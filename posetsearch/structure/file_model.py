@@ -143,8 +143,36 @@ class FileSettlingPoint(_FileModel):
     levels: list[list[str]] = Field(description="The levels inferred from that prefix.")
 
 
+class FileJointCheck(_FileModel):
+    """One check of stop ``joint``: the levels of all runs' series after ``episodes`` each."""
+
+    episodes: int = Field(ge=1, description="Episodes per run at this check.")
+    steps: int = Field(ge=0, description="Env steps of all runs together so far.")
+    runs: int = Field(ge=1)
+    levels: list[list[str]] = Field(description="Levels at this check, top first.")
+    p_values: list[float] = Field(
+        default_factory=list, description="Each boundary's permutation p-value, top first."
+    )
+    decided: bool = Field(
+        description="At least two levels, every boundary at cluster.separation_level."
+    )
+
+
 class FileStage1(_FileModel):
     stop_rule: str | None = None
+    steps: int | None = Field(
+        default=None, ge=0, description="Env steps of all stage-1 runs together."
+    )
+    ended: str | None = Field(
+        default=None,
+        description="stop joint: why stage 1 ended (settled after how many checks, or the "
+        "step guard).",
+    )
+    joint_checks: list[FileJointCheck] | None = Field(
+        default=None,
+        description="stop joint: every check of all runs' series, in order (when the answer "
+        "settled).",
+    )
     max_steps: int | None = Field(default=None, ge=1)
     runs: int | None = Field(default=None, ge=1)
     runs_at_step_guard: list[int] = Field(

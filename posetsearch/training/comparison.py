@@ -34,6 +34,8 @@ from posetsearch.training.ddpg_baseline import ddpg_available, ddpg_run
 from posetsearch.training.scores import StructureScores, area_under_curve, score
 
 DEFAULT = ("parallel", "sequential", "independent", "inferred", "inverse")
+# a structure named with this suffix ("inferred+stage1") starts from a kept stage-1 run
+FROM_STAGE1 = "+stage1"
 
 
 def resolve_structures(
@@ -44,7 +46,13 @@ def resolve_structures(
 
     out: dict[str, Structure | None] = {}
     for label in labels:
-        if label in BUILDERS or label in plan.spec.reference_structures:
+        if label.endswith(FROM_STAGE1):
+            base = resolve_structures([label.removesuffix(FROM_STAGE1)], plan, inferred)
+            s = next(iter(base.values()))
+            if s is None:
+                raise PosetsearchError("ddpg has no stage-1 run to start from", "--structures")
+            out[label] = Structure(s.levels, s.independent, label=label)
+        elif label in BUILDERS or label in plan.spec.reference_structures:
             out[label] = resolve_structure(label, plan)
         elif label in ("inferred", "inverse"):
             if inferred is None:
@@ -71,7 +79,8 @@ def check_compare_args(spec: Spec, labels: Sequence[str], seeds: int, steps: int
     """Refuse what compare cannot run, before anything is written; returns the budget.
 
     Unknown or repeated structure names, fewer than one seed, and a budget that does not
-    pass the warm-up (``agent.learning_starts``: no update would run) are refused.
+    pass the warm-up (``agent.learning_starts``: no update would run) are refused. A name
+    with the suffix ``+stage1`` is its structure started from a kept stage-1 run.
     """
     from posetsearch.planning.choices import BUILDERS
 
@@ -89,6 +98,7 @@ def check_compare_args(spec: Spec, labels: Sequence[str], seeds: int, steps: int
         raise PosetsearchError("a structure is named twice", where="--structures")
     known = [*DEFAULT, *spec.reference_structures, "ddpg"]
     for label in labels:
+        label = label.removesuffix(FROM_STAGE1)
         if label not in BUILDERS and label not in known:
             raise PosetsearchError(
                 f"unknown structure {label!r}; known: {', '.join(known)}", "--structures"
@@ -107,6 +117,12 @@ def compare_job(payload: dict[str, Any], progress: Any = None) -> tuple[str, int
     if payload["levels"] is None:
         summary = ddpg_run(spec, payload["seed"], payload["steps"], out_dir)
     else:
+        start = None
+        if payload.get("from_stage1"):
+            from posetsearch.training.warm_start import read_stage1_start
+
+            modules = [ModuleInfo(**m) for m in payload["modules"]]
+            start = read_stage1_start(Path(payload["from_stage1"]), modules, spec.agent.algorithm)
         structure = Structure(
             tuple(tuple(level) for level in payload["levels"]),
             payload["independent"],
@@ -123,6 +139,7 @@ def compare_job(payload: dict[str, Any], progress: Any = None) -> tuple[str, int
             progress=progress,
             threads=payload["threads"],
             resume=True,  # an interrupted run continues from its resume.pt
+            start=start,
         )
     return payload["label"], payload["seed"], summary
 
@@ -225,8 +242,13 @@ def run_compare(
     structure_file: Path | None = None,
     quiet: bool = False,
     argv: Sequence[str] | None = None,
+    from_stage1: Path | None = None,
 ) -> CompareResult:
-    """Train every structure for the same budget and seeds; write the report."""
+    """Train every structure for the same budget and seeds; write the report.
+
+    A structure named ``X+stage1`` trains X from a kept stage-1 run (seed ``k`` of the
+    comparison from run ``k mod n``) of ``from_stage1`` (an inference folder made with
+    ``--keep-checkpoints``), or of the comparison's own inference, which then keeps them."""
     from posetsearch.running.provenance import write_run_header
     from posetsearch.running.runs import check_resumable, run_folder
 
@@ -236,6 +258,8 @@ def run_compare(
         else [*DEFAULT, *spec.reference_structures, *(["ddpg"] if ddpg_available() else [])]
     )
     n_steps = check_compare_args(spec, labels, seeds, steps)  # before any folder is made
+    if from_stage1 is not None:
+        stage1_run_folders(from_stage1)  # refused before anything is written
     plan = make_plan(spec, out_dir=out, command="compare")
     with run_folder(plan.out_dir, fresh=False, kind="comparison") as out_dir:
         if (out_dir / "spec.resolved.yaml").exists():  # a re-run resumes: same spec only
@@ -244,23 +268,34 @@ def run_compare(
             out_dir, spec, argv, kind="comparison", structures=labels, seeds=seeds, steps=n_steps
         )
         inferred = structure_file
-        if inferred is None and {"inferred", "inverse"} & set(labels):
-            inferred = out_dir / "infer" / "structure.json"
-            if not inferred.exists():
-                from posetsearch.inference.pipeline import run_inference
+        warm = [label for label in labels if label.endswith(FROM_STAGE1)]
+        bases = {label.removesuffix(FROM_STAGE1) for label in labels}
+        if inferred is None and {"inferred", "inverse"} & bases:
+            # the kept inference's own structure, else the comparison's inference
+            source = from_stage1 if from_stage1 is not None else out_dir / "infer"
+            inferred = source / "structure.json"
+        own = out_dir / "infer"
+        needs_own = (inferred is not None and inferred == own / "structure.json") or (
+            bool(warm) and from_stage1 is None
+        )
+        if needs_own and not (own / "structure.json").exists():
+            from posetsearch.inference.pipeline import run_inference
 
-                resume = (out_dir / "infer" / "traces").exists()
-                run_inference(
-                    spec,
-                    out=out_dir / "infer",
-                    workers=workers,
-                    quiet=quiet,
-                    argv=argv,
-                    resume=resume,
-                )
+            run_inference(
+                spec,
+                out=own,
+                workers=workers,
+                quiet=quiet,
+                argv=argv,
+                resume=(own / "traces").exists(),
+                keep_checkpoints=bool(warm),
+            )
         resolved = resolve_structures(labels, plan, inferred)
         run_seeds = derive_seeds(spec.seed + 7919, seeds)  # a stream apart from stage 1's
-        jobs, summaries, run_dirs = _compare_jobs(spec, plan, resolved, run_seeds, n_steps, out_dir)
+        stage1_runs = stage1_run_folders(from_stage1 or own) if warm else []
+        jobs, summaries, run_dirs = _compare_jobs(
+            spec, plan, resolved, run_seeds, n_steps, out_dir, stage1_runs
+        )
         reused = len(summaries)
         from posetsearch.running.executors import executor_kind
 
@@ -285,12 +320,14 @@ def _compare_jobs(
     run_seeds: Sequence[int],
     n_steps: int,
     out_dir: Path,
+    stage1_runs: Sequence[Path] = (),
 ) -> tuple[list[dict[str, Any]], dict[tuple[str, int], TrainSummary], dict[tuple[str, int], Path]]:
     """The runs still to train (plain-data jobs), the summaries of those already finished,
     and every run's folder. Seed-major: an interrupted comparison holds whole seeds, which
-    pair by seed."""
+    pair by seed. A ``+stage1`` structure's run of the k-th seed starts from stage-1 run
+    ``k mod n``."""
     jobs, summaries, run_dirs = [], {}, {}
-    for seed in run_seeds:
+    for k, seed in enumerate(run_seeds):
         for label, s in resolved.items():
             run_dir = out_dir / "runs" / label / f"seed_{seed}"
             run_dirs[(label, seed)] = run_dir
@@ -308,9 +345,27 @@ def _compare_jobs(
                     "seed": seed,
                     "steps": n_steps,
                     "out": str(run_dir),
+                    "from_stage1": str(stage1_runs[k % len(stage1_runs)])
+                    if label.endswith(FROM_STAGE1)
+                    else None,
                 }
             )
     return jobs, summaries, run_dirs
+
+
+def stage1_run_folders(infer_dir: Path) -> list[Path]:
+    """The kept stage-1 runs of an inference folder, in run order, or a clear error."""
+    runs = sorted(
+        (p.parent for p in Path(infer_dir).glob("traces/run_*/final.pt")),
+        key=lambda p: int(p.name.removeprefix("run_")),
+    )
+    if not runs:
+        raise PosetsearchError(
+            f"{infer_dir} holds no kept stage-1 run (traces/run_<i>/final.pt): give an "
+            "inference made with `posetsearch infer --keep-checkpoints`",
+            where="--from-stage1",
+        )
+    return runs
 
 
 def _run_all(

@@ -17,6 +17,7 @@ from posetsearch.running.provenance import source_revision
 from posetsearch.running.summaries import Evaluation, TrainedStructure, TrainSummary
 from posetsearch.spec import Spec
 from posetsearch.structure import Structure
+from posetsearch.training.warm_start import Stage1Start, start_from_stage1
 
 # one row per training episode; ``evaluation`` says "periodic" on the rows of an evaluation
 # every ``train.eval_every`` episodes, and the last row is the "final" evaluation at the step
@@ -144,11 +145,13 @@ def train_run(
     threads: int | None = None,
     callbacks: Sequence[Any] = (),
     resume: bool = False,
+    start: Stage1Start | None = None,
 ) -> TrainSummary:
     """Train ``structure`` for ``steps`` env steps with ``seed``; write the run's files.
 
     With ``resume``, a finished run (``summary.json``) is returned as it is and an unfinished
     one continues from its ``resume.pt``: same curve, same final weights as without the crash.
+    ``start``: begin from a kept stage-1 run (:mod:`posetsearch.training.warm_start`).
     """
     from posetsearch.agent.trainer import Trainer
     from posetsearch.planning.trainer_plan import plan_trainer
@@ -163,6 +166,8 @@ def train_run(
     )
     recorder = CurveRecorder()
     prior, resumed_from = _resume_training(trainer, recorder, out_dir, resume)
+    if start is not None and resumed_from is None:  # a resumed run holds it already
+        start_from_stage1(trainer, start)
     saver = TrainCheckpointer(
         out_dir, recorder, spec.train.eval_every, spec.train.checkpoint_minutes, prior, started
     )
@@ -195,6 +200,8 @@ def train_run(
     summary = _train_summary(
         spec, trainer, structure, seed, stats, prior, final, resumed_from, saver.wall_seconds()
     )
+    if trainer.started_from is not None:
+        summary = summary.model_copy(update={"started_from": trainer.started_from})
     atomic_write_json(out_dir / "summary.json", summary.to_json())
     # a finished run is never resumed: its replay copy only costs disk
     for leftover in out_dir.glob(RESUME_FILE + "*"):
