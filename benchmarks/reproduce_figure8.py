@@ -122,9 +122,6 @@ def restore(records: Path, work: Path) -> None:
     restore_inference(records / "infer", work / "infer")
 
 
-# the spec sections that decide an inference: a recorded one is adopted only when they equal
-# the study's (its seed, name and training budget may differ)
-INFERENCE_SECTIONS = ("env", "actions", "network", "agent", "probe", "cluster")
 ADOPTED = "inferred_from.json"
 
 
@@ -136,6 +133,7 @@ def adopt_inference(record: Path, spec, records: Path, infer_dir: Path) -> None:
     inference was made under other settings than the study's spec, or when the study
     already adopted another record."""
     from posetsearch.errors import PosetsearchError
+    from posetsearch.running.fingerprint import INFERENCE_SECTIONS
     from posetsearch.running.records import clustered_spec, copy_missing
     from posetsearch.running.summaries import ProbeRunSummary
 
@@ -144,6 +142,8 @@ def adopt_inference(record: Path, spec, records: Path, infer_dir: Path) -> None:
         raise PosetsearchError("holds no structure.json: give a recorded inference", str(record))
     theirs = clustered_spec(record).model_dump(mode="json")
     mine = spec.model_dump(mode="json")
+    # the sections that decide an inference must equal the study's (its seed, name and
+    # training budget may differ)
     differ = [k for k in INFERENCE_SECTIONS if theirs.get(k) != mine.get(k)]
     if differ:
         raise PosetsearchError(
@@ -353,6 +353,7 @@ def render(out: Path, smooth: int) -> str:
 
         lines += ["#" + ln if ln.startswith("## ") else ln for ln in difference_table(diffs)]
         lines += _order_lines(table)
+        lines += total_steps_lines(folder, summaries, seeds, budget)
         panels.append((env, folder.name, budget, summaries, labels))
     lines += ["![Figure 8](figure8.png)", ""]
     text = "\n".join(lines)
@@ -363,6 +364,64 @@ def render(out: Path, smooth: int) -> str:
     )
     _plot(panels, smooth, out / "figure8.png")
     return text
+
+
+def stage1_steps(folder: Path) -> int | None:
+    """The env steps of the stage 1 that found the study's inferred structure (all its runs):
+    the adopted record's (``inferred_from.json``), else the study's own inference's runs."""
+    from posetsearch.running.summaries import ProbeRunSummary
+
+    adopted = folder / ADOPTED
+    if adopted.is_file():
+        return int(json.loads(adopted.read_text(encoding="utf-8"))["stage1_steps"])
+    runs = sorted((folder / "infer").glob("traces/run_*/summary.json"))
+    return sum(ProbeRunSummary.read(p).steps for p in runs) if runs else None
+
+
+def total_steps_lines(folder: Path, summaries: dict, seeds: list[int], budget: int) -> list[str]:
+    """The "total steps" view: a structure found by a stage 1 of S1 steps, at T - S1 steps of
+    its own training, against parallel at T (the budget): what the search and training cost
+    together, against parallel trained for the same steps. Paired by seed."""
+    from posetsearch.training.scores import returns_at
+    from posetsearch.training.seed_stats import difference
+
+    cost = stage1_steps(folder)
+    searched = [lab for lab in ("inferred", "inferred+stage1") if (lab, seeds[0]) in summaries]
+    if cost is None or not searched or ("parallel", seeds[0]) not in summaries or not seeds:
+        return []
+    lines = [
+        f"### Total steps: stage 1 ({cost:,} steps, all its runs) plus training, against parallel",
+        "",
+        f"At a total of {budget:,} steps, each structure found by the search has had "
+        f"{budget:,} - {cost:,} steps of its own training; parallel has had all {budget:,}. "
+        "Returns are each seed's evaluations joined by straight lines at that step; the "
+        "difference is paired by seed.",
+        "",
+    ]
+    own = budget - cost
+    if own <= 0:
+        return [
+            *lines,
+            f"Stage 1 alone spent more than {budget:,} steps: at this total the searched "
+            "structures have had no training of their own, and parallel wins by default.",
+            "",
+        ]
+    parallel_at = returns_at([summaries[("parallel", s)] for s in seeds], budget)
+    lines += [
+        f"| structure | its training | return there | parallel at {budget:,} | difference | p |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for label in searched:
+        mine = returns_at([summaries[(label, s)] for s in seeds], own)
+        ok = np.isfinite(mine) & np.isfinite(parallel_at)
+        if ok.sum() < 2:
+            continue
+        d = difference(mine[ok], parallel_at[ok], paired=True)
+        lines.append(
+            f"| {label} | {own:,} | {np.mean(mine[ok]):.1f} | {np.mean(parallel_at[ok]):.1f} | "
+            f"{d.interval.text()} | {d.p_value:.3f} |"
+        )
+    return [*lines, ""]
 
 
 def _csv_value(value: float | int | None) -> str:

@@ -278,3 +278,14 @@ def test_figure8_continues_on_a_new_machine_from_its_records(tmp_path):
     third = tmp_path / "third" / "tiny-hopper"
     assert (third / "infer" / "structure.json").read_bytes() == structure  # not inferred again
     assert len(list(third.glob("runs/*/seed_*/summary.json"))) == 4
+
+
+def test_compare_again_with_another_budget_is_refused_and_writes_nothing(compared, capsys):
+    before = {p: p.read_bytes() for p in compared.out.rglob("*") if p.is_file()}
+    args = [str(a) for a in compared.args]
+    args[args.index("--steps") + 1] = "450"  # the runs there were trained for 300
+    code, _, err = run_cli(args, capsys)
+    assert code == 2, err
+    assert "steps: 300 there, 450 now" in err and "--out" in err and "Traceback" not in err
+    after = {p: p.read_bytes() for p in compared.out.rglob("*") if p.is_file()}
+    assert after == before  # not the report, not the provenance: nothing rewritten

@@ -27,6 +27,7 @@ from typing import Any
 from posetsearch.envs.discretise import ModuleInfo
 from posetsearch.errors import PosetsearchError
 from posetsearch.planning.planner import Plan, derive_seeds, make_plan
+from posetsearch.running.fingerprint import check_reusable
 from posetsearch.running.summaries import TrainSummary
 from posetsearch.spec import Spec
 from posetsearch.structure import Structure, load_structure
@@ -262,11 +263,11 @@ def run_compare(
         stage1_run_folders(from_stage1)  # refused before anything is written
     plan = make_plan(spec, out_dir=out, command="compare")
     with run_folder(plan.out_dir, fresh=False, kind="comparison") as out_dir:
+        header = {"kind": "comparison", "structures": labels, "seeds": seeds, "steps": n_steps}
         if (out_dir / "spec.resolved.yaml").exists():  # a re-run resumes: same spec only
             check_resumable(spec, out_dir, resume=True, started=True, what="comparison")
-        write_run_header(
-            out_dir, spec, argv, kind="comparison", structures=labels, seeds=seeds, steps=n_steps
-        )
+        else:  # a new folder says at once what it is for
+            write_run_header(out_dir, spec, argv, **header)
         inferred = structure_file
         warm = [label for label in labels if label.endswith(FROM_STAGE1)]
         bases = {label.removesuffix(FROM_STAGE1) for label in labels}
@@ -278,6 +279,8 @@ def run_compare(
         needs_own = (inferred is not None and inferred == own / "structure.json") or (
             bool(warm) and from_stage1 is None
         )
+        if needs_own and (own / "structure.json").exists():
+            check_own_inference(spec, own)
         if needs_own and not (own / "structure.json").exists():
             from posetsearch.inference.pipeline import run_inference
 
@@ -297,6 +300,8 @@ def run_compare(
             spec, plan, resolved, run_seeds, n_steps, out_dir, stage1_runs
         )
         reused = len(summaries)
+        # every reused piece matched: the header now names this command
+        write_run_header(out_dir, spec, argv, **header)
         from posetsearch.running.executors import executor_kind
 
         n_workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
@@ -333,7 +338,15 @@ def _compare_jobs(
             run_dirs[(label, seed)] = run_dir
             done = run_dir / "summary.json"
             if done.exists():
-                summaries[(label, seed)] = TrainSummary.read(done)
+                summary = TrainSummary.read(done)
+                check_reusable(
+                    run_fingerprint(n_steps, seed, s),
+                    run_fingerprint(summary.steps, summary.seed, summary.structure),
+                    f"the finished run {label} seed {seed}",
+                    where=str(run_dir),
+                    hint="give the same --steps and --structures as before, or a new --out",
+                )
+                summaries[(label, seed)] = summary
                 continue
             jobs.append(
                 {
@@ -351,6 +364,34 @@ def _compare_jobs(
                 }
             )
     return jobs, summaries, run_dirs
+
+
+def run_fingerprint(steps: int, seed: int, structure: Any) -> dict[str, Any]:
+    """What decides a comparison run beside the spec (the folder's spec is checked on its
+    own): its step budget, seed and structure."""
+    if structure is None:  # ddpg
+        return {"steps": steps, "seed": seed, "structure": "ddpg"}
+    levels = [list(level) for level in structure.levels]
+    return {"steps": steps, "seed": seed, "structure": levels or "ddpg"}
+
+
+def check_own_inference(spec: Spec, infer_dir: Path) -> None:
+    """The comparison's own finished inference is reused only when it was made from this
+    spec (its seed and the sections that decide an inference)."""
+    import json
+
+    from posetsearch.running.fingerprint import INFERENCE_SECTIONS, spec_fingerprint
+
+    data = json.loads((infer_dir / "structure.json").read_text(encoding="utf-8"))
+    theirs = (data.get("provenance") or {}).get("resolved_spec") or {}
+    mine = spec.model_dump(mode="json")
+    check_reusable(
+        {"seed": mine["seed"], **spec_fingerprint(mine, INFERENCE_SECTIONS)},
+        {"seed": theirs.get("seed"), **spec_fingerprint(theirs, INFERENCE_SECTIONS)},
+        "the inference in this comparison's infer/",
+        where=str(infer_dir),
+        hint="give the spec it was made with, or a new --out",
+    )
 
 
 def stage1_run_folders(infer_dir: Path) -> list[Path]:

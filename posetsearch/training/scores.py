@@ -70,6 +70,18 @@ def steps_grid(runs: Sequence[TrainSummary]) -> tuple[np.ndarray, np.ndarray]:
     return steps_G, returns_SG.reshape(len(runs), len(steps_G))
 
 
+def returns_at(runs: Sequence[TrainSummary], step: float) -> np.ndarray:
+    """Each run's evaluation return at ``step``, its evaluations joined by straight lines
+    (NaN for a run not evaluated on both sides of it)."""
+    out = []
+    for s in runs:
+        x = np.array([e.step for e in s.evaluations], dtype=float)
+        y = np.array([e.ret for e in s.evaluations], dtype=float)
+        inside = len(x) > 0 and x[0] <= step <= x[-1]
+        out.append(float(np.interp(step, x, y)) if inside else NAN)
+    return np.array(out, dtype=float)
+
+
 def area_under_curve(summary: TrainSummary) -> float:
     """A run's mean evaluation return over the steps it was evaluated at: the trapezoid area
     under return-against-steps divided by the steps it spans (a run evaluated once: that
