@@ -398,14 +398,16 @@ def _same(a, b) -> bool:
     return [sorted(x) for x in a] == [sorted(x) for x in b]
 
 
-def judge(record: Recorded, outcome: Outcome) -> dict:
-    """The row of one outcome: its answer against the record's and the paper's."""
+def judge(record: Recorded, outcome: Outcome, design: Sequence[int] = ()) -> dict:
+    """The row of one outcome: its answer against the record's and the paper's; ``role``
+    says whether the seed is one a rule was chosen on (``design``) or a check."""
     paper = record.spec.reference_structures.get(f"paper_{record.estimator}")
     levels = outcome.levels
     row = {
         "env": record.env,
         "u": record.estimator,
         "seed": record.seed,
+        "role": ("design" if record.seed in design else "check") if design else "",
         "rule": outcome.rule,
         "runs": outcome.runs,
         "episodes": "-".join(map(str, sorted(set(outcome.episodes)))) or "",
@@ -434,15 +436,16 @@ def summary_rows(rows: Sequence[dict]) -> list[dict]:
     """Per env x u x rule: seeds, median steps, and the counts of each verdict."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
-        groups.setdefault((r["env"], r["u"], r["rule"]), []).append(r)
+        groups.setdefault((r["env"], r["u"], r["rule"], r["role"]), []).append(r)
     out = []
-    for (env, u, rule), g in groups.items():
+    for (env, u, rule, role), g in groups.items():
         answered = [r for r in g if not r["beyond_record"]]
         out.append(
             {
                 "env": env,
                 "u": u,
                 "rule": rule,
+                "role": role,
                 "seeds": len(g),
                 "answered": len(answered),
                 "median_steps": int(statistics.median(r["steps"] for r in answered))
@@ -482,8 +485,9 @@ def markdown(rows: Sequence[dict], command: str) -> str:
     ]
     for s in summary_rows(rows):
         steps = "" if s["median_steps"] is None else f"{s['median_steps']:,}"
+        seeds = f"{s['seeds']} ({s['role']})" if s["role"] else f"{s['seeds']}"
         lines.append(
-            f"| {s['env']} | {s['u']} | `{s['rule']}` | {s['seeds']} | {s['answered']} | "
+            f"| {s['env']} | {s['u']} | `{s['rule']}` | {seeds} | {s['answered']} | "
             f"{steps} | {s['median_recorded_steps']:,} | {s['same_as_record']} | "
             f"{s['paper_answer']} | {s['paper_top']} | {s['legs_top']} |"
         )
@@ -497,8 +501,9 @@ def markdown(rows: Sequence[dict], command: str) -> str:
     ]
     for r in rows:
         levels = r["levels"] or "(beyond record)"
+        seed = f"{r['seed']} ({r['role']})" if r["role"] else f"{r['seed']}"
         lines.append(
-            f"| {r['env']} | {r['u']} | {r['seed']} | `{r['rule']}` | {r['runs']} | "
+            f"| {r['env']} | {r['u']} | {seed} | `{r['rule']}` | {r['runs']} | "
             f"{r['episodes']} | {r['steps']:,} | {levels} | "
             f"{'yes' if r['same_as_record'] else 'no'} | {'yes' if r['paper_top'] else 'no'} | "
             f"{r['checks']} | {r['weakest_p']} | {r['note']} |"
@@ -568,6 +573,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="the paper's Tables 3 and 4: score:1, score:1.25, score:1.5, runs:1..6",
     )
     parser.add_argument("--checks", type=Path, default=DEFAULT_CHECKS, help="the checks' record")
+    parser.add_argument(
+        "--design-seeds",
+        type=int,
+        nargs="*",
+        default=[],
+        help="the seeds the rules were chosen on: the tables count them apart from the others",
+    )
     parser.add_argument("--out", type=Path, default=None, help="write the table here (.md)")
     parser.add_argument("-q", "--quiet", action="store_true")
     args = parser.parse_args(argv)
@@ -589,7 +601,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for text in rules:
             outcome = replay(record, book, text)
             book.save()
-            row = judge(record, outcome)
+            row = judge(record, outcome, args.design_seeds)
             rows.append(row)
             if not args.quiet:
                 print(

@@ -198,7 +198,7 @@ def commands(out: Path) -> dict[str, str]:
 
 def run(args: argparse.Namespace, command: str) -> None:
     import posetsearch
-    from posetsearch.training.comparison import check_compare_args
+    from posetsearch.training.compare_structures import check_compare_args
 
     specs = [posetsearch.load_spec(name, args.overrides) for name in args.spec]
     chosen = [args.structures or structures_for(spec) for spec in specs]

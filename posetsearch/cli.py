@@ -25,6 +25,9 @@ from posetsearch.cli_options import (
     DeviceOpt,
     ExecutorOpt,
     ExportFormatOpt,
+    FromStage1InferOpt,
+    FromStage1RunOpt,
+    KeepCheckpointsOpt,
     OutOpt,
     PlayDeviceOpt,
     PlaySeedOpt,
@@ -150,16 +153,7 @@ def train(
             "(resume.pt, saved at every evaluation and every train.checkpoint_minutes).",
         ),
     ] = False,
-    from_stage1: Annotated[
-        Path | None,
-        typer.Option(
-            "--from-stage1",
-            help="Start from a kept stage-1 run (<infer --out>/traces/run_<i> of an inference "
-            "made with --keep-checkpoints): its trunk and module heads, the rows that read "
-            "the parents at zero (so it starts as that network's function), its replay and "
-            "its exploration schedule.",
-        ),
-    ] = None,
+    from_stage1: FromStage1RunOpt = None,
 ) -> None:
     """Train a (Noisy) Double DQN with a given structure; write curve.csv, summary.json."""
     from posetsearch.api import train as run_train
@@ -203,15 +197,7 @@ def infer(
             "only the clustering, with the spec's current cluster options.",
         ),
     ] = False,
-    keep_checkpoints: Annotated[
-        bool,
-        typer.Option(
-            "--keep-checkpoints",
-            help="Keep every stage-1 run's weights and replay (traces/run_<i>/final.pt; the "
-            "replay takes 4 x obs dims + modules + 9 bytes a step it holds), which `train "
-            "--from-stage1` and `compare --from-stage1` start stage 2 from.",
-        ),
-    ] = False,
+    keep_checkpoints: KeepCheckpointsOpt = False,
 ) -> None:
     """Stage 1 and inference: probe uncertainty, cluster, write structure.json."""
     from posetsearch.api import infer as run_infer
@@ -310,16 +296,7 @@ def compare(
     ray_address: RayAddressOpt = None,
     quiet: QuietOpt = False,
     tensorboard: TensorBoardOpt = False,
-    from_stage1: Annotated[
-        Path | None,
-        typer.Option(
-            "--from-stage1",
-            help="An inference made with --keep-checkpoints: a structure named X+stage1 "
-            "(e.g. inferred+stage1) trains X from its kept runs (seed k from run k mod n), "
-            "and inferred is its structure. Without it, X+stage1 uses the comparison's own "
-            "inference, which then keeps its runs.",
-        ),
-    ] = None,
+    from_stage1: FromStage1InferOpt = None,
 ) -> None:
     """Train several structures for the same budget and seeds; write report.md, curves.png."""
     from posetsearch.api import compare as run_compare

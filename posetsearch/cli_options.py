@@ -201,3 +201,36 @@ def emit(text: str) -> None:
             f"the output was cut: {exc.strerror} (a file-size limit or a full disk?)",
             where="standard output",
         ) from None
+
+
+KeepCheckpointsOpt = Annotated[
+    bool,
+    typer.Option(
+        "--keep-checkpoints",
+        help="Keep every stage-1 run's weights and replay (traces/run_<i>/final.pt; the "
+        "replay takes 4 x obs dims + modules + 9 bytes a step it holds), which `train "
+        "--from-stage1` and `compare --from-stage1` start stage 2 from.",
+    ),
+]
+
+FromStage1RunOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--from-stage1",
+        help="Start from a kept stage-1 run (<infer --out>/traces/run_<i> of an inference "
+        "made with --keep-checkpoints): its trunk and module heads, the rows that read "
+        "the parents at zero (so it starts as that network's function), its replay and "
+        "its exploration schedule.",
+    ),
+]
+
+FromStage1InferOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--from-stage1",
+        help="An inference made with --keep-checkpoints: a structure named X+stage1 "
+        "(e.g. inferred+stage1) trains X from its kept runs (seed k from run k mod n), "
+        "and inferred is its structure. Without it, X+stage1 uses the comparison's own "
+        "inference, which then keeps its runs.",
+    ),
+]

@@ -30,6 +30,8 @@ def load_benchmark(name: str):
     path = ROOT / "benchmarks" / f"{name}.py"
     module_spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(module_spec)
+    # registered first: a dataclass of the script resolves its annotations through it
+    sys.modules[name] = module
     module_spec.loader.exec_module(module)
     return module
 

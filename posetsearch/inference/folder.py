@@ -18,9 +18,13 @@ def check_folder(spec: Spec, out_dir: Path, resume: bool) -> None:
     # stage 1 does not read the clustering (unless its stop rule re-infers), so a finished or
     # interrupted stage 1 can be clustered again with other cluster options
     free = {"reference_structures", "search", "train"}
-    if spec.probe.stop != "settled":
+    rereads = spec.probe.stop in ("settled", "joint")  # stop rules that infer as they go
+    if not rereads:
         # which end of u_sigma goes on top is read only when the levels are ordered
         free |= {"cluster", "probe.sigma_orientation"}
+    # under joint the rounds decide how many runs there are (probe.max_runs); the step guard
+    # may still rise
+    grow = {"probe.max_steps"} if spec.probe.stop == "joint" else {"probe.runs", "probe.max_steps"}
     saved = check_resumable(
         spec,
         out_dir,
@@ -28,7 +32,7 @@ def check_folder(spec: Spec, out_dir: Path, resume: bool) -> None:
         started=has_runs,
         what="inference",
         may_differ=frozenset(free),
-        may_grow=frozenset({"probe.runs", "probe.max_steps"}),
+        may_grow=frozenset(grow),
     )
     if saved is None:
         return

@@ -33,10 +33,10 @@ import numpy as np
 from posetsearch.errors import PosetsearchError
 from posetsearch.inference.folder import check_folder
 from posetsearch.inference.inference_result import InferResult
-from posetsearch.inference.joint_stage1 import JointState, file_checks, run_joint_stage1
+from posetsearch.inference.stage1_driver import file_checks, run_stage1
 from posetsearch.planning.planner import Plan, make_plan
 from posetsearch.planning.trainer_plan import network_section
-from posetsearch.probing.stage1 import read_series, stage1_job, stage1_payload, stage1_report
+from posetsearch.probing.stage1 import read_series, stage1_report
 from posetsearch.running.stage_clock import CLOCK_FILE, StageClock, least_stage_seconds
 from posetsearch.running.summaries import ProbeRunSummary
 from posetsearch.spec import Spec
@@ -54,33 +54,6 @@ def _earlier_stage1_seconds(out_dir: Path, resume: bool) -> float:
         return float(prov.get("stage1_wall_seconds", prov.get("wall_seconds", 0.0)))
     except (OSError, ValueError, TypeError, AttributeError):
         return 0.0
-
-
-def _run_stage1(
-    plan: Plan,
-    out_dir: Path,
-    executor: Any,
-    threads: int,
-    resume: bool,
-    quiet: bool,
-    keep: bool = False,
-) -> tuple[list[ProbeRunSummary], JointState | None]:
-    """Every probe job through the executor (under stop ``joint``, in rounds until the
-    answer settles); results in run order, and the rounds' state."""
-    from posetsearch.running.executors import Job
-
-    if plan.stop.kind == "joint":
-        return run_joint_stage1(plan, out_dir, executor, threads, quiet, keep)
-    jobs = [
-        Job(
-            f"run {j.run}",
-            stage1_job,
-            stage1_payload(plan, j, out_dir, threads, resume, keep=keep),
-            plan.stop.max_steps,
-        )
-        for j in plan.probe_jobs
-    ]
-    return executor.run(jobs), None
 
 
 def run_inference(
@@ -127,7 +100,7 @@ def _infer_locked(
     executor, threads, workers = _start(spec, plan, out_dir, workers, quiet, argv, resume)
     earlier = _earlier_stage1_seconds(out_dir, resume)
     with StageClock(out_dir / CLOCK_FILE, resume, earlier) as clock:
-        runs, joint = _run_stage1(plan, out_dir, executor, threads, resume, quiet, keep)
+        runs, joint = run_stage1(plan, out_dir, executor, threads, resume, quiet, keep)
     # an inference interrupted before the clock file existed kept no time of its own, but
     # its runs kept theirs
     stage1_seconds = max(

@@ -53,7 +53,6 @@ def probe_run(
     from posetsearch.agent.trainer import Trainer, TrainStats
     from posetsearch.outputs.tensorboard_log import tensorboard_callbacks
     from posetsearch.planning.trainer_plan import plan_trainer
-    from posetsearch.running.runs import atomic_write_json
 
     started = time.monotonic()  # building the trainer is part of the run's time
     names = [m.name for m in modules]
@@ -98,13 +97,44 @@ def probe_run(
         attached.close()
         for logger in loggers:
             logger.close()
+    summary = _run_summary(job, stop, trainer, stats, attached, state, notes, paused)
+    if not paused:
+        _finish(run_dir, summary, trainer if keep else None)
+    return summary
+
+
+def _finish(run_dir: Path, summary: ProbeRunSummary, kept: Any = None) -> None:
+    """A run that ended: its summary written, ``final.pt`` kept from the trainer ``kept``
+    (``--keep-checkpoints``), its resumable checkpoints removed (a finished run is never
+    resumed: they, replay included, only cost disk)."""
+    from posetsearch.running.checkpoints import save_checkpoint
+    from posetsearch.running.runs import atomic_write_json
+
+    if kept is not None:
+        save_checkpoint(kept.checkpoint_state(replay=True), run_dir / FINAL_FILE)
+    atomic_write_json(run_dir / "summary.json", summary.to_json())
+    for leftover in run_dir.glob("checkpoint.pt*"):
+        leftover.unlink(missing_ok=True)
+
+
+def _run_summary(
+    job: ProbeJob,
+    stop: StopRule,
+    trainer: Any,
+    stats: Any,
+    attached: _Stage1Callbacks,
+    state: dict | None,
+    notes: Sequence[str],
+    paused: bool,
+) -> ProbeRunSummary:
+    """What the run reports: its counts, times, scores, how it ended and its dead units."""
     score = attached.rules["score"]
     stop_rule = attached.rules.get(stop.kind, score)
     stopped_by = stop.kind if stop_rule.reached else "budget"
     if paused:
         stopped_by = "paused"
     train_seconds = attached.saver.earlier_train + stats.train_seconds  # a resume's too
-    summary = ProbeRunSummary(
+    return ProbeRunSummary(
         run=job.run,
         seed=job.seed,
         steps=stats.steps,
@@ -124,17 +154,6 @@ def probe_run(
         source=source_revision(),
         **attached.dead.last(),
     )
-    if paused:
-        return summary
-    if keep:
-        from posetsearch.running.checkpoints import save_checkpoint
-
-        save_checkpoint(trainer.checkpoint_state(replay=True), run_dir / FINAL_FILE)
-    atomic_write_json(summary_path, summary.to_json())
-    # a finished run is never resumed: its checkpoints (replay included) only cost disk
-    for leftover in run_dir.glob("checkpoint.pt*"):
-        leftover.unlink(missing_ok=True)
-    return summary
 
 
 def _restore(trainer: Any, ckpt_path: Path, resume: bool) -> tuple[dict | None, list[str]]:

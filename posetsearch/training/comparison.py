@@ -25,86 +25,20 @@ from pathlib import Path
 from typing import Any
 
 from posetsearch.envs.discretise import ModuleInfo
-from posetsearch.errors import PosetsearchError
-from posetsearch.planning.planner import Plan, derive_seeds, make_plan
+from posetsearch.planning.planner import derive_seeds, make_plan
 from posetsearch.running.fingerprint import check_reusable
 from posetsearch.running.summaries import TrainSummary
 from posetsearch.spec import Spec
-from posetsearch.structure import Structure, load_structure
+from posetsearch.structure import Structure
+from posetsearch.training.compare_structures import (
+    DEFAULT,
+    FROM_STAGE1,
+    check_compare_args,
+    resolve_structures,
+    stage1_run_folders,
+)
 from posetsearch.training.ddpg_baseline import ddpg_available, ddpg_run
 from posetsearch.training.scores import StructureScores, area_under_curve, score
-
-DEFAULT = ("parallel", "sequential", "independent", "inferred", "inverse")
-# a structure named with this suffix ("inferred+stage1") starts from a kept stage-1 run
-FROM_STAGE1 = "+stage1"
-
-
-def resolve_structures(
-    labels: Sequence[str], plan: Plan, inferred: Path | None
-) -> dict[str, Structure | None]:
-    """label -> Structure (``None`` for ddpg, the continuous-action baseline)."""
-    from posetsearch.planning.choices import BUILDERS, resolve_structure
-
-    out: dict[str, Structure | None] = {}
-    for label in labels:
-        if label.endswith(FROM_STAGE1):
-            base = resolve_structures([label.removesuffix(FROM_STAGE1)], plan, inferred)
-            s = next(iter(base.values()))
-            if s is None:
-                raise PosetsearchError("ddpg has no stage-1 run to start from", "--structures")
-            out[label] = Structure(s.levels, s.independent, label=label)
-        elif label in BUILDERS or label in plan.spec.reference_structures:
-            out[label] = resolve_structure(label, plan)
-        elif label in ("inferred", "inverse"):
-            if inferred is None:
-                raise PosetsearchError("needs the inferred structure file", where=label)
-            s = load_structure(inferred, plan.modules)
-            s = Structure(s.levels, s.independent, label="inferred")
-            out[label] = (
-                s if label == "inferred" else Structure(s.inverse().levels, False, label="inverse")
-            )
-        elif label == "ddpg":
-            if not ddpg_available():
-                raise PosetsearchError(
-                    "ddpg needs stable-baselines3: pip install 'posetsearch[baselines]'",
-                    where="--structures ddpg",
-                )
-            out[label] = None
-        else:
-            known = ", ".join([*DEFAULT, *plan.spec.reference_structures, "ddpg"])
-            raise PosetsearchError(f"unknown structure {label!r}; known: {known}", "--structures")
-    return out
-
-
-def check_compare_args(spec: Spec, labels: Sequence[str], seeds: int, steps: int | None) -> int:
-    """Refuse what compare cannot run, before anything is written; returns the budget.
-
-    Unknown or repeated structure names, fewer than one seed, and a budget that does not
-    pass the warm-up (``agent.learning_starts``: no update would run) are refused. A name
-    with the suffix ``+stage1`` is its structure started from a kept stage-1 run.
-    """
-    from posetsearch.planning.choices import BUILDERS
-
-    n_steps = steps if steps is not None else spec.train.steps
-    for value, where in ((seeds, "--seeds"), (n_steps, "--steps")):
-        if value < 1:
-            raise PosetsearchError("must be at least 1", where=where)
-    if n_steps <= spec.agent.learning_starts:
-        raise PosetsearchError(
-            f"{n_steps} steps is not past the warm-up (agent.learning_starts = "
-            f"{spec.agent.learning_starts}): no update would run",
-            where="--steps" if steps is not None else "train.steps",
-        )
-    if len(set(labels)) != len(labels):
-        raise PosetsearchError("a structure is named twice", where="--structures")
-    known = [*DEFAULT, *spec.reference_structures, "ddpg"]
-    for label in labels:
-        label = label.removesuffix(FROM_STAGE1)
-        if label not in BUILDERS and label not in known:
-            raise PosetsearchError(
-                f"unknown structure {label!r}; known: {', '.join(known)}", "--structures"
-            )
-    return n_steps
 
 
 def compare_job(payload: dict[str, Any], progress: Any = None) -> tuple[str, int, TrainSummary]:
@@ -268,33 +202,12 @@ def run_compare(
             check_resumable(spec, out_dir, resume=True, started=True, what="comparison")
         else:  # a new folder says at once what it is for
             write_run_header(out_dir, spec, argv, **header)
-        inferred = structure_file
-        warm = [label for label in labels if label.endswith(FROM_STAGE1)]
-        bases = {label.removesuffix(FROM_STAGE1) for label in labels}
-        if inferred is None and {"inferred", "inverse"} & bases:
-            # the kept inference's own structure, else the comparison's inference
-            source = from_stage1 if from_stage1 is not None else out_dir / "infer"
-            inferred = source / "structure.json"
-        own = out_dir / "infer"
-        needs_own = (inferred is not None and inferred == own / "structure.json") or (
-            bool(warm) and from_stage1 is None
+        inferred, own = _inferred_source(
+            spec, labels, out_dir, structure_file, from_stage1, workers, quiet, argv
         )
-        if needs_own and (own / "structure.json").exists():
-            check_own_inference(spec, own)
-        if needs_own and not (own / "structure.json").exists():
-            from posetsearch.inference.pipeline import run_inference
-
-            run_inference(
-                spec,
-                out=own,
-                workers=workers,
-                quiet=quiet,
-                argv=argv,
-                resume=(own / "traces").exists(),
-                keep_checkpoints=bool(warm),
-            )
         resolved = resolve_structures(labels, plan, inferred)
         run_seeds = derive_seeds(spec.seed + 7919, seeds)  # a stream apart from stage 1's
+        warm = any(label.endswith(FROM_STAGE1) for label in labels)
         stage1_runs = stage1_run_folders(from_stage1 or own) if warm else []
         jobs, summaries, run_dirs = _compare_jobs(
             spec, plan, resolved, run_seeds, n_steps, out_dir, stage1_runs
@@ -316,6 +229,47 @@ def run_compare(
         plot_curves(labels, run_dirs, summaries, n_steps, out_dir / "curves.png")
         write_report(out_dir, spec, table, diffs, resolved, summaries, n_steps, run_seeds, argv)
     return CompareResult(out_dir, table, len(jobs), reused, diffs)
+
+
+def _inferred_source(
+    spec: Spec,
+    labels: Sequence[str],
+    out_dir: Path,
+    structure_file: Path | None,
+    from_stage1: Path | None,
+    workers: int | None,
+    quiet: bool,
+    argv: Sequence[str] | None,
+) -> tuple[Path | None, Path]:
+    """The structure file ``inferred`` is read from, and the comparison's own inference
+    folder, inferred first (keeping its runs for ``+stage1`` structures) when it is needed
+    and missing, checked against this spec when it is there."""
+    inferred = structure_file
+    warm = [label for label in labels if label.endswith(FROM_STAGE1)]
+    bases = {label.removesuffix(FROM_STAGE1) for label in labels}
+    if inferred is None and {"inferred", "inverse"} & bases:
+        # the kept inference's own structure, else the comparison's inference
+        source = from_stage1 if from_stage1 is not None else out_dir / "infer"
+        inferred = source / "structure.json"
+    own = out_dir / "infer"
+    needs_own = (inferred is not None and inferred == own / "structure.json") or (
+        bool(warm) and from_stage1 is None
+    )
+    if needs_own and (own / "structure.json").exists():
+        check_own_inference(spec, own)
+    if needs_own and not (own / "structure.json").exists():
+        from posetsearch.inference.pipeline import run_inference
+
+        run_inference(
+            spec,
+            out=own,
+            workers=workers,
+            quiet=quiet,
+            argv=argv,
+            resume=(own / "traces").exists(),
+            keep_checkpoints=bool(warm),
+        )
+    return inferred, own
 
 
 def _compare_jobs(
@@ -392,21 +346,6 @@ def check_own_inference(spec: Spec, infer_dir: Path) -> None:
         where=str(infer_dir),
         hint="give the spec it was made with, or a new --out",
     )
-
-
-def stage1_run_folders(infer_dir: Path) -> list[Path]:
-    """The kept stage-1 runs of an inference folder, in run order, or a clear error."""
-    runs = sorted(
-        (p.parent for p in Path(infer_dir).glob("traces/run_*/final.pt")),
-        key=lambda p: int(p.name.removeprefix("run_")),
-    )
-    if not runs:
-        raise PosetsearchError(
-            f"{infer_dir} holds no kept stage-1 run (traces/run_<i>/final.pt): give an "
-            "inference made with `posetsearch infer --keep-checkpoints`",
-            where="--from-stage1",
-        )
-    return runs
 
 
 def _run_all(

@@ -1,5 +1,6 @@
-"""Stage 1 under ``probe.stop: joint``: the runs in rounds, a check of all their series after
-each round, until :func:`posetsearch.probing.joint.decide` says the answer is settled.
+"""How stage 1's runs are driven through the executor: all at once, each to its own stop rule,
+or, under ``probe.stop: joint``, in rounds, with a check of all their series after each
+round, until :func:`posetsearch.probing.joint.decide` says the answer is settled.
 
 A round trains every run in play to the round's episode count (each continues from the
 checkpoint it paused at; :func:`posetsearch.probing.stage1.probe_run` with ``pause_at``),
@@ -76,6 +77,31 @@ def steps_at(path: Path, episodes: int) -> int:
     with Path(path).open(encoding="utf-8", newline="") as fh:
         rows = list(csv.DictReader(fh))
     return int(float(rows[episodes - 1]["step"])) if episodes else 0
+
+
+def run_stage1(
+    plan: Plan,
+    out_dir: Path,
+    executor: Any,
+    threads: int,
+    resume: bool,
+    quiet: bool,
+    keep: bool = False,
+) -> tuple[list[ProbeRunSummary], JointState | None]:
+    """Every probe job through the executor (under stop ``joint``, in rounds until the
+    answer settles); results in run order, and the rounds' state."""
+    if plan.stop.kind == "joint":
+        return run_joint_stage1(plan, out_dir, executor, threads, quiet, keep)
+    jobs = [
+        Job(
+            f"run {j.run}",
+            stage1_job,
+            stage1_payload(plan, j, out_dir, threads, resume, keep=keep),
+            plan.stop.max_steps,
+        )
+        for j in plan.probe_jobs
+    ]
+    return executor.run(jobs), None
 
 
 def run_joint_stage1(
