@@ -3,7 +3,7 @@ answered, with no training.
 
     python benchmarks/replay_stage1.py benchmarks/results/table5/*/q/seed_* \\
         --rule score:1.5 --rule fraction:0.25 --rule joint:25:3 --rule runs:2 \\
-        --out benchmarks/results/replay/rules.md
+        --out benchmarks/results/replay/stop_rules.md
     python benchmarks/replay_stage1.py benchmarks/results/table5/*/q/seed_* --tables \\
         --out benchmarks/results/replay/tables_3_4.md       # the paper's Tables 3 and 4
 
@@ -162,8 +162,24 @@ class CheckBook:
         data = {}
         if self.path.is_file():
             data = json.loads(self.path.read_text(encoding="utf-8"))
-        self.checks: dict[str, dict] = data.get("checks", {}) if data.get("key") == self.key else {}
+        same = data.get("key") == self.key
+        self.checks: dict[str, dict] = data.get("checks", {}) if same else {}
+        # the answers of cut runs (score:K, fraction:F, runs:N), by their cut episodes
+        self.answers: dict[str, list[list[int]]] = data.get("answers", {}) if same else {}
         self.changed = False
+
+    def answer(self, cuts: Sequence[int]) -> tuple[tuple[str, ...], ...]:
+        """The levels of the first ``len(cuts)`` runs, each cut at its episode count."""
+        from posetsearch.clustering.cluster import infer_from_runs
+
+        name = ",".join(map(str, cuts))
+        if name not in self.answers:
+            spec, record = self.record.spec, self.record
+            series = [r.u_ME[:, :e] for r, e in zip(record.runs, cuts, strict=False)]
+            found = infer_from_runs(series, spec.cluster, spec.seed, spec.highest_u_on_top)[0]
+            self.answers[name] = [list(level) for level in found.levels]
+            self.changed = True
+        return _names(self.record, self.answers[name])
 
     def check(self, runs: int, episodes: int):
         """The check of the first ``runs`` runs cut at ``episodes`` episodes each."""
@@ -194,6 +210,7 @@ class CheckBook:
             "key": self.key,
             "written": datetime.now(UTC).isoformat(timespec="seconds"),
             "checks": dict(sorted(self.checks.items(), key=lambda kv: _check_order(kv[0]))),
+            "answers": dict(sorted(self.answers.items())),
         }
         tmp = self.path.with_name(self.path.name + ".tmp")
         tmp.write_text(json.dumps(data, indent=0) + "\n", encoding="utf-8")
@@ -235,16 +252,7 @@ def _names(record: Recorded, levels) -> tuple[tuple[str, ...], ...]:
     return tuple(tuple(record.names[i] for i in level) for level in levels)
 
 
-def _answer(record: Recorded, cuts: Sequence[int]) -> tuple[tuple[str, ...], ...]:
-    from posetsearch.clustering.cluster import infer_from_runs
-
-    spec = record.spec
-    series = [r.u_ME[:, :e] for r, e in zip(record.runs, cuts, strict=False)]
-    found = infer_from_runs(series, spec.cluster, spec.seed, spec.highest_u_on_top)[0]
-    return _names(record, found.levels)
-
-
-def replay_score(record: Recorded, k: float) -> Outcome:
+def replay_score(record: Recorded, book: CheckBook, k: float) -> Outcome:
     """Algorithm 1 at ``k``, through the score rule's own code."""
     from posetsearch.probing.probes import ScoreStopRule
 
@@ -261,22 +269,22 @@ def replay_score(record: Recorded, k: float) -> Outcome:
             return Outcome(f"score:{k:g}", None, len(record.runs), (), 0, beyond_record=True)
         cuts.append(cut)
     steps = int(sum(r.steps_E[c - 1] for r, c in zip(record.runs, cuts, strict=True)))
-    return Outcome(f"score:{k:g}", _answer(record, cuts), len(cuts), tuple(cuts), steps)
+    return Outcome(f"score:{k:g}", book.answer(cuts), len(cuts), tuple(cuts), steps)
 
 
-def replay_fraction(record: Recorded, fraction: float) -> Outcome:
+def replay_fraction(record: Recorded, book: CheckBook, fraction: float) -> Outcome:
     cuts = [max(2, math.ceil(fraction * r.episodes)) for r in record.runs]
     steps = int(sum(r.steps_E[c - 1] for r, c in zip(record.runs, cuts, strict=True)))
-    return Outcome(f"fraction:{fraction:g}", _answer(record, cuts), len(cuts), tuple(cuts), steps)
+    return Outcome(f"fraction:{fraction:g}", book.answer(cuts), len(cuts), tuple(cuts), steps)
 
 
-def replay_runs(record: Recorded, n: int) -> Outcome:
+def replay_runs(record: Recorded, book: CheckBook, n: int) -> Outcome:
     if n > len(record.runs):
         return Outcome(f"runs:{n}", None, n, (), 0, beyond_record=True, note="fewer runs recorded")
     chosen = record.runs[:n]
     cuts = [r.episodes for r in chosen]
     steps = int(sum(r.steps_E[-1] for r in chosen))
-    return Outcome(f"runs:{n}", _answer(record, cuts), n, tuple(cuts), steps)
+    return Outcome(f"runs:{n}", book.answer(cuts), n, tuple(cuts), steps)
 
 
 def replay_joint(
@@ -379,11 +387,11 @@ def parse_rule(text: str) -> tuple[str, tuple]:
 def replay(record: Recorded, book: CheckBook, text: str) -> Outcome:
     kind, args = parse_rule(text)
     if kind == "score":
-        return replay_score(record, *args)
+        return replay_score(record, book, *args)
     if kind == "fraction":
-        return replay_fraction(record, *args)
+        return replay_fraction(record, book, *args)
     if kind == "runs":
-        return replay_runs(record, *args)
+        return replay_runs(record, book, *args)
     return replay_joint(record, book, *args, label=text)
 
 
@@ -461,16 +469,23 @@ def summary_rows(rows: Sequence[dict]) -> list[dict]:
     return out
 
 
-def markdown(rows: Sequence[dict], command: str) -> str:
+def _made() -> str:
+    """When, where and from which commit a table was made."""
     from posetsearch.running.provenance import machine_description, source_revision
 
     source = source_revision() or {}
+    dirty = ", with uncommitted changes" if source.get("dirty") else ""
+    return (
+        f"on {datetime.now(UTC).date().isoformat()} ({machine_description()}; commit "
+        f"{source.get('commit', 'unknown')[:12]}{dirty})"
+    )
+
+
+def markdown(rows: Sequence[dict], command: str) -> str:
     lines = [
         "# Stage-1 stop rules replayed on the recorded runs",
         "",
-        f"Made by `{command}` on {datetime.now(UTC).date().isoformat()} "
-        f"({machine_description()}; commit {source.get('commit', 'unknown')[:12]}"
-        f"{', with uncommitted changes' if source.get('dirty') else ''}). No agent was trained:"
+        f"Made by `{command}` {_made()}. No agent was trained:"
         " every answer is the clustering of the recorded series cut where the rule stops. "
         "*steps*: env steps of all runs together; *same*: the levels of all recorded runs "
         "(the record's answer); *paper top*: the paper's top level alone on top; *legs top*: "
@@ -517,9 +532,10 @@ def tables_markdown(rows: Sequence[dict], command: str) -> str:
     lines = [
         "# The paper's Tables 3 and 4, replayed on the recorded runs",
         "",
-        f"Made by `{command}`. Success, as the paper's: the structure of the shortened stage 1 "
-        "equals that of the full one (here: the record's answer, all its runs to S at "
-        "k = 1.5) in at least 80% of seeds (4 of 5). Each cell: yes/no, (seeds with the "
+        f"Made by `{command}` {_made()}. Success, as the paper's: the structure of "
+        "the shortened stage 1 equals that of the full one (here: the record's answer, all "
+        "its runs to S at k = 1.5) in at least 80% of seeds (4 of 5). Each cell: yes/no, "
+        "(seeds with the "
         "record's answer of seeds answered). k = 2.0 would need runs longer than the "
         "records (new runs); n above the recorded runs is not replayed.",
         "",
@@ -553,6 +569,31 @@ def tables_markdown(rows: Sequence[dict], command: str) -> str:
             lines.append(f"| {env} | {u} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
+
+
+def _short(argv: Sequence[str]) -> list[str]:
+    """The command line relative to the repository, with the record folders of one env and
+    estimator written as ``.../seed_*`` when they are all of that folder's seeds."""
+    out: list[str] = []
+    groups: dict[Path, list[Path]] = {}
+    for arg in argv:
+        path = Path(arg)
+        if (path / "structure.json").is_file():
+            if path.parent not in groups:
+                out.append(str(path.parent))  # a place holder, filled below
+            groups.setdefault(path.parent, []).append(path)
+        else:
+            out.append(arg)
+    for parent, given in groups.items():
+        every = sorted(p for p in parent.glob("seed_*") if (p / "structure.json").is_file())
+        names = (
+            [_relative(parent) + "/seed_*"]
+            if sorted(given) == every
+            else [_relative(p) for p in given]
+        )
+        i = out.index(str(parent))
+        out[i : i + 1] = names
+    return out
 
 
 def write_csv(path: Path, rows: Sequence[dict]) -> None:
@@ -591,9 +632,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for text in rules:
         parse_rule(text)
     given = sys.argv[1:] if argv is None else list(argv)
-    command = "python benchmarks/replay_stage1.py " + " ".join(
-        _relative(Path(a)) if Path(a).exists() else a for a in given
-    )
+    command = "python benchmarks/replay_stage1.py " + " ".join(_short(given))
     rows = []
     for folder in args.records:
         record = read_record(folder)

@@ -12,6 +12,11 @@ typed by hand.
   ``docs/images/``);
 - ``<!-- table5:start/end -->``: ``reproduce_table5.py``'s ``table5.md`` (written into
   ``results/table5/`` by the study; the README and the reproduction page both get it);
+- ``<!-- figure8-1m:start/end -->``: the 1M-step study's ``results/figure8-1m/figure8.md``,
+  as the Figure 8 blocks;
+- ``<!-- stop-rules:start/end -->``, ``<!-- tables-3-4:start/end -->``:
+  ``replay_stage1.py``'s ``results/replay/stop_rules.md`` and ``tables_3_4.md`` (the
+  reproduction page);
 - ``<!-- bench:start/end -->``: ``bench_train.py --markdown results/bench_train.md``;
 - ``<!-- threads:start/end -->``: ``bench_threads.py --markdown results/bench_threads.md``.
 """
@@ -59,13 +64,15 @@ def learning_block() -> str:
     return "\n".join([head, "|---|---:|" + "---:|" * len(STEPS), *rows])
 
 
-def figure8_blocks() -> tuple[str, str]:
-    md = RESULTS / "figure8" / "figure8.md"
+def figure8_blocks(folder: str = "figure8") -> tuple[str, str]:
+    """The README's and the reproduction page's blocks of a Figure 8 study's ``figure8.md``
+    (``folder`` under ``benchmarks/results``; its figure is copied to ``docs/images/``)."""
+    md = RESULTS / folder / "figure8.md"
     if not md.exists():
         return "Not measured yet.", "Not measured yet."
     text = md.read_text()
     body = text[text.index("\n## ") + 1 :] if "\n## " in text else text
-    body = body.replace("![Figure 8](figure8.png)", "![Figure 8](images/figure8.png)")
+    body = body.replace("![Figure 8](figure8.png)", f"![Figure 8](images/{folder}.png)")
     # the README: each env's heading, command, budget line and per-structure table, and
     # whether the paper's order held
     short = []
@@ -90,10 +97,57 @@ def figure8_blocks() -> tuple[str, str]:
                     f"final eval {final}, p = {p_final}."
                 )
         table = tables[0] if tables else []
+        # the "total steps" view: its heading line, the table after it or its one sentence
+        total: list[str] = []
+        if any(ln.startswith("### Total steps") for ln in lines):
+            k = next(i for i, ln in enumerate(lines) if ln.startswith("### Total steps"))
+            rest = [ln for ln in lines[k + 1 :] if ln.strip()]
+            rows = [ln for ln in rest if ln.startswith("|")]
+            total = [lines[k].removeprefix("### ") + ":", "", *(rows or rest[1:2])]
         short += [f"**{lines[0][3:]}**", "", *command, "", *table, "", *paired, "", *order, ""]
+        short += [*total, ""] if total else []
     header = text.splitlines()[2] if len(text.splitlines()) > 2 else ""
     page = re.sub(r"(?m)^(#+) ", r"#\1 ", body)  # one heading level down on the page
     return "\n".join([header, "", *short]), "\n".join([header, "", page])
+
+
+def table5_claims() -> str:
+    """The README's sentence of counts under Table 5, counted from the table's records (a
+    count in prose comes from its table)."""
+    import csv
+
+    path = RESULTS / "table5" / "table5.csv"
+    if not path.exists():
+        return "Not measured yet."
+    with path.open(encoding="utf-8", newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["estimator"] == "q"]
+
+    def count(env: str, test) -> str:
+        mine = [r for r in rows if r["env"] == env]
+        return f"{sum(bool(test(r)) for r in mine)} of {len(mine)}"
+
+    exact = lambda r: r["paper_exact"] == "True"  # noqa: E731
+    top = lambda r: r["paper_top"] == "True"  # noqa: E731
+    knees = {"right_knee", "left_knee"}
+    legs = knees | {"right_hip_y", "left_hip_y"}
+
+    def top_level(r: dict) -> set[str]:
+        return set(r["levels"].split(" > ")[0].strip("{}").split(", "))
+
+    knees_alone = lambda r: int(r["level_count"]) > 1 and top_level(r) == knees  # noqa: E731
+    legs_top = lambda r: (  # noqa: E731
+        int(r["level_count"]) > 1 and knees <= top_level(r) <= legs
+    )
+    return (
+        "With `replicates` (a level boundary is kept only where the runs agree on the gap), "
+        f"u_q gives the paper's answer on HalfCheetah-v5 in {count('HalfCheetah-v5', exact)} "
+        f"seeds and on Hopper-v5 in {count('Hopper-v5', exact)}. Walker2d-v5 u_q, at the 6 "
+        "stage-1 runs its spec ships with, puts both hips alone on top (the paper's top "
+        f"level) in {count('Walker2d-v5', top)} seeds. Humanoid-v5 u_q puts both knees alone "
+        f"on top (the paper's top level) in {count('Humanoid-v5', knees_alone)} seeds, and "
+        "the legs (both knees, with or without the y hips) above the rest in "
+        f"{count('Humanoid-v5', legs_top)}."
+    )
 
 
 def recorded(name: str) -> str:
@@ -113,11 +167,18 @@ def rendered() -> dict[Path, str]:
     a test checks the pages equal it)."""
     learning = learning_block()
     readme_f8, page_f8 = figure8_blocks()
+    readme_1m, page_1m = figure8_blocks("figure8-1m")
     table5 = recorded("table5/table5.md")
     pages = (
         (
             ROOT / "README.md",
-            {"learning": learning, "figure8": readme_f8, "table5": _without_title(table5)},
+            {
+                "learning": learning,
+                "figure8": readme_f8,
+                "figure8-1m": readme_1m,
+                "table5": _without_title(table5),
+                "table5-claims": table5_claims(),
+            },
         ),
         (
             ROOT / "docs" / "reproducing.md",
@@ -126,6 +187,9 @@ def rendered() -> dict[Path, str]:
                 "figure8": page_f8,
                 "table5": _without_title(table5),
                 "table5-first": recorded("table5/table5-2026-12-15.md"),
+                "figure8-1m": page_1m,
+                "stop-rules": _without_title(recorded("replay/stop_rules.md")),
+                "tables-3-4": _without_title(recorded("replay/tables_3_4.md")),
             },
         ),
         (
@@ -143,9 +207,10 @@ def rendered() -> dict[Path, str]:
 
 
 def main() -> None:
-    png = RESULTS / "figure8" / "figure8.png"
-    if png.exists():
-        shutil.copyfile(png, ROOT / "docs" / "images" / "figure8.png")
+    for folder in ("figure8", "figure8-1m"):
+        png = RESULTS / folder / "figure8.png"
+        if png.exists():
+            shutil.copyfile(png, ROOT / "docs" / "images" / f"{folder}.png")
     for path, text in rendered().items():
         path.write_text(text, encoding="utf-8")
         print(f"updated {path.relative_to(ROOT)}")

@@ -159,3 +159,64 @@ def test_killed_mid_stage1_resume_gives_the_same_answer(joint, tmp_path, capsys)
     for run in range(3):
         a = (ref / "traces" / f"run_{run}" / "series.csv").read_text()
         assert a == (out / "traces" / f"run_{run}" / "series.csv").read_text(), run
+
+
+@pytest.mark.slow
+def test_a_run_of_stop_episodes_continues_from_a_paused_checkpoint(tmp_path):
+    """Its stop rule is named like the checkpoint's episode count: both survive a pause."""
+    from posetsearch.planning.planner import make_plan
+    from posetsearch.probing.stage1 import probe_run
+    from posetsearch.spec import load_spec
+
+    spec = load_spec(write_spec(tmp_path, JOINT, "joint.yaml"))
+    spec = spec.model_copy(
+        update={"probe": spec.probe.model_copy(update={"stop": "episodes", "episodes": 30})}
+    )
+    plan = make_plan(spec)
+    job, stop = plan.probe_jobs[0], plan.stop
+    straight, paused = tmp_path / "straight", tmp_path / "paused"
+    probe_run(spec, plan.modules, job, stop, straight, threads=1)
+    first = probe_run(spec, plan.modules, job, stop, paused, threads=1, pause_at=12)
+    assert first.stopped_by == "paused" and first.episodes == 12
+    done = probe_run(spec, plan.modules, job, stop, paused, threads=1, resume=True)
+    assert done.stopped_by == "episodes" and done.episodes == 30
+    for name in ("series.csv", "dead_units.csv"):
+        a = (straight / "traces" / "run_0" / name).read_text()
+        assert a == (paused / "traces" / "run_0" / name).read_text(), name
+
+
+@pytest.mark.slow
+def test_rounds_on_two_workers_share_one_pool_and_give_the_same_answer(joint, tmp_path, capsys):
+    spec, ref, data = joint
+    out = tmp_path / "two"
+    code, _, err = run_cli(["infer", spec, "--out", out, "--workers", "2", "-q"], capsys)
+    assert code == 0, err
+    two = json.loads((out / "structure.json").read_text())
+    assert two["levels"] == data["levels"]
+    assert two["stage1"]["joint_checks"] == data["stage1"]["joint_checks"]
+    for run in range(3):
+        a = (ref / "traces" / f"run_{run}" / "series.csv").read_text()
+        assert a == (out / "traces" / f"run_{run}" / "series.csv").read_text(), run
+
+
+@pytest.mark.slow
+def test_a_kept_pool_serves_every_run_of_its_session():
+    from posetsearch.running.executors import Job, LocalExecutor
+
+    executor = LocalExecutor(2, quiet=True)
+    with executor.session():
+        pool = executor._kept[2]
+        first = executor.run([Job(str(i), _pid, {}) for i in range(2)])
+        second = executor.run([Job(str(i), _pid, {}) for i in range(2)])
+        assert executor._kept[2] is pool
+    assert executor._kept is None
+    assert len(first) == len(second) == 2
+    assert len(set(first) | set(second)) <= 2  # the same two workers, not new ones
+
+
+def _pid(payload, progress):
+    import os
+    import time
+
+    time.sleep(0.2)  # both workers take a job
+    return os.getpid()

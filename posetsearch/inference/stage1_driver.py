@@ -114,20 +114,41 @@ def run_joint_stage1(
 ) -> tuple[list[ProbeRunSummary], JointState]:
     """Rounds until the answer settles or a run reaches its step guard; every run in play
     then ends (its summary written). Returns the runs' summaries and the final state."""
-    spec, stop = plan.spec, plan.stop
     path = Path(out_dir) / STATE_FILE
+    stop = plan.stop
     state = (
         JointState.load(path)
         if path.exists()
         else JointState(runs=stop.min_runs, episode=stop.first_check)
     )
+    with executor.session():  # one pool of workers for every round
+        results = _rounds(plan, out_dir, executor, threads, state, keep, quiet)
+    summaries = [
+        finish_paused(out_dir, r, "joint", keep) if r.stopped_by == "paused" else r for r in results
+    ]
+    return summaries, state
+
+
+def _rounds(
+    plan: Plan,
+    out_dir: Path,
+    executor: Any,
+    threads: int,
+    state: JointState,
+    keep: bool,
+    quiet: bool,
+) -> list[ProbeRunSummary]:
+    """Round after round, a check after each, until ``state.ended``; the last round's
+    summaries. The state is saved after every check."""
+    spec, stop = plan.spec, plan.stop
+    path = Path(out_dir) / STATE_FILE
+    runs_dir = Path(out_dir) / "traces"
     while True:
         results = _round(plan, out_dir, executor, threads, state, keep)
         if state.ended is not None:
-            break  # resumed after the last check: the runs only end
+            return results  # resumed after the last check: the runs only end
         guarded = [r for r in results if r.stopped_by != "paused"]
         cut = min(r.episodes for r in results)
-        runs_dir = Path(out_dir) / "traces"
         series = [
             read_series(runs_dir / f"run_{r.run}" / "series.csv", plan.names)[:, :cut]
             for r in results
@@ -150,17 +171,13 @@ def run_joint_stage1(
                 state.runs += 1
                 if not quiet:
                     sys.stderr.write(
-                        f"  the runs cannot confirm the proposed levels: adding run "
+                        "  the runs cannot confirm the proposed levels: adding run "
                         f"{state.runs - 1}\n"
                     )
             state.episode += stop.check_every
         state.save(path)
         if state.ended is not None:
-            break
-    summaries = [
-        finish_paused(out_dir, r, "joint", keep) if r.stopped_by == "paused" else r for r in results
-    ]
-    return summaries, state
+            return results
 
 
 def _round(

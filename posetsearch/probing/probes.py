@@ -344,7 +344,8 @@ class StageCheckpointer(PeriodicCheckpoint):
         return {
             "stage1": {
                 "episodes": len(self.probe.rows),
-                **{name: rule.state_dict() for name, rule in self.rules.items()},
+                # under their own key: a rule may be named like a count ("episodes")
+                "rules": {name: rule.state_dict() for name, rule in self.rules.items()},
                 "elapsed": {
                     "wall_seconds": self.wall_seconds(),
                     "train_seconds": self.train_seconds(trainer),

@@ -164,7 +164,8 @@ def _restore(trainer: Any, ckpt_path: Path, resume: bool) -> tuple[dict | None, 
         return None, []
     state, notes = load_checkpoint(ckpt_path)
     trainer.restore(state, str(ckpt_path))
-    if not isinstance(state.get("stage1"), dict) or "episodes" not in state["stage1"]:
+    stage1 = state.get("stage1")
+    if not isinstance(stage1, dict) or "episodes" not in stage1 or "rules" not in stage1:
         raise PosetsearchError(
             "is not a stage-1 checkpoint (no 'stage1' record); start a new inference",
             where=str(ckpt_path),
@@ -238,7 +239,7 @@ class _Stage1Callbacks:
             score.stops = False  # the checks across the runs stop them; IS and S reported
         if state:
             for name, rule in rules.items():
-                rule.load_state_dict(state["stage1"][name])
+                rule.load_state_dict(state["stage1"]["rules"][name])
         saver = StageCheckpointer(
             run_dir / "checkpoint.pt",
             probe,

@@ -125,6 +125,11 @@ class Executor(Protocol):
         job order."""
         ...
 
+    def session(self) -> contextlib.AbstractContextManager[Any]:
+        """A context in which several ``run`` calls share what starting jobs costs (the local
+        executor's worker pool)."""
+        ...
+
 
 # --- local -------------------------------------------------------------------------------------
 
@@ -149,6 +154,41 @@ class LocalExecutor:
     ) -> None:
         self.workers, self.quiet, self.where = max(1, int(workers)), quiet, where
         self.processes = processes
+        self._kept: tuple[Any, Any, ProcessPoolExecutor] | None = None  # session()'s
+
+    def _start_pool(self, size: int) -> tuple[Any, Any, ProcessPoolExecutor]:
+        """A progress manager (its queue, None when quiet) and a pool of ``size`` workers."""
+        from multiprocessing.managers import SyncManager
+
+        from posetsearch.running.processes import die_with_parent
+
+        # spawned, not forked: a forked manager would inherit the folder lock's descriptor and
+        # hold it after this process died; both it and the workers die with this process
+        spawn = mp.get_context("spawn")
+        manager = SyncManager(ctx=spawn)
+        manager.start(die_with_parent, (os.getpid(),))
+        q = manager.Queue() if not self.quiet else None
+        pool = ProcessPoolExecutor(
+            size, mp_context=spawn, initializer=die_with_parent, initargs=(os.getpid(),)
+        )
+        return manager, q, pool
+
+    @contextlib.contextmanager
+    def session(self):
+        """One pool of workers for every ``run`` inside: a command that runs its jobs in
+        rounds (stage 1 under ``probe.stop: joint``) starts the workers, and their imports,
+        once rather than every round."""
+        if self._kept is not None or (self.workers == 1 and not self.processes):
+            yield self
+            return
+        manager, q, pool = self._start_pool(self.workers)
+        self._kept = (manager, q, pool)
+        try:
+            with _stopped_on_interrupt(pool):
+                yield self
+        finally:
+            self._kept = None
+            manager.shutdown()
 
     def run(
         self,
@@ -160,27 +200,13 @@ class LocalExecutor:
             return []
         if self.workers == 1 and not self.processes:
             return self._in_process(jobs, on_done)
-        from multiprocessing.managers import SyncManager
-
-        from posetsearch.running.processes import die_with_parent
-
-        # spawned, not forked: a forked manager would inherit the folder lock's descriptor and
-        # hold it after this process died; both it and the workers die with this process
-        spawn = mp.get_context("spawn")
-        manager = SyncManager(ctx=spawn)
-        manager.start(die_with_parent, (os.getpid(),))
-        q = manager.Queue() if not self.quiet else None
-        pool_ = ProcessPoolExecutor(
-            min(self.workers, len(jobs)),
-            mp_context=spawn,
-            initializer=die_with_parent,
-            initargs=(os.getpid(),),
-        )
+        kept = self._kept is not None
+        manager, q, pool_ = self._kept or self._start_pool(min(self.workers, len(jobs)))
         results: list[Any] = [None] * len(jobs)
         try:
             with (
                 Bars(jobs, self.quiet) as bars,
-                _stopped_on_interrupt(pool_) as pool,
+                contextlib.nullcontext(pool_) if kept else _stopped_on_interrupt(pool_) as pool,
                 interrupt_as_flag() as interrupted,
             ):
                 futures = {pool.submit(_local_entry, job, q, i): i for i, job in enumerate(jobs)}
@@ -210,7 +236,8 @@ class LocalExecutor:
                 where=self.where,
             ) from None
         finally:
-            manager.shutdown()
+            if not kept:
+                manager.shutdown()
         return results
 
     def _in_process(

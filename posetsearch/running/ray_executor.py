@@ -175,6 +175,12 @@ class RayExecutor:
         finally:
             ray.shutdown()
 
+    def session(self):
+        """Ray keeps its workers between calls itself: nothing to hold."""
+        import contextlib
+
+        return contextlib.nullcontext(self)
+
     def run(
         self,
         jobs: Sequence[Job],
