@@ -109,6 +109,17 @@ def main() -> None:
             first = first or series
             assert series == first, f"{name}: the series differ from the straight run's"
     med = {k: statistics.median(v) for k, v in times.items()}
+    import sys
+    from datetime import date
+
+    from posetsearch.running.provenance import machine_description, source_revision
+
+    source = source_revision() or {}
+    print(
+        f"python benchmarks/bench_rounds.py {' '.join(sys.argv[1:])}; {date.today()}; "
+        f"{machine_description()}; commit {source.get('commit', 'unknown')[:12]}"
+        f"{' (with uncommitted changes)' if source.get('dirty') else ''}"
+    )
     print(
         f"{len(plan.probe_jobs)} Hopper-v5 runs of {args.episodes} episodes, median of "
         f"{args.repeats} (series equal in every way and repeat):"

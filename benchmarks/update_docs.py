@@ -15,10 +15,11 @@ typed by hand.
 - ``<!-- figure8-1m:start/end -->``: the 1M-step study's ``results/figure8-1m/figure8.md``,
   as the Figure 8 blocks;
 - ``<!-- stop-rules:start/end -->``, ``<!-- tables-3-4:start/end -->``:
-  ``replay_stage1.py``'s ``results/replay/stop_rules.md`` and ``tables_3_4.md`` (the
-  reproduction page);
+  ``replay_stage1.py``'s ``results/replay/stop_rules_<env>.md`` (one per robot) and
+  ``tables_3_4.md`` (the reproduction page);
 - ``<!-- bench:start/end -->``: ``bench_train.py --markdown results/bench_train.md``;
-- ``<!-- threads:start/end -->``: ``bench_threads.py --markdown results/bench_threads.md``.
+- ``<!-- threads:start/end -->``: ``bench_threads.py --markdown results/bench_threads.md``;
+- ``<!-- rounds:start/end -->``: ``bench_rounds.py``'s output, ``results/bench_rounds.txt``.
 """
 
 from __future__ import annotations
@@ -150,6 +151,18 @@ def table5_claims() -> str:
     )
 
 
+def stop_rules_block() -> str:
+    """Each robot's replay of stop rules (``results/replay/stop_rules_<env>.md``), under a
+    heading of its own."""
+    parts = []
+    for path in sorted((RESULTS / "replay").glob("stop_rules_*.md")):
+        text = path.read_text(encoding="utf-8")
+        env = path.stem.removeprefix("stop_rules_")
+        body = re.sub(r"(?m)^## ", "#### ", _without_title(text))
+        parts.append(f"### {env}\n\n{body}")
+    return "\n".join(parts) if parts else "Not measured yet."
+
+
 def recorded(name: str) -> str:
     """A tracked Markdown output, as it was written."""
     path = RESULTS / name
@@ -188,13 +201,17 @@ def rendered() -> dict[Path, str]:
                 "table5": _without_title(table5),
                 "table5-first": recorded("table5/table5-2026-12-15.md"),
                 "figure8-1m": page_1m,
-                "stop-rules": _without_title(recorded("replay/stop_rules.md")),
+                "stop-rules": stop_rules_block(),
                 "tables-3-4": _without_title(recorded("replay/tables_3_4.md")),
             },
         ),
         (
             ROOT / "docs" / "performance.md",
-            {"bench": recorded("bench_train.md"), "threads": recorded("bench_threads.md")},
+            {
+                "bench": recorded("bench_train.md"),
+                "threads": recorded("bench_threads.md"),
+                "rounds": recorded("bench_rounds.txt"),
+            },
         ),
     )
     out = {}

@@ -12,7 +12,7 @@ import sys
 import time
 
 import pytest
-from conftest import run_cli, write_spec
+from conftest import run_cli, run_cli_once, write_spec
 
 from posetsearch.probing.joint import JointCheck, decide
 
@@ -78,13 +78,8 @@ def joint(tmp_path_factory):
     root = tmp_path_factory.mktemp("joint")
     spec = write_spec(root, JOINT, "joint.yaml")
     out = root / "infer"
-    code = subprocess.run(
-        [sys.executable, "-m", "posetsearch", "infer", str(spec), "--out", str(out)]
-        + ["--workers", "1", "-q"],
-        capture_output=True,
-        text=True,
-    )
-    assert code.returncode == 0, code.stderr
+    code, _, err = run_cli_once(["infer", spec, "--out", out, "--workers", "1", "-q"])
+    assert code == 0, err
     return spec, out, json.loads((out / "structure.json").read_text())
 
 

@@ -7,7 +7,7 @@ import json
 
 import pytest
 import torch
-from conftest import run_cli, write_spec
+from conftest import run_cli, run_cli_once, write_spec
 
 from posetsearch.agent.network import BranchingQNetwork
 from posetsearch.errors import RunFolderError
@@ -68,25 +68,12 @@ cluster: {smooth: 5, length: 20, max_clusters: 3, bootstrap: 0, settling: 0}
 @pytest.fixture(scope="module")
 def kept(tmp_path_factory):
     """An inference whose runs kept their weights and replay (``--keep-checkpoints``)."""
-    import io
-    from contextlib import redirect_stderr, redirect_stdout
-
-    from posetsearch.cli import main
-
     root = tmp_path_factory.mktemp("kept")
     spec = write_spec(root, KEPT, "kept.yaml")
     out = root / "infer"
-    import sys
-
-    argv, sys.argv = sys.argv, ["posetsearch", "infer", str(spec), "--out", str(out)]
-    sys.argv += ["--workers", "1", "-q", "--keep-checkpoints"]
-    try:
-        with redirect_stdout(io.StringIO()), redirect_stderr(io.StringIO()):
-            main()
-    except SystemExit as exc:
-        assert exc.code in (0, None)
-    finally:
-        sys.argv = argv
+    args = ["infer", spec, "--out", out, "--workers", "1", "-q", "--keep-checkpoints"]
+    code, _, err = run_cli_once(args)
+    assert code == 0, err
     return spec, out
 
 

@@ -37,6 +37,9 @@ probe:
   k: 1.5
   score_window: 10
   max_steps: 200_000
+  # Replayed on the recorded runs (docs/reproducing.md), stop: joint with check_from: 10,
+  # check_every: 1 and stable_checks: 4 gives the same answer after 13 episodes a run
+  # (the score rule: 39-53 in the records). Not the default until it has run live on new seeds.
 cluster:
   max_clusters: 6
   length: 200
