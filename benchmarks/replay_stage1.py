@@ -624,6 +624,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="write the table here (.md)")
     parser.add_argument("-q", "--quiet", action="store_true")
     args = parser.parse_args(argv)
+    from posetsearch.running.provenance import source_revision
+
+    source_revision()  # read once, now: this command then writes records in the checkout
     rules = list(args.rule)
     if args.tables:
         rules += [f"score:{k:g}" for k in TABLE_KS] + [f"runs:{n}" for n in TABLE_NS]
