@@ -34,12 +34,17 @@ def machine_description() -> str:
     return f"{os.cpu_count()} cores, {cpu}"
 
 
+# what decides a result in a checkout (the dirty check reads these alone)
+CODE_PATHS = ("posetsearch", "benchmarks/*.py", "pyproject.toml")
+
+
 @functools.cache
 def source_revision() -> dict[str, Any] | None:
-    """The git commit of the checkout this package runs from and whether its tracked files
-    differ from it (``{"commit": ..., "dirty": ...}``); ``None`` for an installed package or
-    where git cannot say. Read once per process: a long study names the code it started
-    with."""
+    """The git commit of the checkout this package runs from and whether its code differs
+    from it (``{"commit": ..., "dirty": ...}``: the package, the benchmark scripts and
+    ``pyproject.toml``; records and pages written since do not count); ``None`` for an
+    installed package or where git cannot say. Read once per process: a long study names the
+    code it started with."""
     root = Path(__file__).resolve().parents[2]
     if not (root / ".git").exists():
         return None
@@ -52,7 +57,8 @@ def source_revision() -> dict[str, Any] | None:
             check=True,
         ).stdout.strip()
         status = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--"]
+            + list(CODE_PATHS),
             capture_output=True,
             text=True,
             timeout=10,
