@@ -1,9 +1,10 @@
 """Replay recorded stage 1s under other stop rules: what each rule would have spent and
 answered, with no training.
 
-    python benchmarks/replay_stage1.py benchmarks/results/table5/*/q/seed_* \\
-        --rule score:1.5 --rule fraction:0.25 --rule joint:25:3 --rule runs:2 \\
-        --out benchmarks/results/replay/stop_rules.md
+    python benchmarks/replay_stage1.py benchmarks/results/table5/HalfCheetah-v5/q/seed_* \\
+        --rule score:1.5 --rule fraction:0.25 --rule joint:every=1,stable=4,from=10 \\
+        --design-seeds 11 12 13 --out benchmarks/results/replay/stop_rules_HalfCheetah-v5.md
+
     python benchmarks/replay_stage1.py benchmarks/results/table5/*/q/seed_* --tables \\
         --out benchmarks/results/replay/tables_3_4.md       # the paper's Tables 3 and 4
 

@@ -106,7 +106,8 @@ def figure8_blocks(folder: str = "figure8") -> tuple[str, str]:
             rows = [ln for ln in rest if ln.startswith("|")]
             total = [lines[k].removeprefix("### ") + ":", "", *(rows or rest[1:2])]
         short += [f"**{lines[0][3:]}**", "", *command, "", *table, "", *paired, "", *order, ""]
-        short += [*total, ""] if total else []
+        if total and folder != "figure8":  # the first study's are on the reproduction page
+            short += [*total, ""]
     header = text.splitlines()[2] if len(text.splitlines()) > 2 else ""
     page = re.sub(r"(?m)^(#+) ", r"#\1 ", body)  # one heading level down on the page
     return "\n".join([header, "", *short]), "\n".join([header, "", page])

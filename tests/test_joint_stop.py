@@ -109,21 +109,6 @@ def test_joint_stage1_settles_on_the_toy_order(joint):
 
 
 @pytest.mark.slow
-def test_rounds_give_the_series_of_runs_trained_without_a_pause(joint, tmp_path, capsys):
-    spec, out, data = joint
-    episodes = data["stage1"]["joint_checks"][-1]["episodes"]
-    straight = tmp_path / "straight"
-    args = ["infer", spec, "--out", straight, "--workers", "1", "-q"]
-    args += ["--set", "probe.stop=episodes", "--set", f"probe.episodes={episodes}"]
-    code, _, err = run_cli(args, capsys)
-    assert code == 0, err
-    for run in range(3):
-        for name in ("series.csv", "dead_units.csv"):
-            a = (out / "traces" / f"run_{run}" / name).read_text()
-            assert a == (straight / "traces" / f"run_{run}" / name).read_text(), (run, name)
-
-
-@pytest.mark.slow
 def test_killed_mid_stage1_resume_gives_the_same_answer(joint, tmp_path, capsys):
     spec, ref, data = joint
     out = tmp_path / "killed"

@@ -36,7 +36,7 @@ def test_train_logs_every_named_tag(tmp_path, capsys, tiny_hopper):
     }
     assert expected <= set(tags), sorted(tags)
     assert [e.step for e in tags["train/epsilon"]] == [100, 200, 300, 400]
-    rows = (out / "curve.csv").read_text().splitlines()[1:]
+    rows = (out / "curve.csv").read_text().splitlines()[1:-1]  # the last: the final evaluation
     assert len(tags["episode/return"]) == len(rows)  # one point per training episode
     first = float(rows[0].split(",")[2])
     assert tags["episode/return"][0].value == pytest.approx(first, rel=1e-5)
