@@ -217,8 +217,10 @@ def run(args: argparse.Namespace, command: str) -> None:
             flush=True,
         )
         infer_dir = work / "infer"
+        adopted = None
         if args.inferred is not None:
             adopt_inference(args.inferred, spec, records, infer_dir)
+            adopted = Path(args.inferred) / "structure.json"
         if {"inferred", "inverse"} & set(labels) and not (infer_dir / "structure.json").exists():
             # the inference first, recorded at once: a study stopped in its first seed's
             # training still hands its stage 1 to the next machine
@@ -241,8 +243,12 @@ def run(args: argparse.Namespace, command: str) -> None:
                 steps=args.steps,
                 workers=args.workers,
                 out=work,
+                # an adopted inference (made with another seed) is read as a structure
+                # file; only the comparison's own inference is checked against the spec
+                structure_file=adopted,
                 quiet=args.quiet,
-                argv=["posetsearch", "compare", name, "--out", str(work)],
+                argv=["posetsearch", "compare", name, "--out", str(work)]
+                + (["--structure-file", str(adopted)] if adopted else []),
             )
             record(work, records)
             render(args.out, args.smooth)

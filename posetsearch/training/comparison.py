@@ -332,12 +332,12 @@ def run_fingerprint(steps: int, seed: int, structure: Any) -> dict[str, Any]:
 def check_own_inference(spec: Spec, infer_dir: Path) -> None:
     """The comparison's own finished inference is reused only when it was made from this
     spec (its seed and the sections that decide an inference)."""
-    import json
-
     from posetsearch.running.fingerprint import INFERENCE_SECTIONS, spec_fingerprint
+    from posetsearch.running.records import clustered_spec
 
-    data = json.loads((infer_dir / "structure.json").read_text(encoding="utf-8"))
-    theirs = (data.get("provenance") or {}).get("resolved_spec") or {}
+    # read through the spec model, so that a setting added since it was made counts at
+    # its default (which is the behaviour it was made with)
+    theirs = clustered_spec(infer_dir).model_dump(mode="json")
     mine = spec.model_dump(mode="json")
     check_reusable(
         {"seed": mine["seed"], **spec_fingerprint(mine, INFERENCE_SECTIONS)},
