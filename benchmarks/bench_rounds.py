@@ -54,7 +54,8 @@ def in_rounds(plan, out: Path, workers: int, every: int, episodes: int, kept: bo
     """Every run paused and continued every ``every`` episodes up to the count; ``kept``: one
     pool of workers for every round, else a new pool each round."""
     from posetsearch.probing.stage1 import finish_paused, stage1_job, stage1_payload
-    from posetsearch.running.executors import Job, make_executor
+    from posetsearch.running.executors import make_executor
+    from posetsearch.running.jobs import Job
 
     executor = make_executor("local", workers, quiet=True, threads=1)
     t0 = time.perf_counter()

@@ -157,6 +157,26 @@ def test_every_import_goes_down_the_layers_the_page_draws():
     assert not upward, sorted(set(upward))
 
 
+def test_no_circle_in_the_import_graph_of_modules():
+    """Inside a package too, no module imports (at the top, in a function or for typing) one
+    that imports it back, directly or round a longer circle."""
+    import networkx as nx
+
+    names = {
+        ".".join(p.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__"): p
+        for p in PACKAGE.rglob("*.py")
+    }
+    graph = nx.DiGraph()
+    for module, path in names.items():
+        graph.add_node(module)
+        graph.add_edges_from(
+            (module, target) for target in imported_modules(path, module) if target in names
+        )
+    graph.remove_edges_from(nx.selfloop_edges(graph))
+    circles = sorted(sorted(c) for c in nx.simple_cycles(graph))
+    assert not circles, circles
+
+
 def test_importing_the_engine_loads_no_spec_module():
     import subprocess
     import sys

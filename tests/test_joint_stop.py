@@ -181,7 +181,8 @@ def test_rounds_on_two_workers_share_one_pool_and_give_the_same_answer(joint, tm
 
 @pytest.mark.slow
 def test_a_kept_pool_serves_every_run_of_its_session():
-    from posetsearch.running.executors import Job, LocalExecutor
+    from posetsearch.running.executors import LocalExecutor
+    from posetsearch.running.jobs import Job
 
     executor = LocalExecutor(2, quiet=True)
     with executor.session():

@@ -22,17 +22,16 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import os
-import signal
-import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol
+from typing import Any, Literal
 
 from posetsearch.errors import PosetsearchError
 from posetsearch.running.job_progress import Bars, QueueProgress
+from posetsearch.running.jobs import Executor, Job, installed, interrupt_as_flag
 
 ExecutorKind = Literal["local", "ray"]
 
@@ -69,17 +68,6 @@ EXECUTORS: dict[str, ExecutorKindInfo] = {
 KINDS: tuple[str, ...] = tuple(EXECUTORS)
 
 
-def installed(module: str) -> bool:
-    """Whether ``module`` imports here (an executor's optional extra)."""
-    import importlib
-
-    try:
-        importlib.import_module(module)
-    except ImportError:
-        return False
-    return True
-
-
 def check_installed(name: str, where: str) -> ExecutorKindInfo:
     """The executor ``name`` names, refused (at ``where``) when what it needs is missing."""
     kind = executor_kind(name)
@@ -98,37 +86,6 @@ def executor_kind(name: str) -> ExecutorKindInfo:
             f"unknown executor {name!r}; choose one of {', '.join(KINDS)}", where="--executor"
         )
     return EXECUTORS[name]
-
-
-@dataclass(frozen=True)
-class Job:
-    """One unit of work: ``fn(payload, progress)``; ``label`` and ``total`` (steps) draw its
-    progress bar (no bar when ``total`` is 0)."""
-
-    label: str
-    fn: Callable[[dict[str, Any], Any], Any]
-    payload: dict[str, Any]
-    total: int = 0
-
-
-class Executor(Protocol):
-    kind: str
-
-    def run(
-        self,
-        jobs: Sequence[Job],
-        on_done: Callable[[Job, Any], None] | None = None,
-        poll: Callable[[], None] | None = None,
-    ) -> list[Any]:
-        """Run every job; ``on_done`` is called as each finishes (any order), ``poll`` about
-        every half second while they run (a driver's own progress); the results come back in
-        job order."""
-        ...
-
-    def session(self) -> contextlib.AbstractContextManager[Any]:
-        """A context in which several ``run`` calls share what starting jobs costs (the local
-        executor's worker pool)."""
-        ...
 
 
 # --- local -------------------------------------------------------------------------------------
@@ -251,24 +208,6 @@ class LocalExecutor:
                 if on_done is not None:
                     on_done(job, results[-1])
         return results
-
-
-@contextlib.contextmanager
-def interrupt_as_flag():
-    """While the driver waits for its jobs, Ctrl-C sets a flag that its loop turns into
-    KeyboardInterrupt at a safe point: raised wherever the signal lands, it can land inside
-    ``concurrent.futures`` while the main thread holds a future's lock, and the pool's thread
-    then waits on that lock at exit for ever (seen once in the suite as a ``tune`` that never
-    ended). Outside the main thread (no signals there) Ctrl-C is left as it is."""
-    if threading.current_thread() is not threading.main_thread():
-        yield lambda: False
-        return
-    seen: list[bool] = []
-    previous = signal.signal(signal.SIGINT, lambda *_: seen.append(True))
-    try:
-        yield lambda: bool(seen)
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 @contextlib.contextmanager

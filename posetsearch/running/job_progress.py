@@ -9,7 +9,7 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from posetsearch.running.executors import Job
+    from posetsearch.running.jobs import Job
 
 
 class _Episode:

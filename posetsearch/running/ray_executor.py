@@ -15,8 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from posetsearch.errors import PosetsearchError
-from posetsearch.running.executors import Job, installed, interrupt_as_flag
 from posetsearch.running.job_progress import Bars, QueueProgress
+from posetsearch.running.jobs import Job, installed, interrupt_as_flag
 
 
 def _ray_entry(job: Job, q: Any, index: int, marker: str | None) -> dict[str, Any]:

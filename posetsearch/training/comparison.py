@@ -359,7 +359,8 @@ def _run_all(
 ) -> None:
     import sys
 
-    from posetsearch.running.executors import Job, executor_kind, make_executor
+    from posetsearch.running.executors import executor_kind, make_executor
+    from posetsearch.running.jobs import Job
 
     def report(_job: Job, result: tuple[str, int, TrainSummary]) -> None:
         label, seed, s = result

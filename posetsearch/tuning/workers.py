@@ -10,7 +10,7 @@ from posetsearch.envs.mujoco_messages import quiet_worker_warnings
 from posetsearch.errors import PosetsearchError
 from posetsearch.spec import Spec
 from posetsearch.tuning.objective import NotFiniteObjective, SkippedTrial, objective
-from posetsearch.tuning.storage import make_sampler, open_storage, process_id
+from posetsearch.tuning.storage import make_sampler, open_storage, process_id, sqlite_file
 
 
 def study_worker(payload: dict[str, Any], progress: Any = None) -> None:
@@ -22,7 +22,8 @@ def study_worker(payload: dict[str, Any], progress: Any = None) -> None:
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # reasons go to user_attrs instead
     spec = Spec.model_validate(payload["spec"])
     url = payload["url"]
-    if url.startswith("sqlite:///") and not Path(url.removeprefix("sqlite:///")).exists():
+    file = sqlite_file(url) if url.startswith("sqlite:") else None
+    if file is not None and not file.exists():
         raise PosetsearchError(
             f"this machine cannot see the study's SQLite file ({url}): on a cluster give every "
             "machine one RDB storage (--storage postgresql://...)",
@@ -76,7 +77,8 @@ def run_workers(
     the driver can watch the study and stop them on Ctrl-C) or Ray tasks (each asks for
     train.threads CPUs, 1 by default, and a GPU on CUDA). They share the study through its
     storage; ``poll`` runs in the driver while they work."""
-    from posetsearch.running.executors import Job, make_executor
+    from posetsearch.running.executors import make_executor
+    from posetsearch.running.jobs import Job
 
     executor = make_executor(
         spec.executor,
