@@ -34,7 +34,7 @@ def _levels(names: Sequence[str], levels: Sequence[Sequence[int]]) -> list[list[
 def variants_of(folder: Path, variants: Sequence[Sequence[str]]) -> list[dict]:
     """One row per variant (the recorded clustering first) for one inference folder."""
     from posetsearch.clustering.cluster import infer_from_runs
-    from posetsearch.probing.stage1 import read_series
+    from posetsearch.probing.run_files import read_series
     from posetsearch.running.records import clustered_spec
 
     runs = sorted((folder / "traces").glob("run_*/series.csv"))

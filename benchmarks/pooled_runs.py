@@ -35,7 +35,7 @@ def pooled_runs(folders: Sequence[Path]) -> tuple[list[str], list[tuple[str, obj
     ``probe.max_steps`` where the stop rule ended every run): their runs are not one
     population."""
     from posetsearch.errors import PosetsearchError
-    from posetsearch.probing.stage1 import read_series
+    from posetsearch.probing.run_files import read_series
     from posetsearch.running.records import clustered_spec
     from posetsearch.running.summaries import ProbeRunSummary
 

@@ -156,7 +156,7 @@ def by_length(folder: Path, lengths: list[int], sets: Sequence[str] = ()) -> str
     """The structure inferred from the first L episodes of every run, for each L, as Markdown
     (``sets``: spec overrides for the clustering, e.g. ``cluster.separation=replicates``)."""
     from posetsearch.clustering.cluster import infer_from_runs
-    from posetsearch.probing.stage1 import read_series
+    from posetsearch.probing.run_files import read_series
     from posetsearch.running.records import clustered_spec
 
     spec = clustered_spec(folder, sets)

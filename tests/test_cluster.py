@@ -10,12 +10,14 @@ import numpy as np
 import pytest
 
 from posetsearch.clustering.cluster import (
-    average_runs,
     choose_clusters,
     choose_knee,
     cluster_series,
-    full_window_mean,
     knee_scores,
+)
+from posetsearch.clustering.series import (
+    average_runs,
+    full_window_mean,
     moving_mean,
     to_progress_grid,
 )
@@ -181,7 +183,7 @@ def test_two_identical_series_and_a_third_give_two_levels():
 
 
 def test_a_fractional_window_takes_the_same_share_of_runs_of_any_length():
-    from posetsearch.clustering.cluster import line_up
+    from posetsearch.clustering.series import line_up
 
     long_run = np.tile(np.arange(6000.0), (2, 1))  # u = the episode number
     short_run = np.tile(np.arange(600.0), (2, 1))

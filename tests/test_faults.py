@@ -185,6 +185,34 @@ def test_a_checkpoint_whose_step_is_not_a_number_is_refused(trained, tmp_path, c
     _clean(*run_cli(["evaluate", run], capsys), ["best.pt", "'many'", "not a step count"])
 
 
+@pytest.mark.parametrize("command", ["evaluate", "export"])
+@pytest.mark.parametrize("planted", ["bare-tensor", "list", "nan-weights", "inf-weights"])
+def test_a_best_pt_that_is_no_run_state_or_holds_broken_weights_is_refused(
+    planted, command, trained, tmp_path, capsys
+):
+    import torch
+
+    run = _copy(trained, tmp_path)
+    state = load_checkpoint(run / "best.pt")[0]
+    if planted == "bare-tensor":
+        state = torch.zeros(3)
+    elif planted == "list":
+        state = [1, 2]
+    else:
+        online = state["learner"]["online"]
+        name = next(k for k, v in online.items() if v.is_floating_point())
+        online[name] = (
+            online[name].clone().fill_(float("nan" if planted == "nan-weights" else "inf"))
+        )
+    save_checkpoint(state, run / "best.pt")
+    args = ["evaluate", run, "--episodes", "1"] if command == "evaluate" else ["export", run]
+    if command == "export":
+        args += ["--out", tmp_path / "p.pt"]
+    words = ["not finite"] if planted.endswith("weights") else ["not a posetsearch checkpoint"]
+    _clean(*run_cli(args, capsys), ["best.pt", *words])
+    assert not (tmp_path / "p.pt").exists()
+
+
 @pytest.mark.parametrize("target", ["a-file", "/dev/null"])
 def test_evaluate_video_into_something_that_is_not_a_folder(target, trained, tmp_path, capsys):
     pytest.importorskip("moviepy")
@@ -375,3 +403,166 @@ def test_evaluate_and_export_take_device_and_quiet(trained, tmp_path, capsys):
     assert code == 0 and "checked against the network" in err, err
     bad = ["evaluate", trained.out, "--device", "tpu"]
     _clean(*run_cli(bad, capsys), ["--device", "tpu"])
+
+
+# --- a stage-1 record read back: every file is untrusted input -----------------------------
+@pytest.fixture(scope="module")
+def inferred(tmp_path_factory):
+    """One tiny finished Hopper-v5 inference (two runs) that the record tests copy and damage."""
+    root = tmp_path_factory.mktemp("inferred")
+    spec = write_spec(
+        root,
+        "env: {id: Hopper-v5}\nnetwork: {trunk: [16], module_hidden: [8]}\n"
+        "agent: {learning_starts: 50, buffer_size: 500, target_update: 100}\n"
+        "probe: {runs: 2, warmup_episodes: 5, score_window: 5, max_steps: 400}\n"
+        "cluster: {smooth: 3, length: 20}\n",
+    )
+    out = root / "infer"
+    code, _, err = run_cli_once(["infer", spec, "--out", out, "-q", "--workers", "1"])
+    assert code == 0, err
+    return SimpleNamespace(spec=spec, out=out)
+
+
+def _edit_summary(path, **fields):
+    data = json.loads(path.read_text())
+    data.update(fields)
+    path.write_text(json.dumps(data))
+
+
+def _edit_series(path, edit):
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(edit(lines)))
+
+
+def _set_cell(lines, column, value):
+    header = lines[0].rstrip("\n").split(",")
+    row = lines[2].rstrip("\n").split(",")
+    row[header.index(column)] = value
+    return [lines[0], lines[1], ",".join(row) + "\n", *lines[3:]]
+
+
+def _drop_column(lines, column):
+    index = lines[0].rstrip("\n").split(",").index(column)
+    return [
+        ",".join(c for j, c in enumerate(line.rstrip("\n").split(",")) if j != index) + "\n"
+        for line in lines
+    ]
+
+
+RECORD_DAMAGE = {
+    # (what is damaged, how, words the error must hold besides the file's name)
+    "summary-run-of-another-folder": (
+        "summary.json",
+        lambda p: _edit_summary(p, run=1),
+        ["run is 1, its folder says 0"],
+    ),
+    "summary-steps-past-the-guard": (
+        "summary.json",
+        lambda p: _edit_summary(p, steps=1e9),
+        ["past the step guard"],
+    ),
+    "summary-seed-of-another-run": (
+        "summary.json",
+        lambda p: _edit_summary(p, seed=12345),
+        ["seed is 12345"],
+    ),
+    "summary-a-list": (
+        "summary.json",
+        lambda p: p.write_text("[1, 2]"),
+        ["not a readable stage-1 run summary"],
+    ),
+    "summary-torn": (
+        "summary.json",
+        lambda p: p.write_text(p.read_text()[:40]),
+        ["not a readable stage-1 run summary"],
+    ),
+    "series-nan": (
+        "series.csv",
+        lambda p: _edit_series(p, lambda ls: _set_cell(ls, "foot_joint", "nan")),
+        ["line 3", "'foot_joint'", "not a finite value"],
+    ),
+    "series-1e308": (
+        "series.csv",
+        lambda p: _edit_series(p, lambda ls: _set_cell(ls, "leg_joint", "1e308")),
+        ["line 3", "'leg_joint'", "not a finite value"],
+    ),
+    "series-a-word": (
+        "series.csv",
+        lambda p: _edit_series(p, lambda ls: _set_cell(ls, "leg_joint", "abc")),
+        ["line 3", "'abc' is not a number"],
+    ),
+    "series-column-dropped": (
+        "series.csv",
+        lambda p: _edit_series(p, lambda ls: _drop_column(ls, "thigh_joint")),
+        ["no column 'thigh_joint'"],
+    ),
+    "series-last-row-torn": (
+        "series.csv",
+        lambda p: p.write_text(p.read_text().rstrip("\n").rsplit(",", 2)[0] + "\n"),
+        ["field(s) where the header has", "torn"],
+    ),
+    "series-header-only": (
+        "series.csv",
+        lambda p: _edit_series(p, lambda ls: ls[:1]),
+        ["holds 0 episode(s)", "incomplete or was edited"],
+    ),
+    "series-a-row-missing": (
+        "series.csv",
+        lambda p: _edit_series(p, lambda ls: ls[:-1]),
+        ["episode(s), its summary.json says"],
+    ),
+    "series-empty": ("series.csv", lambda p: p.write_text(""), ["empty"]),
+}
+
+
+@pytest.mark.parametrize("damage", RECORD_DAMAGE, ids=list(RECORD_DAMAGE))
+def test_a_damaged_stage1_record_is_refused_by_name_and_nothing_is_rewritten(
+    damage, inferred, tmp_path, capsys
+):
+    name, edit, words = RECORD_DAMAGE[damage]
+    out = tmp_path / "infer"
+    shutil.copytree(inferred.out, out)
+    edit(out / "traces" / "run_0" / name)
+    before = _outputs(out)
+    args = ["infer", inferred.spec, "--out", out, "--resume", "-q"]
+    _clean(*run_cli(args, capsys), [f"run_0/{name}", *words])
+    assert _outputs(out) == before
+
+
+def _outputs(folder):
+    """The inference's own files (the stage clock keeps counting the time of every try)."""
+    return {
+        p.name: p.read_bytes()
+        for p in folder.iterdir()
+        if p.is_file() and p.name not in ("stage1_clock.json", ".lock", ".lock.pid")
+    }
+
+
+def test_a_symlinked_series_is_refused_not_followed(inferred, tmp_path, capsys):
+    out = tmp_path / "infer"
+    shutil.copytree(inferred.out, out)
+    series = out / "traces" / "run_0" / "series.csv"
+    elsewhere = tmp_path / "elsewhere.csv"
+    series.rename(elsewhere)
+    series.symlink_to(elsewhere)
+    args = ["infer", inferred.spec, "--out", out, "--resume", "-q"]
+    _clean(*run_cli(args, capsys), ["run_0/series.csv", "symbolic link"])
+
+
+@pytest.mark.parametrize("window", ["[100000,100001]", "[0.5,0.5000001]", "[3,4]"])
+def test_a_cluster_window_that_keeps_a_point_or_two_is_refused(window, inferred, tmp_path, capsys):
+    out = tmp_path / "infer"
+    shutil.copytree(inferred.out, out)
+    before = (out / "structure.json").read_bytes()
+    args = [
+        "infer",
+        inferred.spec,
+        "--out",
+        out,
+        "--resume",
+        "-q",
+        "--set",
+        f"cluster.episodes={window}",
+    ]
+    _clean(*run_cli(args, capsys), ["cluster.episodes", "run 0", "re-cluster"])
+    assert (out / "structure.json").read_bytes() == before

@@ -103,6 +103,22 @@ def test_figures_and_every_runs_series_are_written(hopper):
         assert len(lines) > 3
 
 
+def test_reclustering_without_confidence_or_settling_removes_their_old_figures(
+    hopper, tmp_path, capsys
+):
+    import shutil
+
+    out = tmp_path / "again"
+    shutil.copytree(hopper.out, out)
+    sets = ["--set", "cluster.bootstrap=0", "--set", "cluster.settling=0"]
+    code, stdout, err = run_cli(["infer", hopper.spec, "--out", out, "--resume", *sets], capsys)
+    assert code == 0, err
+    assert not (out / "confidence.png").exists() and not (out / "settling.png").exists()
+    files = next(line for line in stdout.splitlines() if "files in" in line)
+    assert "confidence.png" not in files and "settling.png" not in files
+    assert "structure.json" in files and "uncertainty.png" in files
+
+
 def test_the_same_seed_gives_the_same_series_and_levels_in_process(hopper):
     again = hopper.root / "b"
     code, _, err = run_cli_once(

@@ -86,3 +86,55 @@ def test_an_unfinished_inference_records_its_finished_runs_and_resumes_from_them
     ).read_bytes()
     assert json.loads((records / "structure.json").read_text())["levels"]
     assert (fresh / "provenance.json").read_bytes() == (done / "provenance.json").read_bytes()
+
+
+def _finished_run(work, label="parallel", seed=1):
+    run = work / "runs" / label / f"seed_{seed}"
+    run.mkdir(parents=True)
+    (run / "summary.json").write_text("{}")
+    (run / "curve.csv").write_text("episode,step,return\n")
+    return run
+
+
+def test_a_run_file_linked_elsewhere_is_refused_not_copied_into_the_records(tmp_path):
+    import pytest
+    from conftest import load_benchmark
+
+    from posetsearch.errors import RunFolderError
+
+    figure8 = load_benchmark("reproduce_figure8")
+    work, records = tmp_path / "work", tmp_path / "records"
+    run = _finished_run(work)
+    secret = tmp_path / "secret.txt"
+    secret.write_text("not a record")
+    (run / "curve.csv").unlink()
+    (run / "curve.csv").symlink_to(secret)
+    with pytest.raises(RunFolderError, match="symbolic link") as raised:
+        figure8.record(work, records)
+    assert raised.value.where.endswith("curve.csv")
+    assert not any(p.read_text() == "not a record" for p in records.rglob("*") if p.is_file())
+
+
+def test_a_records_folder_linked_elsewhere_is_refused_and_nothing_written_outside(tmp_path):
+    import pytest
+    from conftest import load_benchmark
+
+    from posetsearch.errors import RunFolderError
+
+    figure8 = load_benchmark("reproduce_figure8")
+    work, records, outside = tmp_path / "work", tmp_path / "records", tmp_path / "outside"
+    _finished_run(work)
+    outside.mkdir()
+    records.mkdir()
+    (records / "seeds").symlink_to(outside)
+    with pytest.raises(RunFolderError, match="symbolic link"):
+        figure8.record(work, records)
+    assert list(outside.iterdir()) == []
+    traces = tmp_path / "inference"
+    (traces / "traces" / "run_0").mkdir(parents=True)
+    (traces / "spec.resolved.yaml").write_text("x: 1\n")
+    (outside / "series.csv").write_text("planted")
+    (traces / "traces" / "run_0" / "series.csv").symlink_to(outside / "series.csv")
+    (traces / "traces" / "run_0" / "summary.json").write_text("{}")
+    with pytest.raises(RunFolderError, match="symbolic link"):
+        record_inference(traces, tmp_path / "inference-records")

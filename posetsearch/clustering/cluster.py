@@ -3,7 +3,8 @@
 Shape letters: R runs, M modules, E episodes (differs per run), P smoothed points, L grid
 points.
 
-1. smooth every series with a moving mean over full windows (the authors': 100 episodes);
+1. smooth every series with a moving mean over full windows (the authors': 100 episodes;
+   steps 1-2 are :mod:`posetsearch.clustering.series`);
 2. optionally keep one episode range, then line the runs up (a common grid of training
    progress, or the shortest run's episodes) and average them;
 3. DTW k-means (tslearn) for c = 1..c_max, pick c with the documented elbow rule;
@@ -14,7 +15,6 @@ The series are not z-normalised: the ordering uses their level (docs/concepts.md
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -23,93 +23,8 @@ from typing import Any
 import numpy as np
 
 from posetsearch.clustering.separation import Separation, can_decide, separate
-
-
-def moving_mean(u_ME: np.ndarray, window: int) -> np.ndarray:
-    """Trailing mean over up to ``window`` episodes (the first episodes use what exists), one
-    point per episode: for training curves, where every episode keeps its place."""
-    u_ME = np.asarray(u_ME, dtype=np.float64)
-    csum = np.cumsum(u_ME, axis=1)
-    e = u_ME.shape[1]
-    idx = np.arange(e)
-    lo = idx - window
-    upper = csum[:, idx]
-    lower = np.where(lo >= 0, csum[:, np.clip(lo, 0, None)], 0.0)
-    counts = np.minimum(idx + 1, window)
-    return (upper - lower) / counts
-
-
-def full_window_mean(u_ME: np.ndarray, window: int) -> np.ndarray:
-    """Mean over every full window of ``window`` episodes: E episodes give ``E - window + 1``
-    points, point ``i`` the mean of episodes ``i .. i + window - 1`` (the authors' smoothing;
-    the first points are not means over fewer episodes). A series shorter than the window is
-    smoothed over its whole length (one point)."""
-    u_ME = np.asarray(u_ME, dtype=np.float64)
-    w = max(1, min(int(window), u_ME.shape[1]))
-    csum = np.concatenate([np.zeros((u_ME.shape[0], 1)), np.cumsum(u_ME, axis=1)], axis=1)
-    return (csum[:, w:] - csum[:, :-w]) / w
-
-
-def to_progress_grid(u_MP: np.ndarray, length: int) -> np.ndarray:
-    """Resample onto ``length`` points of training progress 0..1 (runs differ in length)."""
-    u_MP = np.asarray(u_MP, dtype=np.float64)
-    e = u_MP.shape[1]
-    if e == 1:
-        return np.repeat(u_MP, length, axis=1)
-    src = np.linspace(0.0, 1.0, e)
-    dst = np.linspace(0.0, 1.0, length)
-    return np.stack([np.interp(dst, src, row) for row in u_MP])
-
-
-def _window(u_MP: np.ndarray, episodes: tuple[Any, Any]) -> np.ndarray:
-    """The part of one run's smoothed points ``episodes`` names: points ``start .. end - 1``,
-    or, given as fractions (floats), that share of the run's points (at least one). A run
-    with no point past ``start`` keeps its last."""
-    points = u_MP.shape[1]
-    start, end = episodes
-    if isinstance(start, float):
-        # 1e-9: 0.83 * 6000 is 4979.999...; its end is point 4980 (exclusive), as for counts
-        start = min(int(math.floor(start * points + 1e-9)), points - 1)
-        end = max(start + 1, int(math.ceil(end * points - 1e-9)))
-    return u_MP[:, start:end] if points > start else u_MP[:, -1:]
-
-
-def line_up(
-    runs: Sequence[np.ndarray],
-    smooth: int,
-    length: int,
-    align: str = "progress",
-    episodes: tuple[Any, Any] | None = None,
-) -> np.ndarray:
-    """Every run's smoothed series on one grid, ``(R, M, L)``.
-
-    ``episodes`` keeps the smoothed points ``start .. end - 1`` of every run (a run with fewer
-    keeps what it has). ``align``: ``progress`` resamples each run onto ``length`` points of its
-    own progress 0..1; ``truncate`` cuts every run to the shortest run's point count first, so
-    point ``i`` is the same episode in every run, and then resamples that common range onto
-    ``length`` points (a uniform thinning, to keep DTW's cost at ``length``^2).
-    """
-    if not runs:
-        raise ValueError("no runs to average")
-    smoothed = [full_window_mean(u, smooth) for u in runs]
-    if episodes is not None:
-        smoothed = [_window(u, episodes) for u in smoothed]
-    if align == "truncate":
-        shortest = min(u.shape[1] for u in smoothed)
-        smoothed = [u[:, :shortest] for u in smoothed]
-    return np.stack([to_progress_grid(u, length) for u in smoothed])
-
-
-def average_runs(
-    runs: Sequence[np.ndarray],
-    smooth: int,
-    length: int,
-    align: str = "progress",
-    episodes: tuple[Any, Any] | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Smoothed, lined-up series of every run -> (mean over runs, std over runs), each (M, L)."""
-    grids_RML = line_up(runs, smooth, length, align, episodes)
-    return grids_RML.mean(axis=0), grids_RML.std(axis=0)
+from posetsearch.clustering.series import line_up, window_problem
+from posetsearch.errors import PosetsearchError
 
 
 def relative(u_ML: np.ndarray) -> np.ndarray:
@@ -343,6 +258,11 @@ def infer_from_runs(runs: Sequence[np.ndarray], cluster, seed: int, highest_on_t
     (:mod:`posetsearch.clustering.separation`): the elbow rule proposes levels from the averaged
     series, and a boundary stays only where the runs' own lined-up series support it at
     ``cluster.separation_level``; with too few runs to test, the spread rule decides."""
+    if (problem := window_problem(runs, cluster.smooth, cluster.episodes)) is not None:
+        raise PosetsearchError(
+            f"{problem}; the runs are kept: change it and re-cluster them",
+            where="cluster.episodes",
+        )
     grids_RML = line_up(runs, cluster.smooth, cluster.length, cluster.align, cluster.episodes)
     if cluster.normalise == "relative":
         grids_RML = grids_RML / _shared_scale(grids_RML.mean(axis=0))

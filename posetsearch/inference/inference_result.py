@@ -23,6 +23,20 @@ class InferResult:
     wall_seconds: float
     cluster_seconds: float
 
+    def files(self) -> list[str]:
+        """The outputs this inference wrote, in the order a reader wants them."""
+        names = [
+            "structure.json",
+            "uncertainty.png",
+            "elbow.png",
+            "structure.png",
+            "confidence.png",
+            "settling.png",
+            "series_mean.csv",
+        ]
+        kept = [n for n in names if (Path(self.out_dir) / n).exists()]
+        return kept + ["traces/"]
+
     def render(self) -> str:
         unc = self.file.uncertainty
         lines = [f"inferred structure ({len(self.structure.levels)} level(s), top first):"]
@@ -61,8 +75,7 @@ class InferResult:
                 f"{p['episodes']}: {p['agreement']:.2f}" for p in extra.get("settling", [])
             ),
             f"  wall time {self.wall_seconds:.0f} s (clustering {self.cluster_seconds:.1f} s)",
-            f"  files in {self.out_dir}: structure.json, uncertainty.png, elbow.png, "
-            "structure.png, confidence.png, settling.png, series_mean.csv, traces/",
+            f"  files in {self.out_dir}: " + ", ".join(self.files()),
         ]
         return "\n".join(lines)
 

@@ -30,13 +30,14 @@ from typing import Any
 
 import numpy as np
 
-from posetsearch.errors import PosetsearchError
+from posetsearch.errors import PosetsearchError, RunFolderError
 from posetsearch.inference.folder import check_folder
 from posetsearch.inference.inference_result import InferResult
 from posetsearch.inference.stage1_driver import file_checks, run_stage1
 from posetsearch.planning.planner import Plan, make_plan
 from posetsearch.planning.trainer_plan import network_section
-from posetsearch.probing.stage1 import read_series, stage1_report
+from posetsearch.probing.run_files import read_series
+from posetsearch.probing.stage1 import stage1_report
 from posetsearch.running.stage_clock import CLOCK_FILE, StageClock, least_stage_seconds
 from posetsearch.running.summaries import ProbeRunSummary
 from posetsearch.spec import Spec
@@ -177,7 +178,14 @@ def _read_all_series(
     """Each run's series (modules x episodes); a run of fewer than 2 episodes is refused."""
     series = []
     for r in runs:
-        u_ME = read_series(out_dir / "traces" / f"run_{r.run}" / "series.csv", names)
+        path = out_dir / "traces" / f"run_{r.run}" / "series.csv"
+        u_ME = read_series(path, names)
+        if u_ME.shape[1] != r.episodes:
+            raise RunFolderError(
+                f"holds {u_ME.shape[1]} episode(s), its summary.json says the run finished "
+                f"{r.episodes}: the run's record is incomplete or was edited",
+                where=str(path),
+            )
         if u_ME.shape[1] < 2:
             raise PosetsearchError(
                 f"run {r.run} finished {u_ME.shape[1]} episode(s) within probe.max_steps "
@@ -358,10 +366,15 @@ def _write_outputs(
             for i, p in enumerate(np.linspace(0, 1, mean_ML.shape[1]))
         ],
     )
+    # a figure this clustering does not make must not stay beside it from an earlier one
     if found.confidence is not None:
         plot_confidence(found.confidence, names, out_dir / "confidence.png")
+    else:
+        (out_dir / "confidence.png").unlink(missing_ok=True)
     if found.settled:
         plot_settling(found.settled, out_dir / "settling.png")
+    else:
+        (out_dir / "settling.png").unlink(missing_ok=True)
     plot_uncertainty(
         mean_ML,
         std_ML,

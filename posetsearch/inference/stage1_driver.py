@@ -22,8 +22,9 @@ from typing import Any
 from posetsearch.errors import RunFolderError
 from posetsearch.planning.planner import Plan
 from posetsearch.probing.joint import JointCheck, check_runs, decide
-from posetsearch.probing.stage1 import finish_paused, read_series, stage1_job, stage1_payload
-from posetsearch.running.executors import Job
+from posetsearch.probing.run_files import finished_run, read_series
+from posetsearch.probing.stage1 import finish_paused, stage1_job, stage1_payload
+from posetsearch.running.jobs import Job
 from posetsearch.running.runs import atomic_write_json
 from posetsearch.running.summaries import ProbeRunSummary
 from posetsearch.structure.file_model import FileJointCheck
@@ -92,6 +93,10 @@ def run_stage1(
     answer settles); results in run order, and the rounds' state."""
     if plan.stop.kind == "joint":
         return run_joint_stage1(plan, out_dir, executor, threads, quiet, keep)
+    # finished runs are read (and checked) here: re-clustering a finished stage 1 starts no
+    # worker, and a damaged record is refused before any run trains
+    done = {j.run: finished_run(j, plan.stop, out_dir) if resume else None for j in plan.probe_jobs}
+    todo = [j for j in plan.probe_jobs if done[j.run] is None]
     jobs = [
         Job(
             f"run {j.run}",
@@ -99,9 +104,10 @@ def run_stage1(
             stage1_payload(plan, j, out_dir, threads, resume, keep=keep),
             plan.stop.max_steps,
         )
-        for j in plan.probe_jobs
+        for j in todo
     ]
-    return executor.run(jobs), None
+    ran = dict(zip([j.run for j in todo], executor.run(jobs), strict=True))
+    return [done[j.run] or ran[j.run] for j in plan.probe_jobs], None
 
 
 def run_joint_stage1(

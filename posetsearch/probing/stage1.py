@@ -7,18 +7,16 @@ stop rule attached, its series streamed to ``traces/run_<i>/`` (docs/concepts.md
 
 from __future__ import annotations
 
-import csv
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from posetsearch.envs.discretise import ModuleInfo
 from posetsearch.errors import PosetsearchError
 from posetsearch.planning.planner import Plan, ProbeJob, StopRule
+from posetsearch.probing.run_files import finished_run
 from posetsearch.running.provenance import source_revision
 from posetsearch.running.summaries import ProbeRunSummary
 from posetsearch.spec import Spec
@@ -59,7 +57,7 @@ def probe_run(
     run_dir = Path(out_dir) / "traces" / f"run_{job.run}"
     summary_path = run_dir / "summary.json"
     if resume and summary_path.exists():
-        return ProbeRunSummary.read(summary_path)
+        return finished_run(job, stop, Path(out_dir))
     run_dir.mkdir(parents=True, exist_ok=True)
     trainer = Trainer(
         plan_trainer(
@@ -351,14 +349,6 @@ def stage1_payload(
         "threads": threads,
         "resume": resume,
     }
-
-
-def read_series(path: Path, names: Sequence[str]) -> np.ndarray:
-    """A run's ``series.csv`` as (modules, episodes)."""
-    with path.open(encoding="utf-8") as f:
-        reader = csv.DictReader(f)
-        rows = [[float(r[n]) for n in names] for r in reader]
-    return np.array(rows, dtype=np.float64).T.reshape(len(names), -1)
 
 
 def _mean_over_runs(values: Sequence[dict[str, float] | None]) -> dict[str, float] | None:

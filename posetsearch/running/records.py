@@ -18,6 +18,8 @@ from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from posetsearch.errors import RunFolderError
+
 INFERENCE_RECORD = (
     "structure.json",
     "spec.resolved.yaml",
@@ -30,12 +32,25 @@ INFERENCE_RECORD = (
 TRAINING_RECORD = ("summary.json", "curve.csv")
 
 
-def copy_missing(pairs: Iterable[tuple[Path, Path]], replace: bool = False) -> int:
+def copy_missing(
+    pairs: Iterable[tuple[Path, Path]],
+    replace: bool = False,
+    roots: tuple[Path, Path] | None = None,
+) -> int:
     """Copy each ``(source, destination)`` whose destination is missing (every one, with
     ``replace``), through a temporary file renamed into place (an interrupted copy never
-    leaves half a record); returns how many were copied."""
+    leaves half a record); returns how many were copied. A source or destination that is a
+    symbolic link, or lies below one inside ``roots`` (the folders copied from and to), is
+    refused: a link would put another file's contents into the records, or write outside
+    them."""
     copied = 0
     for src, dst in pairs:
+        for path, root in ((src, roots[0] if roots else None), (dst, roots[1] if roots else None)):
+            if (link := _first_link(Path(path), root)) is not None:
+                raise RunFolderError(
+                    "is a symbolic link: records are copied file by file, never through a link",
+                    where=str(link),
+                )
         if src.is_file() and (replace or not dst.exists()):
             dst.parent.mkdir(parents=True, exist_ok=True)
             tmp = dst.with_name(dst.name + ".tmp")
@@ -43,6 +58,28 @@ def copy_missing(pairs: Iterable[tuple[Path, Path]], replace: bool = False) -> i
             tmp.replace(dst)
             copied += 1
     return copied
+
+
+def _refuse_linked_record(record: Path) -> None:
+    """A record folder that is a link would read another record's files as its own, or
+    write them outside the records."""
+    if record.is_symlink():
+        raise RunFolderError(
+            "is a symbolic link: a record is read and written where it is", where=str(record)
+        )
+
+
+def _first_link(path: Path, root: Path | None) -> Path | None:
+    """The first symbolic link among ``path`` and its folders below ``root`` (``path``
+    alone without one), or None."""
+    chain = [path]
+    if root is not None:
+        try:
+            rel = path.relative_to(root)
+        except ValueError:
+            raise RunFolderError(f"is not inside {root}", where=str(path)) from None
+        chain = [root.joinpath(*rel.parts[: i + 1]) for i in range(len(rel.parts))]
+    return next((p for p in chain if p.is_symlink()), None)
 
 
 def inference_files(folder: Path) -> Iterator[Path]:
@@ -71,22 +108,27 @@ def record_inference(folder: Path, records: Path, reassessed: bool = False) -> i
     unfinished inference records only what will not change (its spec, its finished runs):
     records are written once, so half a run's series must never become one."""
     folder, records = Path(folder), Path(records)
+    _refuse_linked_record(records)
     files = [rel for rel in inference_files(folder) if _settled(folder, rel)]
-    copied = copy_missing((folder / rel, records / rel) for rel in files)
+    roots = (folder, records)
+    copied = copy_missing(((folder / rel, records / rel) for rel in files), roots=roots)
     # the resolved spec changes only when a resume adds runs (probe.runs grows)
     spec, kept = folder / "spec.resolved.yaml", records / "spec.resolved.yaml"
     if spec.is_file() and kept.is_file() and spec.read_bytes() != kept.read_bytes():
-        copied += copy_missing([(spec, kept)], replace=True)
+        copied += copy_missing([(spec, kept)], replace=True, roots=roots)
     if reassessed:
         top = [rel for rel in files if len(rel.parts) == 1 and (records / rel).exists()]
-        copied += copy_missing(((folder / rel, records / rel) for rel in top), replace=True)
+        pairs = ((folder / rel, records / rel) for rel in top)
+        copied += copy_missing(pairs, replace=True, roots=roots)
     return copied
 
 
 def restore_inference(records: Path, folder: Path) -> int:
     """Seed an inference folder from its record (a new machine, a fresh clone): ``infer
     --resume`` then clusters it again without a new stage 1."""
-    return copy_missing((records / rel, folder / rel) for rel in inference_files(records))
+    _refuse_linked_record(Path(records))
+    pairs = ((records / rel, folder / rel) for rel in inference_files(records))
+    return copy_missing(pairs, roots=(Path(records), Path(folder)))
 
 
 def clustered_spec(folder: Path, sets: Sequence[str] = ()) -> Any:
@@ -104,3 +146,69 @@ def clustered_spec(folder: Path, sets: Sequence[str] = ()) -> Any:
     for override in sets:
         apply_override(raw, override)
     return validate_spec_data(raw, source=str(structure))
+
+
+def check_inference_record(
+    folder: Path,
+    *,
+    env: str | None = None,
+    seed: int | None = None,
+    estimator: str | None = None,
+) -> dict[str, Any]:
+    """A finished inference's record (or folder) read as untrusted input: no symbolic links,
+    a valid structure file made for ``env`` with ``seed`` and ``estimator`` (those its folder
+    names), and every run it was clustered from present, with the summary its provenance
+    lists. Returns the structure file's data; anything else raises an error naming the file
+    and the field. A record that lacks a run is "incomplete"."""
+    from posetsearch.running.summaries import ProbeRunSummary
+    from posetsearch.structure.file_io import read_structure_file
+
+    folder = Path(folder)
+    if folder.is_symlink():
+        raise RunFolderError("is a symbolic link: a record is read where it is", where=str(folder))
+    for rel in inference_files(folder):
+        if (link := _first_link(folder / rel, folder)) is not None:
+            raise RunFolderError("is a symbolic link: a record is read where it is", str(link))
+    path = folder / "structure.json"
+    read_structure_file(path)  # the schema and the file's own checks
+    data = json.loads(path.read_text(encoding="utf-8"))
+    provenance = data.get("provenance") or {}
+    resolved = provenance.get("resolved_spec") or {}
+    found = {
+        "env": data["env"]["id"],
+        "seed": provenance.get("seed"),
+        "estimator": (resolved.get("probe") or {}).get("estimator"),
+    }
+    for field, expected in (("env", env), ("seed", seed), ("estimator", estimator)):
+        if expected is not None and found[field] != expected:
+            raise RunFolderError(
+                f"{field} is {found[field]!r}, its folder says {expected!r}", where=str(path)
+            )
+    runs = provenance.get("runs")
+    stage1 = data.get("stage1") or {}
+    if not isinstance(runs, list) or not runs or len(runs) != stage1.get("runs", len(runs)):
+        raise RunFolderError(
+            f"provenance.runs lists {len(runs) if isinstance(runs, list) else 'no'} run(s), "
+            f"stage1.runs says {stage1.get('runs')}",
+            where=str(path),
+        )
+    for i, listed in enumerate(runs):
+        if not isinstance(listed, dict) or listed.get("run") != i:
+            raise RunFolderError(f"provenance.runs[{i}] is not run {i}", where=str(path))
+        summary = folder / "traces" / f"run_{i}" / "summary.json"
+        for needed in (summary, summary.with_name("series.csv")):
+            if not needed.is_file():
+                raise RunFolderError(
+                    f"incomplete: run {i} has no {needed.name} (the structure was clustered "
+                    f"from {len(runs)} runs)",
+                    where=str(needed.parent),
+                )
+        ran = ProbeRunSummary.read(summary)
+        if (ran.run, ran.seed, ran.steps) != (i, listed.get("seed"), listed.get("steps")):
+            raise RunFolderError(
+                f"is not the run provenance.runs[{i}] lists (run, seed, steps "
+                f"{(ran.run, ran.seed, ran.steps)} against "
+                f"{(i, listed.get('seed'), listed.get('steps'))})",
+                where=str(summary),
+            )
+    return data

@@ -5,7 +5,7 @@ an older build is read with its missing fields at their defaults)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -15,22 +15,46 @@ Summary = TypeVar("Summary", bound="_Summary")
 class _Summary(BaseModel):
     # extra="allow": a summary written by a newer build keeps its fields when read here
     model_config = ConfigDict(extra="allow", frozen=True, populate_by_name=True)
+    what: ClassVar[str] = "summary"
 
     def to_json(self) -> dict[str, Any]:
         return self.model_dump(mode="json", by_alias=True)
 
     @classmethod
     def read(cls: type[Summary], path: Path) -> Summary:
-        return cls.model_validate_json(Path(path).read_text(encoding="utf-8"))
+        """The summary in ``path``, or an error that names the file and the field (a record
+        is read as untrusted input: a torn, hand-edited or planted file is refused)."""
+        from pydantic import ValidationError
+
+        from posetsearch.errors import RunFolderError
+
+        path = Path(path)
+        if path.is_symlink():
+            raise RunFolderError(
+                f"is a symbolic link; a {cls.what} is read where it is, never followed",
+                where=str(path),
+            )
+        try:
+            return cls.model_validate_json(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError) as exc:
+            said = getattr(exc, "strerror", None) or str(exc)
+            raise RunFolderError(f"cannot be read ({said})", where=str(path)) from None
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            field = ".".join(str(p) for p in first["loc"]) or "(top level)"
+            raise RunFolderError(
+                f"is not a readable {cls.what}: {field}: {first['msg']}", where=str(path)
+            ) from None
 
 
 class ProbeRunSummary(_Summary):
     """A stage-1 run (``traces/run_<i>/summary.json``)."""
 
-    run: int
+    what: ClassVar[str] = "stage-1 run summary"
+    run: int = Field(ge=0)
     seed: int
-    steps: int
-    episodes: int
+    steps: int = Field(ge=0)
+    episodes: int = Field(ge=0)
     wall_seconds: float
     steps_per_second: float
     engine: str | None = None
@@ -70,6 +94,8 @@ class TrainedStructure(_Summary):
 
 class TrainSummary(_Summary):
     """A training run (``train``'s and each ``compare`` run's ``summary.json``)."""
+
+    what: ClassVar[str] = "training run summary"
 
     steps: int
     episodes: int

@@ -40,7 +40,7 @@ def plot_curves(
     steps: int,
     path: Path,
 ) -> None:
-    from posetsearch.clustering.cluster import moving_mean
+    from posetsearch.clustering.series import moving_mean
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     grid = np.linspace(0, steps, 100)
