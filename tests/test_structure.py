@@ -91,11 +91,25 @@ def test_show_converts(fmt, tmp_path, capsys):
         data = json.loads(out)
         assert len(data["edges"]) == 2 and {n["id"] for n in data["nodes"]} == set(NAMES)
     elif fmt == "dot":
-        assert "digraph" in out and "foot_joint -> thigh_joint" in out
+        assert "digraph" in out and '"foot_joint" -> "thigh_joint"' in out
     elif fmt == "graphml":
         assert "<graphml" in out and 'source="foot_joint"' in out
     else:
         assert "L0: foot_joint" in out
+
+
+@pytest.mark.parametrize("odd", ["a\\", "<b>&amp;</b>", "x -> y", "node", "é{}"])
+def test_show_dot_quotes_any_module_name_pydot_can_read_back(odd, tmp_path, capsys):
+    import pydot
+
+    data = good_file()
+    text = json.dumps(data).replace("foot_joint", odd.replace("\\", "\\\\"))
+    code, out, err = run_cli(["show", write(tmp_path, text), "--format", "dot"], capsys)
+    assert code == 0, err
+    (graph,) = pydot.graph_from_dot_data(out)
+    names = {n.get_name().strip('"').replace("\\\\", "\\") for n in graph.get_nodes()}
+    assert names == {odd, "thigh_joint", "leg_joint"}
+    assert len(graph.get_edges()) == 2
 
 
 def test_a_show_format_is_one_registered_function(tmp_path, capsys):

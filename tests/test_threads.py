@@ -13,6 +13,7 @@ import pytest
 import torch
 from conftest import run_cli
 
+from posetsearch.agent import threads
 from posetsearch.agent.threads import Sample, ThreadChooser, busy_elsewhere, threads_for
 
 needs_proc_stat = pytest.mark.skipif(
@@ -101,3 +102,28 @@ def test_train_records_and_says_the_threads_it_chose(tiny_hopper, tmp_path, caps
         assert "torch threads: 1 (train.threads)" in text
     finally:
         torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize(
+    "line",
+    [
+        "cpu 1 2 3\n",  # four fields: too few for idle and iowait
+        "cpu 1 2 x 4 5 6 7\n",  # a word among the numbers
+        "cpu 1 2 3 4 5 6 nan\n",
+        "cpu 1 2 3 -4 5 6 7\n",
+        "intr 1 2 3 4 5 6 7\n",  # not the cpu line
+        "",
+    ],
+)
+def test_a_stat_file_that_cannot_be_read_as_counters_keeps_the_cap(line, tmp_path):
+    stat = tmp_path / "stat"
+    stat.write_text(line)
+    assert threads._cpu_counters(str(stat)) is None
+    stat.write_bytes(b"cpu \xff\xfe 1 2 3 4 5 6\n")
+    assert threads._cpu_counters(str(stat)) is None
+
+
+@needs_proc_stat
+def test_the_kernel_stat_file_reads_as_counters():
+    busy, total = threads._cpu_counters()
+    assert 0 <= busy <= total and total > 0

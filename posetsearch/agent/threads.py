@@ -21,16 +21,22 @@ from dataclasses import dataclass, field
 import torch
 
 
-def _cpu_counters() -> tuple[float, float] | None:
-    """(busy, total) jiffies over every core since boot, or None without ``/proc/stat``."""
+def _cpu_counters(path: str = "/proc/stat") -> tuple[float, float] | None:
+    """(busy, total) jiffies over every core since boot, or None where the file is missing
+    or its first line is not the kernel's ``cpu`` line of numbers (the caller keeps the cap)."""
     try:
-        with open("/proc/stat", encoding="ascii") as f:
+        with open(path, encoding="ascii") as f:
             fields = f.readline().split()
-    except OSError:
+    except (OSError, UnicodeDecodeError):
         return None
-    if not fields or fields[0] != "cpu":
+    if len(fields) < 8 or fields[0] != "cpu":
         return None
-    values = [float(v) for v in fields[1:8]]  # user nice system idle iowait irq softirq
+    try:
+        values = [float(v) for v in fields[1:8]]  # user nice system idle iowait irq softirq
+    except ValueError:
+        return None
+    if not all(math.isfinite(v) and v >= 0 for v in values):
+        return None
     total = sum(values)
     return total - values[3] - values[4], total
 

@@ -14,7 +14,10 @@ from pydantic import (
 
 
 def int_from_text(value: Any) -> Any:
-    """Accept ``1e6`` and ``1_000_000`` for integer fields: PyYAML reads ``1e6`` as a string."""
+    """Accept ``1e6`` and ``1_000_000`` for integer fields: PyYAML reads ``1e6`` as a string.
+    Refuse ``true``/``false``, which Python would count as 1 and 0."""
+    if isinstance(value, bool):
+        raise ValueError(f"expected a whole number, got {str(value).lower()}")
     if isinstance(value, str):
         text = value.strip().replace("_", "")
         try:
@@ -27,6 +30,8 @@ def int_from_text(value: Any) -> Any:
 
 
 def float_from_text(value: Any) -> Any:
+    if isinstance(value, bool):
+        raise ValueError(f"expected a number, got {str(value).lower()}")
     if isinstance(value, str):
         try:
             return float(value.strip().replace("_", ""))

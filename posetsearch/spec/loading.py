@@ -286,9 +286,10 @@ def shipped_specs() -> list[str]:
 
 def resolve_spec_path(path: str | Path) -> Path:
     """``path`` itself, or for a bare name that is no file here (``hopper``), the shipped
-    spec of that name."""
+    spec of that name. A folder of that name (``infer tiny --out tiny`` makes one) is never a
+    spec, so it does not hide the shipped one."""
     path = Path(path)
-    if not path.exists() and path.suffix == "" and path.parent == Path("."):
+    if (not path.exists() or path.is_dir()) and path.suffix == "" and path.parent == Path("."):
         shipped = SHIPPED_SPECS / f"{path.name}.yaml"
         if shipped.is_file():
             return shipped

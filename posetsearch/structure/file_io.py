@@ -216,9 +216,15 @@ def parse_structure(raw: Any, where: str) -> StructureFile:
                 where=where,
             )
         version = raw.get("version")
-        if type(version) is not int or version != VERSION:  # true == 1 in Python, not in JSON
+        if type(version) is not int:  # true == 1 in Python, not in JSON; "1" is text
             raise StructureError(
-                f"structure file version {raw.get('version')!r} is not supported "
+                f"version must be a whole number, got {json.dumps(version)[:40]} "
+                f"(this posetsearch reads version {VERSION})",
+                where=where,
+            )
+        if version != VERSION:
+            raise StructureError(
+                f"structure file version {version} is not supported "
                 f"(this posetsearch reads version {VERSION})",
                 where=where,
             )

@@ -93,7 +93,17 @@ def _dot(path: Path, graph: nx.DiGraph, data) -> str:
         ) from None
     import networkx as nx
 
-    return nx.nx_pydot.to_pydot(graph).to_string()
+    # pydot quotes an id only where it thinks it must: it leaves `<...>` bare (an HTML label)
+    # and does not double a trailing backslash, so every id and text value is quoted here.
+    def quoted(value: object) -> object:
+        if not isinstance(value, str):
+            return value
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+    safe = nx.relabel_nodes(graph, {n: quoted(n) for n in graph.nodes})
+    for _, attrs in safe.nodes(data=True):
+        attrs.update({key: quoted(value) for key, value in attrs.items()})
+    return nx.nx_pydot.to_pydot(safe).to_string()
 
 
 @formatter("graphml")
