@@ -98,6 +98,13 @@ SPEC_CASES = [
         [],
         ["probe", "check_from must be at least 2"],
     ),
+    (
+        "spec/threads-true",
+        HOPPER + "train: {threads: true}\n",
+        [],
+        ["train.threads", "got true", ":2"],
+    ),
+    ("spec/bins-false", HOPPER + "actions: {bins: false}\n", [], ["actions.bins", "got false"]),
     ("spec/gamma-1", HOPPER + "agent: {gamma: 1.0}\n", [], ["agent.gamma"]),
     ("spec/negative-lr", HOPPER + "agent: {lr: -1e-3}\n", [], ["agent.lr"]),
     ("spec/bad-algorithm", HOPPER + "agent: {algorithm: ppo}\n", [], ["agent.algorithm", "ddqn"]),
@@ -472,7 +479,12 @@ STRUCTURE_CASES = [
     ("structure/bad-indices", lambda d: d["modules"][0].update(index=7), ["indices"]),
     ("structure/low-above-high", lambda d: d["modules"][0].update(low=2.0), ["low"]),
     ("structure/top-level-list", lambda d: None, ["top level"]),
-    ("structure/version-true", lambda d: d.update(version=True), ["version True"]),
+    ("structure/version-true", lambda d: d.update(version=True), ["version", "got true"]),
+    (
+        "structure/version-as-text",
+        lambda d: d.update(version="1"),
+        ["version must be a whole number", 'got "1"'],
+    ),
     ("structure/index-false", lambda d: d["modules"][0].update(index=False), ["index"]),
     ("structure/low-a-string", lambda d: d["modules"][0].update(low="-1"), ["low"]),
     (
@@ -581,6 +593,18 @@ def test_spec_or_structure_that_is_not_a_regular_file(kind, tmp_path, capsys):
     _assert_clean(*run_cli(["show", path], capsys), ["not a regular file"])
 
 
+def test_a_folder_named_like_a_shipped_spec_does_not_hide_it(tmp_path, capsys, monkeypatch):
+    """``posetsearch infer tiny --out tiny`` leaves a folder ``tiny``; the next command that
+    names ``tiny`` means the shipped spec, not the folder."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tiny").mkdir()
+    code, out, err = run_cli(["validate", "tiny"], capsys)
+    assert code == 0, err
+    assert "tiny" in out + err and "not a regular file" not in err
+    (tmp_path / "other").mkdir()  # a folder that names no shipped spec is still refused
+    _assert_clean(*run_cli(["validate", "other"], capsys), ["not a regular file"])
+
+
 def test_structure_file_not_json_or_missing(tmp_path, capsys):
     _assert_clean(
         *run_cli(["show", write(tmp_path, "{nope")], capsys), ["not valid JSON", "line 1"]
@@ -599,12 +623,21 @@ STORAGE_CASES = [
     ("storage/sqlite-folder-missing", "sqlite:////nonexistent/dir/x.db", ["--storage", "open"]),
     ("storage/server-unreachable", "postgresql://u:p@127.0.0.1:1/db", ["--storage", "refused"]),
     ("storage/driver-missing", "mysql://u@127.0.0.1:1/db", ["--storage", "driver for mysql"]),
+    ("storage/sqlite-in-memory", "sqlite://", ["--storage", "in-memory", "sqlite:///PATH"]),
+    ("storage/sqlite-memory-file", "sqlite:///:memory:", ["--storage", "in-memory"]),
+    (
+        "storage/sqlite-read-only",
+        "sqlite:///file:{tmp}/empty.db?mode=ro&uri=true",
+        ["--storage", "cannot write", "readonly"],
+    ),
 ]
 
 
 @pytest.mark.parametrize("case", STORAGE_CASES, ids=[c[0] for c in STORAGE_CASES])
 def test_bad_storage_url(case, tmp_path, capsys):
     _, url, words = case
+    (tmp_path / "empty.db").write_bytes(b"")
+    url = url.replace("{tmp}", str(tmp_path))
     spec = write_spec(tmp_path, TUNE)
     args = ["tune", spec, "--storage", url, "--out", tmp_path / "t"]
     _assert_clean(*run_cli(args, capsys), words)
@@ -794,7 +827,11 @@ def test_a_checkpoint_that_carries_code_is_refused_and_not_run(
     (out / "resume.pt").write_bytes(data)
     (out / "resume.pt.sha256").write_text(hashlib.sha256(data).hexdigest() + "\n")
     args = ["train", tiny_hopper, "--out", out, "--resume", "-q"]
-    _assert_clean(*run_cli(args, capsys), ["not a posetsearch checkpoint", "weights_only"])
+    code, out_text, err = run_cli(args, capsys)
+    _assert_clean(
+        code, out_text, err, ["not a posetsearch checkpoint", "weights only", "never run"]
+    )
+    assert "weights_only=False" not in err  # torch's advice to load it anyway is not passed on
     assert not (tmp_path / "HACKED").exists()
 
 

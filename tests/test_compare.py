@@ -99,6 +99,34 @@ def test_figure8_renders_its_tables_and_figure_from_a_compare_folder(compared, t
     assert not (tmp_path / "f8").exists()
 
 
+@pytest.mark.parametrize("tamper", ["parallel-under-sequential", "nan-evaluation"])
+def test_figure8_refuses_a_record_that_is_not_what_its_folder_says(
+    tamper, compared, tmp_path, capsys
+):
+    import shutil
+
+    figure8 = load_benchmark("reproduce_figure8")
+    study = tmp_path / "study"
+    shutil.copytree(compared.out, study / "cmp")
+    runs = study / "cmp" / "runs"
+    seed = sorted(p.name for p in (runs / "parallel").iterdir())[0]
+    target = runs / "sequential" / seed / "summary.json"
+    if tamper == "parallel-under-sequential":
+        shutil.copyfile(runs / "parallel" / seed / "summary.json", target)
+        words = ["structure 'parallel'", "its folder says 'sequential'"]
+    else:
+        data = json.loads(target.read_text())
+        data["evaluations"][0]["return"] = float("nan")
+        target.write_text(json.dumps(data))
+        words = ["not a finite number"]
+    (study / "figure8.png").write_bytes(b"old figure")
+    assert figure8.main(["--render", "--out", str(study)]) == 2
+    err = capsys.readouterr().err
+    assert all(w in err for w in words) and "summary.json" in err, err
+    assert (study / "figure8.png").read_bytes() == b"old figure"
+    assert not (study / "figure8.md").exists()
+
+
 def test_compare_run_again_reuses_every_finished_run(compared):
     stamps = {p: p.stat().st_mtime_ns for p in compared.out.glob("runs/*/*/summary.json")}
     assert len(stamps) == 4

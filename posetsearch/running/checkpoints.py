@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -92,12 +93,24 @@ def load_checkpoint_and_source(path: Path) -> tuple[Any, list[str], Path]:
         try:  # weights_only: a checkpoint carrying code (any pickle) is refused, not run
             state = torch.load(io.BytesIO(data), weights_only=True)
         except Exception as exc:
-            first = (str(exc).splitlines() or ["(no message)"])[0][:200]
+            # torch's own message advises loading with weights_only=False: never pass that on
+            found = re.search(r"Unsupported global: GLOBAL ([\w.]+)", str(exc))
+            why = (
+                f"it holds {found.group(1)[:100]}, which is not a tensor or a plain value"
+                if found
+                else "torch cannot read it as a file of tensors"
+            )
             raise RunFolderError(
-                "is not a posetsearch checkpoint: torch.load(weights_only=True) refuses it "
-                f"({type(exc).__name__}: {first})",
+                f"is not a posetsearch checkpoint: {why}. posetsearch reads checkpoints as "
+                "weights only, so a file that carries code is refused, never run",
                 where=str(candidate),
             ) from None
+        if not isinstance(state, dict):  # every checkpoint posetsearch writes is a dict
+            raise RunFolderError(
+                f"is not a posetsearch checkpoint: it holds a {type(state).__name__}, not the "
+                "dict of a run's state",
+                where=str(candidate),
+            )
         if candidate != path:
             missing = "is missing" if not path.exists() else "is not intact"
             warnings.append(f"{path.name} {missing}; used its previous copy {candidate.name}")

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import torch
 
 from posetsearch.errors import RunFolderError
 
@@ -36,8 +37,6 @@ class LoadedPolicy:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """The greedy bins at one observation."""
-        import torch
-
         with torch.inference_mode():
             x = torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0)
             return self.net(x)[0].argmax(dim=-1).cpu().numpy()
@@ -97,11 +96,23 @@ def load_policy(run_dir: Path, which: Which = "best", device: str = "cpu") -> Lo
         algorithm = state.get("algorithm", spec.agent.algorithm)  # recorded with the weights
         net = build_network(spec.network, algorithm, modules, structure, obs_dim)
         net.load_state_dict(weights)
-    except (KeyError, TypeError, RuntimeError) as exc:
+    except (KeyError, TypeError, RuntimeError, IndexError, ValueError, AttributeError) as exc:
         raise RunFolderError(
             f"does not fit this run's spec ({type(exc).__name__}: {str(exc)[:200]})",
             where=str(path),
         ) from None
+    bad = [
+        name
+        for name, tensor in net.state_dict().items()
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all())
+    ]
+    if bad:  # a diverged run's weights: every action would be argmax of NaN
+        raise RunFolderError(
+            f"holds weights that are not finite (NaN or infinite) in {', '.join(bad[:3])}"
+            + (f" and {len(bad) - 3} more" if len(bad) > 3 else "")
+            + "; try --checkpoint last or best, or train again",
+            where=str(path),
+        )
     net.to(device).eval()
     table_MK = env.table_MK.copy()
     env.close()

@@ -24,6 +24,12 @@ def open_storage(search: SearchSpec, out_dir: Path, url: str | None = None):
             f"unsupported storage URL {url!r}: use sqlite:///PATH, postgresql://... or mysql://...",
             where="--storage",
         )
+    if url.startswith("sqlite:") and sqlite_file(url) is None:
+        raise PosetsearchError(
+            f"{url!r} is an in-memory SQLite storage, which lives and dies with one process: "
+            "a study's workers cannot share it; give a file, sqlite:///PATH",
+            where="--storage",
+        )
     engine = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {}
     try:
         for attempt in range(5):
@@ -44,9 +50,38 @@ def open_storage(search: SearchSpec, out_dir: Path, url: str | None = None):
             where="--storage",
         ) from None
     except Exception as exc:
+        if "readonly" in str(exc):
+            raise storage_write_error(exc) from None
+        said = (str(exc).splitlines() or [""])[0][:300]  # not the SQL statement that follows
         raise PosetsearchError(
-            f"cannot open the storage: {type(exc).__name__}: {exc}", where="--storage"
+            f"cannot open the storage: {type(exc).__name__}: {said}", where="--storage"
         ) from None
+
+
+def sqlite_file(url: str) -> Path | None:
+    """The file of a ``sqlite:`` URL (also in the ``file:PATH?mode=...&uri=true`` form), or
+    None for an in-memory database."""
+    from sqlalchemy.engine import make_url
+
+    database = make_url(url).database or ""
+    if database.startswith("file:"):  # an SQLite URI filename: its query is SQLite's options
+        database = database.removeprefix("file:").split("?", 1)[0]
+    if database in ("", ":memory:") or "mode=memory" in url:
+        return None
+    return Path(database)
+
+
+def storage_write_error(exc: BaseException) -> PosetsearchError:
+    """The storage refused a write (read-only file, full disk): say what the database said
+    rather than Optuna's guess about invalid data."""
+    root = exc
+    while root.__cause__ is not None or root.__context__ is not None:
+        root = root.__cause__ or root.__context__
+    said = (str(root).splitlines() or [type(root).__name__])[0][:200]
+    return PosetsearchError(
+        f"cannot write to the study's storage ({said}): tune needs a storage it can write",
+        where="--storage",
+    )
 
 
 def claim(store: Any, study_name: str, what: str) -> tuple[int, int]:

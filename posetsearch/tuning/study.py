@@ -13,7 +13,7 @@ from posetsearch.errors import PosetsearchError, SpecError
 from posetsearch.spec import SearchSpec, Spec, check_search_space
 from posetsearch.tuning.outputs import TuneResult, write_outputs
 from posetsearch.tuning.reference import study_reference
-from posetsearch.tuning.storage import directions, open_storage
+from posetsearch.tuning.storage import directions, open_storage, storage_write_error
 from posetsearch.tuning.workers import run_workers
 
 
@@ -49,6 +49,8 @@ def run_tune(
         )
     except ValueError as exc:
         raise PosetsearchError(f"cannot use study {name!r}: {exc}", where="--study") from None
+    except optuna.exceptions.StorageInternalError as exc:
+        raise storage_write_error(exc) from None
     write_run_header(out_dir, spec, argv, kind="study", storage=url, study=name)
     reference = (
         study_reference(spec, plan, out_dir, store, name, quiet)
