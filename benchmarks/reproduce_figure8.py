@@ -105,7 +105,7 @@ def record(work: Path, records: Path) -> None:
     """Copy the study's small outputs from the compare folder into the records folder."""
     from posetsearch.running.records import copy_missing, record_inference
 
-    copy_missing(_record_pairs(work, records))
+    copy_missing(_record_pairs(work, records), roots=(work, records))
     record_inference(work / "infer", records / "infer")
 
 
@@ -118,7 +118,7 @@ def restore(records: Path, work: Path) -> None:
         run = summary.parent
         for name in TRAINING_RECORD:
             pairs.append((run / name, work / "runs" / run.parent.name / run.name / name))
-    copy_missing(pairs)
+    copy_missing(pairs, roots=(records, work))
     restore_inference(records / "infer", work / "infer")
 
 
@@ -259,7 +259,7 @@ def run(args: argparse.Namespace, command: str) -> None:
 
 
 def _smooth(y: np.ndarray, window: int) -> np.ndarray:
-    from posetsearch.clustering.cluster import moving_mean
+    from posetsearch.clustering.series import moving_mean
 
     return moving_mean(y[None, :], window)[0] if len(y) else y
 
@@ -278,9 +278,12 @@ def _study(folder: Path):
         *folder.glob("seeds/*/seed_*/summary.json"),
         *folder.glob("runs/*/seed_*/summary.json"),
     ]
+    paths = {}
     for path in sorted(found):
         label, seed = path.parent.parent.name, int(path.parent.name.removeprefix("seed_"))
-        summaries[(label, seed)] = TrainSummary.read(path)
+        summaries[(label, seed)] = checked_run(TrainSummary.read(path), label, seed, path)
+        paths[(label, seed)] = path
+    _check_one_structure_a_label(summaries, folder, paths)
     labels = [
         lab
         for lab in (*PAPER_ORDER[:1], "parallel", *PAPER_ORDER[1:], "sequential")
@@ -293,6 +296,54 @@ def _study(folder: Path):
     table = aggregate(labels, complete) if seeds else []
     diffs = differences(labels, complete) if len(seeds) >= 2 else []
     return header, summaries, labels, seeds, table, diffs
+
+
+def checked_run(summary, label: str, seed: int, path: Path):
+    """A run's record read as untrusted input: it is the run its folder names (structure
+    label, seed), and every evaluation is a finite return."""
+    import math
+
+    from posetsearch.errors import RunFolderError
+
+    if path.is_symlink() or path.parent.is_symlink() or path.parent.parent.is_symlink():
+        raise RunFolderError(
+            "is (or lies in) a symbolic link: records are read in place", str(path)
+        )
+    made = summary.structure.label
+    if made != label or summary.seed != seed:
+        raise RunFolderError(
+            f"is the record of structure {made!r} seed {summary.seed}; its folder says "
+            f"{label!r} seed {seed}",
+            where=str(path),
+        )
+    for e in summary.evaluations:
+        if e.ret is not None and not math.isfinite(e.ret):
+            raise RunFolderError(
+                f"evaluation at episode {e.episode} has return {e.ret}, not a finite number",
+                where=str(path),
+            )
+    return summary
+
+
+def _check_one_structure_a_label(summaries: dict, folder: Path, paths: dict) -> None:
+    """Every seed of a label trained the same levels, and ``inferred`` those of the study's
+    inference (where its structure file is there)."""
+    from posetsearch.errors import RunFolderError
+    from posetsearch.structure.file_io import read_structure_file
+
+    infer = folder / "infer" / "structure.json"
+    expected = {}
+    if infer.is_file():
+        expected["inferred"] = [list(level) for level in read_structure_file(infer).levels]
+    for (label, seed), summary in sorted(summaries.items()):
+        levels = [sorted(level) for level in summary.structure.levels]
+        want = expected.setdefault(label, summary.structure.levels)
+        if levels != [sorted(level) for level in want]:
+            raise RunFolderError(
+                f"trained {summary.structure.description}, not the {label!r} structure of "
+                "the study's other records",
+                where=str(paths[(label, seed)]),
+            )
 
 
 def render(out: Path, smooth: int) -> str:
@@ -363,12 +414,12 @@ def render(out: Path, smooth: int) -> str:
         panels.append((env, folder.name, budget, summaries, labels))
     lines += ["![Figure 8](figure8.png)", ""]
     text = "\n".join(lines)
+    _plot(panels, smooth, out / "figure8.png")  # first: tables never sit beside an old figure
     (out / "figure8.md").write_text(text, encoding="utf-8")
     head = "env,structure,seeds,budget," + ",".join(CSV_NAMES)
     (out / "figure8.csv").write_text(
         head + "\n" + "".join(",".join(map(str, r)) + "\n" for r in csv_rows), encoding="utf-8"
     )
-    _plot(panels, smooth, out / "figure8.png")
     return text
 
 

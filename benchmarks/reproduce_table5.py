@@ -76,18 +76,28 @@ def planned_seeds(env: str, estimator: str, seeds: Sequence[int] | None) -> Sequ
 
 def recorded_runs(folder: Path) -> int:
     """How many runs the finished inference in ``folder`` (or its record) was clustered from."""
-    data = json.loads((folder / "structure.json").read_text(encoding="utf-8"))
-    return int(data["stage1"]["runs"])
+    from posetsearch.structure.file_io import read_structure_file
+
+    stage1 = read_structure_file(folder / "structure.json").stage1  # refused by name if damaged
+    return int(stage1.runs) if stage1 is not None and stage1.runs else 0
 
 
-def state_of(out: Path, record: Path | None, runs: int) -> str:
+def state_of(out: Path, record: Path | None, runs: int, env: str, estimator: str, seed: int) -> str:
     """Where one planned inference stands: kept in the records, finished or interrupted in
-    the study folder, or not begun. ``runs`` is the spec's ``probe.runs``: a finished
-    inference of fewer runs resumes, keeping them."""
+    the study folder, or not begun; a record that fails its checks is "refused", with why.
+    ``runs`` is the spec's ``probe.runs``: a finished inference of fewer runs resumes,
+    keeping them."""
+    from posetsearch.errors import PosetsearchError
+    from posetsearch.running.records import check_inference_record
+
     if record is not None and (record / "spec.resolved.yaml").exists():
         finished = len(list(record.glob("traces/run_*/summary.json")))
         if not (record / "structure.json").exists():
             return f"partly recorded ({finished} finished run(s); resumes)"
+        try:
+            check_inference_record(record, env=env, seed=seed, estimator=estimator)
+        except PosetsearchError as exc:
+            return f"refused: {exc}"
         made = recorded_runs(record)
         if made >= runs:
             return "recorded"
@@ -105,6 +115,7 @@ def state_of(out: Path, record: Path | None, runs: int) -> str:
 def recorded_rows(record: Path) -> list[dict]:
     """A row for every inference kept under ``record`` (every env, estimator and seed), so
     that the record's table covers all of them whichever subset a command ran."""
+    from posetsearch.running.records import check_inference_record
     from posetsearch.spec import load_spec
 
     rows = []
@@ -115,9 +126,9 @@ def recorded_rows(record: Path) -> list[dict]:
         for est in ("q", "sigma"):
             folders = (record / env / est).glob("seed_*/structure.json")
             for seed in sorted(int(f.parent.name.removeprefix("seed_")) for f in folders):
-                done = record / env / est / f"seed_{seed}" / "structure.json"
-                data = json.loads(done.read_text(encoding="utf-8"))
-                rows.append(row_of(env, est, seed, data, references, workers_of(done.parent)))
+                folder = record / env / est / f"seed_{seed}"
+                data = check_inference_record(folder, env=env, seed=seed, estimator=est)
+                rows.append(row_of(env, est, seed, data, references, workers_of(folder)))
     calibrate(rows)
     return rows
 
@@ -146,7 +157,8 @@ def run_one(
     finished inference is clustered and assessed again from its series (``infer --resume``
     on a finished stage 1 repeats only that part)."""
     from posetsearch.api import infer
-    from posetsearch.running.records import record_inference
+    from posetsearch.errors import PosetsearchError
+    from posetsearch.running.records import check_inference_record, record_inference
     from posetsearch.spec import load_spec
 
     done = out / "structure.json"
@@ -154,12 +166,20 @@ def run_one(
     # a spec that asks for more runs than were clustered: infer --resume keeps those and
     # adds the rest (run i's seed depends only on the spec's seed and i)
     grow = not table_only and done.exists() and recorded_runs(out) < spec.probe.runs
+    if recluster:  # clusters what is there: never trains a missing or added run
+        check_inference_record(out, env=spec.env.id, seed=seed, estimator=estimator)
+        if grow:
+            raise PosetsearchError(
+                f"asks for {spec.probe.runs} runs where {recorded_runs(out)} were clustered; "
+                "--recluster never trains: leave it out to add the runs",
+                where=f"--recluster {out}",
+            )
     if recluster or grow or not done.exists():
         resume = (out / "traces").exists()
         infer(spec, out=out, workers=workers, quiet=quiet, argv=sys.argv, resume=resume)
     if record is not None:
         record_inference(out, record, reassessed=recluster or grow)
-    return json.loads(done.read_text(encoding="utf-8"))
+    return check_inference_record(out, env=spec.env.id, seed=seed, estimator=estimator)
 
 
 def workers_of(folder: Path) -> int | None:
@@ -356,7 +376,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="list each planned inference and where it stands (recorded, finished, "
         "interrupted, to run); runs nothing",
     )
-    parser.add_argument("--quiet", action="store_true")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines; errors still")
     args = parser.parse_args(argv)
     if args.executor is not None:
         args.sets.append(f"executor={args.executor}")
@@ -380,17 +400,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                 out = args.out / env / est / f"seed_{seed}"
                 record = None if args.no_record else args.record / env / est / f"seed_{seed}"
                 if args.status:
-                    states.append((env, est, seed, state_of(out, record, runs)))
-                    continue
-                if record is not None and (record / "spec.resolved.yaml").exists():
-                    # Finished, or partial (its spec and finished runs): infer --resume
-                    # reads those back and runs only what is missing.
-                    from posetsearch.running.records import restore_inference
-
-                    restore_inference(record, out)
-                if args.table_only and not (out / "structure.json").exists():
+                    states.append((env, est, seed, state_of(out, record, runs, env, est, seed)))
                     continue
                 try:
+                    if record is not None and (record / "spec.resolved.yaml").exists():
+                        # Finished, or partial (its spec and finished runs): infer --resume
+                        # reads those back and runs only what is missing.
+                        from posetsearch.running.records import restore_inference
+
+                        restore_inference(record, out)
+                    if args.table_only and not (out / "structure.json").exists():
+                        continue
                     data = run_one(
                         spec_path,
                         est,
@@ -417,7 +437,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     print("interrupted: run the same command again to resume", file=sys.stderr)
                     return 130
                 rows.append(row_of(env, est, seed, data, references, workers_of(out)))
-                print(f"{env} u_{est} seed {seed}: {rows[-1]['levels']}", file=sys.stderr)
+                if not args.quiet:
+                    print(f"{env} u_{est} seed {seed}: {rows[-1]['levels']}", file=sys.stderr)
     if args.status:
         print("| env | u | seed | state |\n|---|---|---:|---|")
         for env, est, seed, state in states:
@@ -437,7 +458,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"wrote {args.out / 'table5.md'} and table5.csv ({len(rows)} inferences)")
     if not args.no_record:
         # The record's tables hold every recorded inference, not only this command's.
-        kept = recorded_rows(args.record)
+        try:
+            kept = recorded_rows(args.record)
+        except PosetsearchError as exc:
+            print(f"error: {exc} (the records' tables are left as they were)", file=sys.stderr)
+            return 2
         args.record.mkdir(parents=True, exist_ok=True)
         atomic_write_text(
             args.record / "table5.md", markdown(kept, machine, command.strip(), args.record)

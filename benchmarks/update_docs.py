@@ -164,6 +164,46 @@ def stop_rules_block() -> str:
     return "\n".join(parts) if parts else "Not measured yet."
 
 
+def joint_live_claims() -> str:
+    """One sentence per robot from the live joint-rule records (``table5-joint/table5.csv``):
+    how many new seeds gave the paper's answer (Humanoid-v5: the legs alone on top), their
+    median stage-1 steps and how many were firm."""
+    import csv
+    import statistics
+
+    path = RESULTS / "table5-joint" / "table5.csv"
+    if not path.exists():
+        return "No live runs recorded yet."
+    with path.open(encoding="utf-8", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    lines = []
+    for env in sorted({r["env"] for r in rows}):
+        mine = [r for r in rows if r["env"] == env]
+        if env == "Humanoid-v5":
+            good = sum(set(_top(r)) <= LEGS and any("knee" in m for m in _top(r)) for r in mine)
+            goal = "the legs alone on top"
+        else:
+            good = sum(r["paper_exact"] == "True" for r in mine)
+            goal = "the paper's answer"
+        steps = statistics.median(int(r["steps"]) for r in mine)
+        firm = sum(r["firm"] == "True" for r in mine)
+        seeds = ", ".join(r["seed"] for r in mine)
+        lines.append(
+            f"- **{env}** (seeds {seeds}): {goal} in {good} of {len(mine)}, median "
+            f"{steps:,.0f} stage-1 steps (all runs), firm in {firm} of {len(mine)}."
+        )
+    return "\n".join(lines)
+
+
+LEGS = {"right_knee", "left_knee", "right_hip_y", "left_hip_y"}
+
+
+def _top(row: dict) -> list[str]:
+    """The top level's modules of a table row's ``levels`` text (``{a, b} > {c}``)."""
+    first = row["levels"].split(" > ")[0].strip("{}")
+    return [m.strip() for m in first.split(",")]
+
+
 def recorded(name: str) -> str:
     """A tracked Markdown output, as it was written."""
     path = RESULTS / name
@@ -203,6 +243,8 @@ def rendered() -> dict[Path, str]:
                 "table5-first": recorded("table5/table5-2026-12-15.md"),
                 "figure8-1m": page_1m,
                 "stop-rules": stop_rules_block(),
+                "joint-live": _without_title(recorded("table5-joint/table5.md")),
+                "joint-live-claims": joint_live_claims(),
                 "tables-3-4": _without_title(recorded("replay/tables_3_4.md")),
             },
         ),

@@ -48,16 +48,14 @@ def test_the_study_records_resumes_from_its_records_and_tables_every_record(
     common = ["--envs", "Hopper-v5", "--estimators", "q", "--record", str(record), "--quiet"]
     sets = [arg for s in TINY for arg in ("--set", s)]
     first = [*common, *sets, "--workers", "1", "--out", str(tmp_path / "first")]
-    assert table5.main([*first, "--seeds", "1"]) == 0
+    assert table5.main([*first, "--seeds", "1", "2"]) == 0
     kept = record / "Hopper-v5" / "q" / "seed_1"
     assert (kept / "structure.json").exists()
     assert (kept / "traces" / "run_1" / "series.csv").exists()
     capsys.readouterr()
 
-    # A second recorded inference (seed 2: the first one's record, copied), then a fresh
-    # machine that runs only seed 1: it is restored from the record, not inferred again,
-    # and the record's table still holds both seeds.
-    shutil.copytree(kept, record / "Hopper-v5" / "q" / "seed_2")
+    # A fresh machine that runs only seed 1: it is restored from the record, not inferred
+    # again, and the record's table still holds both seeds.
     structure = (kept / "structure.json").read_bytes()
     fresh = [*common, *sets, "--out", str(tmp_path / "fresh"), "--seeds", "1"]
     assert table5.main(fresh) == 0
@@ -198,3 +196,125 @@ def test_stage1_wall_time_is_at_least_what_the_runs_own_clocks_say(table5):
     assert table5.stage1_seconds(prov, workers=2) == 30.0  # the longest run bounds it
     assert table5.stage1_seconds({**prov, "stage1_wall_seconds": 70.0}, workers=1) == 70.0
     assert table5.stage1_seconds({**prov, "runs": []}, workers=None) == 10.0
+
+
+@pytest.fixture(scope="module")
+def recorded(table5, tmp_path_factory):
+    """A tiny recorded study of one seed, which the tampering tests copy."""
+    root = tmp_path_factory.mktemp("recorded")
+    sets = [arg for s in TINY for arg in ("--set", s)]
+    args = [
+        "--envs",
+        "Hopper-v5",
+        "--estimators",
+        "q",
+        "--seeds",
+        "1",
+        "--record",
+        str(root / "record"),
+        "--out",
+        str(root / "out"),
+        "--workers",
+        "1",
+        "--quiet",
+        *sets,
+    ]
+    assert table5.main(args) == 0
+    return root / "record"
+
+
+def _tamper_symlinked_seed(seeds):
+    (seeds / "seed_2").symlink_to(seeds / "seed_1", target_is_directory=True)
+    return "symbolic link"
+
+
+def _tamper_provenance(seeds):
+    path = seeds / "seed_1" / "structure.json"
+    data = json.loads(path.read_text())
+    data["provenance"]["runs"] = data["provenance"]["runs"] * 3
+    data["env"]["id"] = "Walker2d-v5"
+    path.write_text(json.dumps(data))
+    return "structure.json"
+
+
+def _tamper_missing_run(seeds):
+    shutil.rmtree(seeds / "seed_1" / "traces" / "run_1")
+    return "incomplete: run 1 has no summary.json"
+
+
+def _tamper_other_seed(seeds):
+    shutil.copytree(seeds / "seed_1", seeds / "seed_2")
+    return "seed is 1, its folder says 2"
+
+
+def _tamper_truncated_structure(seeds):
+    path = seeds / "seed_1" / "structure.json"
+    path.write_text(path.read_text()[:200])
+    return "structure.json"
+
+
+TAMPERING = {
+    "structure-truncated": _tamper_truncated_structure,
+    "symlinked-seed": _tamper_symlinked_seed,
+    "provenance-runs-tripled-other-env": _tamper_provenance,
+    "a-run-missing": _tamper_missing_run,
+    "another-seeds-record": _tamper_other_seed,
+}
+
+
+@pytest.mark.parametrize("how", TAMPERING, ids=list(TAMPERING))
+def test_a_tampered_record_is_refused_by_name_and_no_table_is_written(
+    how, table5, recorded, tmp_path, capsys
+):
+    record = tmp_path / "record"
+    shutil.copytree(recorded, record, symlinks=True)
+    words = TAMPERING[how](record / "Hopper-v5" / "q")
+    tables = {p.name: p.read_bytes() for p in record.glob("table5.*")}
+    out = tmp_path / "out"
+    args = [
+        "--envs",
+        "Hopper-v5",
+        "--estimators",
+        "q",
+        "--seeds",
+        "1",
+        "2",
+        "--record",
+        str(record),
+        "--out",
+        str(out),
+        "--table-only",
+        "--quiet",
+    ]
+    assert table5.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and words in err and "Traceback" not in err
+    assert {p.name: p.read_bytes() for p in record.glob("table5.*")} == tables
+    assert table5.main([*args[:-2], "--status"]) == 0
+    assert "refused" in capsys.readouterr().out
+
+
+def test_recluster_of_a_record_that_lacks_a_run_never_trains(table5, recorded, tmp_path, capsys):
+    record = tmp_path / "record"
+    shutil.copytree(recorded, record)
+    shutil.rmtree(record / "Hopper-v5" / "q" / "seed_1" / "traces" / "run_1")
+    out = tmp_path / "out"
+    sets = [arg for s in TINY for arg in ("--set", s)]
+    args = [
+        "--envs",
+        "Hopper-v5",
+        "--estimators",
+        "q",
+        "--seeds",
+        "1",
+        "--record",
+        str(record),
+        "--out",
+        str(out),
+        "--recluster",
+        "--quiet",
+        *sets,
+    ]
+    assert table5.main(args) == 2
+    assert "incomplete: run 1" in capsys.readouterr().err
+    assert not (out / "Hopper-v5" / "q" / "seed_1" / "traces" / "run_1").exists()
