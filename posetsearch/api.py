@@ -59,7 +59,7 @@ def as_spec(spec: SpecLike, overrides: Sequence[str] = ()) -> Spec:
     return load_spec(spec, list(overrides))
 
 
-def load_structure(path: str | Path, env: Any = None) -> Structure:
+def load_structure(path: str | Path, *, env: Any = None) -> Structure:
     """Load a structure file and check it (partition, edges downward, acyclic, complete);
     given ``env``, check that it fits. ``env`` is a gymnasium ``Env`` (names, count and bounds
     are checked; bins are the spec's choice, not the env's) or a sequence of modules with
@@ -98,17 +98,17 @@ def _modules_to_check(path: str | Path, env: Any) -> list[Any]:
     return list(env)
 
 
-def validate(spec: SpecLike, overrides: Sequence[str] = ()) -> Plan:
+def validate(spec: SpecLike, *, overrides: Sequence[str] = ()) -> Plan:
     """Every check ``posetsearch validate`` runs; returns the resolved :class:`Plan`."""
     return make_plan(as_spec(spec, overrides))
 
 
-def plan(spec: SpecLike, overrides: Sequence[str] = (), out: Path | None = None) -> Plan:
+def plan(spec: SpecLike, *, overrides: Sequence[str] = (), out: Path | None = None) -> Plan:
     """The explicit plan ``posetsearch plan`` prints: modules, bins, probe jobs, stop rule."""
     return make_plan(as_spec(spec, overrides), out_dir=out)
 
 
-def init(name: str, out: str | Path | None = None) -> Path:
+def init(name: str, *, out: str | Path | None = None) -> Path:
     """Copy the shipped spec ``name`` into ``out`` (default ``NAME.yaml`` here), never over an
     existing file (``posetsearch init``); returns the file written."""
     from posetsearch.running.runs import atomic_write_text
@@ -140,7 +140,7 @@ def schema(which: str) -> dict[str, Any]:
     raise PosetsearchError(f"unknown schema {which!r}; choose 'spec' or 'structure'", "schema")
 
 
-def show(path: str | Path, fmt: str = "text") -> str:
+def show(path: str | Path, *, fmt: str = "text") -> str:
     """A structure file as ``posetsearch show`` prints it: text, or converted (``dot``,
     ``graphml``, ``node-link``; the registry is ``posetsearch.structure.render.FORMATTERS``)."""
     from posetsearch.structure.render import render_structure
@@ -163,6 +163,7 @@ def _progress(quiet: bool):
 def train(
     spec: SpecLike,
     structure: str = "parallel",
+    *,
     out: str | Path | None = None,
     steps: int | None = None,
     quiet: bool = False,
@@ -239,6 +240,7 @@ def _slug(text: str) -> str:
 
 def infer(
     spec: SpecLike,
+    *,
     out: str | Path | None = None,
     workers: int | None = None,
     quiet: bool = False,
@@ -341,6 +343,7 @@ def tune(
 
 def evaluate(
     run_dir: str | Path,
+    *,
     episodes: int = 10,
     checkpoint: str = "best",
     video: str | Path | None = None,
@@ -370,6 +373,7 @@ def evaluate(
 def export(
     run_dir: str | Path,
     out: str | Path,
+    *,
     checkpoint: str = "best",
     fmt: str = "torchscript",
     device: str = "cpu",

@@ -113,7 +113,7 @@ def init(
     """Copy a shipped spec into a file to edit (never over an existing file)."""
     from posetsearch.api import init as run_init
 
-    target = run_init(name, out)
+    target = run_init(name, out=out)
     emit(f"wrote {target} (posetsearch validate {target}; posetsearch infer {target})")
 
 
@@ -230,7 +230,15 @@ def evaluate(
     Each episode's return goes to stderr as it ends, unless -q."""
     from posetsearch.api import evaluate as run_evaluate
 
-    result = run_evaluate(run_dir, episodes, checkpoint, video, seed, device, quiet)
+    result = run_evaluate(
+        run_dir,
+        episodes=episodes,
+        checkpoint=checkpoint,
+        video=video,
+        seed=seed,
+        device=device,
+        quiet=quiet,
+    )
     emit(json.dumps(result.to_dict(), indent=2) if as_json else result.render())
 
 
@@ -249,7 +257,9 @@ def export(
     The action is continuous; the file runs on the device it was exported on."""
     from posetsearch.api import export as run_export
 
-    path = run_export(run_dir, out, checkpoint, fmt, device, quiet, batch)
+    path = run_export(
+        run_dir, out, checkpoint=checkpoint, fmt=fmt, device=device, quiet=quiet, batch=batch
+    )
     load = (
         f"torch.jit.load({str(path)!r})"
         if fmt == "torchscript"
@@ -277,7 +287,7 @@ def show(
     """Print a structure file as text, or convert it to dot, GraphML or node-link JSON."""
     from posetsearch.api import show as run_show
 
-    emit(run_show(file, fmt))
+    emit(run_show(file, fmt=fmt))
 
 
 @app.command()

@@ -28,6 +28,37 @@ def test_the_package_exports_one_call_per_command():
         posetsearch.nope  # noqa: B018
 
 
+# what names each call's work, given by position; every other argument by keyword
+NAMED_BY_POSITION = {
+    "validate": ["spec"],
+    "plan": ["spec"],
+    "infer": ["spec"],
+    "train": ["spec", "structure"],
+    "compare": ["spec", "structures"],
+    "tune": ["spec"],
+    "evaluate": ["run_dir"],
+    "export": ["run_dir", "out"],
+    "load_structure": ["path"],
+}
+
+
+def test_every_call_takes_by_position_only_what_names_its_work():
+    import inspect
+
+    positional = (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+    found = {
+        name: [
+            p.name
+            for p in inspect.signature(getattr(posetsearch, name)).parameters.values()
+            if p.kind in positional
+        ]
+        for name in NAMED_BY_POSITION
+    }
+    assert found == NAMED_BY_POSITION
+    with pytest.raises(TypeError, match="positional"):
+        posetsearch.evaluate("runs/x", 5)
+
+
 def test_import_stays_light():
     code = "import sys, posetsearch; print('torch' in sys.modules, 'tslearn' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout
