@@ -53,7 +53,7 @@ def pooled_runs(folders: Sequence[Path]) -> tuple[list[str], list[tuple[str, obj
         spec["probe"].pop("runs")
         guards.add(spec["probe"].pop("max_steps"))
         cut = cut or any(
-            ProbeRunSummary.read(s).hit_budget
+            ProbeRunSummary.read(s).at_step_guard
             for s in (folder / "traces").glob("run_*/summary.json")
         )
         if first is None:

@@ -67,9 +67,10 @@ def test_provenance_records_every_run_and_the_spec(hopper):
 def test_runs_the_step_guard_ended_are_reported(hopper):
     runs, stage1, stdout = hopper.data["provenance"]["runs"], hopper.data["stage1"], hopper.stdout
     for r in runs:
-        assert r["hit_budget"] == (r["stopped_by"] == "budget") == (not r["reached_target"])
-    at_guard = [r["run"] for r in runs if r["hit_budget"]]
-    assert ("HIT THE STEP BUDGET" in stdout) == bool(at_guard)
+        assert (r["stopped_by"] == "step_guard") == (not r["reached_target"])
+        assert "hit_budget" not in r
+    at_guard = [r["run"] for r in runs if r["stopped_by"] == "step_guard"]
+    assert ("RAN TO THE STEP GUARD" in stdout) == bool(at_guard)
     assert stage1["runs_at_step_guard"] == at_guard
     assert stage1["ended_by_stop_rule"] == 2 - len(at_guard)
     assert (stage1["warning"] is not None) == bool(at_guard) == ("WARNING:" in stdout)
@@ -273,7 +274,8 @@ def test_resume_may_raise_the_step_guard_only_while_no_run_ended_at_it(
     code, _, err = run_cli([*episodes, "--out", by_rule, "--set", "probe.runs=1"], capsys)
     assert code == 0, err
     summary = json.loads((by_rule / "traces/run_0/summary.json").read_text())
-    assert not summary["hit_budget"]  # (ended by its 8 episodes, under the 600-step guard)
+    # ended by its 8 episodes, under the 600-step guard
+    assert summary["stopped_by"] != "step_guard"
     made = (by_rule / "traces/run_0/series.csv").read_text()
     raised = ["--set", "probe.max_steps=900"]
     code, _, err = run_cli([*episodes, "--out", by_rule, "--resume", *raised], capsys)
@@ -288,7 +290,8 @@ def test_resume_may_raise_the_step_guard_only_while_no_run_ended_at_it(
     short = [*base, "--set", "probe.runs=1", "--set", "probe.max_steps=150"]
     code, _, err = run_cli([*short, "--out", at_guard], capsys)
     assert code == 0, err
-    assert json.loads((at_guard / "traces/run_0/summary.json").read_text())["hit_budget"]
+    ended = json.loads((at_guard / "traces/run_0/summary.json").read_text())["stopped_by"]
+    assert ended == "step_guard"
     before = (at_guard / "spec.resolved.yaml").read_text()
     code, _, err = run_cli([*short, "--out", at_guard, "--resume", *raised], capsys)
     assert code == 2 and "run_0 ended at the step guard" in err and "Traceback" not in err

@@ -56,7 +56,7 @@ def test_runs_of_another_spec_or_a_subset_larger_than_the_pool_are_exit_2(pooled
     structure.write_text(json.dumps(data))
     assert len(pooled.pooled_runs([SEEDS[0], other])[1]) == 6
     summary = other / "traces" / "run_0" / "summary.json"
-    summary.write_text(json.dumps({**json.loads(summary.read_text()), "hit_budget": True}))
+    summary.write_text(json.dumps({**json.loads(summary.read_text()), "stopped_by": "step_guard"}))
     assert pooled.main([str(SEEDS[0]), str(other)]) == 2
     assert "probe.max_steps" in capsys.readouterr().err
     assert pooled.main([*map(str, SEEDS), "--runs", "7"]) == 2

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from conftest import TOY_SPEC, write_spec
+from conftest import ROOT, TOY_SPEC, write_spec
 
 from posetsearch.api import infer
 from posetsearch.running.records import record_inference, restore_inference
@@ -138,3 +138,18 @@ def test_a_records_folder_linked_elsewhere_is_refused_and_nothing_written_outsid
     (traces / "traces" / "run_0" / "summary.json").write_text("{}")
     with pytest.raises(RunFolderError, match="symbolic link"):
         record_inference(traces, tmp_path / "inference-records")
+
+
+def test_a_summary_of_an_earlier_build_reads_its_step_guard_by_todays_name(tmp_path):
+    from posetsearch.running.summaries import ProbeRunSummary
+
+    # a shipped record written when the guard was called "budget" and repeated in hit_budget
+    old = ROOT / "benchmarks/results/figure8/walker/infer/traces/run_1/summary.json"
+    raw = json.loads(old.read_text())
+    assert raw["stopped_by"] == "budget" and raw["hit_budget"] is True
+    summary = ProbeRunSummary.read(old)
+    assert summary.stopped_by == "step_guard" and summary.at_step_guard
+    again = tmp_path / "summary.json"
+    again.write_text(json.dumps(summary.to_json()))
+    assert "hit_budget" not in json.loads(again.read_text())
+    assert ProbeRunSummary.read(again) == summary

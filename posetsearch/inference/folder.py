@@ -51,7 +51,7 @@ def _check_no_run_at_the_guard(guard: int, out_dir: Path) -> None:
 
     for path in sorted(out_dir.glob("traces/run_*/summary.json")):
         try:
-            at_guard = ProbeRunSummary.read(path).hit_budget
+            at_guard = ProbeRunSummary.read(path).at_step_guard
         except (OSError, ValueError):  # pydantic's ValidationError is a ValueError
             raise RunFolderError("is not a readable run summary", where=str(path)) from None
         if at_guard:

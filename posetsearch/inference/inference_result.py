@@ -50,7 +50,7 @@ class InferResult:
                 "episodes": "ran its probe.episodes"
                 + ("" if r.reached_target else " (S not reached)"),
                 "joint": "ended with the others when their answer settled",
-                "budget": "HIT THE STEP BUDGET before the stop rule ended it",
+                "step_guard": "RAN TO THE STEP GUARD (probe.max_steps) before its stop rule",
             }[r.stopped_by]
             lines.append(
                 f"  run {r.run} (seed {r.seed}): IS {_fmt(r.initial_score)}, "

@@ -18,7 +18,7 @@ from posetsearch.errors import PosetsearchError
 from posetsearch.planning.planner import Plan, ProbeJob, StopRule
 from posetsearch.probing.run_files import finished_run
 from posetsearch.running.provenance import source_revision
-from posetsearch.running.summaries import ProbeRunSummary
+from posetsearch.running.summaries import STEP_GUARD, ProbeRunSummary
 from posetsearch.spec import Spec
 from posetsearch.structure import parallel
 from posetsearch.structure.file_model import FileStage1
@@ -128,7 +128,7 @@ def _run_summary(
     """What the run reports: its counts, times, scores, how it ended and its dead units."""
     score = attached.rules["score"]
     stop_rule = attached.rules.get(stop.kind, score)
-    stopped_by = stop.kind if stop_rule.reached else "budget"
+    stopped_by = stop.kind if stop_rule.reached else STEP_GUARD
     if paused:
         stopped_by = "paused"
     train_seconds = attached.saver.earlier_train + stats.train_seconds  # a resume's too
@@ -146,7 +146,6 @@ def _run_summary(
         reached_target=score.reached,
         stop_rule=stop.kind,
         stopped_by=stopped_by,
-        hit_budget=stopped_by == "budget",
         resumed_from_step=int(state["step"]) if state else None,
         note="; ".join([score.note, *notes]).strip("; "),
         source=source_revision(),
@@ -281,7 +280,7 @@ def finish_paused(
     if keep and (run_dir / "checkpoint.pt").exists():
         state, _notes = load_checkpoint(run_dir / "checkpoint.pt")
         save_checkpoint(state, run_dir / FINAL_FILE)
-    done = summary.model_copy(update={"stopped_by": stopped_by, "hit_budget": False})
+    done = summary.model_copy(update={"stopped_by": stopped_by})
     atomic_write_json(run_dir / "summary.json", done.to_json())
     for leftover in run_dir.glob("checkpoint.pt*"):
         leftover.unlink(missing_ok=True)
@@ -362,7 +361,7 @@ def _mean_over_runs(values: Sequence[dict[str, float] | None]) -> dict[str, floa
 def stage1_report(stop: StopRule, runs: Sequence[ProbeRunSummary]) -> FileStage1:
     """How stage 1's runs ended: by the stop rule, or at the step guard (``probe.max_steps``)
     before it; written into ``structure.json`` and shown by ``infer``."""
-    at_guard = [r.run for r in runs if r.stopped_by == "budget"]
+    at_guard = [r.run for r in runs if r.at_step_guard]
     warning = None
     if at_guard and len(at_guard) == len(runs):
         warning = (

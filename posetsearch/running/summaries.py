@@ -12,6 +12,10 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 Summary = TypeVar("Summary", bound="_Summary")
 
 
+# how a stage-1 run that ran to ``probe.max_steps`` before its stop rule ended says so
+STEP_GUARD = "step_guard"
+
+
 class _Summary(BaseModel):
     # extra="allow": a summary written by a newer build keeps its fields when read here
     model_config = ConfigDict(extra="allow", frozen=True, populate_by_name=True)
@@ -63,8 +67,8 @@ class ProbeRunSummary(_Summary):
     final_score: float | None = None
     reached_target: bool = False
     stop_rule: str = "score"
-    stopped_by: str = "score"  # the stop rule's name, or "budget" (the step guard)
-    hit_budget: bool = False
+    # the stop rule's name, "step_guard" (it ran to probe.max_steps first) or "paused"
+    stopped_by: str = "score"
     resumed_from_step: int | None = None
     note: str = ""
     # per module, over the last episode: hidden units never active, weight sigmas at init
@@ -72,6 +76,22 @@ class ProbeRunSummary(_Summary):
     sigma_at_init: dict[str, float] | None = None
     # the git commit (and whether the checkout differed from it) of the code that ran it
     source: dict[str, Any] | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _step_guard_by_one_name(cls, data: Any) -> Any:
+        """Summaries written before 0.1.0 named the step guard "budget" and repeated it in
+        ``hit_budget``; they read as ``stopped_by: step_guard``."""
+        if isinstance(data, dict) and ("hit_budget" in data or data.get("stopped_by") == "budget"):
+            data = {k: v for k, v in data.items() if k != "hit_budget"}
+            if data.get("stopped_by") == "budget":
+                data["stopped_by"] = STEP_GUARD
+        return data
+
+    @property
+    def at_step_guard(self) -> bool:
+        """Whether the run ran to ``probe.max_steps`` before its stop rule ended it."""
+        return self.stopped_by == STEP_GUARD
 
 
 class Evaluation(_Summary):
