@@ -27,6 +27,7 @@ project's machine is in its row of the table (``docs/reproducing.md``).
 from __future__ import annotations
 
 import argparse
+import collections
 import csv
 import io
 import json
@@ -64,6 +65,7 @@ COLUMNS = [
     "failed_checks",
     "confirmed_by_other_seeds",
     "contradicted_by_other_seeds",
+    "commit",  # the code that made the inference (short; "+dirty" when the tree differed)
 ]
 
 
@@ -131,6 +133,31 @@ def recorded_rows(record: Path) -> list[dict]:
                 rows.append(row_of(env, est, seed, data, references, workers_of(folder)))
     calibrate(rows)
     return rows
+
+
+def made_at(provenance: dict) -> str:
+    """The commit an inference names (short, ``+dirty`` when its tree differed), or "" for
+    one made before inferences recorded it."""
+    source = provenance.get("source") or {}
+    commit = str(source.get("commit") or "")[:7]
+    return f"{commit}+dirty" if commit and source.get("dirty") else commit
+
+
+def commits_line(rows: list[dict]) -> str:
+    """Which code made the rows: each commit with its count, and the rows that name none."""
+    named = collections.Counter(r["commit"] for r in rows if r.get("commit"))
+    made = ", ".join(f"`{c}` ({n})" for c, n in sorted(named.items()))
+    unnamed = [f"{r['env']} {r['estimator']} {r['seed']}" for r in rows if not r.get("commit")]
+    line = f"Made at commit {made}." if made else ""
+    if unnamed and not named:
+        return f"No row names a commit: all {len(rows)} were made before inferences recorded it."
+    if unnamed:
+        line += (
+            f" {len(unnamed)} row(s) name no commit (made before inferences recorded it): "
+            + ", ".join(unnamed)
+            + "."
+        )
+    return line.strip()
 
 
 def describe(levels: Sequence[Sequence[str]]) -> str:
@@ -234,6 +261,7 @@ def row_of(
         "failed_checks": " ".join(failed),
         "confirmed_by_other_seeds": None,
         "contradicted_by_other_seeds": None,
+        "commit": made_at(data["provenance"]),
     }
 
 
@@ -317,6 +345,8 @@ def markdown(rows: list[dict], machine: str, command: str, kept_in: Path | None 
             f"{sum(r['runs_reached_S'] == r['runs'] for r in g)} | {len(firm)} | "
             f"{confirmed} of {len(firm)} | {uncontradicted} of {len(firm)} |\n"
         )
+    if rows:
+        out.write(f"\n{commits_line(rows)}\n")
     return out.getvalue()
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from conftest import ROOT, TOY_SPEC, write_spec
 
 from posetsearch.api import infer
@@ -153,3 +154,23 @@ def test_a_summary_of_an_earlier_build_reads_its_step_guard_by_todays_name(tmp_p
     again.write_text(json.dumps(summary.to_json()))
     assert "hit_budget" not in json.loads(again.read_text())
     assert ProbeRunSummary.read(again) == summary
+
+
+@pytest.mark.slow  # clusters two shipped records
+@pytest.mark.parametrize("seed", [22, 23])
+def test_a_shipped_record_names_its_commit_and_reclusters_to_its_own_file(seed):
+    from posetsearch.clustering.cluster import infer_from_runs
+    from posetsearch.probing.run_files import read_series
+    from posetsearch.running.records import clustered_spec
+
+    record = ROOT / f"benchmarks/results/table5-joint/HalfCheetah-v5/q/seed_{seed}"
+    kept = json.loads((record / "structure.json").read_text())
+    source = kept["provenance"]["source"]
+    assert len(source["commit"]) == 40 and source["dirty"] is False
+    spec = clustered_spec(record)
+    names = [m["name"] for m in kept["modules"]]
+    runs = sorted(record.glob("traces/run_*/series.csv"))
+    assert len(runs) == len(kept["provenance"]["runs"]) == spec.probe.runs
+    series = [read_series(path, names) for path in runs]
+    clustering, *_ = infer_from_runs(series, spec.cluster, spec.seed, spec.highest_u_on_top)
+    assert [[names[i] for i in level] for level in clustering.levels] == kept["levels"]
