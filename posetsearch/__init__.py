@@ -12,6 +12,7 @@ The library behind the CLI, one call per command::
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 __version__ = "0.1.0"
@@ -40,8 +41,6 @@ __all__ = ["__version__", *_LAZY]
 def __getattr__(name: str) -> Any:
     # Lazy, so that `import posetsearch` (and the CLI's --help) stays light.
     if name in _LAZY:
-        import importlib
-
         return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module 'posetsearch' has no attribute {name!r}")
 

@@ -184,7 +184,8 @@ def train(
     spec = as_spec(spec, overrides)
     out = Path(out) if out is not None else None
     from posetsearch.running.checkpoints import has_checkpoint
-    from posetsearch.running.runs import check_resumable, run_folder
+    from posetsearch.running.resume_check import check_resumable
+    from posetsearch.running.runs import run_folder
     from posetsearch.training.stage2 import RESUME_FILE
 
     if resume and out is None:

@@ -8,6 +8,7 @@ agree.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel
@@ -65,7 +66,6 @@ PAGE = "docs/spec-reference.md"
 
 def update_page(path: str = PAGE) -> None:
     """Replace the page's generated block with the current reference."""
-    from pathlib import Path
 
     readme = Path(path)
     text = readme.read_text(encoding="utf-8")

@@ -17,6 +17,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from posetsearch.agent.replay_memory import replay_bytes
+
 
 class ReplaySamples(NamedTuple):
     """A batch of transitions as tensors (shape letters: B batch, I obs, M modules)."""
@@ -37,7 +39,7 @@ class ReplayBuffer:
     @staticmethod
     def bytes_needed(capacity: int, obs_dim: int, modules: int) -> int:
         """What a buffer of these sizes allocates (its arrays below), before allocating it."""
-        return (capacity + 2) * obs_dim * 4 + capacity * (modules + 2 * 4 + 1)
+        return replay_bytes(capacity, obs_dim, modules)
 
     def __init__(
         self, capacity: int, obs_dim: int, modules: int, seed: int, device: str = "cpu"

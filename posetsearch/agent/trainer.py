@@ -9,6 +9,7 @@ from __future__ import annotations
 import bisect
 import random
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +32,8 @@ from posetsearch.agent.network import BranchingQNetwork
 from posetsearch.agent.replay import ReplayBuffer
 from posetsearch.agent.threads import ThreadChooser
 from posetsearch.envs.discretise import DiscretiseActions, ModuleInfo
+from posetsearch.errors import EnvironmentSpecError, RunFolderError, TrainingError
+from posetsearch.running.checkpoints import save_checkpoint
 from posetsearch.structure import Structure
 
 # 2: the network's action-module parameters are stacked over all modules (0.1.0 dev)
@@ -134,7 +137,6 @@ class PeriodicCheckpoint:
 
     def save(self, trainer: Trainer) -> None:
         """Save the resumable state now (at an episode boundary, before the env resets)."""
-        from posetsearch.running.checkpoints import save_checkpoint
 
         state = trainer.checkpoint_state(replay=True)
         state.update(self.extra(trainer))
@@ -251,7 +253,6 @@ def checked_flag(flag: object, name: str, at: str, error: Callable[[str], Except
 
 def warn_cut_episode(env_id: str, cap: int) -> None:
     """Say (once per env and cap) that an evaluation game was cut at ``cap`` steps."""
-    import warnings
 
     warnings.warn(
         f"an evaluation game of {env_id} had not ended after {cap:,} steps and was cut there "
@@ -498,7 +499,6 @@ class Trainer:
         return stats
 
     def _env_error(self, what: str) -> Exception:
-        from posetsearch.errors import EnvironmentSpecError
 
         return EnvironmentSpecError(f"the environment {self.plan.env_id} {what}", where="env.id")
 
@@ -553,7 +553,6 @@ class Trainer:
         values = q_MK if self.valid_MK is None else q_MK[self.valid_MK]
         if bool(torch.isfinite(values).all()):
             return
-        from posetsearch.errors import TrainingError
 
         kind = "nan" if bool(torch.isnan(values).any()) else "infinite"
         obs_ok = bool(np.isfinite(obs).all())
@@ -626,12 +625,8 @@ class Trainer:
         the next ``run`` resets the env."""
         version = state.get("version") if isinstance(state, dict) else None
         if not isinstance(state, dict) or state.get("format") != "posetsearch.checkpoint":
-            from posetsearch.errors import RunFolderError
-
             raise RunFolderError("is not a posetsearch checkpoint", where=source)
         if version != CHECKPOINT_VERSION:
-            from posetsearch.errors import RunFolderError
-
             raise RunFolderError(
                 f"this checkpoint has format version {version}, and this posetsearch reads "
                 f"version {CHECKPOINT_VERSION} (the network stores its parameters differently): "
@@ -643,7 +638,6 @@ class Trainer:
         if isinstance(saved[0], list) and (
             [list(level) for level in saved[0]] != mine[0] or saved[1] != mine[1]
         ):
-            from posetsearch.errors import RunFolderError
 
             def text(levels, independent):
                 return " > ".join("{" + ", ".join(map(str, lv)) + "}" for lv in levels) + (
@@ -658,8 +652,6 @@ class Trainer:
         try:
             self._restore(state)
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-            from posetsearch.errors import RunFolderError
-
             raise RunFolderError(
                 f"is not a complete posetsearch checkpoint ({type(exc).__name__}: "
                 f"{str(exc)[:200]}); start the run again without --resume",
@@ -687,6 +679,5 @@ class Trainer:
         self._started = True
 
     def save_checkpoint(self, path: Path, replay: bool = False) -> None:
-        from posetsearch.running.checkpoints import save_checkpoint
 
         save_checkpoint(self.checkpoint_state(replay), path)

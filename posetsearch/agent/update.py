@@ -23,10 +23,13 @@ from typing import Any, Protocol
 import torch
 import torch.nn.functional as F
 
+from posetsearch.agent.adam import FastAdam, as_views_of_one_tensor
 from posetsearch.agent.config import MANUAL_LACKS, AgentConfig, as_agent_config
+from posetsearch.agent.manual_passes import ManualPasses
 from posetsearch.agent.network import BranchingQNetwork
 from posetsearch.agent.replay import ReplaySamples
 from posetsearch.agent.targets import targets_at_argmax
+from posetsearch.errors import TrainingError
 
 Acting = tuple[torch.Tensor, list[int]] | None
 
@@ -101,8 +104,6 @@ class AutogradUpdate(_Optimised):
         self._passes = self._loss_and_acting
         if compile != "none":
             if compile == "cudagraph" and device.type != "cuda":
-                from posetsearch.errors import TrainingError
-
                 raise TrainingError(
                     f"agent.compile 'cudagraph' needs CUDA; this run is on {device.type}",
                     where="agent.compile",
@@ -181,8 +182,6 @@ class ManualUpdate(_Optimised):
     def __init__(
         self, online: BranchingQNetwork, target: BranchingQNetwork, agent: AgentConfig
     ) -> None:
-        from posetsearch.agent.adam import FastAdam, as_views_of_one_tensor
-        from posetsearch.agent.manual_passes import ManualPasses
 
         agent = as_agent_config(agent)
         reason = manual_supports(online)

@@ -15,16 +15,19 @@ The series are not z-normalised: the ordering uses their level (docs/concepts.md
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
+from tslearn.clustering import TimeSeriesKMeans
 
+from posetsearch.clustering.numba_cache import enable_tslearn_cache
 from posetsearch.clustering.separation import Separation, can_decide, separate
 from posetsearch.clustering.series import line_up, window_problem
 from posetsearch.errors import PosetsearchError
+from posetsearch.spec import ClusterSpec
 
 
 def relative(u_ML: np.ndarray) -> np.ndarray:
@@ -60,13 +63,9 @@ class Clustering:
 
 
 def _kmeans(u_NL: np.ndarray, c: int, seed: int):
+    enable_tslearn_cache()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        from tslearn.clustering import TimeSeriesKMeans
-
-        from posetsearch.clustering.numba_cache import enable_tslearn_cache
-
-        enable_tslearn_cache()
         model = TimeSeriesKMeans(
             n_clusters=c, metric="dtw", max_iter=50, n_init=2, random_state=seed
         )
@@ -287,7 +286,7 @@ def infer_from_runs(runs: Sequence[np.ndarray], cluster, seed: int, highest_on_t
 
 
 def infer_levels(
-    runs: Sequence[np.ndarray], cluster: Any, seed: int, highest_on_top: bool = False
+    runs: Sequence[np.ndarray], cluster: ClusterSpec, seed: int, highest_on_top: bool = False
 ) -> tuple[tuple[int, ...], ...]:
     """Averaging, clustering and ordering of a set of runs' series (M, E_r) -> levels."""
     return infer_from_runs(runs, cluster, seed, highest_on_top)[0].levels
@@ -295,7 +294,6 @@ def infer_levels(
 
 def _apply_separation(result: Clustering, grids_RML: np.ndarray, level: float, seed: int):
     """The clustering with the levels the replicates support (merged where they do not)."""
-    import dataclasses
 
     sep = separate(grids_RML, result.levels, level, seed=seed)
     per_module = np.asarray(result.per_module)

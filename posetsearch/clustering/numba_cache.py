@@ -24,6 +24,9 @@ import types
 import warnings
 from typing import Any
 
+from numba.core.caching import NullCache
+from numba.core.registry import CPUDispatcher
+
 # the modules whose dispatchers DTW k-means and DBA reach
 _MODULES = (
     "tslearn.metrics._masks",
@@ -46,11 +49,6 @@ def enable_tslearn_cache() -> int:
     if _done:
         return 0
     _done = True
-    try:
-        from numba.core.caching import NullCache
-        from numba.core.registry import CPUDispatcher
-    except ImportError:  # pragma: no cover - numba is a tslearn dependency
-        return 0
     seen: set[int] = set()
     enabled = 0
     for name in _MODULES:
@@ -78,7 +76,6 @@ def enable_tslearn_cache() -> int:
 def _cell_fingerprint(value: Any, seen: set[int]) -> bytes:
     """Bytes that name what a closure cell holds, equal in every process: a dispatcher by
     its code (and, in turn, its own closure), a module by its name."""
-    from numba.core.registry import CPUDispatcher
 
     if isinstance(value, CPUDispatcher):
         return b"dispatcher:" + _function_fingerprint(value.py_func, seen)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 _NAMES = {
@@ -18,7 +19,5 @@ def __getattr__(name: str) -> Any:
     # Lazy, so that the engine can import the discretiser without the spec models that
     # ``make`` reads.
     if name in _NAMES:
-        import importlib
-
         return getattr(importlib.import_module(f"{__name__}.{_NAMES[name]}"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -12,11 +12,13 @@ import sys
 from typing import Any
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 
 from posetsearch.envs.discretise import ModuleInfo
 from posetsearch.envs.mujoco_messages import making_env
 from posetsearch.errors import EnvironmentSpecError
+from posetsearch.names import module_name_problem
 from posetsearch.spec import DEFAULT_BINS, ActionsSpec, EnvSpec
 
 
@@ -95,7 +97,7 @@ def make_env(env_spec: EnvSpec, render_mode: str | None = None) -> gym.Env:
     if ":" in env_spec.id:
         factory = _load_entry_point(env_spec.id)
         try:
-            with making_env(uses_mujoco=False):  # its module imported MuJoCo, if it uses it
+            with making_env():
                 env = factory(**kwargs)
         except Exception as exc:
             raise EnvironmentSpecError(
@@ -110,10 +112,8 @@ def make_env(env_spec: EnvSpec, render_mode: str | None = None) -> gym.Env:
         if env_spec.max_episode_steps is not None:
             env = gym.wrappers.TimeLimit(env, env_spec.max_episode_steps)
     else:
-        registered = gym.registry.get(env_spec.id)
-        entry = getattr(registered, "entry_point", None)
         try:
-            with making_env(uses_mujoco=isinstance(entry, str) and "mujoco" in entry):
+            with making_env():
                 env = gym.make(env_spec.id, max_episode_steps=env_spec.max_episode_steps, **kwargs)
         except gym.error.Error as exc:
             raise EnvironmentSpecError(
@@ -131,7 +131,7 @@ def make_env(env_spec: EnvSpec, render_mode: str | None = None) -> gym.Env:
     return env
 
 
-def check_spaces(env: Any, name: str, where: str = "env.id") -> None:
+def check_spaces(env: gym.Env, name: str, where: str = "env.id") -> None:
     """Raise (closing ``env``) unless its action space is a flat, bounded ``Box`` and its
     observation space a ``Box``: what discretising and the network need."""
     space = getattr(env, "action_space", None)
@@ -168,10 +168,6 @@ def _mujoco_names(env: gym.Env) -> list[str] | None:
     """Actuator names, falling back to the joint each actuator drives (Hopper's are unnamed)."""
     model = getattr(env.unwrapped, "model", None)
     if model is None or not hasattr(model, "nu"):
-        return None
-    try:
-        import mujoco
-    except ImportError:  # pragma: no cover - mujoco is a dependency
         return None
     names = []
     for i in range(model.nu):
@@ -220,7 +216,6 @@ def resolve_modules(env: gym.Env, actions: ActionsSpec) -> list[ModuleInfo]:
         bins = [actions.bins.get(n, DEFAULT_BINS) for n in names]
     else:
         bins = [int(actions.bins)] * m
-    from posetsearch.names import module_name_problem
 
     for name in names:
         if (problem := module_name_problem(name)) is not None:

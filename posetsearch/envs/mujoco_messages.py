@@ -21,6 +21,8 @@ import sys
 import warnings
 from collections.abc import Iterator
 
+import mujoco
+
 
 class MujocoWarning(RuntimeWarning):
     """A warning MuJoCo raised."""
@@ -51,24 +53,17 @@ def _warn(message: str) -> None:
 
 
 def route_mujoco_warnings() -> None:
-    """Install :func:`_warn` as MuJoCo's warning handler, once MuJoCo is imported, unless some
-    other handler (the user's) is installed already."""
-    mujoco = sys.modules.get("mujoco")
-    if mujoco is None:
-        return
+    """Install :func:`_warn` as MuJoCo's warning handler unless some other handler (the
+    user's) is installed already."""
     if mujoco.get_mju_user_warning() is None:
         mujoco.set_mju_user_warning(_warn)
 
 
 @contextlib.contextmanager
-def making_env(uses_mujoco: bool) -> Iterator[None]:
-    """Around an environment's construction: its MuJoCo messages are model warnings.
-    ``uses_mujoco`` imports MuJoCo first, so its handler is in place before the model
-    compiles (an environment made from a ``module:Class`` imported it already, if it uses it)."""
+def making_env() -> Iterator[None]:
+    """Around an environment's construction: its MuJoCo messages are model warnings (MuJoCo
+    is imported with this module, so the handler is in place before any model compiles)."""
     global _compiling
-    if uses_mujoco:
-        with contextlib.suppress(ImportError):
-            import mujoco  # noqa: F401
     route_mujoco_warnings()
     _compiling += 1
     try:

@@ -7,12 +7,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from posetsearch.spec import Spec
+from posetsearch.errors import RunFolderError
+from posetsearch.running.resume_check import check_resumable
+from posetsearch.running.runs import atomic_write_text
+from posetsearch.running.summaries import ProbeRunSummary
+from posetsearch.spec import Spec, spec_to_yaml
 
 
 def check_folder(spec: Spec, out_dir: Path, resume: bool) -> None:
     """Refuse a folder that holds another spec's inference (or one without --resume)."""
-    from posetsearch.running.runs import check_resumable
 
     has_runs = (out_dir / "traces").exists()
     # stage 1 does not read the clustering (unless its stop rule re-infers), so a finished or
@@ -46,8 +49,6 @@ def _check_no_run_at_the_guard(guard: int, out_dir: Path) -> None:
     """The step guard only ends a run, so a run that ended by the stop rule (or is still
     going, below the guard) is the same run under a larger one; a run that ended at the
     guard is not, and would have to go on."""
-    from posetsearch.errors import RunFolderError
-    from posetsearch.running.summaries import ProbeRunSummary
 
     for path in sorted(out_dir.glob("traces/run_*/summary.json")):
         try:
@@ -67,8 +68,6 @@ def _grow(saved: Spec, spec: Spec, out_dir: Path) -> None:
     only on the spec's seed and ``i`` (:func:`posetsearch.planning.planner.derive_seeds`), so
     they are the first runs of the larger inference. The folder's spec says how many it now
     holds and its guard, so that a later resume compares with those."""
-    from posetsearch.running.runs import atomic_write_text
-    from posetsearch.spec import spec_to_yaml
 
     probe = saved.probe.model_copy(
         update={"runs": spec.probe.runs, "max_steps": spec.probe.max_steps}

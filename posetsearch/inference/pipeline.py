@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -30,18 +31,33 @@ from typing import Any
 
 import numpy as np
 
+from posetsearch.clustering.cluster import Clustering, infer_from_runs
 from posetsearch.errors import PosetsearchError, RunFolderError
+from posetsearch.inference.confidence import Confidence, bootstrap, settling, subset_support
 from posetsearch.inference.folder import check_folder
 from posetsearch.inference.inference_result import InferResult
 from posetsearch.inference.stage1_driver import file_checks, run_stage1
+from posetsearch.inference.verdict import Assessment, assess
+from posetsearch.outputs.reporting import (
+    plot_confidence,
+    plot_elbow,
+    plot_settling,
+    plot_structure,
+    plot_uncertainty,
+)
 from posetsearch.planning.planner import Plan, make_plan
 from posetsearch.planning.trainer_plan import network_section
 from posetsearch.probing.run_files import read_series
 from posetsearch.probing.stage1 import stage1_report
+from posetsearch.running.executors import executor_kind, make_executor
+from posetsearch.running.jobs import Executor
+from posetsearch.running.provenance import provenance, write_run_header
+from posetsearch.running.runs import atomic_write_csv, atomic_write_json, run_folder
 from posetsearch.running.stage_clock import CLOCK_FILE, StageClock, least_stage_seconds
 from posetsearch.running.summaries import ProbeRunSummary
 from posetsearch.spec import Spec
 from posetsearch.structure import Structure, StructureFile, build_file
+from posetsearch.structure.file_model import FileStage1
 
 
 def _earlier_stage1_seconds(out_dir: Path, resume: bool) -> float:
@@ -73,7 +89,6 @@ def run_inference(
     ``resume`` continues an interrupted inference in ``out``: finished runs are kept, the
     others continue from their last checkpoint. The out folder is locked while this runs.
     """
-    from posetsearch.running.runs import run_folder
 
     if resume and out is None:
         raise PosetsearchError("--resume needs the --out folder of the inference", "--resume")
@@ -130,12 +145,10 @@ def _start(
     quiet: bool,
     argv: Sequence[str] | None,
     resume: bool,
-) -> tuple[Any, int, int | None]:
+) -> tuple[Executor, int, int | None]:
     """The executor for stage 1's runs, each run's threads and the number of worker
     processes on this machine (None on a cluster); says where it writes and records the
     run's header (spec, provenance) on a fresh start."""
-    from posetsearch.running.executors import executor_kind, make_executor
-    from posetsearch.running.provenance import write_run_header
 
     n = len(plan.probe_jobs)
     cores = os.cpu_count() or 1
@@ -145,8 +158,6 @@ def _start(
     kind = executor_kind(spec.executor)
     threads = kind.job_threads(spec.train.threads, workers)
     if not quiet:
-        import sys
-
         verb = "resuming in" if resume else "writing to"
         where = kind.where(workers)
         sys.stderr.write(f"posetsearch infer: {verb} {out_dir} ({n} runs {where})\n")
@@ -200,14 +211,14 @@ def _read_all_series(
 class _Found:
     """What clustering and its checks found, for the file and the figures."""
 
-    clustering: Any
+    clustering: Clustering
     mean_ML: np.ndarray
     std_ML: np.ndarray
     cluster_seconds: float
-    confidence: Any
+    confidence: Confidence | None
     settled: list
-    assessment: Any
-    stage1: Any
+    assessment: Assessment
+    stage1: FileStage1
     structure: Structure
 
 
@@ -216,9 +227,6 @@ def _cluster_and_assess(
 ) -> _Found:
     """DTW k-means over the runs' series, then the confidence checks: the bootstrap over
     runs, the settling curve, the support of subsets of runs, and the verdict."""
-    from posetsearch.clustering.cluster import infer_from_runs
-    from posetsearch.inference.confidence import bootstrap, settling, subset_support
-    from posetsearch.inference.verdict import assess
 
     t0 = time.perf_counter()
     spec, names = plan.spec, plan.names
@@ -280,7 +288,6 @@ def _assemble_file(
 ) -> StructureFile:
     """The structure file: the portable part and the records of how it was found
     (clustering, stage 1, confidence, settling, provenance), each a typed part."""
-    from posetsearch.running.provenance import provenance
 
     names, clustering = plan.names, found.clustering
     prov = provenance(
@@ -317,7 +324,7 @@ def _assemble_file(
     )
 
 
-def _clustering_record(spec: Spec, clustering: Any, seconds: float) -> dict[str, Any]:
+def _clustering_record(spec: Spec, clustering: Clustering, seconds: float) -> dict[str, Any]:
     """How the levels were found: the method, the cluster count and the rule that chose it."""
     return {
         "method": "tslearn TimeSeriesKMeans(metric='dtw')",
@@ -348,14 +355,6 @@ def _write_outputs(
 ) -> None:
     """The averaged series, the figures, and last the structure file (its presence marks a
     finished inference)."""
-    from posetsearch.outputs.reporting import (
-        plot_confidence,
-        plot_elbow,
-        plot_settling,
-        plot_structure,
-        plot_uncertainty,
-    )
-    from posetsearch.running.runs import atomic_write_csv, atomic_write_json
 
     mean_ML, std_ML = found.mean_ML, found.std_ML
     atomic_write_csv(

@@ -13,18 +13,18 @@ runs are deterministic in episodes, and so is every check.
 from __future__ import annotations
 
 import csv
+import json
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from posetsearch.errors import RunFolderError
 from posetsearch.planning.planner import Plan
 from posetsearch.probing.joint import JointCheck, check_runs, decide
 from posetsearch.probing.run_files import finished_run, read_series
 from posetsearch.probing.stage1 import finish_paused, stage1_job, stage1_payload
-from posetsearch.running.jobs import Job
+from posetsearch.running.jobs import Executor, Job
 from posetsearch.running.runs import atomic_write_json
 from posetsearch.running.summaries import ProbeRunSummary
 from posetsearch.structure.file_model import FileJointCheck
@@ -55,7 +55,6 @@ class JointState:
 
     @classmethod
     def load(cls, path: Path) -> JointState:
-        import json
 
         try:
             data = json.loads(Path(path).read_text(encoding="utf-8"))
@@ -83,7 +82,7 @@ def steps_at(path: Path, episodes: int) -> int:
 def run_stage1(
     plan: Plan,
     out_dir: Path,
-    executor: Any,
+    executor: Executor,
     threads: int,
     resume: bool,
     quiet: bool,
@@ -113,7 +112,7 @@ def run_stage1(
 def run_joint_stage1(
     plan: Plan,
     out_dir: Path,
-    executor: Any,
+    executor: Executor,
     threads: int,
     quiet: bool,
     keep: bool = False,
@@ -138,7 +137,7 @@ def run_joint_stage1(
 def _rounds(
     plan: Plan,
     out_dir: Path,
-    executor: Any,
+    executor: Executor,
     threads: int,
     state: JointState,
     keep: bool,
@@ -187,7 +186,7 @@ def _rounds(
 
 
 def _round(
-    plan: Plan, out_dir: Path, executor: Any, threads: int, state: JointState, keep: bool
+    plan: Plan, out_dir: Path, executor: Executor, threads: int, state: JointState, keep: bool
 ) -> list[ProbeRunSummary]:
     """Every run in play trained to ``state.episode`` episodes (a run already there, or
     finished, returns at once)."""

@@ -16,34 +16,33 @@ Per step the callback adds one small tensor to a running sum; everything else ha
 from __future__ import annotations
 
 import math
+import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from posetsearch.errors import PosetsearchError
+from posetsearch.optional import optional_import
 
 LOG_FOLDER = "tensorboard"
 
 
 def _summary_writer(log_dir: Path) -> Any:
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        raise PosetsearchError(
-            "TensorBoard logging needs the tensorboard package: pip install "
-            "'posetsearch[tensorboard]'",
-            where="log.tensorboard",
-        ) from None
+    tensorboard = optional_import(
+        "torch.utils.tensorboard",
+        message="TensorBoard logging needs the tensorboard package: pip install "
+        "'posetsearch[tensorboard]'",
+        where="log.tensorboard",
+    )
     _check_writable(log_dir)
-    return SummaryWriter(str(log_dir))
+    return tensorboard.SummaryWriter(str(log_dir))
 
 
 def _check_writable(log_dir: Path) -> None:
     """Make ``log_dir`` and write a file in it before the writer exists: the writer creates
     its event file from a background thread, whose failure would print a thread's traceback
     beside (or instead of) a message."""
-    import tempfile
 
     try:
         log_dir.mkdir(parents=True, exist_ok=True)

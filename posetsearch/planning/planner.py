@@ -16,9 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from posetsearch.agent.replay_memory import replay_bytes
 from posetsearch.envs.discretise import ModuleInfo
 from posetsearch.envs.make import episodes_run_to_limit, make_env, resolve_modules
 from posetsearch.errors import PosetsearchError
+from posetsearch.running.executors import check_installed
+from posetsearch.running.runs import standard_json
 from posetsearch.spec import ProbeSpec, Spec, needs_noisy
 from posetsearch.structure import from_levels
 
@@ -147,7 +150,6 @@ class Plan:
 
     def to_json(self) -> str:
         """The plan as ``plan --json`` prints it (standard JSON: no NaN or Infinity)."""
-        from posetsearch.running.runs import standard_json
 
         return standard_json(self.to_dict())
 
@@ -233,9 +235,8 @@ def make_plan(spec: Spec, out_dir: Path | None = None, command: str = "infer") -
 def memory_needed(spec: Spec, obs_dim: int, modules: Sequence[ModuleInfo]) -> tuple[int, int]:
     """Bytes one run allocates: (replay buffer, network). The network's parameters are held
     about six times (online, target, gradients, Adam's two moments, one flat copy)."""
-    from posetsearch.agent.replay import ReplayBuffer
 
-    replay = ReplayBuffer.bytes_needed(spec.agent.buffer_size, obs_dim, len(modules))
+    replay = replay_bytes(spec.agent.buffer_size, obs_dim, len(modules))
     sizes = [obs_dim, *spec.network.trunk]
     trunk = sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
     head = [*spec.network.module_hidden, max(m.bins for m in modules)]
@@ -348,7 +349,6 @@ def _make_plan(spec: Spec, out_dir: Path | None, command: str) -> Plan:
             where="env.id",
         )
     _check_resources(spec, int(obs_shape[0]), modules)
-    from posetsearch.running.executors import check_installed
 
     check_installed(spec.executor, where=spec.where("executor"))  # before any folder is made
     probe = spec.probe

@@ -10,6 +10,7 @@ device that ran.
 from __future__ import annotations
 
 import functools
+import os
 from collections.abc import Sequence
 from typing import Any
 
@@ -48,7 +49,6 @@ def plan_trainer(
     (stage 1 trains ``spec.probe_agent()``). ``threads`` is the run's share of the cores when
     the spec leaves ``train.threads`` open (all of them if not given): then the run chooses
     its threads from the load, up to that share."""
-    import os
 
     agent = agent or spec.agent
     engine = choose_engine(agent.engine, agent.compile, spec.network.autograd_only())

@@ -6,17 +6,21 @@ Why apart from the probes: what it records is a diagnosis beside u, not u itself
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TextIO
 
 import numpy as np
 import torch
 
+from posetsearch.agent.network import BranchingQNetwork, forward_pass
+from posetsearch.agent.trainer import EpisodeInfo, StepInfo, Trainer
+from posetsearch.errors import RunFolderError
+from posetsearch.running.runs import atomic_write_text
 
-def module_hidden_activity(net: Any, obs_NI: torch.Tensor) -> list[torch.Tensor]:
+
+def module_hidden_activity(net: BranchingQNetwork, obs_NI: torch.Tensor) -> list[torch.Tensor]:
     """Per module, a bool per hidden unit of its own layers (first layer, then each further
     hidden layer): True where the unit is positive for at least one of the observations, with
     the noisy layers at their mean weights (eval mode)."""
-    from posetsearch.agent.network import forward_pass
 
     m, h = net.m, net.first_width
     was_training = net.training
@@ -67,17 +71,16 @@ class DeadUnitProbe:
         if resume_episodes is not None and path.exists():
             kept = path.read_text(encoding="utf-8").splitlines()[1 : resume_episodes + 1]
             self.rows = [[float(c) for c in line.split(",")[2:]] for line in kept]
-        from posetsearch.running.runs import atomic_write_text
 
         header = ",".join(["episode", "step", *self.columns]) + "\n"
         atomic_write_text(path, header + "".join(line + "\n" for line in kept))
         self._file = path.open("a", encoding="utf-8")
 
-    def on_step(self, trainer: Any, info: Any) -> None:
+    def on_step(self, trainer: Trainer, info: StepInfo) -> None:
         if info.obs is not None:
             self._obs.append(info.obs)
 
-    def values(self, trainer: Any) -> list[float]:
+    def values(self, trainer: Trainer) -> list[float]:
         """This episode's fractions, in the order of :attr:`columns`."""
         net = trainer.net
         obs = torch.as_tensor(np.asarray(self._obs, dtype=np.float32), device=trainer.device)
@@ -90,7 +93,7 @@ class DeadUnitProbe:
                     out.append(float((now.cpu() == start).float().mean()))
         return out
 
-    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+    def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
         if not self._obs:
             return False
         values = self.values(trainer)
@@ -102,8 +105,6 @@ class DeadUnitProbe:
                 self._file.write(",".join(cells) + "\n")
                 self._file.flush()
             except OSError as exc:
-                from posetsearch.errors import RunFolderError
-
                 raise RunFolderError(
                     f"cannot append: {exc.strerror}; free space and resume with --resume",
                     where=self._file.name,

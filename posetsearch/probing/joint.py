@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from posetsearch.clustering.cluster import infer_from_runs
+from posetsearch.spec import ClusterSpec
 
 Levels = tuple[tuple[int, ...], ...]
 
@@ -80,7 +81,7 @@ class JointCheck:
 
 def check_runs(
     series: Sequence[np.ndarray],
-    cluster: Any,
+    cluster: ClusterSpec,
     seed: int,
     highest_on_top: bool,
     steps: int,

@@ -8,13 +8,19 @@ Higher u = less confident = lower in the hierarchy, for both estimators.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 import torch
 
-from posetsearch.agent.trainer import PeriodicCheckpoint
+from posetsearch.agent.network import BranchingQNetwork
+from posetsearch.agent.trainer import EpisodeInfo, PeriodicCheckpoint, StepInfo, Trainer
+from posetsearch.clustering.cluster import infer_levels
+from posetsearch.errors import RunFolderError
+from posetsearch.running.runs import atomic_write_text
+from posetsearch.spec import ClusterSpec
 
 
 def q_spread_MK(
@@ -34,7 +40,7 @@ def q_spread_MK(
     return var.sqrt() if statistic == "std" else var
 
 
-def sigma_spread(net: Any, modules: int, statistic: str = "layers") -> np.ndarray:
+def sigma_spread(net: BranchingQNetwork, modules: int, statistic: str = "layers") -> np.ndarray:
     """u_sigma per module. ``layers`` (the authors'): the std of each of the module's noisy
     layers' weight sigmas, averaged with each layer's weight count as its weight. ``union``:
     the std over the union of all its sigmas, weights and noisy biases; at initialisation
@@ -58,17 +64,17 @@ class QSpread:
     """u_q: ``u_i = -mean over the episode's steps of spread_j q_ij``, the spread being the
     ``std`` (the authors' code) or the ``variance`` (Eq. 6), from the Q-values acted on."""
 
-    def __init__(self, modules: int, q_statistic: str = "variance", **_: Any) -> None:
+    def __init__(self, modules: int, q_statistic: str = "variance", **_: object) -> None:
         self.statistic = q_statistic
         self._sum: torch.Tensor | None = None
         self._count = 0
 
-    def on_step(self, trainer: Any, info: Any) -> None:
+    def on_step(self, trainer: Trainer, info: StepInfo) -> None:
         spread = q_spread_MK(info.q_MK, trainer.valid_MK, self.statistic)
         self._sum = spread if self._sum is None else self._sum + spread
         self._count += 1
 
-    def episode_values(self, trainer: Any) -> np.ndarray:
+    def episode_values(self, trainer: Trainer) -> np.ndarray:
         u = (-(self._sum / max(self._count, 1))).cpu().numpy()
         self._sum, self._count = None, 0
         return u
@@ -78,13 +84,13 @@ class SigmaSpread:
     """u_sigma: the spread of each module's noisy-layer sigmas (Eq. 5, :func:`sigma_spread`),
     read from the network at the episode's end."""
 
-    def __init__(self, modules: int, sigma_statistic: str = "layers", **_: Any) -> None:
+    def __init__(self, modules: int, sigma_statistic: str = "layers", **_: object) -> None:
         self.modules, self.statistic = modules, sigma_statistic
 
-    def on_step(self, trainer: Any, info: Any) -> None:
+    def on_step(self, trainer: Trainer, info: StepInfo) -> None:
         pass
 
-    def episode_values(self, trainer: Any) -> np.ndarray:
+    def episode_values(self, trainer: Trainer) -> np.ndarray:
         return sigma_spread(trainer.net, self.modules, self.statistic)
 
 
@@ -133,15 +139,14 @@ class UncertaintyProbe:
                 self.rows.append(
                     (int(cells[0]), int(cells[1]), float(cells[2]), [float(c) for c in cells[3:]])
                 )
-        from posetsearch.running.runs import atomic_write_text
 
         atomic_write_text(path, header + "".join(line + "\n" for line in kept))
         self._file = path.open("a", encoding="utf-8")
 
-    def on_step(self, trainer: Any, info: Any) -> None:
+    def on_step(self, trainer: Trainer, info: StepInfo) -> None:
         self.measure.on_step(trainer, info)
 
-    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+    def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
         values = [float(v) for v in self.measure.episode_values(trainer)]
         self.rows.append((info.episode, info.step, float(info.ret), values))
         if self._file is not None:
@@ -150,8 +155,6 @@ class UncertaintyProbe:
                 self._file.write(",".join(cells + [repr(v) for v in values]) + "\n")
                 self._file.flush()
             except OSError as exc:  # a full disk: name the file; resume drops a partial line
-                from posetsearch.errors import RunFolderError
-
                 raise RunFolderError(
                     f"cannot append to the series: {exc.strerror}. Rows before this episode "
                     "and the last checkpoint are intact; free space and resume with --resume",
@@ -187,7 +190,7 @@ class ScoreStopRule:
         self.stops = True  # False: measure IS, S and whether S was reached, but never stop
         self.note = ""
 
-    def on_step(self, trainer: Any, info: Any) -> None:
+    def on_step(self, trainer: Trainer, info: StepInfo) -> None:
         pass
 
     def state_dict(self) -> dict:
@@ -205,7 +208,7 @@ class ScoreStopRule:
         self.initial_score, self.target = state["initial_score"], state["target"]
         self.score, self.reached, self.note = state["score"], state["reached"], state["note"]
 
-    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+    def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
         self.recent.append(float(info.ret))
         self.score = float(np.mean(self.recent))
         if info.episode == self.warmup:
@@ -222,11 +225,11 @@ class ScoreStopRule:
         return self.reached and self.stops
 
 
-def _as_lists(levels: Any) -> list | None:
+def _as_lists(levels: Sequence[Sequence[int]] | None) -> list | None:
     return None if levels is None else [list(level) for level in levels]
 
 
-def _as_tuples(levels: Any) -> tuple | None:
+def _as_tuples(levels: Sequence[Sequence[int]] | None) -> tuple | None:
     return None if levels is None else tuple(tuple(level) for level in levels)
 
 
@@ -238,7 +241,7 @@ class SettledStopRule:
     def __init__(
         self,
         probe: UncertaintyProbe,
-        cluster: Any,
+        cluster: ClusterSpec,
         seed: int,
         warmup: int,
         settle_episodes: int,
@@ -253,7 +256,7 @@ class SettledStopRule:
         self.reached = False
         self.history: list[tuple[int, tuple]] = []
 
-    def on_step(self, trainer: Any, info: Any) -> None:
+    def on_step(self, trainer: Trainer, info: StepInfo) -> None:
         pass
 
     def state_dict(self) -> dict:
@@ -269,10 +272,9 @@ class SettledStopRule:
         self.reached = state["reached"]
         self.history = [(ep, _as_tuples(lv)) for ep, lv in state["history"]]
 
-    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+    def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
         if info.episode < self.warmup or info.episode % self.every:
             return False
-        from posetsearch.clustering.cluster import infer_levels
 
         levels = infer_levels(
             [self.probe.series_ME()], self.cluster, self.seed, self.highest_on_top
@@ -295,7 +297,7 @@ class EpisodesStopRule:
         self.episodes = int(episodes)
         self.reached = False
 
-    def on_step(self, trainer: Any, info: Any) -> None:
+    def on_step(self, trainer: Trainer, info: StepInfo) -> None:
         pass
 
     def state_dict(self) -> dict:
@@ -304,7 +306,7 @@ class EpisodesStopRule:
     def load_state_dict(self, state: dict) -> None:
         self.reached = state["reached"]
 
-    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+    def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
         self.reached = self.reached or info.episode >= self.episodes
         return self.reached
 
@@ -340,7 +342,7 @@ class StageCheckpointer(PeriodicCheckpoint):
         )
         self.probe, self.rules = probe, rules
 
-    def extra(self, trainer: Any) -> dict:
+    def extra(self, trainer: Trainer) -> dict:
         return {
             "stage1": {
                 "episodes": len(self.probe.rows),

@@ -13,11 +13,27 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import torch
+
+from posetsearch.agent.trainer import EpisodeInfo, StepInfo, Trainer, TrainStats, build_network
 from posetsearch.envs.discretise import ModuleInfo
 from posetsearch.errors import PosetsearchError
+from posetsearch.outputs.tensorboard_log import tensorboard_callbacks
 from posetsearch.planning.planner import Plan, ProbeJob, StopRule
+from posetsearch.planning.trainer_plan import plan_trainer
+from posetsearch.probing.dead_units import DeadUnitProbe
+from posetsearch.probing.probes import (
+    EpisodesStopRule,
+    ScoreStopRule,
+    SettledStopRule,
+    StageCheckpointer,
+    UncertaintyProbe,
+)
 from posetsearch.probing.run_files import finished_run
+from posetsearch.running.checkpoints import has_checkpoint, load_checkpoint, save_checkpoint
+from posetsearch.running.progress import ProgressReporter
 from posetsearch.running.provenance import source_revision
+from posetsearch.running.runs import atomic_write_json
 from posetsearch.running.summaries import STEP_GUARD, ProbeRunSummary
 from posetsearch.spec import Spec
 from posetsearch.structure import parallel
@@ -33,7 +49,7 @@ def probe_run(
     stop: StopRule,
     out_dir: Path,
     threads: int | None,
-    progress: Any = None,
+    progress: ProgressReporter | None = None,
     resume: bool = False,
     pause_at: int | None = None,
     keep: bool = False,
@@ -48,9 +64,6 @@ def probe_run(
     it: the next round continues from that checkpoint. A run that reaches the step guard
     first ends there as any run does.
     """
-    from posetsearch.agent.trainer import Trainer, TrainStats
-    from posetsearch.outputs.tensorboard_log import tensorboard_callbacks
-    from posetsearch.planning.trainer_plan import plan_trainer
 
     started = time.monotonic()  # building the trainer is part of the run's time
     names = [m.name for m in modules]
@@ -101,12 +114,10 @@ def probe_run(
     return summary
 
 
-def _finish(run_dir: Path, summary: ProbeRunSummary, kept: Any = None) -> None:
+def _finish(run_dir: Path, summary: ProbeRunSummary, kept: Trainer | None = None) -> None:
     """A run that ended: its summary written, ``final.pt`` kept from the trainer ``kept``
     (``--keep-checkpoints``), its resumable checkpoints removed (a finished run is never
     resumed: they, replay included, only cost disk)."""
-    from posetsearch.running.checkpoints import save_checkpoint
-    from posetsearch.running.runs import atomic_write_json
 
     if kept is not None:
         save_checkpoint(kept.checkpoint_state(replay=True), run_dir / FINAL_FILE)
@@ -118,8 +129,8 @@ def _finish(run_dir: Path, summary: ProbeRunSummary, kept: Any = None) -> None:
 def _run_summary(
     job: ProbeJob,
     stop: StopRule,
-    trainer: Any,
-    stats: Any,
+    trainer: Trainer,
+    stats: TrainStats,
     attached: _Stage1Callbacks,
     state: dict | None,
     notes: Sequence[str],
@@ -153,9 +164,8 @@ def _run_summary(
     )
 
 
-def _restore(trainer: Any, ckpt_path: Path, resume: bool) -> tuple[dict | None, list[str]]:
+def _restore(trainer: Trainer, ckpt_path: Path, resume: bool) -> tuple[dict | None, list[str]]:
     """With ``resume`` and a checkpoint, the trainer continues from it: its state and notes."""
-    from posetsearch.running.checkpoints import has_checkpoint, load_checkpoint
 
     if not (resume and has_checkpoint(ckpt_path)):
         return None, []
@@ -176,10 +186,10 @@ class _Stage1Callbacks:
     (``score`` always; ``settled`` or ``episodes`` when they stop the run) and the
     checkpointer, which saves their state and must come last."""
 
-    probe: Any
-    dead: Any
+    probe: UncertaintyProbe
+    dead: DeadUnitProbe
     rules: dict[str, Any]
-    saver: Any
+    saver: StageCheckpointer
 
     @classmethod
     def attach(
@@ -189,18 +199,10 @@ class _Stage1Callbacks:
         job: ProbeJob,
         stop: StopRule,
         run_dir: Path,
-        trainer: Any,
+        trainer: Trainer,
         state: dict | None,
         started: float | None = None,
     ) -> _Stage1Callbacks:
-        from posetsearch.probing.dead_units import DeadUnitProbe
-        from posetsearch.probing.probes import (
-            EpisodesStopRule,
-            ScoreStopRule,
-            SettledStopRule,
-            StageCheckpointer,
-            UncertaintyProbe,
-        )
 
         p = spec.probe
         episodes = state["stage1"]["episodes"] if state else None
@@ -260,10 +262,10 @@ class PauseAt:
     def __init__(self, episodes: int) -> None:
         self.episodes = int(episodes)
 
-    def on_step(self, trainer: Any, info: Any) -> None:
+    def on_step(self, trainer: Trainer, info: StepInfo) -> None:
         pass
 
-    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+    def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
         return info.episode >= self.episodes
 
 
@@ -273,8 +275,6 @@ def finish_paused(
     """End a paused run (stop ``joint`` settled): its summary written with ``stopped_by``,
     its checkpoints removed (with ``keep``, its state kept as ``final.pt`` first), as a run
     its own stop rule ended."""
-    from posetsearch.running.checkpoints import load_checkpoint, save_checkpoint
-    from posetsearch.running.runs import atomic_write_json
 
     run_dir = Path(out_dir) / "traces" / f"run_{summary.run}"
     if keep and (run_dir / "checkpoint.pt").exists():
@@ -287,13 +287,10 @@ def finish_paused(
     return done
 
 
-def initial_sigmas(trainer: Any) -> list[Any] | None:
+def initial_sigmas(trainer: Trainer) -> list[Any] | None:
     """Each module's weight sigmas as a fresh network of the run's kind holds them (they are
     set without randomness), flat; None for a network without noisy layers. The global torch
     random state is put back, so the run's own stream is untouched."""
-    import torch
-
-    from posetsearch.agent.trainer import build_network
 
     if not trainer.net.noisy:
         return None
@@ -309,7 +306,9 @@ def initial_sigmas(trainer: Any) -> list[Any] | None:
     ]
 
 
-def stage1_job(payload: dict[str, Any], progress: Any = None) -> ProbeRunSummary:
+def stage1_job(
+    payload: dict[str, Any], progress: ProgressReporter | None = None
+) -> ProbeRunSummary:
     """Executor entry point: one stage-1 run from plain data (``stage1_payload``)."""
     spec = Spec.model_validate(payload["spec"])
     modules = [ModuleInfo(**m) for m in payload["modules"]]

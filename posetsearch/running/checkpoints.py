@@ -7,8 +7,11 @@ import hashlib
 import io
 import os
 import re
+import shutil
 from pathlib import Path
 from typing import Any
+
+import torch
 
 from posetsearch.errors import RunFolderError
 from posetsearch.running.runs import _write_error, _write_temporary, atomic_write_text
@@ -17,7 +20,6 @@ from posetsearch.running.runs import _write_error, _write_temporary, atomic_writ
 def _keep_copy(src: Path, dst: Path) -> None:
     """``dst`` becomes a copy of ``src`` (a hard link where the filesystem has them), in one
     rename: ``src`` stays where it is."""
-    import shutil
 
     tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
     tmp.unlink(missing_ok=True)
@@ -28,7 +30,7 @@ def _keep_copy(src: Path, dst: Path) -> None:
     os.replace(tmp, dst)
 
 
-def save_checkpoint(state: Any, path: Path) -> None:
+def save_checkpoint(state: dict[str, Any], path: Path) -> None:
     """Write ``path`` atomically with a sha256 sidecar; the previous one becomes ``.prev``.
 
     The new checkpoint is complete on disk before anything is renamed, and ``path`` is never
@@ -38,7 +40,6 @@ def save_checkpoint(state: Any, path: Path) -> None:
     sidecar no longer matches ``path`` and :func:`load_checkpoint` uses ``.prev``, which
     holds the same bytes.
     """
-    import torch
 
     path = Path(path)
     buf = io.BytesIO()
@@ -77,7 +78,6 @@ def load_checkpoint(path: Path) -> tuple[Any, list[str]]:
 
 def load_checkpoint_and_source(path: Path) -> tuple[Any, list[str], Path]:
     """:func:`load_checkpoint`, and the file it read (``path`` or its ``.prev``)."""
-    import torch
 
     path = Path(path)
     warnings: list[str] = []

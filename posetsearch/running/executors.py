@@ -27,11 +27,16 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from multiprocessing.managers import SyncManager
 from typing import Any, Literal
 
+from posetsearch.envs.mujoco_messages import quiet_worker_warnings
 from posetsearch.errors import PosetsearchError
+from posetsearch.optional import is_installed
 from posetsearch.running.job_progress import Bars, QueueProgress
-from posetsearch.running.jobs import Executor, Job, installed, interrupt_as_flag
+from posetsearch.running.jobs import Executor, Job, interrupt_as_flag
+from posetsearch.running.processes import die_with_parent
+from posetsearch.running.ray_executor import RayExecutor, probe_address
 
 ExecutorKind = Literal["local", "ray"]
 
@@ -71,7 +76,7 @@ KINDS: tuple[str, ...] = tuple(EXECUTORS)
 def check_installed(name: str, where: str) -> ExecutorKindInfo:
     """The executor ``name`` names, refused (at ``where``) when what it needs is missing."""
     kind = executor_kind(name)
-    if kind.needs and not installed(kind.needs):
+    if kind.needs and not is_installed(kind.needs):
         raise PosetsearchError(
             f"the {kind.name} executor needs {kind.needs}: pip install 'posetsearch[{kind.needs}]'",
             where=where,
@@ -93,7 +98,6 @@ def executor_kind(name: str) -> ExecutorKindInfo:
 
 def _local_entry(job: Job, q: Any, index: int) -> Any:
     """A pool worker's entry point: the job with its progress going to the driver."""
-    from posetsearch.envs.mujoco_messages import quiet_worker_warnings
 
     quiet_worker_warnings()
     return job.fn(job.payload, QueueProgress(q, index) if q is not None else None)
@@ -115,9 +119,6 @@ class LocalExecutor:
 
     def _start_pool(self, size: int) -> tuple[Any, Any, ProcessPoolExecutor]:
         """A progress manager (its queue, None when quiet) and a pool of ``size`` workers."""
-        from multiprocessing.managers import SyncManager
-
-        from posetsearch.running.processes import die_with_parent
 
         # spawned, not forked: a forked manager would inherit the folder lock's descriptor and
         # hold it after this process died; both it and the workers die with this process
@@ -235,14 +236,13 @@ def preflight(executor: str, address: str | None) -> None:
     """What an executor needs, checked before a command writes anything: Ray installed, and
     something answering at its address (the local executor needs nothing)."""
     kind = executor_kind(executor)
-    if kind.needs and not installed(kind.needs):
+    if kind.needs and not is_installed(kind.needs):
         raise PosetsearchError(
             f"the {kind.name} executor needs {kind.needs}: pip install 'posetsearch[{kind.needs}]'",
             where="--executor",
         )
     if kind.on_this_machine:
         return
-    from posetsearch.running.ray_executor import probe_address
 
     address = address or os.environ.get("RAY_ADDRESS")
     if address:
@@ -266,7 +266,6 @@ def make_executor(
         return LocalExecutor(workers, quiet, where, processes)
     if kind == "ray":
         gpus = 1.0 if device == "cuda" else 0.0
-        from posetsearch.running.ray_executor import RayExecutor
 
         return RayExecutor(address, threads, gpus, quiet, where)
     executor_kind(kind)  # names the known ones

@@ -8,6 +8,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
+from posetsearch.running.progress import TaskProgress, make_progress
+
 if TYPE_CHECKING:
     from posetsearch.running.jobs import Job
 
@@ -35,7 +37,6 @@ class Bars:
         self.bars: dict[int, Any] = {}
         if quiet:
             return
-        from posetsearch.running.progress import TaskProgress, make_progress
 
         self.progress = make_progress()
         self.bars = {

@@ -15,17 +15,6 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 
-def installed(module: str) -> bool:
-    """Whether ``module`` imports here (an executor's optional extra)."""
-    import importlib
-
-    try:
-        importlib.import_module(module)
-    except ImportError:
-        return False
-    return True
-
-
 @dataclass(frozen=True)
 class Job:
     """One unit of work: ``fn(payload, progress)``; ``label`` and ``total`` (steps) draw its

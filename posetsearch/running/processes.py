@@ -7,6 +7,7 @@ series) nor its manager holding the run folder's lock: every worker and manager 
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import threading
@@ -18,8 +19,6 @@ def die_with_parent(parent_pid: int) -> None:
     (``PR_SET_PDEATHSIG``); everywhere a daemon thread also watches the parent's pid, which
     covers other systems and a parent that died before the signal was armed."""
     try:
-        import ctypes
-
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
     except (OSError, AttributeError):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Protocol
 
 from rich.console import Console
 from rich.progress import (
@@ -27,6 +27,13 @@ def make_progress(console: Console | None = None) -> Progress:
         console=console or Console(stderr=True),
         transient=False,
     )
+
+
+class ProgressReporter(Protocol):
+    """What the training loop reports to: ``update(step, episode_info_or_None)`` after every
+    step (the episode's info when one has just ended)."""
+
+    def update(self, step: int, episode: Any) -> None: ...
 
 
 class TaskProgress:

@@ -7,22 +7,28 @@ Why apart from the local executor: only this module needs Ray, an optional extra
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import secrets
+import socket
 import tempfile
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
+from posetsearch.envs.mujoco_messages import quiet_worker_warnings
 from posetsearch.errors import PosetsearchError
+from posetsearch.optional import is_installed, optional_import
 from posetsearch.running.job_progress import Bars, QueueProgress
-from posetsearch.running.jobs import Job, installed, interrupt_as_flag
+from posetsearch.running.jobs import Job, interrupt_as_flag
+from posetsearch.running.runs import atomic_write_bytes
 
 
 def _ray_entry(job: Job, q: Any, index: int, marker: str | None) -> dict[str, Any]:
     """A Ray task: the job in the driver's out folder when this node sees it (``marker``
     exists there), else in a local temporary folder whose files are returned."""
-    from posetsearch.envs.mujoco_messages import quiet_worker_warnings
 
     quiet_worker_warnings()
     payload = dict(job.payload)
@@ -54,9 +60,17 @@ def _repath(value: Any, old: str, new: str) -> Any:
     return value
 
 
+def _ray(module: str = "ray") -> ModuleType:
+    return optional_import(
+        module,
+        message="the ray executor needs Ray: pip install 'posetsearch[ray]'",
+        where="--executor",
+    )
+
+
 def ray_available() -> bool:
     """Whether Ray imports here (the ``ray`` extra)."""
-    return installed("ray")
+    return is_installed("ray")
 
 
 PROBE_SECONDS = 10.0  # a cluster's head answers a TCP connect in milliseconds
@@ -65,8 +79,6 @@ PROBE_SECONDS_VARIABLE = "POSETSEARCH_RAY_PROBE_SECONDS"  # a slow link may need
 
 def probe_seconds() -> float:
     """How long the address probe waits: ``POSETSEARCH_RAY_PROBE_SECONDS``, else 10 s."""
-    import math
-    import os
 
     text = os.environ.get(PROBE_SECONDS_VARIABLE)
     if text is None:
@@ -89,8 +101,6 @@ def probe_address(address: str, timeout: float | None = None) -> None:
     defaults to :func:`probe_seconds`. The connect runs
     in a thread so that the wait stays interruptible (Ctrl-C ends it at once); ``auto`` and
     ``local`` name no host and are left to Ray."""
-    import socket
-    import threading
 
     timeout = probe_seconds() if timeout is None else timeout
     text = address.removeprefix("ray://")
@@ -151,7 +161,7 @@ class RayExecutor:
 
     @contextlib.contextmanager
     def _connected(self):
-        import ray
+        ray = _ray()
 
         if ray.is_initialized():
             yield
@@ -177,7 +187,6 @@ class RayExecutor:
 
     def session(self):
         """Ray keeps its workers between calls itself: nothing to hold."""
-        import contextlib
 
         return contextlib.nullcontext(self)
 
@@ -189,12 +198,11 @@ class RayExecutor:
     ) -> list[Any]:
         if not jobs:
             return []
-        import ray
+        ray = _ray()
 
         with self._connected():
-            from ray.util.queue import Queue
-
-            q = Queue() if not self.quiet else None
+            queue = _ray("ray.util.queue")
+            q = queue.Queue() if not self.quiet else None
             # POSETSEARCH_RAY_TRANSFER=always: every task returns its files (as if no
             # filesystem were shared), e.g. where a shared one is slow or not consistent
             if os.environ.get("POSETSEARCH_RAY_TRANSFER", "auto") == "always":
@@ -250,8 +258,6 @@ class RayExecutor:
     def _collect(self, job: Job, answer: dict[str, Any]) -> Any:
         """Write the files a task on another filesystem returned; return its result."""
         if answer["files"] is not None:
-            from posetsearch.running.runs import atomic_write_bytes
-
             out = Path(job.payload["out"])
             for rel, data in answer["files"].items():
                 target = out / rel

@@ -19,6 +19,10 @@ from pathlib import Path
 from typing import Any
 
 from posetsearch.errors import RunFolderError
+from posetsearch.running.summaries import ProbeRunSummary
+from posetsearch.spec import load_spec
+from posetsearch.spec.loading import apply_override, validate_spec_data
+from posetsearch.structure.file_io import read_structure_file
 
 INFERENCE_RECORD = (
     "structure.json",
@@ -136,8 +140,6 @@ def clustered_spec(folder: Path, sets: Sequence[str] = ()) -> Any:
     overrides ``sets`` applied: after a re-clustering that is ``structure.json``'s
     ``provenance.resolved_spec``, while ``spec.resolved.yaml`` keeps stage 1's; a folder
     with no structure yet has only the latter."""
-    from posetsearch.spec import load_spec
-    from posetsearch.spec.loading import apply_override, validate_spec_data
 
     structure = Path(folder) / "structure.json"
     if not structure.exists():
@@ -160,8 +162,6 @@ def check_inference_record(
     names), and every run it was clustered from present, with the summary its provenance
     lists. Returns the structure file's data; anything else raises an error naming the file
     and the field. A record that lacks a run is "incomplete"."""
-    from posetsearch.running.summaries import ProbeRunSummary
-    from posetsearch.structure.file_io import read_structure_file
 
     folder = Path(folder)
     if folder.is_symlink():

@@ -8,14 +8,16 @@ import io
 import json
 import math
 import os
+import stat
 import sys
 import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from filelock import FileLock, Timeout
+
 from posetsearch.errors import RunFolderError
-from posetsearch.spec import Spec
 
 
 def fresh_default_dir(path: Path) -> Path:
@@ -120,74 +122,6 @@ def atomic_write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[
     atomic_write_text(path, buf.getvalue())
 
 
-def check_resumable(
-    spec: Spec,
-    out_dir: Path,
-    resume: bool,
-    started: bool,
-    what: str,
-    may_differ: frozenset[str] = frozenset(),
-    may_grow: frozenset[str] = frozenset(),
-) -> Spec | None:
-    """Refuse to overwrite an earlier run (``started``), or to resume one made from another
-    spec; ``what`` names the kind of run in the messages. ``may_differ`` names the top-level
-    spec sections (or ``section.field``) the resumed work does not depend on (an inference's
-    clustering, say); ``may_grow`` the ``section.field`` numbers that may rise on a resume
-    (an inference's ``probe.runs``: the runs it has are the first runs of the larger one).
-    Returns the saved spec when resuming, else None."""
-    saved = out_dir / "spec.resolved.yaml"
-    if not resume:
-        if started:
-            raise RunFolderError(
-                f"holds an earlier {what}; pass --resume to continue it, or choose another --out",
-                where=f"--out {out_dir}",
-            )
-        return None
-    if not saved.exists():
-        raise RunFolderError(
-            "nothing to resume here (no spec.resolved.yaml)", where=f"--out {out_dir}"
-        )
-    import yaml
-
-    try:  # through the current model, so fields added since then take their defaults
-        before = Spec.model_validate(yaml.safe_load(saved.read_text(encoding="utf-8")))
-    except Exception as exc:
-        raise RunFolderError(
-            f"its spec.resolved.yaml no longer validates ({type(exc).__name__}); start a new "
-            f"{what}",
-            where=f"--resume {out_dir}",
-        ) from None
-    saved_spec, before = before, before.model_dump(mode="json")
-    now = spec.model_dump(mode="json")
-    for path in may_grow:
-        section, field = path.split(".", 1)
-        was, asked = before[section][field], now[section][field]
-        if asked < was:
-            raise RunFolderError(
-                f"{path} is {asked}, fewer than the {was} this {what} started with; it may "
-                "only grow on a resume (or start a new --out)",
-                where=f"--resume {out_dir}",
-            )
-        before[section].pop(field)
-        now[section].pop(field)
-    free = may_differ | {"log", "executor", "ray_address"}  # where or how logged: same result
-    for path in (f for f in free if "." in f):  # a field of a section ("probe.x")
-        section, field = path.split(".", 1)
-        for dumped in (before, now):
-            if isinstance(dumped.get(section), dict):
-                dumped[section].pop(field, None)
-    changed = sorted(
-        k for k in set(before) | set(now) if before.get(k) != now.get(k) and k not in free
-    )
-    if changed:
-        raise RunFolderError(
-            f"the spec differs from the one this {what} started with (in {', '.join(changed)}); "
-            "resume with the same spec and overrides",
-            where=f"--resume {out_dir}",
-        )
-    return saved_spec
-
-
 def remove_temporaries(folder: Path) -> None:
     """Delete the temporaries an interrupted atomic write leaves (``.<name>.<random>.tmp``)
     anywhere in a run folder: called with the folder's lock held, so none is being written."""
@@ -287,14 +221,13 @@ class FolderLock:
     def __init__(self, folder: Path) -> None:
         self.path = Path(folder) / ".lock"
         self.holder = Path(folder) / ".lock.pid"
-        self._lock: Any = None
+        self._lock: FileLock | None = None
 
     def _holder_pid(self) -> str:
         """The pid in ``.lock.pid``, or "" when there is none to believe. The file is opened
         without blocking and read only if it is a regular file (a FIFO planted there would
         block an open or a read forever), and at most a few bytes of it (a pid has at most
         ten digits)."""
-        import stat
 
         try:
             fd = os.open(self.holder, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW)
@@ -311,7 +244,6 @@ class FolderLock:
         return text if text.isdigit() and len(text) <= 10 and 0 < int(text) < 2**31 else ""
 
     def __enter__(self) -> FolderLock:
-        from filelock import FileLock, Timeout
 
         where = str(self.path.parent)
         for link in (self.path, self.holder):

@@ -15,6 +15,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
 
+from posetsearch.running.runs import atomic_write_json
+
 CLOCK_FILE = "stage1_clock.json"
 
 
@@ -54,7 +56,6 @@ class StageClock:
         return self.earlier + time.monotonic() - self._started
 
     def write(self) -> None:
-        from posetsearch.running.runs import atomic_write_json
 
         atomic_write_json(self.path, {"wall_seconds": round(self.seconds(), 3)})
 

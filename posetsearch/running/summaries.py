@@ -7,7 +7,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from posetsearch.errors import RunFolderError
 
 Summary = TypeVar("Summary", bound="_Summary")
 
@@ -28,9 +30,6 @@ class _Summary(BaseModel):
     def read(cls: type[Summary], path: Path) -> Summary:
         """The summary in ``path``, or an error that names the file and the field (a record
         is read as untrusted input: a torn, hand-edited or planted file is refused)."""
-        from pydantic import ValidationError
-
-        from posetsearch.errors import RunFolderError
 
         path = Path(path)
         if path.is_symlink():

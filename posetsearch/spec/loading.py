@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import difflib
+import os
+import stat
 import types
 import typing
 from pathlib import Path
@@ -157,8 +159,6 @@ def check_yaml_tree(root: yaml.Node | None, source: str) -> None:
 def _read_spec_text(path: Path, source: str) -> str:
     """The spec file's text: a regular file of at most ``MAX_SPEC_BYTES`` (never a FIFO or a
     device such as /dev/zero, which would hang or fill memory)."""
-    import os
-    import stat
 
     try:
         info = os.stat(path)

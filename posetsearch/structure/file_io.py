@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import json
+import os
+import stat
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -245,8 +247,6 @@ MAX_STRUCTURE_BYTES = 64 << 20  # far above a 20,000-module file's few MB
 
 def read_structure_file(path: str | Path) -> StructureFile:
     """Read and validate a structure file, without an environment."""
-    import os
-    import stat
 
     path = Path(path)
     try:

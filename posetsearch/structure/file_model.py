@@ -7,6 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from posetsearch.names import module_name_problem
 from posetsearch.structure.levels import Structure, from_levels
 
 FORMAT = "posetsearch.structure"
@@ -49,7 +50,6 @@ class FileModule(_FileModel):
     @field_validator("name")
     @classmethod
     def _check_name(cls, value: str) -> str:
-        from posetsearch.names import module_name_problem
 
         if (problem := module_name_problem(value)) is not None:
             raise ValueError(f"module name {value[:60]!r} {problem}")

@@ -4,6 +4,7 @@ level order, as docs/concepts.md section 2 decides."""
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -98,6 +99,5 @@ def from_levels(levels: Iterable[Iterable[str]], label: str = "custom") -> Struc
 
 def duplicates(items: Sequence[str]) -> list[str]:
     """The items that occur more than once (linear: files may hold many modules)."""
-    from collections import Counter
 
     return sorted(n for n, c in Counter(items).items() if c > 1)

@@ -8,7 +8,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import networkx as nx
+
 from posetsearch.errors import PosetsearchError
+from posetsearch.optional import optional_import
 from posetsearch.structure import read_structure_file
 
 if TYPE_CHECKING:  # networkx is imported when a file is shown, not with the CLI
@@ -83,15 +86,12 @@ def _text(path: Path, graph: nx.DiGraph, data) -> str:
 
 @formatter("dot")
 def _dot(path: Path, graph: nx.DiGraph, data) -> str:
-    try:
-        import pydot  # noqa: F401  (networkx writes dot through it)
-    except ImportError:
-        raise PosetsearchError(
-            "dot output needs pydot: pip install 'posetsearch[dot]' (or use --format "
-            "graphml or node-link)",
-            where="--format",
-        ) from None
-    import networkx as nx
+    optional_import(  # networkx writes dot through pydot
+        "pydot",
+        message="dot output needs pydot: pip install 'posetsearch[dot]' (or use --format "
+        "graphml or node-link)",
+        where="--format",
+    )
 
     # pydot quotes an id only where it thinks it must: it leaves `<...>` bare (an HTML label)
     # and does not double a trailing backslash, so every id and text value is quoted here.
@@ -108,7 +108,6 @@ def _dot(path: Path, graph: nx.DiGraph, data) -> str:
 
 @formatter("graphml")
 def _graphml(path: Path, graph: nx.DiGraph, data) -> str:
-    import networkx as nx
 
     buf = io.BytesIO()
     nx.write_graphml(graph, buf)
@@ -117,7 +116,6 @@ def _graphml(path: Path, graph: nx.DiGraph, data) -> str:
 
 @formatter("node-link")
 def _node_link(path: Path, graph: nx.DiGraph, data) -> str:
-    import networkx as nx
 
     return json.dumps(nx.node_link_data(graph, edges="edges"), indent=2)
 

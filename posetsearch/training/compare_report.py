@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from posetsearch.clustering.series import moving_mean
 from posetsearch.outputs.reporting import plt, save_figure
+from posetsearch.running.runs import atomic_write_csv, atomic_write_text
 from posetsearch.running.summaries import TrainSummary
 from posetsearch.spec import Spec
 from posetsearch.training.scores import (
@@ -40,7 +42,6 @@ def plot_curves(
     steps: int,
     path: Path,
 ) -> None:
-    from posetsearch.clustering.series import moving_mean
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     grid = np.linspace(0, steps, 100)
@@ -110,7 +111,6 @@ def write_report(
     seeds: list[int],
     argv: Sequence[str] | None,
 ) -> None:
-    from posetsearch.running.runs import atomic_write_csv, atomic_write_text
 
     rows = [r.row() for r in table]
     atomic_write_csv(out_dir / "table.csv", list(rows[0]), [list(r.values()) for r in rows])

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from posetsearch.errors import PosetsearchError
+from posetsearch.planning.choices import BUILDERS, resolve_structure
 from posetsearch.planning.planner import Plan
 from posetsearch.spec import Spec
 from posetsearch.structure import Structure, load_structure
@@ -22,7 +23,6 @@ def resolve_structures(
     labels: Sequence[str], plan: Plan, inferred: Path | None
 ) -> dict[str, Structure | None]:
     """label -> Structure (``None`` for ddpg, the continuous-action baseline)."""
-    from posetsearch.planning.choices import BUILDERS, resolve_structure
 
     out: dict[str, Structure | None] = {}
     for label in labels:
@@ -62,7 +62,6 @@ def check_compare_args(spec: Spec, labels: Sequence[str], seeds: int, steps: int
     pass the warm-up (``agent.learning_starts``: no update would run) are refused. A name
     with the suffix ``+stage1`` is its structure started from a kept stage-1 run.
     """
-    from posetsearch.planning.choices import BUILDERS
 
     n_steps = steps if steps is not None else spec.train.steps
     for value, where in ((seeds, "--seeds"), (n_steps, "--steps")):

@@ -19,17 +19,27 @@ with the same out folder, and an interrupted one (killed, crashed) continues fro
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from posetsearch.envs.discretise import ModuleInfo
-from posetsearch.planning.planner import derive_seeds, make_plan
-from posetsearch.running.fingerprint import check_reusable
+from posetsearch.inference.pipeline import run_inference
+from posetsearch.planning.planner import Plan, derive_seeds, make_plan
+from posetsearch.running.executors import executor_kind, make_executor
+from posetsearch.running.fingerprint import INFERENCE_SECTIONS, check_reusable, spec_fingerprint
+from posetsearch.running.jobs import Job
+from posetsearch.running.progress import ProgressReporter
+from posetsearch.running.provenance import write_run_header
+from posetsearch.running.records import clustered_spec
+from posetsearch.running.resume_check import check_resumable
+from posetsearch.running.runs import run_folder
 from posetsearch.running.summaries import TrainSummary
 from posetsearch.spec import Spec
 from posetsearch.structure import Structure
+from posetsearch.training.compare_report import plot_curves, write_report
 from posetsearch.training.compare_structures import (
     DEFAULT,
     FROM_STAGE1,
@@ -39,12 +49,16 @@ from posetsearch.training.compare_structures import (
 )
 from posetsearch.training.ddpg_baseline import ddpg_available, ddpg_run
 from posetsearch.training.scores import StructureScores, area_under_curve, score
+from posetsearch.training.seed_stats import difference
+from posetsearch.training.stage2 import train_run
+from posetsearch.training.warm_start import read_stage1_start
 
 
-def compare_job(payload: dict[str, Any], progress: Any = None) -> tuple[str, int, TrainSummary]:
+def compare_job(
+    payload: dict[str, Any], progress: ProgressReporter | None = None
+) -> tuple[str, int, TrainSummary]:
     """Executor entry point: one (structure, seed) run into its folder (plain-data
     arguments)."""
-    from posetsearch.training.stage2 import train_run
 
     spec = Spec.model_validate(payload["spec"])
     out_dir = Path(payload["out"])
@@ -54,8 +68,6 @@ def compare_job(payload: dict[str, Any], progress: Any = None) -> tuple[str, int
     else:
         start = None
         if payload.get("from_stage1"):
-            from posetsearch.training.warm_start import read_stage1_start
-
             modules = [ModuleInfo(**m) for m in payload["modules"]]
             start = read_stage1_start(Path(payload["from_stage1"]), modules, spec.agent.algorithm)
         structure = Structure(
@@ -141,7 +153,6 @@ def differences(
     seed share their environment and exploration seeds; only the structure differs).
     Empty when ``reference`` is not compared; a structure needs two seeds that both
     finished to be listed."""
-    from posetsearch.training.seed_stats import difference
 
     if reference not in labels:
         return []
@@ -184,8 +195,6 @@ def run_compare(
     A structure named ``X+stage1`` trains X from a kept stage-1 run (seed ``k`` of the
     comparison from run ``k mod n``) of ``from_stage1`` (an inference folder made with
     ``--keep-checkpoints``), or of the comparison's own inference, which then keeps them."""
-    from posetsearch.running.provenance import write_run_header
-    from posetsearch.running.runs import check_resumable, run_folder
 
     labels = (
         list(structures)
@@ -215,7 +224,6 @@ def run_compare(
         reused = len(summaries)
         # every reused piece matched: the header now names this command
         write_run_header(out_dir, spec, argv, **header)
-        from posetsearch.running.executors import executor_kind
 
         n_workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
         threads = executor_kind(spec.executor).job_threads(spec.train.threads, n_workers)
@@ -224,7 +232,6 @@ def run_compare(
         _run_all(spec, jobs, n_workers, threads, summaries, quiet, out_dir)
         table = aggregate(labels, summaries)
         diffs = differences(labels, summaries)
-        from posetsearch.training.compare_report import plot_curves, write_report
 
         plot_curves(labels, run_dirs, summaries, n_steps, out_dir / "curves.png")
         write_report(out_dir, spec, table, diffs, resolved, summaries, n_steps, run_seeds, argv)
@@ -258,8 +265,6 @@ def _inferred_source(
     if needs_own and (own / "structure.json").exists():
         check_own_inference(spec, own)
     if needs_own and not (own / "structure.json").exists():
-        from posetsearch.inference.pipeline import run_inference
-
         run_inference(
             spec,
             out=own,
@@ -274,7 +279,7 @@ def _inferred_source(
 
 def _compare_jobs(
     spec: Spec,
-    plan: Any,
+    plan: Plan,
     resolved: dict[str, Any],
     run_seeds: Sequence[int],
     n_steps: int,
@@ -332,8 +337,6 @@ def run_fingerprint(steps: int, seed: int, structure: Any) -> dict[str, Any]:
 def check_own_inference(spec: Spec, infer_dir: Path) -> None:
     """The comparison's own finished inference is reused only when it was made from this
     spec (its seed and the sections that decide an inference)."""
-    from posetsearch.running.fingerprint import INFERENCE_SECTIONS, spec_fingerprint
-    from posetsearch.running.records import clustered_spec
 
     # read through the spec model, so that a setting added since it was made counts at
     # its default (which is the behaviour it was made with)
@@ -357,10 +360,6 @@ def _run_all(
     quiet: bool,
     out_dir: Path,
 ) -> None:
-    import sys
-
-    from posetsearch.running.executors import executor_kind, make_executor
-    from posetsearch.running.jobs import Job
 
     def report(_job: Job, result: tuple[str, int, TrainSummary]) -> None:
         label, seed, s = result

@@ -7,30 +7,36 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
+from posetsearch.envs.make import make_env
+from posetsearch.optional import is_installed, optional_import
+from posetsearch.running.runs import atomic_write_csv, atomic_write_json
 from posetsearch.running.summaries import TrainedStructure, TrainSummary
 from posetsearch.spec import Spec
+from posetsearch.training.stage2 import CURVE_HEADER, curve_rows, marked_evaluations
+
+
+def _sb3(module: str) -> ModuleType:
+    return optional_import(
+        module,
+        message="the DDPG baseline needs stable-baselines3: pip install 'posetsearch[baselines]'",
+        where="--structures",
+    )
 
 
 def ddpg_available() -> bool:
     """Whether stable-baselines3 is installed (the baseline is optional)."""
-    try:
-        import stable_baselines3  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    return is_installed("stable_baselines3")
 
 
 def ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> TrainSummary:
     """DDPG from stable-baselines3 on the continuous env, recorded like our runs."""
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    from posetsearch.envs.make import make_env
-    from posetsearch.running.runs import atomic_write_csv, atomic_write_json
-    from posetsearch.training.stage2 import CURVE_HEADER, curve_rows, marked_evaluations
+    BaseCallback = _sb3("stable_baselines3.common.callbacks").BaseCallback  # noqa: N806
 
     env = make_env(spec.env)
     eval_env = make_env(spec.env)
@@ -87,7 +93,7 @@ def ddpg_run(spec: Spec, seed: int, steps: int, out_dir: Path) -> TrainSummary:
     return summary
 
 
-def greedy_return(model: Any, env: Any, games: int) -> float:
+def greedy_return(model: Any, env: gym.Env, games: int) -> float:
     """Mean return of ``games`` deterministic games of ``model`` on ``env``."""
     total = []
     for _ in range(games):
@@ -102,11 +108,11 @@ def greedy_return(model: Any, env: Any, games: int) -> float:
     return float(np.mean(total))
 
 
-def make_ddpg(spec: Spec, env: Any, seed: int, steps: int) -> Any:
+def make_ddpg(spec: Spec, env: gym.Env, seed: int, steps: int) -> Any:
     """DDPG with the spec's learning rate, replay, warm-up, batch, discount and trunk, and
     Gaussian action noise of std 0.1."""
-    from stable_baselines3 import DDPG
-    from stable_baselines3.common.noise import NormalActionNoise
+    DDPG = _sb3("stable_baselines3").DDPG  # noqa: N806
+    NormalActionNoise = _sb3("stable_baselines3.common.noise").NormalActionNoise  # noqa: N806
 
     m = env.action_space.shape[0]
     return DDPG(

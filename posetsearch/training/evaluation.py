@@ -8,14 +8,28 @@ layers play at their mean weights, as the run's own evaluations do.
 from __future__ import annotations
 
 import dataclasses
+import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import gymnasium as gym
 import numpy as np
 import torch
 
+from posetsearch.agent.network import BranchingQNetwork
+from posetsearch.agent.trainer import build_network, warn_cut_episode
+from posetsearch.envs.discretise import DiscretiseActions, ModuleInfo
+from posetsearch.envs.make import make_env
 from posetsearch.errors import RunFolderError
+from posetsearch.optional import optional_import
+from posetsearch.planning.planner import make_plan
+from posetsearch.planning.trainer_plan import resolve_device
+from posetsearch.running.checkpoints import has_checkpoint, load_checkpoint_and_source
+from posetsearch.spec import Spec, load_spec
+from posetsearch.structure import Structure
+from posetsearch.training.stage2 import BEST_FILE, LAST_FILE
 
 Which = Literal["best", "last"]
 
@@ -24,10 +38,10 @@ Which = Literal["best", "last"]
 class LoadedPolicy:
     """A run's network with the weights of one checkpoint, and what it was trained on."""
 
-    spec: Any
-    modules: list[Any]
-    structure: Any
-    net: Any
+    spec: Spec
+    modules: list[ModuleInfo]
+    structure: Structure
+    net: BranchingQNetwork
     checkpoint: Path
     step: int
     table_MK: np.ndarray  # bin -> continuous action value, per module
@@ -44,7 +58,6 @@ class LoadedPolicy:
 
 def checkpoint_path(run_dir: Path, which: Which) -> Path:
     """``best.pt`` or ``checkpoint.pt`` of a training run, or a clear error."""
-    from posetsearch.training.stage2 import BEST_FILE, LAST_FILE
 
     run_dir = Path(run_dir)
     if not (run_dir / "spec.resolved.yaml").is_file():
@@ -53,7 +66,6 @@ def checkpoint_path(run_dir: Path, which: Which) -> Path:
             "`posetsearch train`",
             where=str(run_dir),
         )
-    from posetsearch.running.checkpoints import has_checkpoint
 
     path = run_dir / (BEST_FILE if which == "best" else LAST_FILE)
     if not has_checkpoint(path):  # a missing file whose .prev is intact is still played
@@ -69,14 +81,6 @@ def checkpoint_path(run_dir: Path, which: Which) -> Path:
 def load_policy(run_dir: Path, which: Which = "best", device: str = "cpu") -> LoadedPolicy:
     """The run's network with the weights of ``which`` checkpoint, on ``device`` (``auto``:
     CUDA where there is one)."""
-    from posetsearch.agent.trainer import build_network
-    from posetsearch.envs.discretise import DiscretiseActions
-    from posetsearch.envs.make import make_env
-    from posetsearch.planning.planner import make_plan
-    from posetsearch.planning.trainer_plan import resolve_device
-    from posetsearch.running.checkpoints import load_checkpoint_and_source
-    from posetsearch.spec import load_spec
-    from posetsearch.structure import Structure
 
     if device not in ("auto", "cpu", "cuda"):
         raise RunFolderError(f"{device!r}: choose auto, cpu or cuda", where="--device")
@@ -169,9 +173,6 @@ def evaluate_run(
     """Play ``episodes`` greedy episodes with a trained run's weights; ``video_dir`` records
     them with gymnasium's ``RecordVideo`` (needs moviepy and an offscreen renderer). Unless
     ``quiet``, each episode's return is said on stderr as it ends."""
-    from posetsearch.agent.trainer import warn_cut_episode
-    from posetsearch.envs.discretise import DiscretiseActions
-    from posetsearch.envs.make import make_env
 
     if episodes < 1:
         raise RunFolderError("must be at least 1", where="--episodes")
@@ -201,8 +202,6 @@ def evaluate_run(
             returns.append(total)
             lengths.append(length)
             if not quiet:
-                import sys
-
                 sys.stderr.write(
                     f"  episode {i + 1}/{episodes}: return {total:.1f} ({length} steps)\n"
                 )
@@ -213,20 +212,18 @@ def evaluate_run(
     )
 
 
-def _recording(env: Any, video_dir: Path) -> Any:
-    import gymnasium as gym
+def _recording(env: gym.Env, video_dir: Path) -> gym.Env:
 
-    try:
-        import moviepy  # noqa: F401  (RecordVideo writes with it)
-    except ImportError:
-        raise RunFolderError(
-            "recording needs moviepy: pip install 'posetsearch[video]'", where="--video"
-        ) from None
+    optional_import(  # RecordVideo writes with moviepy
+        "moviepy",
+        message="recording needs moviepy: pip install 'posetsearch[video]'",
+        where="--video",
+        error=RunFolderError,
+    )
     if video_dir.exists() and not video_dir.is_dir():
         raise RunFolderError("is not a folder; give a new folder for the videos", str(video_dir))
     if video_dir.exists() and any(video_dir.iterdir()):
         raise RunFolderError("is not empty; choose a new folder for the videos", str(video_dir))
-    import os
 
     if not os.environ.get("DISPLAY"):  # headless: MuJoCo renders offscreen through EGL
         os.environ.setdefault("MUJOCO_GL", "egl")

@@ -22,6 +22,7 @@ import torch
 from torch import nn
 
 from posetsearch.errors import RunFolderError
+from posetsearch.running.runs import atomic_write_bytes
 from posetsearch.training.evaluation import Which, load_policy
 
 
@@ -64,7 +65,6 @@ def export_run(
     """Write ``out``: the run's greedy policy traced (TorchScript) or exported
     (``torch.export``), checked against the network it came from on random observations
     (with ``batch``, on batches of several sizes) before it is kept."""
-    from posetsearch.running.runs import atomic_write_bytes
 
     out = Path(out)
     if out.exists():

@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import stats
 
 LEVEL = 0.95
 RESAMPLES = 9_999
@@ -65,7 +66,6 @@ def interval(
     values: Sequence[float], level: float = LEVEL, seed: int = 0, resamples: int = RESAMPLES
 ) -> Interval:
     """Mean of ``values`` with a percentile bootstrap interval (one value: no spread)."""
-    from scipy import stats
 
     x = _values(values)
     if len(x) == 1 or np.ptp(x) == 0.0:
@@ -93,7 +93,6 @@ def interval_of(
     """``statistic(rows)`` (rows = one per seed, e.g. a seed's evaluation curve) with a
     percentile bootstrap interval over seeds: the seeds are resampled, not the points, so a
     statistic of the seed-mean curve (its maximum, Table 2's figure) gets an interval too."""
-    from scipy import stats
 
     data = np.asarray(rows, dtype=float)
     value = float(statistic(data))
@@ -129,7 +128,6 @@ def difference(
     to the structure), the interval is over the per-seed differences and the test flips their
     signs. Unpaired: the interval resamples each group apart and the test shuffles labels.
     """
-    from scipy import stats
 
     x, y = _values(a), _values(b)
     rng = np.random.default_rng(seed)

@@ -11,9 +11,22 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from posetsearch.agent.trainer import PeriodicCheckpoint
+from posetsearch.agent.trainer import (
+    Callback,
+    EpisodeInfo,
+    PeriodicCheckpoint,
+    StepInfo,
+    Trainer,
+    TrainStats,
+)
 from posetsearch.envs.discretise import ModuleInfo
+from posetsearch.errors import RunFolderError
+from posetsearch.outputs.tensorboard_log import tensorboard_callbacks
+from posetsearch.planning.trainer_plan import plan_trainer
+from posetsearch.running.checkpoints import has_checkpoint, load_checkpoint, save_checkpoint
+from posetsearch.running.progress import ProgressReporter
 from posetsearch.running.provenance import source_revision
+from posetsearch.running.runs import atomic_write_csv, atomic_write_json
 from posetsearch.running.summaries import Evaluation, TrainedStructure, TrainSummary
 from posetsearch.spec import Spec
 from posetsearch.structure import Structure
@@ -53,10 +66,10 @@ class CurveRecorder:
     def __init__(self) -> None:
         self.rows: list[tuple[Any, ...]] = []
 
-    def on_step(self, trainer: Any, info: Any) -> None:
+    def on_step(self, trainer: Trainer, info: StepInfo) -> None:
         pass
 
-    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+    def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
         self.rows.append(
             (info.episode, info.step, round(info.ret, 6), info.length, info.eval_return)
         )
@@ -92,7 +105,7 @@ class TrainCheckpointer(PeriodicCheckpoint):
         self.out_dir, self.recorder = Path(out_dir), recorder
         self.prior = prior  # what earlier (resumed-from) parts of this run spent
 
-    def extra(self, trainer: Any) -> dict:
+    def extra(self, trainer: Trainer) -> dict:
         stats = trainer.current_stats
         return {
             "train": {
@@ -104,7 +117,7 @@ class TrainCheckpointer(PeriodicCheckpoint):
             }
         }
 
-    def after_save(self, trainer: Any) -> None:
+    def after_save(self, trainer: Trainer) -> None:
         trainer.save_checkpoint(self.out_dir / LAST_FILE)
 
 
@@ -116,20 +129,19 @@ class BestCheckpoint:
     def __init__(self, out_dir: Path, best: float | None) -> None:
         self.path, self.best = Path(out_dir) / BEST_FILE, best
 
-    def offer(self, trainer: Any, eval_return: float | None) -> None:
+    def offer(self, trainer: Trainer, eval_return: float | None) -> None:
         if eval_return is None or (self.best is not None and eval_return <= self.best):
             return
         self.best = float(eval_return)
         state = trainer.checkpoint_state()
         state["eval_return"] = self.best
-        from posetsearch.running.checkpoints import save_checkpoint
 
         save_checkpoint(state, self.path)
 
-    def on_step(self, trainer: Any, info: Any) -> None:
+    def on_step(self, trainer: Trainer, info: StepInfo) -> None:
         pass
 
-    def on_episode_end(self, trainer: Any, info: Any) -> bool:
+    def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
         self.offer(trainer, info.eval_return)
         return False
 
@@ -141,9 +153,9 @@ def train_run(
     seed: int,
     steps: int,
     out_dir: Path,
-    progress: Any = None,
+    progress: ProgressReporter | None = None,
     threads: int | None = None,
-    callbacks: Sequence[Any] = (),
+    callbacks: Sequence[Callback] = (),
     resume: bool = False,
     start: Stage1Start | None = None,
 ) -> TrainSummary:
@@ -153,9 +165,6 @@ def train_run(
     one continues from its ``resume.pt``: same curve, same final weights as without the crash.
     ``start``: begin from a kept stage-1 run (:mod:`posetsearch.training.warm_start`).
     """
-    from posetsearch.agent.trainer import Trainer
-    from posetsearch.planning.trainer_plan import plan_trainer
-    from posetsearch.running.runs import atomic_write_csv, atomic_write_json
 
     out_dir = Path(out_dir)
     if resume and (out_dir / "summary.json").exists():
@@ -173,7 +182,6 @@ def train_run(
     )
     earlier = [e[2] for e in prior["evaluations"]]
     best = BestCheckpoint(out_dir, max(earlier) if earlier else None)
-    from posetsearch.outputs.tensorboard_log import tensorboard_callbacks
 
     loggers = tensorboard_callbacks(spec, out_dir, [m.name for m in modules])
     try:
@@ -210,11 +218,10 @@ def train_run(
 
 
 def _resume_training(
-    trainer: Any, recorder: Any, out_dir: Path, resume: bool
+    trainer: Trainer, recorder: CurveRecorder, out_dir: Path, resume: bool
 ) -> tuple[dict[str, Any], int | None]:
     """With ``resume`` and a ``resume.pt``, the trainer and the curve continue from it: the
     time and evaluations before it, and the step it resumed from."""
-    from posetsearch.running.checkpoints import has_checkpoint, load_checkpoint
 
     prior: dict[str, Any] = {"train_seconds": 0.0, "eval_seconds": 0.0, "evaluations": []}
     if not (resume and has_checkpoint(out_dir / RESUME_FILE)):
@@ -227,8 +234,6 @@ def _resume_training(
         # a checkpoint written before it carried wall time: its earlier part counts as 0
         prior["wall_seconds"] = float(state["train"].get("wall_seconds", 0.0))
     except (KeyError, TypeError) as exc:
-        from posetsearch.errors import RunFolderError
-
         raise RunFolderError(
             f"is not a complete training checkpoint (no {exc}); train into a new --out",
             where=str(out_dir / RESUME_FILE),
@@ -238,10 +243,10 @@ def _resume_training(
 
 def _train_summary(
     spec: Spec,
-    trainer: Any,
+    trainer: Trainer,
     structure: Structure,
     seed: int,
-    stats: Any,
+    stats: TrainStats,
     prior: dict[str, Any],
     final: float,
     resumed_from: int | None,

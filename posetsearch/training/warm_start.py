@@ -24,9 +24,12 @@ from typing import Any
 
 import torch
 
+from posetsearch.agent.network import BranchingQNetwork
+from posetsearch.agent.trainer import Trainer
 from posetsearch.envs.discretise import ModuleInfo
 from posetsearch.errors import RunFolderError
 from posetsearch.probing.stage1 import FINAL_FILE
+from posetsearch.running.checkpoints import has_checkpoint, load_checkpoint
 
 
 @dataclass(frozen=True)
@@ -55,7 +58,6 @@ def read_stage1_start(
 ) -> Stage1Start:
     """The kept state of stage-1 run folder ``run_dir`` (``<infer>/traces/run_<i>``), checked
     against the modules and the agent the training run will have."""
-    from posetsearch.running.checkpoints import has_checkpoint, load_checkpoint
 
     run_dir = Path(run_dir)
     path = run_dir / FINAL_FILE
@@ -99,7 +101,9 @@ def read_stage1_start(
     return Stage1Start(run_dir, run, steps, episodes, online, replay)
 
 
-def structured_weights(parallel: dict[str, torch.Tensor], net: Any) -> dict[str, torch.Tensor]:
+def structured_weights(
+    parallel: dict[str, torch.Tensor], net: BranchingQNetwork
+) -> dict[str, torch.Tensor]:
     """``net``'s state dict holding the parallel network's function: every parameter the
     two share copied into ``net``'s level order, the rows that read the modules above zero.
 
@@ -137,7 +141,7 @@ def structured_weights(parallel: dict[str, torch.Tensor], net: Any) -> dict[str,
     return out
 
 
-def start_from_stage1(trainer: Any, start: Stage1Start) -> None:
+def start_from_stage1(trainer: Trainer, start: Stage1Start) -> None:
     """Give a fresh trainer the stage-1 run's function, experience and schedule."""
     if trainer.structure.independent:
         raise RunFolderError(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime
 import math
 import shutil
 import warnings
@@ -9,8 +10,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import optuna
+from optuna.trial import TrialState
 
+from posetsearch.agent.trainer import EpisodeInfo, StepInfo, Trainer
+from posetsearch.inference.confidence import agreement
+from posetsearch.inference.pipeline import run_inference
+from posetsearch.planning.planner import derive_seeds, make_plan
 from posetsearch.spec import Spec
+from posetsearch.training.stage2 import train_run
 from posetsearch.tuning.space import QUIET_INFERENCE, apply, convert, sample
 from posetsearch.tuning.storage import sampler_seed
 
@@ -20,14 +28,13 @@ from posetsearch.tuning.storage import sampler_seed
 class PruningCallback:
     """Reports each evaluation to the trial; stops the run when the pruner says so."""
 
-    def __init__(self, trial: Any) -> None:
+    def __init__(self, trial: optuna.Trial) -> None:
         self.trial = trial
 
-    def on_step(self, trainer: Any, info: Any) -> None:
+    def on_step(self, trainer: Trainer, info: StepInfo) -> None:
         pass
 
-    def on_episode_end(self, trainer: Any, info: Any) -> bool:
-        import optuna
+    def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
 
         if info.eval_return is not None:
             self.trial.report(info.eval_return, info.step)
@@ -39,7 +46,7 @@ class PruningCallback:
 STARTED = "heartbeat_started"
 
 
-def mark_started(trial: Any) -> None:
+def mark_started(trial: optuna.Trial) -> None:
     """Record a first heartbeat now, then say so on the trial.
 
     Optuna fails a silent trial only once it has a heartbeat, and its heartbeat thread records
@@ -54,12 +61,8 @@ def mark_started(trial: Any) -> None:
     trial.set_user_attr(STARTED, True)
 
 
-def fail_silent_trials(study: Any, grace_seconds: float) -> int:
+def fail_silent_trials(study: optuna.Study, grace_seconds: float) -> int:
     """Fail (and enqueue a retry of) RUNNING trials killed before their first heartbeat."""
-    import datetime
-
-    import optuna
-    from optuna.trial import TrialState
 
     now = datetime.datetime.now()
     failed = 0
@@ -82,8 +85,7 @@ def fail_silent_trials(study: Any, grace_seconds: float) -> int:
     return failed
 
 
-def admitted(trial: Any, n_trials: int) -> bool:
-    from optuna.trial import TrialState
+def admitted(trial: optuna.Trial, n_trials: int) -> bool:
 
     earlier = trial.study.get_trials(
         deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING)
@@ -91,11 +93,8 @@ def admitted(trial: Any, n_trials: int) -> bool:
     return sum(t.number < trial.number for t in earlier) < n_trials
 
 
-def objective(trial: Any, ctx: dict[str, Any]) -> Any:
+def objective(trial: optuna.Trial, ctx: dict[str, Any]) -> Any:
     """One trial: sample, convert, infer (and train, for score)."""
-    from posetsearch.inference.confidence import agreement
-    from posetsearch.inference.pipeline import run_inference
-    from posetsearch.planning.planner import derive_seeds
 
     spec: Spec = ctx["spec"]
     search = spec.search
@@ -131,9 +130,6 @@ def objective(trial: Any, ctx: dict[str, Any]) -> Any:
         trial.set_user_attr("agreements", agree)
         values = (float(np.mean(agree)), float(np.mean(steps)))
     else:
-        from posetsearch.planning.planner import make_plan
-        from posetsearch.training.stage2 import train_run
-
         res = run_inference(base, out=trial_dir / "infer", workers=1, quiet=True)
         trial.set_user_attr("levels", [[list(lv) for lv in res.structure.levels]])
         trial.set_user_attr("structure", res.file.model_dump(mode="json"))

@@ -9,6 +9,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import optuna
+from optuna.storages import BaseStorage
+from optuna.trial import TrialState
+from optuna.visualization import matplotlib as vis
+
+from posetsearch.outputs.reporting import save_figure
+from posetsearch.running.runs import atomic_write_csv, atomic_write_json, atomic_write_text
 from posetsearch.spec import Spec
 from posetsearch.tuning.storage import directions
 
@@ -46,12 +53,7 @@ class TuneResult:
         return "\n".join(lines)
 
 
-def write_outputs(spec: Spec, store: Any, url: str, name: str, out_dir: Path) -> TuneResult:
-    import optuna
-    from optuna.trial import TrialState
-
-    from posetsearch.outputs.reporting import save_figure
-    from posetsearch.running.runs import atomic_write_csv, atomic_write_text
+def write_outputs(spec: Spec, store: BaseStorage, url: str, name: str, out_dir: Path) -> TuneResult:
 
     study = optuna.load_study(study_name=name, storage=store)
     trials = [t for t in study.get_trials() if "skipped" not in t.user_attrs]
@@ -88,7 +90,6 @@ def write_outputs(spec: Spec, store: Any, url: str, name: str, out_dir: Path) ->
         if complete and len(value_names) > 1
         else ([study.best_trial] if complete else [])
     )
-    from posetsearch.running.runs import atomic_write_json
 
     for t in best:
         target = best_dir / f"trial_{t.number}.json"
@@ -110,8 +111,6 @@ def write_outputs(spec: Spec, store: Any, url: str, name: str, out_dir: Path) ->
     if complete:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            from optuna.visualization import matplotlib as vis
-
             if len(value_names) > 1:
                 ax = vis.plot_pareto_front(study, target_names=value_names)
                 save_figure(ax.figure, out_dir / "pareto.png")

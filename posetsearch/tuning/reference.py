@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
-from typing import Any
 
+import optuna
+from optuna.storages import BaseStorage
+from optuna.trial import TrialState
+
+from posetsearch.inference.pipeline import run_inference
+from posetsearch.planning.planner import Plan
 from posetsearch.spec import Spec
+from posetsearch.structure import load_structure
 from posetsearch.tuning.space import apply, convert, most_expensive
 from posetsearch.tuning.storage import claim
 
@@ -14,14 +21,11 @@ REFERENCE_ATTR = "reference_levels"
 
 
 def study_reference(
-    spec: Spec, plan: Any, out_dir: Path, store: Any, name: str, quiet: bool = True
+    spec: Spec, plan: Plan, out_dir: Path, store: BaseStorage, name: str, quiet: bool = True
 ) -> list[list[str]]:
     """The reference levels, one per study: the spec's file; else the levels stored in the
     study; else the first process to claim it infers it at the most expensive setting and
     stores it, while the others wait for it and read it."""
-    import optuna
-
-    from posetsearch.structure import load_structure
 
     if spec.search.reference:
         return [list(lv) for lv in load_structure(spec.search.reference, plan.modules).levels]
@@ -30,7 +34,6 @@ def study_reference(
         return study.user_attrs[REFERENCE_ATTR]
     number, my_claim = claim(store, name, "reference")
     helper = optuna.load_study(study_name=f"{name}:reference", storage=store)
-    from optuna.trial import TrialState
 
     waited = 0.0
     while True:
@@ -47,7 +50,6 @@ def study_reference(
             return study.user_attrs[REFERENCE_ATTR]
         if not quiet and waited % 60 == 0:
             holder = earlier[0].user_attrs
-            import sys
 
             sys.stderr.write(
                 f"  waiting for the study's reference, inferred by pid {holder.get('pid')} on "
@@ -66,8 +68,6 @@ def study_reference(
 
 
 def infer_reference(spec: Spec, out_dir: Path) -> list[list[str]]:
-    from posetsearch.inference.pipeline import run_inference
-    from posetsearch.structure import load_structure
 
     ref_dir = out_dir / "reference"
     if (ref_dir / "structure.json").exists():

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from typing import Any
+
+import optuna
 
 from posetsearch.spec import Spec, apply_override, spec_path, validate_spec_data
 
@@ -11,7 +14,7 @@ from posetsearch.spec import Spec, apply_override, spec_path, validate_spec_data
 QUIET_INFERENCE = {"cluster.bootstrap": 0, "cluster.settling": 0}
 
 
-def sample(trial: Any, space: dict[str, Any]) -> dict[str, Any]:
+def sample(trial: optuna.Trial, space: dict[str, Any]) -> dict[str, Any]:
     """Optuna suggestions for the space: lists are categorical, ranges int or float."""
     params = {}
     for name, domain in space.items():
@@ -30,7 +33,6 @@ def sample(trial: Any, space: dict[str, Any]) -> dict[str, Any]:
 
 def convert(params: dict[str, Any]) -> list[str]:
     """Parameters -> ``--set`` overrides (replayable: ``posetsearch infer SPEC --set ...``)."""
-    import json
 
     return [f"{spec_path(name)}={json.dumps(value)}" for name, value in params.items()]
 

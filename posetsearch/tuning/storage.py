@@ -4,10 +4,16 @@
 from __future__ import annotations
 
 import os
+import socket
 import time
 import warnings
 from pathlib import Path
 from typing import Any
+
+import optuna
+from optuna.storages import BaseStorage
+from optuna.trial import TrialState
+from sqlalchemy.engine import make_url
 
 from posetsearch.errors import PosetsearchError
 from posetsearch.spec import SearchSpec, Spec
@@ -61,7 +67,6 @@ def open_storage(search: SearchSpec, out_dir: Path, url: str | None = None):
 def sqlite_file(url: str) -> Path | None:
     """The file of a ``sqlite:`` URL (also in the ``file:PATH?mode=...&uri=true`` form), or
     None for an in-memory database."""
-    from sqlalchemy.engine import make_url
 
     database = make_url(url).database or ""
     if database.startswith("file:"):  # an SQLite URI filename: its query is SQLite's options
@@ -84,13 +89,10 @@ def storage_write_error(exc: BaseException) -> PosetsearchError:
     )
 
 
-def claim(store: Any, study_name: str, what: str) -> tuple[int, int]:
+def claim(store: BaseStorage, study_name: str, what: str) -> tuple[int, int]:
     """A numbered claim in the helper study ``<study>:<what>``: ``(number, trial_id)``. The
     storage numbers trials atomically, so two processes (on any machines) never get the
     same number; the claim records its host and pid."""
-    import socket
-
-    import optuna
 
     optuna.create_study(study_name=f"{study_name}:{what}", storage=store, load_if_exists=True)
     trial_id = store.create_new_trial(store.get_study_id_from_name(f"{study_name}:{what}"))
@@ -99,9 +101,8 @@ def claim(store: Any, study_name: str, what: str) -> tuple[int, int]:
     return store.get_trial_number_from_id(trial_id), trial_id
 
 
-def process_id(store: Any, study_name: str) -> int:
+def process_id(store: BaseStorage, study_name: str) -> int:
     """This process's number in the study (0, 1, ...; unique over every machine)."""
-    from optuna.trial import TrialState
 
     number, trial_id = claim(store, study_name, "processes")
     store.set_trial_state_values(trial_id, TrialState.COMPLETE, [float(number)])
@@ -109,7 +110,6 @@ def process_id(store: Any, study_name: str) -> int:
 
 
 def rdb_storage(url: str, engine: dict[str, Any], heartbeat: int) -> Any:
-    import optuna
 
     with warnings.catch_warnings():  # heartbeats are "experimental" in Optuna 5
         warnings.simplefilter("ignore")
@@ -134,7 +134,6 @@ def sampler_seed(spec: Spec, process: int) -> int:
 
 
 def make_sampler(spec: Spec, process: int):
-    import optuna
 
     seed = sampler_seed(spec, process)
     search = spec.search

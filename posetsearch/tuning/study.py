@@ -4,17 +4,26 @@ from __future__ import annotations
 
 import secrets
 import sys
+import time
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+
+import optuna
+from optuna.storages import BaseStorage
+from optuna.trial import TrialState
 
 from posetsearch.errors import PosetsearchError, SpecError
+from posetsearch.planning.planner import make_plan
+from posetsearch.running.executors import executor_kind
+from posetsearch.running.provenance import write_run_header
+from posetsearch.running.runs import check_folder_kind, prepare_out_dir
 from posetsearch.spec import SearchSpec, Spec, check_search_space
+from posetsearch.tuning.objective import fail_silent_trials
 from posetsearch.tuning.outputs import TuneResult, write_outputs
 from posetsearch.tuning.reference import study_reference
 from posetsearch.tuning.storage import directions, open_storage, storage_write_error
-from posetsearch.tuning.workers import run_workers
+from posetsearch.tuning.workers import retry_pending, run_workers
 
 
 def run_tune(
@@ -29,11 +38,6 @@ def run_tune(
 ) -> TuneResult:
     """Create or resume the study, run ``workers`` workers (local processes or Ray tasks),
     write the outputs."""
-    import optuna
-
-    from posetsearch.planning.planner import make_plan
-    from posetsearch.running.provenance import write_run_header
-    from posetsearch.running.runs import check_folder_kind, prepare_out_dir
 
     spec = _with_search_options(spec, workers, trials, storage, study)
     search = spec.search
@@ -72,8 +76,6 @@ def run_tune(
         for _ in range(workers)
     ]
     if not quiet:
-        from posetsearch.running.executors import executor_kind
-
         kind = executor_kind(spec.executor)
         where = "in local processes" if kind.on_this_machine else kind.where(workers)
         sys.stderr.write(f"posetsearch tune: {workers} worker(s) {where}\n")
@@ -121,7 +123,7 @@ def _with_search_options(
 
 
 def wait_for_other_machines(
-    store: Any,
+    store: BaseStorage,
     name: str,
     search: SearchSpec,
     quiet: bool,
@@ -134,13 +136,6 @@ def wait_for_other_machines(
 
     A machine that dies mid-trial stops heartbeating; ``fail_stale_trials`` fails its trial
     after the storage's grace period, so the wait ends."""
-    import time
-
-    import optuna
-    from optuna.trial import TrialState
-
-    from posetsearch.tuning.objective import fail_silent_trials
-    from posetsearch.tuning.workers import retry_pending
 
     study = optuna.load_study(study_name=name, storage=store)
     said = False
@@ -160,12 +155,8 @@ def wait_for_other_machines(
     return retry_pending(study, search.trials)
 
 
-def print_progress(store: Any, name: str, total: int, shown: str) -> str:
+def print_progress(store: BaseStorage, name: str, total: int, shown: str) -> str:
     """A line on stderr whenever the count of finished or running trials changes."""
-    import sys
-
-    import optuna
-    from optuna.trial import TrialState
 
     s = optuna.load_study(study_name=name, storage=store)
     done = len(s.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED)))
@@ -176,11 +167,9 @@ def print_progress(store: Any, name: str, total: int, shown: str) -> str:
     return line
 
 
-def fail_running(store: Any, name: str, reason: str, driver: str) -> None:
+def fail_running(store: BaseStorage, name: str, reason: str, driver: str) -> None:
     """Ctrl-C: the running trials of this command's workers (``driver`` token) are failed,
     so the storage stays consistent; other machines' trials are left running."""
-    import optuna
-    from optuna.trial import TrialState
 
     s = optuna.load_study(study_name=name, storage=store)
     for t in s.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):

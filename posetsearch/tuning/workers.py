@@ -6,17 +6,22 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import optuna
+from optuna.trial import TrialState
+
 from posetsearch.envs.mujoco_messages import quiet_worker_warnings
 from posetsearch.errors import PosetsearchError
+from posetsearch.running.executors import make_executor
+from posetsearch.running.jobs import Job
+from posetsearch.running.progress import ProgressReporter
 from posetsearch.spec import Spec
 from posetsearch.tuning.objective import NotFiniteObjective, SkippedTrial, objective
 from posetsearch.tuning.storage import make_sampler, open_storage, process_id, sqlite_file
 
 
-def study_worker(payload: dict[str, Any], progress: Any = None) -> None:
+def study_worker(payload: dict[str, Any], progress: ProgressReporter | None = None) -> None:
     """Executor entry point (a local worker process or a Ray task): optimise until the study
     has its trials. ``progress`` is not used: the driver reads the count from the storage."""
-    import optuna
 
     quiet_worker_warnings()
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # reasons go to user_attrs instead
@@ -50,7 +55,7 @@ def study_worker(payload: dict[str, Any], progress: Any = None) -> None:
 
 
 def optimize_until_done(
-    study: Any, func: Callable[[Any], Any], n_trials: int, catch: tuple[type, ...]
+    study: optuna.Study, func: Callable[[Any], Any], n_trials: int, catch: tuple[type, ...]
 ) -> None:
     """Optimise until the study holds ``n_trials`` finished trials (over all its workers)."""
     # Optuna's GridSampler stops the study once every grid point has a finished trial, and
@@ -77,8 +82,6 @@ def run_workers(
     the driver can watch the study and stop them on Ctrl-C) or Ray tasks (each asks for
     train.threads CPUs, 1 by default, and a GPU on CUDA). They share the study through its
     storage; ``poll`` runs in the driver while they work."""
-    from posetsearch.running.executors import make_executor
-    from posetsearch.running.jobs import Job
 
     executor = make_executor(
         spec.executor,
@@ -104,9 +107,8 @@ def _late_result_refused(exc: BaseException | None) -> bool:
     return False
 
 
-def retry_pending(study: Any, n_trials: int) -> bool:
+def retry_pending(study: optuna.Study, n_trials: int) -> bool:
     """True when the study is short of its total and a queued (WAITING) trial remains."""
-    from optuna.trial import TrialState
 
     done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED))
     return len(done) < n_trials and bool(
@@ -115,9 +117,8 @@ def retry_pending(study: Any, n_trials: int) -> bool:
 
 
 def stop_when_done(n_trials: int):
-    from optuna.trial import TrialState
 
-    def callback(study: Any, trial: Any) -> None:
+    def callback(study: optuna.Study, trial: optuna.Trial) -> None:
         done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED))
         if len(done) >= n_trials:
             study.stop()
