@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
@@ -80,15 +81,17 @@ def test_one_level_from_alike_modules_is_never_firm(separation, decided_by):
     subsets = subset_support(runs, chosen, cluster, seed=0)
     settled = settling(runs, chosen, cluster, seed=0, points=4)
     verdict = assess(
-        chosen, 4, conf, subsets, settled, [], list("abc"), rule=clustering.rule, **LONG
+        chosen, 4, conf, subsets, settled, [], list("abc"), clustering=clustering, **LONG
     )
     by_name = {c.name: c for c in verdict.checks}
     assert all(by_name[n].ok for n in ("runs", "bootstrap", "settling", "stop"))
     assert not verdict.firm and "failed: separation" in verdict.verdict
     assert decided_by in by_name["separation"].detail
     # two levels from a knee below knee_min: a weak split, not firm either
-    weak = assess(((0,), (1, 2)), 1, None, [], [], [], list("abc"), clear_knee=False, **LONG)
+    split = dataclasses.replace(clustering, levels=((0,), (1, 2)), n_clusters=2, clear=False)
+    weak = assess(split.levels, 1, None, [], [], [], list("abc"), clustering=split, **LONG)
     assert "separation" in weak.verdict.split("failed:")[1]
+    assert "weak split" in {c.name: c for c in weak.checks}["separation"].detail
 
 
 def _three_runs_three_answers():

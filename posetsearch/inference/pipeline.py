@@ -258,8 +258,7 @@ def _cluster_and_assess(
         names,
         episodes=[u_ME.shape[1] for u_ME in series],
         smooth=cluster.smooth,
-        rule=clustering.rule,
-        clear_knee=clustering.clear,
+        clustering=clustering,
     )
     structure = Structure(
         tuple(tuple(names[i] for i in level) for level in levels), label="inferred"

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from posetsearch.clustering.cluster import Clustering
 from posetsearch.inference.confidence import Confidence, SubsetSupport, _describe
 from posetsearch.planning.planner import episodes_for_series
 
@@ -76,8 +77,7 @@ def assess(
     episodes: Sequence[int],
     smooth: int,
     firm: float = 0.9,
-    rule: str = "",
-    clear_knee: bool = True,
+    clustering: Clustering | None = None,
 ) -> Assessment:
     """Combine the six signals into one verdict; "firm" needs every check to hold:
 
@@ -87,7 +87,7 @@ def assess(
     3. settling: every point of the last quarter of the settling curve agrees fully;
     4. stop: the stop rule, not the step guard, ended every run;
     5. separation: the clustering ordered the modules (more than one level, with a clear
-       knee; ``rule`` and ``clear_knee`` are the clustering's own words and flag);
+       knee: ``clustering``'s own flag, and its rule in its own words);
     6. series: every run has at least twice ``smooth`` episodes (``episodes``: each run's
        count), so its smoothed series' first and last points share none.
     """
@@ -97,7 +97,7 @@ def assess(
         _settling(settled),
         _stop(runs_at_guard, n_runs),
     ]
-    checks.append(_separation(chosen, len(names), rule, clear_knee))
+    checks.append(_separation(chosen, len(names), clustering))
     checks.append(_series(episodes, smooth))
     runs_for_90 = next((s.size for s in subsets if s.exact >= firm), None)
     is_firm = all(c.ok for c in checks)
@@ -158,19 +158,20 @@ def _stop(runs_at_guard: Sequence[int], n_runs: int) -> Check:
     )
 
 
-def _separation(chosen, m: int, rule: str, clear_knee: bool) -> Check:
+def _separation(chosen: Sequence[Sequence[int]], m: int, clustering: Clustering | None) -> Check:
+    """Read from the clustering's fields; its rule is quoted as it stands, never parsed."""
+    rule = clustering.rule if clustering is not None else ""
     how = f" ({rule})" if rule else ""
     if m < 2:
         return Check("separation", True, "one module: nothing to order")
     if len(chosen) < 2:
-        why = rule.removesuffix(": one level").removesuffix("; one level")
         return Check(
             "separation",
             False,
-            f"one level{f' ({why})' if why else ''}: nothing separated the modules, so the "
-            "flat structure is the fallback, not a finding",
+            f"{rule or 'one level'}; nothing separated the modules, so the flat structure is "
+            "the fallback, not a finding",
         )
-    if not clear_knee:
+    if clustering is not None and not clustering.clear:
         return Check("separation", False, f"{len(chosen)} levels from a weak split{how}")
     return Check("separation", True, f"{len(chosen)} levels{how}")
 
