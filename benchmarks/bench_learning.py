@@ -61,7 +61,7 @@ def _posetsearch_run(
     from posetsearch.planning.trainer_plan import plan_trainer
     from posetsearch.spec import load_spec
 
-    spec = load_spec(spec_name, overrides)
+    spec = load_spec(spec_name, overrides=overrides)
     plan = make_plan(spec, command="train")
     structure = resolve_structure("parallel", plan)
     trainer = Trainer(plan_trainer(spec, plan.modules, structure, seed, threads=1))
@@ -107,7 +107,7 @@ def _tianshou_run(
             act[explore] = np.random.randint(self.model.action_per_branch, size=act.shape)[explore]
             return act
 
-    spec = load_spec(spec_name, overrides)
+    spec = load_spec(spec_name, overrides=overrides)
     agent, net_spec = spec.agent, spec.network
     torch.set_num_threads(1)
     torch.manual_seed(seed)
@@ -362,7 +362,7 @@ def main() -> None:
     (out / "seeds").mkdir(parents=True, exist_ok=True)
     from posetsearch.spec import load_spec
 
-    spec = load_spec(args.spec, args.overrides)
+    spec = load_spec(args.spec, overrides=args.overrides)
     if args.steps <= spec.agent.learning_starts:
         parser.error(
             f"--steps must exceed the warm-up (agent.learning_starts = "

@@ -62,7 +62,7 @@ def main() -> None:
     from posetsearch.planning.planner import make_plan
     from posetsearch.spec import load_spec
 
-    spec = load_spec("hopper", ["agent.learning_starts=1000"])
+    spec = load_spec("hopper", overrides=["agent.learning_starts=1000"])
     modules = make_plan(spec).modules
     off, on = [], []
     with tempfile.TemporaryDirectory() as tmp:

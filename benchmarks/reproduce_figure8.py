@@ -200,7 +200,7 @@ def run(args: argparse.Namespace, command: str) -> None:
     import posetsearch
     from posetsearch.training.compare_structures import check_compare_args
 
-    specs = [posetsearch.load_spec(name, args.overrides) for name in args.spec]
+    specs = [posetsearch.load_spec(name, overrides=args.overrides) for name in args.spec]
     chosen = [args.structures or structures_for(spec) for spec in specs]
     for spec, labels in zip(specs, chosen, strict=True):
         check_compare_args(spec, labels, args.seeds, args.steps)
@@ -568,7 +568,7 @@ def load_spec_name(name: str, overrides: list[str]) -> str:
     """The ``name`` of a shipped spec or spec file: the study's folder names."""
     import posetsearch
 
-    return posetsearch.load_spec(name, overrides).name
+    return posetsearch.load_spec(name, overrides=overrides).name
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -189,7 +189,7 @@ def run_one(
     from posetsearch.spec import load_spec
 
     done = out / "structure.json"
-    spec = load_spec(spec_path, [f"probe.estimator={estimator}", f"seed={seed}", *sets])
+    spec = load_spec(spec_path, overrides=[f"probe.estimator={estimator}", f"seed={seed}", *sets])
     # a spec that asks for more runs than were clustered: infer --resume keeps those and
     # adds the rest (run i's seed depends only on the spec's seed and i)
     grow = not table_only and done.exists() and recorded_runs(out) < spec.probe.runs
@@ -421,7 +421,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         spec_path = ROOT / "specs" / SPECS[env]
         references = load_spec(spec_path).reference_structures
         try:
-            runs = load_spec(spec_path, list(args.sets)).probe.runs
+            runs = load_spec(spec_path, overrides=list(args.sets)).probe.runs
         except PosetsearchError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2

@@ -56,7 +56,7 @@ def as_spec(spec: SpecLike, overrides: Sequence[str] = ()) -> Spec:
         return validate_spec_data(raw, source=spec._source)
     from posetsearch.spec import load_spec
 
-    return load_spec(spec, list(overrides))
+    return load_spec(spec, overrides=list(overrides))
 
 
 def load_structure(path: str | Path, *, env: Any = None) -> Structure:

@@ -102,7 +102,7 @@ def load_spec_for_command(
         overrides.append(f"seed={seed}")
     if device is not None:
         overrides.append(f"device={device}")
-    return load_spec(spec, overrides)
+    return load_spec(spec, overrides=overrides)
 
 
 # compare's and tune's own options

@@ -39,6 +39,8 @@ NAMED_BY_POSITION = {
     "evaluate": ["run_dir"],
     "export": ["run_dir", "out"],
     "load_structure": ["path"],
+    "load_spec": ["path"],
+    "make_plan": ["spec"],
 }
 
 

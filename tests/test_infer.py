@@ -27,7 +27,7 @@ def test_toy_inference_recovers_the_known_top_level(tmp_path, engine):
     quick = ["cluster.settling=0", "cluster.bootstrap=0"]
     for seed in range(5):
         overrides = [f"seed={seed}", f"agent.engine={engine}", *quick]
-        spec = load_spec(write_spec(tmp_path, TOY_SPEC), overrides)
+        spec = load_spec(write_spec(tmp_path, TOY_SPEC), overrides=overrides)
         result = infer(spec, out=tmp_path / f"toy{seed}", workers=1, quiet=True)
         assert result.runs[0].engine == ("autograd" if engine == "autograd" else "manual")
         tops.append(result.structure.levels[0])
@@ -201,7 +201,8 @@ def test_resume_of_a_finished_inference_clusters_it_again_with_new_options(tmp_p
     first = infer(spec, out=out, workers=1, quiet=True)
     series = (out / "traces/run_0/series.csv").read_text()
     again = load_spec(
-        write_spec(tmp_path, TOY_SPEC), ["cluster.align=truncate", "cluster.elbow=explained"]
+        write_spec(tmp_path, TOY_SPEC),
+        overrides=["cluster.align=truncate", "cluster.elbow=explained"],
     )
     second = infer(again, out=out, workers=1, quiet=True, resume=True)
     data = json.loads((out / "structure.json").read_text())
@@ -209,7 +210,7 @@ def test_resume_of_a_finished_inference_clusters_it_again_with_new_options(tmp_p
     assert (out / "traces/run_0/series.csv").read_text() == series  # stage 1 not repeated
     assert [r.steps for r in second.runs] == [r.steps for r in first.runs]
     # a change stage 1 depends on is still refused
-    other = load_spec(write_spec(tmp_path, TOY_SPEC), ["agent.lr=0.01"])
+    other = load_spec(write_spec(tmp_path, TOY_SPEC), overrides=["agent.lr=0.01"])
     with pytest.raises(Exception, match="agent"):
         infer(other, out=out, workers=1, quiet=True, resume=True)
 
@@ -309,7 +310,12 @@ def test_validate_notes_a_warm_up_that_may_not_fit_the_step_guard(tmp_path, caps
 def test_a_fixed_episode_count_ends_every_run_there(tmp_path):
     spec = load_spec(
         write_spec(tmp_path, TOY_SPEC),
-        ["probe.stop=episodes", "probe.episodes=30", "cluster.bootstrap=0", "cluster.settling=0"],
+        overrides=[
+            "probe.stop=episodes",
+            "probe.episodes=30",
+            "cluster.bootstrap=0",
+            "cluster.settling=0",
+        ],
     )
     result = infer(spec, out=tmp_path / "e", workers=1, quiet=True)
     assert [r.episodes for r in result.runs] == [30, 30]

@@ -46,7 +46,7 @@ def random_return(episodes: int = 30, seed: int = 0) -> float:
     "structure, engine", [("parallel", "auto"), ("sequential", "auto"), ("parallel", "autograd")]
 )
 def test_branching_ddqn_beats_random_on_hopper(tmp_path, structure, engine):
-    spec = load_spec(write_spec(tmp_path, LEARN), [f"agent.engine={engine}"])
+    spec = load_spec(write_spec(tmp_path, LEARN), overrides=[f"agent.engine={engine}"])
     result = train(spec, structure, out=tmp_path / "out", quiet=True)
     assert result.summary.engine == ("autograd" if engine == "autograd" else "manual")
     baseline = random_return()

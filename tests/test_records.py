@@ -25,7 +25,7 @@ def test_a_recorded_inference_reclusters_from_its_record_alone(tmp_path):
 
     assert restore_inference(records, fresh) == copied
     restored_at = (fresh / "traces/run_0/series.csv").stat().st_mtime_ns
-    again = load_spec(write_spec(tmp_path, TOY_SPEC), ["cluster.elbow=explained"])
+    again = load_spec(write_spec(tmp_path, TOY_SPEC), overrides=["cluster.elbow=explained"])
     second = infer(again, out=fresh, workers=1, quiet=True, resume=True)
     data = json.loads((fresh / "structure.json").read_text())
     assert data["clustering"]["elbow"] == "explained"  # clustered again, with the new option
@@ -40,7 +40,7 @@ def test_clustering_again_replaces_the_assessment_but_never_the_measurements(tmp
     infer(spec, out=folder, workers=1, quiet=True)
     record_inference(folder, records)
     series = (records / "traces/run_0/series.csv").read_bytes()
-    again = load_spec(write_spec(tmp_path, TOY_SPEC), ["cluster.elbow=explained"])
+    again = load_spec(write_spec(tmp_path, TOY_SPEC), overrides=["cluster.elbow=explained"])
     infer(again, out=folder, workers=1, quiet=True, resume=True)
     record_inference(folder, records)  # not reassessed: the first assessment stays
     assert json.loads((records / "structure.json").read_text())["clustering"]["elbow"] != (

@@ -94,7 +94,7 @@ def test_set_overrides_parse_yaml_values_and_create_sections(tmp_path):
     path = write_spec(tmp_path, "env: {id: Hopper-v5}\n")
     spec = load_spec(
         path,
-        [
+        overrides=[
             "network.trunk=[64, 64]",
             "actions.bins={thigh_joint: 9}",
             "agent.epsilon.decay_steps=1e4",
@@ -111,17 +111,17 @@ def test_set_overrides_parse_yaml_values_and_create_sections(tmp_path):
 
 def test_a_mapping_set_on_a_section_merges_into_it(tmp_path):
     path = write_spec(tmp_path, "env: {id: Hopper-v5}\nprobe: {runs: 5, k: 1.2}\n")
-    spec = load_spec(path, ["probe={k: 2}"])
+    spec = load_spec(path, overrides=["probe={k: 2}"])
     assert spec.probe.k == 2.0 and spec.probe.runs == 5  # runs kept, not reset to 3
     # a free-form mapping is replaced whole
     path = write_spec(tmp_path, "env: {id: Hopper-v5, kwargs: {a: 1}}\n", "b.yaml")
-    assert load_spec(path, ["env.kwargs={b: 2}"]).env.kwargs == {"b": 2}
+    assert load_spec(path, overrides=["env.kwargs={b: 2}"]).env.kwargs == {"b": 2}
 
 
 def test_set_value_is_validated_like_the_file(tmp_path):
     path = write_spec(tmp_path, "env: {id: Hopper-v5}\n")
     with pytest.raises(SpecError, match="probe.runs"):
-        load_spec(path, ["probe.runs=0"])
+        load_spec(path, overrides=["probe.runs=0"])
 
 
 def test_error_names_file_line_and_field(tmp_path):
@@ -178,7 +178,7 @@ def test_any_override_is_a_valid_spec_or_a_clean_error(tmp_path_factory, section
     path = tmp_path_factory.mktemp("h") / "s.yaml"
     path.write_text("env: {id: Hopper-v5}\n")
     try:
-        spec = load_spec(path, [f"{section}.{key}={json.dumps(value)}"])
+        spec = load_spec(path, overrides=[f"{section}.{key}={json.dumps(value)}"])
     except SpecError as exc:
         assert str(exc)
     else:
@@ -195,6 +195,6 @@ def test_the_spec_reference_page_is_generated_from_the_models():
 
 @pytest.mark.parametrize("name", ["hopper", "walker", "halfcheetah", "humanoid", "quickstart"])
 def test_paper_specs_take_either_estimator(name):
-    spec = load_spec(SPECS / f"{name}.yaml", ["probe.estimator=sigma"])
+    spec = load_spec(SPECS / f"{name}.yaml", overrides=["probe.estimator=sigma"])
     assert spec.probe_agent().algorithm == "noisy-ddqn"
     assert load_spec(SPECS / f"{name}.yaml").probe_agent().algorithm == "ddqn"

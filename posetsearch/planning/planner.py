@@ -219,7 +219,7 @@ def default_out_dir(spec: Spec, command: str) -> Path:
     return Path("runs") / str(spec.name) / command
 
 
-def make_plan(spec: Spec, out_dir: Path | None = None, command: str = "infer") -> Plan:
+def make_plan(spec: Spec, *, out_dir: Path | None = None, command: str = "infer") -> Plan:
     """Resolve ``spec`` against its environment; raise a :class:`PosetsearchError` if unusable.
 
     Errors found here name a spec field; they are re-raised with the file and line of it.

@@ -143,7 +143,7 @@ def clustered_spec(folder: Path, sets: Sequence[str] = ()) -> Any:
 
     structure = Path(folder) / "structure.json"
     if not structure.exists():
-        return load_spec(Path(folder) / "spec.resolved.yaml", list(sets))
+        return load_spec(Path(folder) / "spec.resolved.yaml", overrides=list(sets))
     raw = json.loads(structure.read_text(encoding="utf-8"))["provenance"]["resolved_spec"]
     for override in sets:
         apply_override(raw, override)

@@ -296,7 +296,7 @@ def resolve_spec_path(path: str | Path) -> Path:
     return path
 
 
-def load_spec(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Spec:
+def load_spec(path: str | Path, *, overrides: list[str] | tuple[str, ...] = ()) -> Spec:
     """Read, override and validate a spec file (or a shipped spec by its bare name, e.g.
     ``hopper``); every problem raises a :class:`SpecError`."""
     path = resolve_spec_path(path)
