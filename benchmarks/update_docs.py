@@ -12,6 +12,8 @@ typed by hand.
   ``docs/images/``);
 - ``<!-- table5:start/end -->``: ``reproduce_table5.py``'s ``table5.md`` (written into
   ``results/table5/`` by the study; the README and the reproduction page both get it);
+  ``<!-- table5-counts:start/end -->``: the reproduction page's opening counts, per robot,
+  of the recorded seeds that give the paper's answer (from ``table5.csv``);
 - ``<!-- figure8-1m:start/end -->``: the 1M-step study's ``results/figure8-1m/figure8.md``,
   as the Figure 8 blocks;
 - ``<!-- stop-rules:start/end -->``, ``<!-- tables-3-4:start/end -->``:
@@ -152,6 +154,44 @@ def table5_claims() -> str:
     )
 
 
+def table5_counts() -> str:
+    """The reproduction page's opening table: per robot, the paper's Table 5 answer (the
+    shipped spec's ``paper_q`` and ``paper_sigma``) and how many recorded seeds give it, and
+    its top level, counted from ``table5/table5.csv``."""
+    import csv
+
+    import posetsearch
+
+    path = RESULTS / "table5" / "table5.csv"
+    if not path.exists():
+        return "Not measured yet."
+    with path.open(encoding="utf-8", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    specs = {"Hopper-v5": "hopper", "Walker2d-v5": "walker", "HalfCheetah-v5": "halfcheetah",
+             "Humanoid-v5": "humanoid"}  # fmt: skip
+    head = (
+        "| env | the paper's u_q answer | u_q seeds giving it | u_q seeds with its top "
+        "level on top | u_sigma seeds giving the paper's u_sigma answer | u_sigma seeds "
+        "with its top level on top |"
+    )
+    lines = [head, "|---|---|---:|---:|---:|---:|"]
+    for env, name in specs.items():
+        refs = posetsearch.load_spec(name).reference_structures
+        levels = refs["paper_q"]
+        words = ["{" + ", ".join(level) + "}" for level in levels]
+        if len(levels) > 1 and len(levels[-1]) > 4:  # Humanoid's arms and trunk: no wide table
+            words[-1] = "the rest"
+        answer = " > ".join(words)
+        cells = []
+        for u in ("q", "sigma"):
+            mine = [r for r in rows if r["env"] == env and r["estimator"] == u]
+            for column in ("paper_exact", "paper_top"):
+                n = sum(r[column] == "True" for r in mine)
+                cells.append(f"{n} of {len(mine)}" if mine else "-")
+        lines.append(f"| {env} | {answer} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def stop_rules_block() -> str:
     """Each robot's replay of stop rules (``results/replay/stop_rules_<env>.md``), under a
     heading of its own."""
@@ -239,6 +279,7 @@ def rendered() -> dict[Path, str]:
             {
                 "learning": learning,
                 "figure8": page_f8,
+                "table5-counts": table5_counts(),
                 "table5": _without_title(table5),
                 "table5-first": recorded("table5/table5-2026-12-15.md"),
                 "figure8-1m": page_1m,
