@@ -35,7 +35,7 @@ class NetworkSpec(Section):
     noisy_trunk: bool = Field(
         default=False,
         description="noisy-ddqn only: noisy trunk layers too. false: only the action modules' "
-        "layers are noisy (the authors' code); true: every layer (earlier builds).",
+        "layers are noisy (the authors' code); true: every layer, the trunk's too.",
     )
     noisy_bias: bool = Field(
         default=False,

@@ -44,7 +44,7 @@ class ProbeSpec(Section):
         default="layers",
         description="u_sigma: layers = the std of each of the module's noisy layers' weight "
         "sigmas, averaged weighted by each layer's weight count (the authors' code); union = "
-        "the std over the union of all its sigmas (earlier builds), which the gap "
+        "the std over the union of all its sigmas, weights and noisy biases, which the gap "
         "between the layers' sigma0/sqrt(fan_in) dominates.",
     )
     sigma_orientation: Literal["highest-on-top", "lowest-on-top"] = Field(
