@@ -5,8 +5,6 @@ The CLI only parses arguments and prints ``result.render()``.
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -17,12 +15,12 @@ from posetsearch.planning.planner import Plan, make_plan
 from posetsearch.spec import Spec
 from posetsearch.structure import Structure, read_structure_file
 from posetsearch.structure import load_structure as load_structure_file
-from posetsearch.training.train_result import TrainResult
 
 if TYPE_CHECKING:
     from posetsearch.inference.pipeline import InferResult
     from posetsearch.training.comparison import CompareResult
     from posetsearch.training.evaluation import EvaluateResult
+    from posetsearch.training.train_command import TrainResult
     from posetsearch.tuning import TuneResult
 
 
@@ -148,18 +146,6 @@ def show(path: str | Path, *, fmt: str = "text") -> str:
     return render_structure(Path(path), fmt)
 
 
-@contextlib.contextmanager
-def _progress(quiet: bool):
-    if quiet:
-        yield None
-        return
-    from posetsearch.running.progress import make_progress
-
-    progress = make_progress()
-    with progress:
-        yield progress
-
-
 def train(
     spec: SpecLike,
     structure: str = "parallel",
@@ -181,62 +167,18 @@ def train(
     exploration schedule (:mod:`posetsearch.training.warm_start`).
     """
     check_count(steps, "--steps")
-    spec = as_spec(spec, overrides)
-    out = Path(out) if out is not None else None
-    from posetsearch.running.checkpoints import has_checkpoint
-    from posetsearch.running.resume_check import check_resumable
-    from posetsearch.running.runs import run_folder
-    from posetsearch.training.stage2 import RESUME_FILE
+    from posetsearch.training.train_command import run_training
 
-    if resume and out is None:
-        raise PosetsearchError("--resume needs the --out folder of the run", "--resume")
-    plan = make_plan(spec, out_dir=out, command="train")
-    from posetsearch.planning.choices import resolve_structure
-
-    chosen = resolve_structure(structure, plan)
-    start = None
-    if from_stage1 is not None:
-        from posetsearch.training.warm_start import read_stage1_start
-
-        start = read_stage1_start(Path(from_stage1), plan.modules, spec.agent.algorithm)
-    folder = out if out is not None else plan.out_dir.parent / f"train-{_slug(chosen.label)}"
-    with run_folder(folder, fresh=out is None, kind="training run") as out_dir:
-        started = (out_dir / "summary.json").exists() or has_checkpoint(out_dir / RESUME_FILE)
-        check_resumable(spec, out_dir, resume, started=started, what="training run")
-        plan = dataclasses.replace(plan, out_dir=out_dir)
-        return _train_locked(spec, plan, chosen, out_dir, steps, quiet, argv, resume, start)
-
-
-def _train_locked(
-    spec: Spec,
-    plan: Plan,
-    chosen: Structure,
-    out_dir: Path,
-    steps: int | None,
-    quiet: bool,
-    argv: Sequence[str] | None,
-    resume: bool = False,
-    start: Any = None,
-) -> TrainResult:
-    from posetsearch.running.progress import TaskProgress
-    from posetsearch.running.provenance import write_run_header
-    from posetsearch.training.stage2 import train_run
-
-    n_steps = steps if steps is not None else spec.train.steps
-    if n_steps < 1:
-        raise PosetsearchError("must be at least 1", where="--steps")
-    if not resume:
-        write_run_header(out_dir, spec, argv, kind="training run", structure=chosen.describe())
-    with _progress(quiet) as progress:
-        bar = TaskProgress(progress, f"train {chosen.label}", n_steps) if progress else None
-        summary = train_run(
-            spec, plan.modules, chosen, spec.seed, n_steps, out_dir, bar, resume=resume, start=start
-        )
-    return TrainResult(out_dir, chosen, summary)
-
-
-def _slug(text: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_" else "-" for c in text).strip("-") or "custom"
+    return run_training(
+        as_spec(spec, overrides),
+        structure,
+        out=Path(out) if out is not None else None,
+        steps=steps,
+        quiet=quiet,
+        argv=argv,
+        resume=resume,
+        from_stage1=Path(from_stage1) if from_stage1 is not None else None,
+    )
 
 
 def infer(
