@@ -471,7 +471,12 @@ def total_steps_lines(folder: Path, summaries: dict, seeds: list[int], budget: i
     for label in searched:
         mine = returns_at([summaries[(label, s)] for s in seeds], own)
         ok = np.isfinite(mine) & np.isfinite(parallel_at)
-        if ok.sum() < 2:
+        if ok.sum() < 2:  # one seed: the returns, and no interval or p
+            if ok.any():
+                lines.append(
+                    f"| {label} | {own:,} | {np.mean(mine[ok]):.1f} | "
+                    f"{np.mean(parallel_at[ok]):.1f} | needs 2 seeds | |"
+                )
             continue
         d = difference(mine[ok], parallel_at[ok], paired=True)
         lines.append(

@@ -11,9 +11,9 @@ typed by hand.
   its per-structure tables, the reproduction page all of it and the figure, copied to
   ``docs/images/``);
 - ``<!-- table5:start/end -->``: ``reproduce_table5.py``'s ``table5.md`` (written into
-  ``results/table5/`` by the study; the README and the reproduction page both get it);
-  ``<!-- table5-counts:start/end -->``: the reproduction page's opening counts, per robot,
-  of the recorded seeds that give the paper's answer (from ``table5.csv``);
+  ``results/table5/`` by the study; the reproduction page gets it);
+  ``<!-- table5-counts:start/end -->``: the README's and the reproduction page's counts, per
+  robot, of the recorded seeds that give the paper's answer (from ``table5.csv``);
 - ``<!-- figure8-1m:start/end -->``: the 1M-step study's ``results/figure8-1m/figure8.md``,
   as the Figure 8 blocks;
 - ``<!-- stop-rules:start/end -->``, ``<!-- tables-3-4:start/end -->``:
@@ -92,7 +92,8 @@ def figure8_blocks(folder: str = "figure8") -> tuple[str, str]:
                 tables[-1].append(ln)
         order = [ln for ln in lines if ln.startswith("Paper's order")]
         paired = []
-        for row in tables[1] if len(tables) > 1 else []:
+        differences = [t for t in tables if t and "| best eval | p |" in t[0]]  # 2+ seeds
+        for row in differences[0] if differences else []:
             if row.startswith("| inferred |"):
                 best, p_best, final, p_final = (c.strip() for c in row.split("|")[3:7])
                 paired.append(
@@ -270,7 +271,7 @@ def rendered() -> dict[Path, str]:
                 "learning": learning,
                 "figure8": readme_f8,
                 "figure8-1m": readme_1m,
-                "table5": _without_title(table5),
+                "table5-counts": table5_counts(),
                 "table5-claims": table5_claims(),
             },
         ),
