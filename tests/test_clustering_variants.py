@@ -14,6 +14,7 @@ def variants():
     return load_benchmark("clustering_variants")
 
 
+@pytest.mark.slow  # runs a stage 1 and re-clusters it
 def test_the_recorded_clustering_is_what_infer_wrote_and_a_variant_is_applied(
     variants, tmp_path, capsys, tiny_hopper
 ):

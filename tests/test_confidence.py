@@ -48,6 +48,7 @@ def test_agreement_identical_reversed_merged():
         agreement(a, [["x"], ["y"]])
 
 
+@pytest.mark.slow  # re-clusters or replays real runs
 def test_clear_order_is_firm():
     runs = runs_with([-3.0, -1.0, -1.05], n=4, noise=0.02, seed=0)
     chosen = infer_levels(runs, CLUSTER, seed=0)
@@ -63,6 +64,7 @@ def test_clear_order_is_firm():
     assert verdict.firm and verdict.verdict.startswith("firm") and verdict.runs_for_90 == 1
 
 
+@pytest.mark.slow  # clusters bootstrap resamples of runs
 @pytest.mark.parametrize(
     ("separation", "decided_by"), [("spread", "min_spread"), ("replicates", "runs disagree")]
 )
@@ -165,6 +167,7 @@ def test_nearly_equal_modules_are_reported_ambiguous():
     assert 0.0 < conf.above_MM[0, 1] < 1.0
 
 
+@pytest.mark.slow  # re-clusters or replays real runs
 def test_bootstrap_is_deterministic_for_a_seed():
     runs = runs_with([-1.0, -1.1, -2.0], n=5, noise=0.1, seed=1)
     chosen = infer_levels(runs, CLUSTER, seed=0)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 
+import pytest
 import torch
 from conftest import run_cli, write_spec
 
@@ -55,6 +56,7 @@ cluster: {smooth: 3, length: 20, bootstrap: 0, settling: 0}
 """
 
 
+@pytest.mark.slow  # runs a stage 1
 def test_a_sigma_inference_records_dead_units_beside_the_series(tmp_path, capsys):
     spec = write_spec(tmp_path, SIGMA_RUN)
     out = tmp_path / "inf"
@@ -82,6 +84,7 @@ def test_a_sigma_inference_records_dead_units_beside_the_series(tmp_path, capsys
     assert set(stage1["dead_units"]) == set(names) and set(stage1["sigma_at_init"]) == set(names)
 
 
+@pytest.mark.slow  # runs a stage 1
 def test_a_q_inference_records_dead_units_only(tmp_path, capsys):
     spec = write_spec(tmp_path, SIGMA_RUN.replace("estimator: sigma", "estimator: q"))
     out = tmp_path / "inf"

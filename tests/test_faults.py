@@ -326,6 +326,7 @@ def test_a_ray_address_that_does_not_answer_fails_fast(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow  # imports Ray in a subprocess
 def test_a_probe_time_that_is_no_number_of_seconds_is_refused_and_named(tmp_path):
     pytest.importorskip("ray")
     spec = write_spec(tmp_path, "env: {id: Hopper-v5}\n")

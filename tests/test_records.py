@@ -13,6 +13,7 @@ from posetsearch.running.records import record_inference, restore_inference
 from posetsearch.spec import load_spec
 
 
+@pytest.mark.slow  # re-clusters or replays real runs
 def test_a_recorded_inference_reclusters_from_its_record_alone(tmp_path):
     spec = load_spec(write_spec(tmp_path, TOY_SPEC))
     first_dir, records, fresh = tmp_path / "first", tmp_path / "records", tmp_path / "fresh"
@@ -34,6 +35,7 @@ def test_a_recorded_inference_reclusters_from_its_record_alone(tmp_path):
     assert second.structure.levels == first.structure.levels
 
 
+@pytest.mark.slow  # re-clusters or replays real runs
 def test_clustering_again_replaces_the_assessment_but_never_the_measurements(tmp_path):
     spec = load_spec(write_spec(tmp_path, TOY_SPEC))
     folder, records = tmp_path / "inf", tmp_path / "records"
@@ -54,6 +56,7 @@ def test_clustering_again_replaces_the_assessment_but_never_the_measurements(tmp
     assert (records / "traces/run_0/series.csv").read_bytes() == series
 
 
+@pytest.mark.slow  # re-clusters or replays real runs
 def test_an_unfinished_inference_records_its_finished_runs_and_resumes_from_them(tmp_path):
     """Records are written once, so a run still going must not leave half its series there;
     carried to a new machine, the partial record resumes: the finished runs are read back

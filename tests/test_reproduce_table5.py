@@ -41,6 +41,7 @@ def _rows(path):
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.slow  # re-clusters or replays real runs
 def test_the_study_records_resumes_from_its_records_and_tables_every_record(
     table5, tmp_path, capsys
 ):
@@ -104,6 +105,7 @@ def test_the_plan_runs_five_seeds_a_row_and_fewer_on_humanoid(table5, tmp_path, 
     assert "0 of 34 planned inferences recorded" in out
 
 
+@pytest.mark.slow  # re-clusters or replays real runs
 def test_ctrl_c_records_the_finished_runs_and_the_same_command_resumes_from_them(
     table5, tmp_path, capsys
 ):

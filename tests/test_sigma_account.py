@@ -28,6 +28,7 @@ def _episodes(folder):
             yield list(csv.DictReader(fh))
 
 
+@pytest.mark.slow  # re-clusters or replays real runs
 def test_the_account_reads_each_modules_end_level_from_the_runs(
     sigma_account, tmp_path, capsys, tiny_hopper
 ):

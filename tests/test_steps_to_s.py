@@ -18,6 +18,7 @@ cluster: {smooth: 3, length: 20}
 """
 
 
+@pytest.mark.slow  # re-clusters or replays real runs
 def test_replaying_a_runs_series_gives_where_the_stop_rule_ended_it(tmp_path, capsys):
     steps_to_s = load_benchmark("steps_to_s")
     out = tmp_path / "inf"
