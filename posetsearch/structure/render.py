@@ -6,7 +6,7 @@ import io
 import json
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import networkx as nx
 
@@ -14,12 +14,9 @@ from posetsearch.errors import PosetsearchError
 from posetsearch.optional import optional_import
 from posetsearch.structure import read_structure_file
 
-if TYPE_CHECKING:  # networkx is imported when a file is shown, not with the CLI
-    import networkx as nx
-
 #: ``show --format`` NAME -> a function of (path, graph, file model) to the output text;
 #: a new format is one function and one entry here (the CLI's help and the check read it)
-Formatter = Callable[[Path, "nx.DiGraph", Any], str]
+Formatter = Callable[[Path, nx.DiGraph, Any], str]
 FORMATTERS: dict[str, Formatter] = {}
 
 
