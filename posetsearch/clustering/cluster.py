@@ -21,13 +21,16 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from tslearn.clustering import TimeSeriesKMeans
 
 from posetsearch.clustering.numba_cache import enable_tslearn_cache
 from posetsearch.clustering.separation import Separation, can_decide, separate
 from posetsearch.clustering.series import line_up, window_problem
 from posetsearch.errors import PosetsearchError
 from posetsearch.spec import ClusterSpec
+
+with warnings.catch_warnings():  # tslearn warns on import of optional packages it lacks (h5py)
+    warnings.simplefilter("ignore")
+    from tslearn.clustering import TimeSeriesKMeans
 
 
 def relative(u_ML: np.ndarray) -> np.ndarray:
