@@ -284,6 +284,7 @@ def _study(folder: Path):
         summaries[(label, seed)] = checked_run(TrainSummary.read(path), label, seed, path)
         paths[(label, seed)] = path
     _check_one_structure_a_label(summaries, folder, paths)
+    _check_one_fingerprint(summaries, paths)
     labels = [
         lab
         for lab in (*PAPER_ORDER[:1], "parallel", *PAPER_ORDER[1:], "sequential")
@@ -343,6 +344,41 @@ def _check_one_structure_a_label(summaries: dict, folder: Path, paths: dict) -> 
                 f"trained {summary.structure.description}, not the {label!r} structure of "
                 "the study's other records",
                 where=str(paths[(label, seed)]),
+            )
+
+
+def _check_one_fingerprint(summaries: dict, paths: dict) -> None:
+    """Every run of a study trained under the same settings and step budget (a table that
+    averages runs of 500 and 900 steps, or of two learning rates, measures nothing); the
+    first run in label and seed order is the reference, a differing run is named with the
+    fields that differ."""
+    from posetsearch.errors import RunFolderError
+    from posetsearch.running.fingerprint import differing, training_fingerprint
+    from posetsearch.spec import Spec
+
+    reference = None
+    for key, summary in sorted(summaries.items()):
+        try:  # through today's model, so a field added since a record was made has its default
+            spec = Spec.model_validate(summary.spec).model_dump(mode="json")
+        except Exception as exc:
+            raise RunFolderError(
+                f"its spec no longer validates ({type(exc).__name__}): not a record of this "
+                "posetsearch",
+                where=str(paths[key]),
+            ) from None
+        mine = training_fingerprint(spec, summary.steps)
+        if reference is None:
+            reference = (key, mine)
+            continue
+        (label, seed), theirs = reference
+        names = differing(theirs, mine)
+        if names:
+            shown = "; ".join(f"{n} {mine.get(n)!r} (there {theirs.get(n)!r})" for n in names[:4])
+            raise RunFolderError(
+                f"was trained otherwise than {label} seed {seed} of this study: {shown}; a "
+                "study tables only runs made alike (train the odd one again, or keep it in "
+                "another --out)",
+                where=str(paths[key]),
             )
 
 

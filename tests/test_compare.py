@@ -99,7 +99,9 @@ def test_figure8_renders_its_tables_and_figure_from_a_compare_folder(compared, t
     assert not (tmp_path / "f8").exists()
 
 
-@pytest.mark.parametrize("tamper", ["parallel-under-sequential", "nan-evaluation"])
+@pytest.mark.parametrize(
+    "tamper", ["parallel-under-sequential", "nan-evaluation", "another-budget", "another-lr"]
+)
 def test_figure8_refuses_a_record_that_is_not_what_its_folder_says(
     tamper, compared, tmp_path, capsys
 ):
@@ -114,6 +116,16 @@ def test_figure8_refuses_a_record_that_is_not_what_its_folder_says(
     if tamper == "parallel-under-sequential":
         shutil.copyfile(runs / "parallel" / seed / "summary.json", target)
         words = ["structure 'parallel'", "its folder says 'sequential'"]
+    elif tamper == "another-budget":  # a run of another --steps beside the study's
+        data = json.loads(target.read_text())
+        data["steps"] += 400
+        target.write_text(json.dumps(data))
+        words = ["trained otherwise than parallel seed", f"steps {data['steps']}"]
+    elif tamper == "another-lr":
+        data = json.loads(target.read_text())
+        data["spec"]["agent"]["lr"] = 0.5
+        target.write_text(json.dumps(data))
+        words = ["trained otherwise than parallel seed", "agent.lr 0.5"]
     else:
         data = json.loads(target.read_text())
         data["evaluations"][0]["return"] = float("nan")

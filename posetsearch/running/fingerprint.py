@@ -16,6 +16,11 @@ from posetsearch.errors import PosetsearchError
 
 # the spec sections that decide an inference (its seed too; not its training budget)
 INFERENCE_SECTIONS = ("env", "actions", "network", "agent", "probe", "cluster")
+# the spec sections that decide a training run's curve (with its seed, structure and steps)
+TRAINING_SECTIONS = ("env", "actions", "network", "agent", "train")
+# fields of those sections that say how a run was made, not what it measured (the budget
+# is the run's own step count, which a command's --steps may set apart from the spec)
+_HOW_A_RUN_RAN = frozenset({"train.threads", "train.checkpoint_minutes", "train.steps"})
 
 
 def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -33,6 +38,14 @@ def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 def spec_fingerprint(spec_json: Mapping[str, Any], sections: Iterable[str]) -> dict[str, Any]:
     """The dotted values of ``sections`` of a spec (as ``model_dump(mode="json")``)."""
     return flatten({k: spec_json.get(k) for k in sections})
+
+
+def training_fingerprint(spec_json: Mapping[str, Any], steps: int) -> dict[str, Any]:
+    """What a training run's curve depends on besides its seed and structure: the deciding
+    spec fields (``spec_json`` read through today's model, so a field added since has its
+    default) and the steps it trained."""
+    found = spec_fingerprint(spec_json, TRAINING_SECTIONS)
+    return {**{k: v for k, v in found.items() if k not in _HOW_A_RUN_RAN}, "steps": steps}
 
 
 def differing(mine: Mapping[str, Any], theirs: Mapping[str, Any]) -> list[str]:
