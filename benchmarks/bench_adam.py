@@ -20,12 +20,13 @@ import time
 import torch
 
 from posetsearch.agent.adam import FastAdam
+from posetsearch.agent.config import NetworkConfig
 from posetsearch.agent.network import BranchingQNetwork
 
 
 def network(obs_dim: int, modules: int) -> BranchingQNetwork:
     torch.manual_seed(0)
-    return BranchingQNetwork(obs_dim, [17] * modules, [list(range(modules))], (512, 256), (128,))
+    return BranchingQNetwork(obs_dim, [17] * modules, [list(range(modules))], NetworkConfig())
 
 
 def time_public(net: BranchingQNetwork, grads: list[torch.Tensor], steps: int) -> float:

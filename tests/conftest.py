@@ -11,6 +11,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from posetsearch.agent.config import NetworkConfig
+from posetsearch.agent.network import BranchingQNetwork
 from posetsearch.agent.targets import double_dqn_targets
 from posetsearch.cli import main
 
@@ -21,6 +23,15 @@ from posetsearch.cli import main
 torch.set_num_threads(1)
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def branching_net(
+    obs_dim: int, bins, levels, *, noisy: bool = False, independent: bool = False, **shape
+) -> BranchingQNetwork:
+    """A network whose :class:`NetworkConfig` fields (``trunk``, ``module_hidden``,
+    ``noisy_trunk``, ...) are given as keywords, the tests' small shapes in one line."""
+    config = NetworkConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in shape.items()})
+    return BranchingQNetwork(obs_dim, bins, levels, config, noisy=noisy, independent=independent)
 
 
 def load_benchmark(name: str):

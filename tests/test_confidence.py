@@ -16,12 +16,28 @@ from posetsearch.inference.confidence import (
     settling,
     subset_support,
 )
-from posetsearch.inference.verdict import assess
+from posetsearch.inference.verdict import Evidence, assess
 from posetsearch.probing.probes import SettledStopRule
 from posetsearch.spec import ClusterSpec
 
 CLUSTER = ClusterSpec(smooth=5, length=40, max_clusters=4)
-LONG = {"episodes": [60], "smooth": 5}  # runs_with's 60 episodes: long enough series
+SMOOTH = 5  # runs_with's 60 episodes are long enough series for this window
+
+
+def judge(levels, n_runs, boot, subsets, settled, at_guard, names, **given):
+    """The verdict on ``n_runs`` runs of runs_with's 60 episodes (``episodes`` to change)."""
+    given.setdefault("episodes", [60] * n_runs)
+    evidence = Evidence(
+        levels,
+        names,
+        smooth=SMOOTH,
+        bootstrap=boot,
+        subsets=subsets,
+        settled=settled,
+        runs_at_guard=at_guard,
+        **given,
+    )
+    return assess(evidence)
 
 
 def runs_with(levels: list[float], n: int, noise: float, seed: int, episodes: int = 60):
@@ -60,7 +76,7 @@ def test_clear_order_is_firm():
     subsets = subset_support(runs, chosen, CLUSTER, seed=0)
     assert [s.size for s in subsets] == [1, 2, 3] and all(s.exact == 1.0 for s in subsets)
     settled = settling(runs, chosen, CLUSTER, seed=0, points=4)
-    verdict = assess(chosen, 4, conf, subsets, settled, [], ["a", "b", "c"], **LONG)
+    verdict = judge(chosen, 4, conf, subsets, settled, [], ["a", "b", "c"])
     assert verdict.firm and verdict.verdict.startswith("firm") and verdict.runs_for_90 == 1
 
 
@@ -82,16 +98,14 @@ def test_one_level_from_alike_modules_is_never_firm(separation, decided_by):
     conf = bootstrap(runs, chosen, cluster, seed=0, resamples=20, names=list("abc"))
     subsets = subset_support(runs, chosen, cluster, seed=0)
     settled = settling(runs, chosen, cluster, seed=0, points=4)
-    verdict = assess(
-        chosen, 4, conf, subsets, settled, [], list("abc"), clustering=clustering, **LONG
-    )
+    verdict = judge(chosen, 4, conf, subsets, settled, [], list("abc"), clustering=clustering)
     by_name = {c.name: c for c in verdict.checks}
     assert all(by_name[n].ok for n in ("runs", "bootstrap", "settling", "stop"))
     assert not verdict.firm and "failed: separation" in verdict.verdict
     assert decided_by in by_name["separation"].detail
     # two levels from a knee below knee_min: a weak split, not firm either
     split = dataclasses.replace(clustering, levels=((0,), (1, 2)), n_clusters=2, clear=False)
-    weak = assess(split.levels, 1, None, [], [], [], list("abc"), clustering=split, **LONG)
+    weak = judge(split.levels, 1, None, [], [], [], list("abc"), clustering=split)
     assert "separation" in weak.verdict.split("failed:")[1]
     assert "weak split" in {c.name: c for c in weak.checks}["separation"].detail
 
@@ -114,7 +128,7 @@ def test_a_full_bootstrap_is_not_firm_when_single_runs_disagree():
     # enough on its own
     full = bootstrap(runs, chosen, CLUSTER, seed=0, resamples=10, names=list("abc"))
     full = type(full)(10, 1.0, full.above_MM, full.same_MM, ((chosen, 1.0),), "", 10)
-    verdict = assess(chosen, 3, full, subsets, [(10, 1.0, chosen)], [], list("abc"), **LONG)
+    verdict = judge(chosen, 3, full, subsets, [(10, 1.0, chosen)], [], list("abc"))
     assert not verdict.firm and "runs" in verdict.verdict.split("failed:")[1]
 
 
@@ -124,11 +138,11 @@ def test_settling_that_disagrees_or_runs_at_the_guard_are_not_firm():
     subsets = subset_support(runs, chosen, CLUSTER, seed=0)
     conf = bootstrap(runs, chosen, CLUSTER, seed=0, resamples=10, names=list("abc"))
     curve = [(40, 1.0, chosen), (50, 0.0, ((1,), (0, 2))), (60, 1.0, chosen)]
-    unsettled = assess(chosen, 3, conf, subsets, curve, [], list("abc"), **LONG)
+    unsettled = judge(chosen, 3, conf, subsets, curve, [], list("abc"))
     assert not unsettled.firm and "failed: settling" in unsettled.verdict
-    at_guard = assess(chosen, 3, conf, subsets, curve[2:], [0, 2], list("abc"), **LONG)
+    at_guard = judge(chosen, 3, conf, subsets, curve[2:], [0, 2], list("abc"))
     assert not at_guard.firm and "failed: stop" in at_guard.verdict
-    assert assess(chosen, 3, conf, subsets, curve[2:], [], list("abc"), **LONG).firm
+    assert judge(chosen, 3, conf, subsets, curve[2:], [], list("abc")).firm
 
 
 def test_runs_shorter_than_twice_the_smoothing_window_are_not_firm():
@@ -142,9 +156,7 @@ def test_runs_shorter_than_twice_the_smoothing_window_are_not_firm():
     settled = settling(runs, chosen, CLUSTER, seed=0, points=4)
 
     def verdict(episodes):
-        return assess(
-            chosen, 3, conf, subsets, settled, [], list("abc"), episodes=episodes, smooth=5
-        )
+        return judge(chosen, 3, conf, subsets, settled, [], list("abc"), episodes=episodes)
 
     short = verdict([9, 30, 12])  # the shortest run gives 5 points over overlapping windows
     by_name = {c.name: c for c in short.checks}

@@ -8,15 +8,14 @@ import json
 
 import pytest
 import torch
-from conftest import run_cli, write_spec
+from conftest import branching_net, run_cli, write_spec
 
-from posetsearch.agent.network import BranchingQNetwork
 from posetsearch.probing.dead_units import module_hidden_activity
 
 
 def test_a_module_whose_units_cannot_fire_reads_all_dead():
     torch.manual_seed(0)
-    net = BranchingQNetwork(5, [4, 4, 4], [[0, 1, 2]], trunk=(16,), module_hidden=(8,))
+    net = branching_net(5, [4, 4, 4], [[0, 1, 2]], trunk=(16,), module_hidden=(8,))
     h = net.first_width
     p = net.order.index(1)  # module 1's columns of the wide first layer
     with torch.no_grad():
@@ -40,7 +39,7 @@ def test_a_module_whose_units_cannot_fire_reads_all_dead():
 
 def test_a_two_level_network_reports_each_module_in_index_order():
     torch.manual_seed(1)
-    net = BranchingQNetwork(4, [3, 3, 3], [[2], [0, 1]], trunk=(8,), module_hidden=(6, 5))
+    net = branching_net(4, [3, 3, 3], [[2], [0, 1]], trunk=(8,), module_hidden=(6, 5))
     active = module_hidden_activity(net, torch.randn(50, 4))
     assert [a.numel() for a in active] == [11, 11, 11]  # 6 + 5 hidden units per module
 

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import branching_net
 
 from posetsearch.agent.fixed_pass import FixedPass
-from posetsearch.agent.network import BranchingQNetwork, Weights, forward_pass
+from posetsearch.agent.network import Weights, forward_pass
 
 # levels, bins, module hidden, trunk
 NETWORKS = {
@@ -29,7 +30,7 @@ def folded(weights: Weights) -> Weights:
 def test_fixed_pass_equals_forward_pass_and_refills_its_buffers(name):
     levels, bins, hidden, trunk = NETWORKS[name]
     torch.manual_seed(0)
-    net = BranchingQNetwork(7, bins, levels, trunk, hidden)
+    net = branching_net(7, bins, levels, trunk=trunk, module_hidden=hidden)
     with torch.no_grad():
         weights = net.layer_weights()
         fixed = FixedPass(net, folded(weights), 9, 7, torch.device("cpu"))
@@ -59,8 +60,15 @@ def test_a_noisy_networks_refreshed_weights_pass_as_its_own_forward_pass(every, 
     from posetsearch.agent.noisy_weights import NoisyWeights
 
     torch.manual_seed(2)
-    net = BranchingQNetwork(
-        7, [4, 6, 5], [[1], [0, 2]], (12,), (8,), noisy=True, noisy_trunk=every, noisy_bias=every
+    net = branching_net(
+        7,
+        [4, 6, 5],
+        [[1], [0, 2]],
+        trunk=(12,),
+        module_hidden=(8,),
+        noisy=True,
+        noisy_trunk=every,
+        noisy_bias=every,
     )
     if moved:
         net._apply(torch.clone)  # what .to(device) does to every parameter and buffer
@@ -80,7 +88,7 @@ def test_a_pass_on_another_pass_inputs_reads_them_in_place():
     """The target pass reads the online pass's ``s'`` rows: a view, refilled by the online
     pass's run."""
     torch.manual_seed(1)
-    net = BranchingQNetwork(7, [5, 5], [[0], [1]], (12,), (8,))
+    net = branching_net(7, [5, 5], [[0], [1]], trunk=(12,), module_hidden=(8,))
     with torch.no_grad():
         weights = net.layer_weights()
         online = FixedPass(net, folded(weights), 6, 7, torch.device("cpu"))
@@ -94,10 +102,10 @@ def test_a_pass_on_another_pass_inputs_reads_them_in_place():
 
 
 def test_a_fixed_pass_refuses_unfolded_or_unshared_trunks_and_misshaped_inputs():
-    net = BranchingQNetwork(7, [5, 5], [[0, 1]], (12,), (8,))
+    net = branching_net(7, [5, 5], [[0, 1]], trunk=(12,), module_hidden=(8,))
     with pytest.raises(ValueError, match="folded"):
         FixedPass(net, net.layer_weights(), 4, 7, torch.device("cpu"))
-    own = BranchingQNetwork(7, [5, 5], [[0, 1]], (12,), (8,), independent=True)
+    own = branching_net(7, [5, 5], [[0, 1]], trunk=(12,), module_hidden=(8,), independent=True)
     with pytest.raises(ValueError, match="shared trunk"):
         FixedPass(own, own.layer_weights(), 4, 7, torch.device("cpu"))
     with pytest.raises(ValueError, match="expected"):
@@ -133,7 +141,7 @@ def test_the_first_layer_on_one_thread_gives_the_same_bits(monkeypatch):
 
     torch.manual_seed(0)
     obs_dim = 7  # under FEW_INPUTS: its products run on one thread
-    net = BranchingQNetwork(obs_dim, [5, 5, 5], [[0, 1, 2]], (64, 32), (16,))
+    net = branching_net(obs_dim, [5, 5, 5], [[0, 1, 2]], trunk=(64, 32), module_hidden=(16,))
     obs = torch.randn(33, obs_dim)
     before = torch.get_num_threads()
     torch.set_num_threads(2)

@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from conftest import branching_net
 
 from posetsearch.agent.replay import ReplayBuffer, ReplaySamples
 from posetsearch.agent.targets import double_dqn_targets
@@ -154,9 +155,8 @@ def test_the_first_update_on_an_empty_buffer_acts_first_and_updates_after_the_st
     """The one update that cannot carry acting: the buffer is empty when the step begins, so
     acting is its own pass and the update samples once the step's transition is stored."""
     from posetsearch.agent.learner import DoubleDQNLearner
-    from posetsearch.agent.network import BranchingQNetwork
 
-    net = BranchingQNetwork(3, [2, 2], [[0, 1]], [8], [4])
+    net = branching_net(3, [2, 2], [[0, 1]], trunk=[8], module_hidden=[4])
     learner = DoubleDQNLearner(net, AgentSpec(batch_size=4, learning_starts=0), seed=0)
     ring = ReplayBuffer(capacity=8, obs_dim=3, modules=2, seed=0)
     obs = np.zeros(3, dtype=np.float32)
@@ -291,10 +291,9 @@ def test_every_update_sees_the_weights_adam_wrote():
     from conftest import autograd_loss_and_grads
 
     from posetsearch.agent.learner import DoubleDQNLearner
-    from posetsearch.agent.network import BranchingQNetwork
 
     torch.manual_seed(0)
-    net = BranchingQNetwork(4, [3, 3, 3], [[0], [1, 2]], trunk=[8], module_hidden=[5])
+    net = branching_net(4, [3, 3, 3], [[0], [1, 2]], trunk=[8], module_hidden=[5])
     agent = AgentSpec(lr=1e-2)
     learner = DoubleDQNLearner(net, agent, seed=0)
     obs, next_obs = torch.randn(16, 4), torch.randn(16, 4)

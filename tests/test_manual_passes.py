@@ -6,7 +6,7 @@ import copy
 
 import pytest
 import torch
-from conftest import autograd_loss_and_grads
+from conftest import autograd_loss_and_grads, branching_net
 
 from posetsearch.agent.adam import as_views_of_one_tensor
 from posetsearch.agent.manual_passes import ManualPasses
@@ -49,12 +49,12 @@ def network(name: str, **options: bool) -> BranchingQNetwork:
     levels, bins, independent, noisy, hidden, trunk = NETWORKS[name]
     torch.manual_seed(0)
     every = noisy is True  # True: every layer and bias noisy; "modules": the authors' layout
-    return BranchingQNetwork(
+    return branching_net(
         7,
         bins,
         levels,
-        trunk,
-        hidden,
+        trunk=trunk,
+        module_hidden=hidden,
         noisy=bool(noisy),
         independent=independent,
         noisy_trunk=every,
@@ -120,7 +120,7 @@ def assert_equal_to_autograd(update, online, target, batch, loss, reduction):
 
 
 def test_a_network_whose_parameters_are_in_another_order_is_refused():
-    online = BranchingQNetwork(3, [3, 3], [[0, 1]], (8,), (4,))
+    online = branching_net(3, [3, 3], [[0, 1]], trunk=(8,), module_hidden=(4,))
     online.extra = torch.nn.Linear(2, 2)  # parameters the update does not know
     with pytest.raises(ValueError, match="order"):
         ManualPasses(online, copy.deepcopy(online), 0.9, "mse", "module")
@@ -129,7 +129,7 @@ def test_a_network_whose_parameters_are_in_another_order_is_refused():
 def test_a_double_precision_network_folds_and_matches_autograd():
     """The update's buffers take the network's dtype (here float64), not float32."""
     torch.manual_seed(3)
-    online = BranchingQNetwork(7, [5, 5, 5], [[1], [0, 2]], (16, 12), (8,)).double()
+    online = branching_net(7, [5, 5, 5], [[1], [0, 2]], trunk=(16, 12), module_hidden=(8,)).double()
     target = copy.deepcopy(online)
     for net in (online, target):
         as_views_of_one_tensor(list(net.parameters()))
@@ -151,7 +151,7 @@ def test_a_loss_taken_for_an_earlier_batch_is_not_carried_back():
     """``loss`` in phase 1 (the learner's order) belongs to its own batch: a later
     ``forward`` drops it, and ``backward`` given the new batch carries the new loss."""
     torch.manual_seed(4)
-    online = BranchingQNetwork(7, [5, 5], [[0], [1]], (12,), (8,))
+    online = branching_net(7, [5, 5], [[0], [1]], trunk=(12,), module_hidden=(8,))
     target = copy.deepcopy(online)
     for net in (online, target):
         as_views_of_one_tensor(list(net.parameters()))

@@ -7,6 +7,7 @@ import copy
 import pytest
 import torch
 import torch.nn.functional as F
+from conftest import branching_net
 
 from posetsearch.agent.network import BranchingQNetwork
 
@@ -43,7 +44,7 @@ def module_by_module(net: BranchingQNetwork, obs: torch.Tensor) -> dict[int, tor
 @pytest.mark.parametrize("module_hidden", [[8, 6], [8], []])
 def test_level_batched_equals_module_by_module(module_hidden):
     torch.manual_seed(0)
-    net = BranchingQNetwork(
+    net = branching_net(
         7, [5, 5, 3, 4], [[2], [0, 3], [1]], trunk=[16, 12], module_hidden=module_hidden
     )
     obs = torch.randn(9, 7)
@@ -61,7 +62,7 @@ def test_level_batched_equals_module_by_module(module_hidden):
 
 def test_noisy_network_equals_module_by_module_with_its_noise():
     torch.manual_seed(1)
-    net = BranchingQNetwork(5, [4, 4, 4], [[0, 1], [2]], trunk=[8], module_hidden=[6], noisy=True)
+    net = branching_net(5, [4, 4, 4], [[0, 1], [2]], trunk=[8], module_hidden=[6], noisy=True)
     net.reset_noise()
     obs = torch.randn(3, 5)
     ref = module_by_module(net, obs)
@@ -74,7 +75,7 @@ def test_noisy_network_equals_module_by_module_with_its_noise():
 
 def test_no_gradient_reaches_a_module_from_the_modules_that_read_it():
     torch.manual_seed(0)
-    net = BranchingQNetwork(4, [3, 3, 3], [[0], [1], [2]], trunk=[8], module_hidden=[5])
+    net = branching_net(4, [3, 3, 3], [[0], [1], [2]], trunk=[8], module_hidden=[5])
     q = net(torch.randn(6, 4))
     for p in net.parameters():
         p.grad = torch.zeros_like(p)
@@ -92,7 +93,7 @@ def test_no_gradient_reaches_a_module_from_the_modules_that_read_it():
 
 def test_lower_levels_do_read_the_upper_modules():
     torch.manual_seed(0)
-    net = BranchingQNetwork(4, [3, 3], [[0], [1]], trunk=[8], module_hidden=[5])
+    net = branching_net(4, [3, 3], [[0], [1]], trunk=[8], module_hidden=[5])
     obs = torch.randn(2, 4)
     before = net(obs)[:, 1].clone()
     with torch.no_grad():
@@ -103,7 +104,7 @@ def test_lower_levels_do_read_the_upper_modules():
 
 def test_independent_modules_have_their_own_trunks():
     torch.manual_seed(0)
-    net = BranchingQNetwork(4, [3, 3], [[0, 1]], trunk=[8], module_hidden=[5], independent=True)
+    net = branching_net(4, [3, 3], [[0, 1]], trunk=[8], module_hidden=[5], independent=True)
     q = net(torch.randn(5, 4))
     q[:, 0].sum().backward()
     w = net.trunk[0].weight.grad
@@ -112,7 +113,7 @@ def test_independent_modules_have_their_own_trunks():
 
 def test_noisy_layers_use_their_mean_in_eval_mode():
     torch.manual_seed(0)
-    net = BranchingQNetwork(4, [3, 3], [[0, 1]], trunk=[8], module_hidden=[5], noisy=True)
+    net = branching_net(4, [3, 3], [[0, 1]], trunk=[8], module_hidden=[5], noisy=True)
     obs = torch.randn(2, 4)
     net.reset_noise()
     noisy = net(obs)
@@ -123,7 +124,7 @@ def test_noisy_layers_use_their_mean_in_eval_mode():
 
 
 def test_module_sigmas_cover_every_noisy_layer_of_the_module():
-    net = BranchingQNetwork(
+    net = branching_net(
         4, [3, 3], [[0, 1]], trunk=[8], module_hidden=[5], noisy=True, noisy_bias=True
     )
     sizes = sum(t.numel() for t in net.module_sigmas(1))
@@ -132,12 +133,19 @@ def test_module_sigmas_cover_every_noisy_layer_of_the_module():
 
 def test_noise_is_on_the_module_weights_only_by_default():
     """The authors' noisy network: plain trunk, noisy module weights, plain biases."""
-    net = BranchingQNetwork(4, [3, 3], [[0], [1]], trunk=[8], module_hidden=[5], noisy=True)
+    net = branching_net(4, [3, 3], [[0], [1]], trunk=[8], module_hidden=[5], noisy=True)
     names = {n for n, _ in net.named_parameters() if "sigma" in n}
     assert names == {"first.sigma_weight", "reads.0.sigma_weight", "layers.0.sigma_weight"}
     assert float(net.first.sigma_weight.detach().flatten()[0]) == pytest.approx(0.4 / 8**0.5)
-    every = BranchingQNetwork(
-        4, [3, 3], [[0], [1]], (8,), (5,), noisy=True, noisy_trunk=True, noisy_bias=True
+    every = branching_net(
+        4,
+        [3, 3],
+        [[0], [1]],
+        trunk=(8,),
+        module_hidden=(5,),
+        noisy=True,
+        noisy_trunk=True,
+        noisy_bias=True,
     )
     assert {"trunk.0.sigma_weight", "trunk.0.sigma_bias", "first.sigma_bias"} <= {
         n for n, _ in every.named_parameters()
@@ -161,8 +169,15 @@ def test_one_draw_refreshes_every_noisy_layer_reproducibly_after_a_copy_or_a_mov
 
     def net() -> BranchingQNetwork:
         torch.manual_seed(0)
-        return BranchingQNetwork(
-            4, [3, 3, 2], [[0], [1, 2]], (8,), (5,), noisy=True, noisy_trunk=True, noisy_bias=True
+        return branching_net(
+            4,
+            [3, 3, 2],
+            [[0], [1, 2]],
+            trunk=(8,),
+            module_hidden=(5,),
+            noisy=True,
+            noisy_trunk=True,
+            noisy_bias=True,
         )
 
     def drawn(n: BranchingQNetwork, seed: int) -> list[torch.Tensor]:
@@ -177,7 +192,7 @@ def test_one_draw_refreshes_every_noisy_layer_reproducibly_after_a_copy_or_a_mov
     assert all(not torch.equal(a, b) for a, b in zip(first, again, strict=True))
     assert all(torch.equal(a, b) for a, b in zip(first, drawn(net(), 1), strict=True))
     # f(x) = sign(x) sqrt(|x|) of a standard normal: E f^2 = E|x| = sqrt(2 / pi)
-    big = BranchingQNetwork(16, [17] * 3, [[0], [1], [2]], noisy=True)
+    big = branching_net(16, [17] * 3, [[0], [1], [2]], noisy=True)
     values = torch.cat([b.flatten() for b in drawn(big, 3)])
     assert values.pow(2).mean().item() == pytest.approx((2 / torch.pi) ** 0.5, rel=0.05)
 

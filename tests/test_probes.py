@@ -8,8 +8,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+from conftest import branching_net
 
-from posetsearch.agent.network import BranchingQNetwork
 from posetsearch.probing.probes import (
     EpisodesStopRule,
     ScoreStopRule,
@@ -49,7 +49,7 @@ def test_q_spread_ignores_padding_bins():
 
 
 def test_union_u_sigma_is_the_std_of_all_the_modules_sigmas():
-    net = BranchingQNetwork(
+    net = branching_net(
         3, [4, 4], [[0, 1]], trunk=[5], module_hidden=[6], noisy=True, noisy_bias=True
     )
     with torch.no_grad():
@@ -61,7 +61,7 @@ def test_union_u_sigma_is_the_std_of_all_the_modules_sigmas():
 
 def test_authors_u_sigma_weights_each_layers_std_by_its_weight_count():
     # module hidden 6, 4 bins, trunk output 5: layers of 5 x 6 = 30 and 6 x 4 = 24 weights
-    net = BranchingQNetwork(3, [4, 4], [[0, 1]], trunk=[5], module_hidden=[6], noisy=True)
+    net = branching_net(3, [4, 4], [[0, 1]], trunk=[5], module_hidden=[6], noisy=True)
     first, out = net.module_layer_sigmas(0)
     assert (first.numel(), out.numel()) == (30, 24)
     with torch.no_grad():

@@ -7,9 +7,8 @@ import json
 
 import pytest
 import torch
-from conftest import run_cli, run_cli_once, write_spec
+from conftest import branching_net, run_cli, run_cli_once, write_spec
 
-from posetsearch.agent.network import BranchingQNetwork
 from posetsearch.errors import RunFolderError
 from posetsearch.training.warm_start import structured_weights
 
@@ -29,9 +28,9 @@ BINS = [5, 7, 5, 6]
 def test_the_structured_network_starts_as_the_parallel_ones_function(levels, options):
     torch.manual_seed(0)
     options = {"trunk": (16, 12), "module_hidden": (8,), **options}
-    parallel = BranchingQNetwork(9, BINS, [[0, 1, 2, 3]], **options)
+    parallel = branching_net(9, BINS, [[0, 1, 2, 3]], **options)
     torch.manual_seed(1)  # another initialisation: the copy, not chance, makes them agree
-    structured = BranchingQNetwork(9, BINS, levels, **options)
+    structured = branching_net(9, BINS, levels, **options)
     structured.load_state_dict(structured_weights(parallel.state_dict(), structured))
     parallel.eval()
     structured.eval()
@@ -45,8 +44,8 @@ def test_the_structured_network_starts_as_the_parallel_ones_function(levels, opt
 
 
 def test_a_network_of_other_sizes_is_refused_by_name():
-    parallel = BranchingQNetwork(9, BINS, [[0, 1, 2, 3]], trunk=(16, 12), module_hidden=(8,))
-    wider = BranchingQNetwork(9, BINS, [[0], [1, 2, 3]], trunk=(16, 14), module_hidden=(8,))
+    parallel = branching_net(9, BINS, [[0, 1, 2, 3]], trunk=(16, 12), module_hidden=(8,))
+    wider = branching_net(9, BINS, [[0], [1, 2, 3]], trunk=(16, 14), module_hidden=(8,))
     with pytest.raises(RunFolderError, match="trunk.1.weight.*network"):
         structured_weights(parallel.state_dict(), wider)
 

@@ -29,6 +29,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from posetsearch.agent.config import NetworkConfig
+
 Pair = tuple[torch.Tensor, torch.Tensor]
 
 
@@ -191,18 +193,18 @@ class BranchingQNetwork(nn.Module):
         obs_dim: int,
         bins: Sequence[int],
         levels: Sequence[Sequence[int]],
-        trunk: Sequence[int] = (512, 256),
-        module_hidden: Sequence[int] = (128,),
+        network: NetworkConfig = NetworkConfig(),
+        *,
         noisy: bool = False,
-        sigma0: float = 0.4,
         independent: bool = False,
-        noisy_trunk: bool = False,
-        noisy_bias: bool = False,
-        layer_norm: bool = False,
-        dueling: bool = False,
-        module_bias: bool = True,
     ) -> None:
+        """``network`` gives the shape and options; ``noisy`` (the algorithm's noisy layers)
+        and ``independent`` (one trunk per module) come from the algorithm and structure."""
         super().__init__()
+        self.config = network
+        trunk, module_hidden, sigma0 = network.trunk, network.module_hidden, network.noisy_sigma0
+        noisy_trunk, noisy_bias = network.noisy_trunk, network.noisy_bias
+        layer_norm, dueling, module_bias = network.layer_norm, network.dueling, network.module_bias
         if dueling and not module_hidden:
             raise ValueError("a dueling head needs a hidden layer in each module")
         flat = [i for level in levels for i in level]

@@ -209,16 +209,9 @@ def build_network(
         obs_dim,
         [m.bins for m in modules],
         [[index[n] for n in level] for level in structure.levels],
-        network.trunk,
-        network.module_hidden,
+        network,
         noisy=algorithm == "noisy-ddqn",
-        sigma0=network.noisy_sigma0,
         independent=structure.independent,
-        noisy_trunk=network.noisy_trunk,
-        noisy_bias=network.noisy_bias,
-        layer_norm=network.layer_norm,
-        dueling=network.dueling,
-        module_bias=network.module_bias,
     )
 
 

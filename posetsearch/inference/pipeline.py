@@ -37,7 +37,7 @@ from posetsearch.inference.confidence import Confidence, bootstrap, settling, su
 from posetsearch.inference.folder import check_folder
 from posetsearch.inference.inference_result import InferResult
 from posetsearch.inference.stage1_driver import file_checks, run_stage1
-from posetsearch.inference.verdict import Assessment, assess
+from posetsearch.inference.verdict import Assessment, Evidence, assess
 from posetsearch.outputs.reporting import (
     plot_confidence,
     plot_elbow,
@@ -248,18 +248,18 @@ def _cluster_and_assess(
     if len(series) > 1:
         subsets = subset_support(series, levels, cluster, spec.seed, highest_on_top=top_high)
     stage1 = stage1_report(plan.stop, runs)
-    assessment = assess(
+    evidence = Evidence(
         levels,
-        len(series),
-        confidence,
-        subsets,
-        settled,
-        stage1.runs_at_step_guard,
         names,
         episodes=[u_ME.shape[1] for u_ME in series],
         smooth=cluster.smooth,
+        bootstrap=confidence,
+        subsets=subsets,
+        settled=settled,
+        runs_at_guard=stage1.runs_at_step_guard,
         clustering=clustering,
     )
+    assessment = assess(evidence)
     structure = Structure(
         tuple(tuple(names[i] for i in level) for level in levels), label="inferred"
     )

@@ -65,20 +65,27 @@ class Assessment:
         return data
 
 
-def assess(
-    chosen: Sequence[Sequence[int]],
-    n_runs: int,
-    boot: Confidence | None,
-    subsets: Sequence[SubsetSupport],
-    settled: Sequence[tuple[int, float, Any]],
-    runs_at_guard: Sequence[int],
-    names: Sequence[str],
-    *,
-    episodes: Sequence[int],
-    smooth: int,
-    firm: float = 0.9,
-    clustering: Clustering | None = None,
-) -> Assessment:
+@dataclass(frozen=True)
+class Evidence:
+    """What the verdict reads: the chosen levels and what the runs, the confidence measures
+    and the clustering said of them, handed over in one typed value by the pipeline."""
+
+    levels: Sequence[Sequence[int]]
+    names: Sequence[str]
+    episodes: Sequence[int]  # each run's episode count, one per run clustered
+    smooth: int  # cluster.smooth, the window the series check measures against
+    bootstrap: Confidence | None = None
+    subsets: Sequence[SubsetSupport] = ()
+    settled: Sequence[tuple[int, float, Any]] = ()  # the settling curve's points
+    runs_at_guard: Sequence[int] = ()  # runs the step guard ended, not the stop rule
+    clustering: Clustering | None = None  # its clear-knee flag and rule, for separation
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.episodes)
+
+
+def assess(evidence: Evidence, *, firm: float = 0.9) -> Assessment:
     """Combine the six signals into one verdict; "firm" needs every check to hold:
 
     1. runs: every leave-one-out set of runs gives the structure in at least ``firm`` of the
@@ -87,18 +94,20 @@ def assess(
     3. settling: every point of the last quarter of the settling curve agrees fully;
     4. stop: the stop rule, not the step guard, ended every run;
     5. separation: the clustering ordered the modules (more than one level, with a clear
-       knee: ``clustering``'s own flag, and its rule in its own words);
-    6. series: every run has at least twice ``smooth`` episodes (``episodes``: each run's
-       count), so its smoothed series' first and last points share none.
+       knee: the clustering's own flag, and its rule in its own words);
+    6. series: every run has at least twice ``smooth`` episodes, so its smoothed series'
+       first and last points share none.
     """
+    e = evidence
+    chosen, boot, subsets, names = e.levels, e.bootstrap, e.subsets, e.names
     checks = [
-        _runs(subsets, n_runs, firm),
+        _runs(subsets, e.n_runs, firm),
         _bootstrap(boot, firm),
-        _settling(settled),
-        _stop(runs_at_guard, n_runs),
+        _settling(e.settled),
+        _stop(e.runs_at_guard, e.n_runs),
+        _separation(chosen, len(names), e.clustering),
+        _series(e.episodes, e.smooth),
     ]
-    checks.append(_separation(chosen, len(names), clustering))
-    checks.append(_series(episodes, smooth))
     runs_for_90 = next((s.size for s in subsets if s.exact >= firm), None)
     is_firm = all(c.ok for c in checks)
     if is_firm:
