@@ -185,7 +185,11 @@ def run_one(
     on a finished stage 1 repeats only that part)."""
     from posetsearch.api import infer
     from posetsearch.errors import PosetsearchError
-    from posetsearch.running.records import check_inference_record, record_inference
+    from posetsearch.running.records import (
+        check_inference_record,
+        check_inference_reusable,
+        record_inference,
+    )
     from posetsearch.spec import load_spec
 
     done = out / "structure.json"
@@ -201,6 +205,15 @@ def run_one(
                 "--recluster never trains: leave it out to add the runs",
                 where=f"--recluster {out}",
             )
+    if done.exists() and not (recluster or grow or table_only):
+        # reused only when it is what this command would make (seed, deciding settings)
+        check_inference_reusable(
+            spec,
+            out,
+            what=f"the finished {spec.env.id} u_{estimator} seed {seed} inference",
+            hint="run it with the settings it was made with (--set), or record this study "
+            "in another --record folder",
+        )
     if recluster or grow or not done.exists():
         resume = (out / "traces").exists()
         infer(spec, out=out, workers=workers, quiet=quiet, argv=sys.argv, resume=resume)

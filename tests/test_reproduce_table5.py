@@ -67,6 +67,15 @@ def test_the_study_records_resumes_from_its_records_and_tables_every_record(
     assert "Every inference recorded in" in (record / "table5.md").read_text()
     capsys.readouterr()
 
+    # ... but not when this command would have made it otherwise: refused, nothing written
+    stamp = (kept / "structure.json").stat().st_mtime_ns
+    other = [*common, *sets, "--set", "agent.lr=0.5", "--out", str(tmp_path / "other")]
+    assert table5.main([*other, "--seeds", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "agent.lr: 0.0001 there, 0.5 now" in err and "seed 1 inference" in err, err
+    assert (kept / "structure.json").stat().st_mtime_ns == stamp
+    assert not (tmp_path / "other" / "table5.csv").exists()
+
     assert table5.main([*common, *sets, "--seeds", "1", "2", "3", "--status"]) == 0
     out = capsys.readouterr().out
     assert "| Hopper-v5 | q | 1 | recorded |" in out and "| Hopper-v5 | q | 3 | to run |" in out
@@ -320,3 +329,29 @@ def test_recluster_of_a_record_that_lacks_a_run_never_trains(table5, recorded, t
     assert table5.main(args) == 2
     assert "incomplete: run 1" in capsys.readouterr().err
     assert not (out / "Hopper-v5" / "q" / "seed_1" / "traces" / "run_1").exists()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "refused_for"),
+    [
+        ([], None),  # today's spec: its step guard (raised since) never acted on these runs
+        (["probe.max_steps=100000"], "probe.max_steps"),  # a guard the runs went past
+        (["agent.lr=0.001"], "agent.lr"),
+        (["seed=12"], "seed"),
+    ],
+)
+def test_a_recorded_inference_is_reused_only_when_this_command_would_make_it(
+    overrides, refused_for
+):
+    from posetsearch.errors import PosetsearchError
+    from posetsearch.running.records import check_inference_reusable
+    from posetsearch.spec import load_spec
+
+    record = ROOT / "benchmarks/results/table5/Hopper-v5/q/seed_11"
+    spec = load_spec(ROOT / "specs/hopper.yaml", overrides=["seed=11", *overrides])
+    if refused_for is None:
+        check_inference_reusable(spec, record, what="it", hint="")
+        return
+    with pytest.raises(PosetsearchError, match=refused_for) as raised:
+        check_inference_reusable(spec, record, what="the Hopper-v5 seed 11 inference", hint="")
+    assert "Hopper-v5 seed 11" in str(raised.value) and raised.value.where == str(record)

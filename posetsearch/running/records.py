@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from posetsearch.errors import RunFolderError
+from posetsearch.running.fingerprint import INFERENCE_SECTIONS, check_reusable, spec_fingerprint
 from posetsearch.running.summaries import ProbeRunSummary
 from posetsearch.spec import load_spec
 from posetsearch.spec.loading import apply_override, validate_spec_data
@@ -148,6 +149,31 @@ def clustered_spec(folder: Path, sets: Sequence[str] = ()) -> Any:
     for override in sets:
         apply_override(raw, override)
     return validate_spec_data(raw, source=str(structure))
+
+
+def check_inference_reusable(
+    spec: Any, folder: Path, *, what: str, hint: str, may_grow_runs: bool = False
+) -> None:
+    """Reuse a finished inference only when it is what ``spec`` would make: its seed and the
+    spec sections that decide an inference equal (both read through today's model, so a
+    setting added since counts at its default, the behaviour it was made with). A different
+    step guard is no difference when the stop rule ended every run below both guards: the
+    guard never acted, the runs are the ones either guard gives. ``may_grow_runs``: more
+    runs asked than were made (they are added on a resume)."""
+
+    theirs = clustered_spec(folder).model_dump(mode="json")
+    mine = spec.model_dump(mode="json")
+    mine_fp = {"seed": mine["seed"], **spec_fingerprint(mine, INFERENCE_SECTIONS)}
+    theirs_fp = {"seed": theirs.get("seed"), **spec_fingerprint(theirs, INFERENCE_SECTIONS)}
+    if may_grow_runs and mine_fp["probe.runs"] >= theirs_fp["probe.runs"]:
+        theirs_fp["probe.runs"] = mine_fp["probe.runs"]
+    guard = "probe.max_steps"
+    if mine_fp.get(guard) != theirs_fp.get(guard):
+        runs = [ProbeRunSummary.read(p) for p in sorted(folder.glob("traces/run_*/summary.json"))]
+        lower = min(mine_fp[guard], theirs_fp[guard])
+        if runs and all(not r.at_step_guard and r.steps < lower for r in runs):
+            theirs_fp[guard] = mine_fp[guard]
+    check_reusable(mine_fp, theirs_fp, what, where=str(folder), hint=hint)
 
 
 def check_inference_record(

@@ -29,11 +29,11 @@ from posetsearch.envs.discretise import ModuleInfo
 from posetsearch.inference.pipeline import run_inference
 from posetsearch.planning.planner import Plan, derive_seeds, make_plan
 from posetsearch.running.executors import executor_kind, make_executor
-from posetsearch.running.fingerprint import INFERENCE_SECTIONS, check_reusable, spec_fingerprint
+from posetsearch.running.fingerprint import check_reusable
 from posetsearch.running.jobs import Job
 from posetsearch.running.progress import ProgressReporter
 from posetsearch.running.provenance import write_run_header
-from posetsearch.running.records import clustered_spec
+from posetsearch.running.records import check_inference_reusable
 from posetsearch.running.resume_check import check_resumable
 from posetsearch.running.runs import run_folder
 from posetsearch.running.summaries import TrainSummary
@@ -337,16 +337,10 @@ def run_fingerprint(steps: int, seed: int, structure: Any) -> dict[str, Any]:
 def check_own_inference(spec: Spec, infer_dir: Path) -> None:
     """The comparison's own finished inference is reused only when it was made from this
     spec (its seed and the sections that decide an inference)."""
-
-    # read through the spec model, so that a setting added since it was made counts at
-    # its default (which is the behaviour it was made with)
-    theirs = clustered_spec(infer_dir).model_dump(mode="json")
-    mine = spec.model_dump(mode="json")
-    check_reusable(
-        {"seed": mine["seed"], **spec_fingerprint(mine, INFERENCE_SECTIONS)},
-        {"seed": theirs.get("seed"), **spec_fingerprint(theirs, INFERENCE_SECTIONS)},
-        "the inference in this comparison's infer/",
-        where=str(infer_dir),
+    check_inference_reusable(
+        spec,
+        infer_dir,
+        what="the inference in this comparison's infer/",
         hint="give the spec it was made with, or a new --out",
     )
 
