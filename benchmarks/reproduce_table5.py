@@ -248,13 +248,18 @@ def row_of(
 ) -> dict:
     """One inference's line of the table (``workers``: its stage 1's worker processes)."""
     from posetsearch.inference.confidence import agreement
+    from posetsearch.structure.file_model import EARLIER_CHECK_NAMES
 
     levels = data["levels"]
     paper = references.get(f"paper_{estimator}")
     skeleton = references.get("skeleton")
     runs = data["provenance"]["runs"]
     confidence = data.get("confidence", {})
-    failed = [c["name"] for c in confidence.get("checks", []) if not c["ok"]]
+    failed = [
+        EARLIER_CHECK_NAMES.get(c["name"], c["name"])
+        for c in confidence.get("checks", [])
+        if not c["ok"]
+    ]
     return {
         "env": env,
         "estimator": estimator,

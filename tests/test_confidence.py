@@ -101,13 +101,13 @@ def test_one_level_from_alike_modules_is_never_firm(separation, decided_by):
     verdict = judge(chosen, 4, conf, subsets, settled, [], list("abc"), clustering=clustering)
     by_name = {c.name: c for c in verdict.checks}
     assert all(by_name[n].ok for n in ("runs", "bootstrap", "settling", "stop"))
-    assert not verdict.firm and "failed: separation" in verdict.verdict
-    assert decided_by in by_name["separation"].detail
+    assert not verdict.firm and "failed: order" in verdict.verdict
+    assert decided_by in by_name["order"].detail
     # two levels from a knee below knee_min: a weak split, not firm either
     split = dataclasses.replace(clustering, levels=((0,), (1, 2)), n_clusters=2, clear=False)
     weak = judge(split.levels, 1, None, [], [], [], list("abc"), clustering=split)
-    assert "separation" in weak.verdict.split("failed:")[1]
-    assert "weak split" in {c.name: c for c in weak.checks}["separation"].detail
+    assert "order" in weak.verdict.split("failed:")[1]
+    assert "weak split" in {c.name: c for c in weak.checks}["order"].detail
 
 
 def _three_runs_three_answers():
@@ -160,7 +160,7 @@ def test_runs_shorter_than_twice_the_smoothing_window_are_not_firm():
 
     short = verdict([9, 30, 12])  # the shortest run gives 5 points over overlapping windows
     by_name = {c.name: c for c in short.checks}
-    assert all(by_name[n].ok for n in ("runs", "bootstrap", "settling", "stop", "separation"))
+    assert all(by_name[n].ok for n in ("runs", "bootstrap", "settling", "stop", "order"))
     assert not short.firm and "failed: series" in short.verdict
     assert "9 episodes" in by_name["series"].detail and "5 points" in by_name["series"].detail
     mean_only = {c.name: c for c in verdict([4, 30, 30]).checks}["series"]

@@ -181,3 +181,16 @@ def test_a_file_of_20000_modules_is_read_and_checked(tmp_path, capsys):
     code, out, err = run_cli(["show", path], capsys)
     assert code == 0, err
     assert "20000 modules, 1 level(s)" in out
+
+
+def test_a_file_made_before_the_order_check_was_renamed_reads_it_as_order():
+    """Shipped records name the check `separation`, the spec rule's word; read, it is `order`."""
+    from conftest import ROOT
+
+    from posetsearch.structure.file_io import read_structure_file
+
+    path = ROOT / "benchmarks/results/table5/Hopper-v5/sigma/seed_11/structure.json"
+    raw = [c["name"] for c in json.loads(path.read_text())["confidence"]["checks"]]
+    assert "separation" in raw and "order" not in raw
+    names = [c.name for c in read_structure_file(path).confidence.checks]
+    assert names == [{"separation": "order"}.get(n, n) for n in raw]

@@ -1,5 +1,7 @@
 """The verdict of an inference: "firm" only when every check passes (runs, bootstrap,
-settling, series, separation), else "not firm" naming what failed."""
+settling, stop, order, series), else "not firm" naming what failed. The order check asks
+whether the clustering ordered the modules at all; the spec's ``cluster.separation`` is the
+rule that decided how it split them, and the check quotes it."""
 
 from __future__ import annotations
 
@@ -78,7 +80,7 @@ class Evidence:
     subsets: Sequence[SubsetSupport] = ()
     settled: Sequence[tuple[int, float, Any]] = ()  # the settling curve's points
     runs_at_guard: Sequence[int] = ()  # runs the step guard ended, not the stop rule
-    clustering: Clustering | None = None  # its clear-knee flag and rule, for separation
+    clustering: Clustering | None = None  # its clear-knee flag and rule, for order
 
     @property
     def n_runs(self) -> int:
@@ -93,7 +95,7 @@ def assess(evidence: Evidence, *, firm: float = 0.9) -> Assessment:
     2. bootstrap: at least ``firm`` of the resamples give it (its distinct count is reported);
     3. settling: every point of the last quarter of the settling curve agrees fully;
     4. stop: the stop rule, not the step guard, ended every run;
-    5. separation: the clustering ordered the modules (more than one level, with a clear
+    5. order: the clustering ordered the modules (more than one level, with a clear
        knee: the clustering's own flag, and its rule in its own words);
     6. series: every run has at least twice ``smooth`` episodes, so its smoothed series'
        first and last points share none.
@@ -105,13 +107,13 @@ def assess(evidence: Evidence, *, firm: float = 0.9) -> Assessment:
         _bootstrap(boot, firm),
         _settling(e.settled),
         _stop(e.runs_at_guard, e.n_runs),
-        _separation(chosen, len(names), e.clustering),
+        _order(chosen, len(names), e.clustering),
         _series(e.episodes, e.smooth),
     ]
     runs_for_90 = next((s.size for s in subsets if s.exact >= firm), None)
     is_firm = all(c.ok for c in checks)
     if is_firm:
-        verdict = "firm: all six checks hold (runs, bootstrap, settling, stop, separation, series)"
+        verdict = "firm: all six checks hold (runs, bootstrap, settling, stop, order, series)"
     else:
         failed = ", ".join(c.name for c in checks if not c.ok)
         alternatives = _alternatives(chosen, boot, subsets, names)
@@ -167,22 +169,22 @@ def _stop(runs_at_guard: Sequence[int], n_runs: int) -> Check:
     )
 
 
-def _separation(chosen: Sequence[Sequence[int]], m: int, clustering: Clustering | None) -> Check:
+def _order(chosen: Sequence[Sequence[int]], m: int, clustering: Clustering | None) -> Check:
     """Read from the clustering's fields; its rule is quoted as it stands, never parsed."""
     rule = clustering.rule if clustering is not None else ""
     how = f" ({rule})" if rule else ""
     if m < 2:
-        return Check("separation", True, "one module: nothing to order")
+        return Check("order", True, "one module: nothing to order")
     if len(chosen) < 2:
         return Check(
-            "separation",
+            "order",
             False,
             f"{rule or 'one level'}; nothing separated the modules, so the flat structure is "
             "the fallback, not a finding",
         )
     if clustering is not None and not clustering.clear:
-        return Check("separation", False, f"{len(chosen)} levels from a weak split{how}")
-    return Check("separation", True, f"{len(chosen)} levels{how}")
+        return Check("order", False, f"{len(chosen)} levels from a weak split{how}")
+    return Check("order", True, f"{len(chosen)} levels{how}")
 
 
 def _series(episodes: Sequence[int], smooth: int) -> Check:

@@ -115,10 +115,20 @@ class FileClustering(_FileModel):
     order: str | None = Field(default=None, description="Which end of u is the top level.")
 
 
+# a verdict check's name in files written before the 0.1.0 release, read by today's name
+# ("separation" is the spec's rule, cluster.separation; the check asks whether there is an order)
+EARLIER_CHECK_NAMES = {"separation": "order"}
+
+
 class FileCheck(_FileModel):
     name: str
     ok: bool
     detail: str | None = None
+
+    @field_validator("name")
+    @classmethod
+    def _todays_name(cls, name: str) -> str:
+        return EARLIER_CHECK_NAMES.get(name, name)
 
 
 class FileConfidence(_FileModel):
@@ -127,7 +137,7 @@ class FileConfidence(_FileModel):
     verdict: str = Field(description="'firm', or 'not firm (...)' with the failed checks.")
     firm: bool | None = Field(
         default=None,
-        description="All six checks held (runs, bootstrap, settling, stop, separation, series).",
+        description="All six checks held (runs, bootstrap, settling, stop, order, series).",
     )
     resamples: int | None = Field(default=None, ge=0, description="Bootstrap resamples drawn.")
     distinct_resamples: int | None = Field(default=None, ge=0)
