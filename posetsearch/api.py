@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from posetsearch.api_arguments import check_count, check_overrides
+from posetsearch.argument_checks import check_count, check_overrides
 from posetsearch.errors import PosetsearchError
 from posetsearch.planning.planner import Plan, make_plan
 from posetsearch.spec import Spec
