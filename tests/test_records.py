@@ -180,7 +180,7 @@ def test_a_shipped_record_names_its_commit_and_reclusters_to_its_own_file(seed):
 
 
 def test_a_study_record_of_one_seed_renders_its_values_and_no_interval_or_p(tmp_path):
-    """The shipped 1M-step study holds one finished HalfCheetah-v5 seed: its tables give that
+    """The shipped 1M-step study cut to its first HalfCheetah-v5 seed: its tables give that
     seed's values, the total-steps view a row that says it needs a second seed, and the
     README's block no paired difference (it once read the total-steps row as one)."""
     import shutil
@@ -190,10 +190,14 @@ def test_a_study_record_of_one_seed_renders_its_values_and_no_interval_or_p(tmp_
     figure8, docs = load_benchmark("reproduce_figure8"), load_benchmark("update_docs")
     study = tmp_path / "figure8-1m"
     shutil.copytree(ROOT / "benchmarks" / "results" / "figure8-1m", study)
+    seeds = study / "halfcheetah" / "seeds"
+    first = min(p.name for p in (seeds / "parallel").iterdir())
+    for later in (p for p in seeds.glob("*/seed_*") if p.name != first):
+        shutil.rmtree(later)
     assert figure8.main(["--render", "--out", str(study)]) == 0
     text = (study / "figure8.md").read_text()
     total = text.split("### Total steps")[1]
     assert "| inferred |" in total and "needs 2 seeds" in total
     assert "| best eval | p |" not in text  # no paired table with one seed
-    readme, _ = docs.figure8_blocks("figure8-1m")
+    readme, _ = docs.figure8_blocks(str(study))  # an absolute folder: the copy
     assert "paired by seed" not in readme and "needs 2 seeds" in readme
