@@ -133,24 +133,21 @@ def adopt_inference(record: Path, spec, records: Path, infer_dir: Path) -> None:
     inference was made under other settings than the study's spec, or when the study
     already adopted another record."""
     from posetsearch.errors import PosetsearchError
-    from posetsearch.running.fingerprint import INFERENCE_SECTIONS
-    from posetsearch.running.records import clustered_spec, copy_missing
+    from posetsearch.running.records import check_inference_reusable, copy_missing
     from posetsearch.running.summaries import ProbeRunSummary
 
     record = Path(record)
     if not (record / "structure.json").is_file():
         raise PosetsearchError("holds no structure.json: give a recorded inference", str(record))
-    theirs = clustered_spec(record).model_dump(mode="json")
-    mine = spec.model_dump(mode="json")
     # the sections that decide an inference must equal the study's (its seed, name and
     # training budget may differ)
-    differ = [k for k in INFERENCE_SECTIONS if theirs.get(k) != mine.get(k)]
-    if differ:
-        raise PosetsearchError(
-            f"was inferred under other settings than spec {spec.name!r}: {', '.join(differ)} "
-            "differ",
-            where=f"--inferred {record}",
-        )
+    check_inference_reusable(
+        spec,
+        record,
+        what=f"the inference {record}",
+        hint=f"give one inferred under spec {spec.name!r}'s settings",
+        any_seed=True,
+    )
     runs = [ProbeRunSummary.read(p) for p in sorted(record.glob("traces/run_*/summary.json"))]
     data = json.loads((record / "structure.json").read_text(encoding="utf-8"))
     adopted = {

@@ -201,3 +201,35 @@ def test_a_study_record_of_one_seed_renders_its_values_and_no_interval_or_p(tmp_
     assert "| best eval | p |" not in text  # no paired table with one seed
     readme, _ = docs.figure8_blocks(str(study))  # an absolute folder: the copy
     assert "paired by seed" not in readme and "needs 2 seeds" in readme
+
+
+@pytest.mark.parametrize(
+    ("record", "overrides", "refused_for"),
+    [
+        ("HalfCheetah-v5/q/seed_11", [], None),  # the 1M study's own: another seed is fine
+        ("HalfCheetah-v5/q/seed_11", ["agent.lr=0.001"], "agent.lr"),
+        ("Hopper-v5/q/seed_11", [], "env.id"),
+    ],
+)
+def test_a_study_adopts_a_recorded_inference_only_when_made_under_its_settings(
+    record, overrides, refused_for, tmp_path
+):
+    from conftest import load_benchmark
+
+    from posetsearch.errors import PosetsearchError
+
+    figure8 = load_benchmark("reproduce_figure8")
+    spec = load_spec(ROOT / "specs/halfcheetah.yaml", overrides=overrides)
+    folder = ROOT / "benchmarks/results/table5" / record
+    records, infer_dir = tmp_path / "records", tmp_path / "work" / "infer"
+    if refused_for is None:
+        figure8.adopt_inference(folder, spec, records, infer_dir)
+        adopted = json.loads((records / "inferred_from.json").read_text())
+        assert adopted["levels"] == json.loads((folder / "structure.json").read_text())["levels"]
+        assert (infer_dir / "structure.json").read_bytes() == (
+            folder / "structure.json"
+        ).read_bytes()
+        return
+    with pytest.raises(PosetsearchError, match=refused_for):
+        figure8.adopt_inference(folder, spec, records, infer_dir)
+    assert not records.exists() and not infer_dir.exists()

@@ -152,19 +152,28 @@ def clustered_spec(folder: Path, sets: Sequence[str] = ()) -> Any:
 
 
 def check_inference_reusable(
-    spec: Any, folder: Path, *, what: str, hint: str, may_grow_runs: bool = False
+    spec: Any,
+    folder: Path,
+    *,
+    what: str,
+    hint: str,
+    may_grow_runs: bool = False,
+    any_seed: bool = False,
 ) -> None:
     """Reuse a finished inference only when it is what ``spec`` would make: its seed and the
     spec sections that decide an inference equal (both read through today's model, so a
     setting added since counts at its default, the behaviour it was made with). A different
     step guard is no difference when the stop rule ended every run below both guards: the
     guard never acted, the runs are the ones either guard gives. ``may_grow_runs``: more
-    runs asked than were made (they are added on a resume)."""
+    runs asked than were made (they are added on a resume); ``any_seed``: the inference is
+    adopted as a structure made elsewhere (a study's, from another seed's record)."""
 
     theirs = clustered_spec(folder).model_dump(mode="json")
     mine = spec.model_dump(mode="json")
     mine_fp = {"seed": mine["seed"], **spec_fingerprint(mine, INFERENCE_SECTIONS)}
     theirs_fp = {"seed": theirs.get("seed"), **spec_fingerprint(theirs, INFERENCE_SECTIONS)}
+    if any_seed:
+        theirs_fp["seed"] = mine_fp["seed"]
     if may_grow_runs and mine_fp["probe.runs"] >= theirs_fp["probe.runs"]:
         theirs_fp["probe.runs"] = mine_fp["probe.runs"]
     guard = "probe.max_steps"
