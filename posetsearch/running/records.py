@@ -21,7 +21,7 @@ from typing import Any
 from posetsearch.errors import RunFolderError
 from posetsearch.running.fingerprint import INFERENCE_SECTIONS, check_reusable, spec_fingerprint
 from posetsearch.running.summaries import ProbeRunSummary
-from posetsearch.spec import load_spec
+from posetsearch.spec import Spec, load_spec
 from posetsearch.spec.loading import apply_override, validate_spec_data
 from posetsearch.structure.file_io import read_structure_file
 
@@ -152,21 +152,15 @@ def clustered_spec(folder: Path, sets: Sequence[str] = ()) -> Any:
 
 
 def check_inference_reusable(
-    spec: Any,
-    folder: Path,
-    *,
-    what: str,
-    hint: str,
-    may_grow_runs: bool = False,
-    any_seed: bool = False,
+    spec: Spec, folder: Path, *, what: str, hint: str, any_seed: bool = False
 ) -> None:
     """Reuse a finished inference only when it is what ``spec`` would make: its seed and the
     spec sections that decide an inference equal (both read through today's model, so a
     setting added since counts at its default, the behaviour it was made with). A different
     step guard is no difference when the stop rule ended every run below both guards: the
-    guard never acted, the runs are the ones either guard gives. ``may_grow_runs``: more
-    runs asked than were made (they are added on a resume); ``any_seed``: the inference is
-    adopted as a structure made elsewhere (a study's, from another seed's record)."""
+    guard never acted, the runs are the ones either guard gives. ``any_seed``: the
+    inference is adopted as a structure made elsewhere (a study's, from another seed's
+    record)."""
 
     theirs = clustered_spec(folder).model_dump(mode="json")
     mine = spec.model_dump(mode="json")
@@ -174,8 +168,6 @@ def check_inference_reusable(
     theirs_fp = {"seed": theirs.get("seed"), **spec_fingerprint(theirs, INFERENCE_SECTIONS)}
     if any_seed:
         theirs_fp["seed"] = mine_fp["seed"]
-    if may_grow_runs and mine_fp["probe.runs"] >= theirs_fp["probe.runs"]:
-        theirs_fp["probe.runs"] = mine_fp["probe.runs"]
     guard = "probe.max_steps"
     if mine_fp.get(guard) != theirs_fp.get(guard):
         runs = [ProbeRunSummary.read(p) for p in sorted(folder.glob("traces/run_*/summary.json"))]
