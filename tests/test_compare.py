@@ -284,6 +284,14 @@ def test_compare_starts_from_an_inference_already_in_its_infer_folder(tmp_path, 
     (other / "infer").mkdir(parents=True)  # an infer/ that holds no inference
     code, _, err = run_cli([*args, "--steps", "300", "--out", other, "-q"], capsys)
     assert code == 2 and "holds no posetsearch run" in err
+    # an inference made from another seed (or settings) is not this comparison's "inferred"
+    import shutil
+
+    shutil.copytree(out / "infer", tmp_path / "reseeded" / "infer")
+    reseeded = [*args, "--steps", "300", "--out", tmp_path / "reseeded", "--set", "seed=7"]
+    code, _, err = run_cli([*reseeded, "-q"], capsys)
+    assert code == 2 and "seed: 0 there, 7 now" in err, err
+    assert not (tmp_path / "reseeded" / "runs").exists()
 
 
 def test_figure8_continues_on_a_new_machine_from_its_records(tmp_path):
