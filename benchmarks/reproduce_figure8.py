@@ -89,12 +89,10 @@ RECORDED = ("spec.resolved.yaml", "provenance.json")
 
 
 def _record_pairs(work: Path, records: Path):
-    """(work file, record file) for the compare folder's own files and every finished run's
-    small outputs (the inference is recorded by ``posetsearch.running.records``)."""
+    """(work file, record file) for every finished run's small outputs (the inference is
+    recorded by ``posetsearch.running.records``, the compare folder's header apart)."""
     from posetsearch.running.records import TRAINING_RECORD
 
-    for name in RECORDED:
-        yield work / name, records / name
     for summary in work.glob("runs/*/seed_*/summary.json"):
         run = summary.parent
         for name in TRAINING_RECORD:
@@ -106,6 +104,10 @@ def record(work: Path, records: Path) -> None:
     from posetsearch.running.records import copy_missing, record_inference
 
     copy_missing(_record_pairs(work, records), roots=(work, records))
+    # the header describes the compare folder as its latest command left it (the seeds
+    # asked so far, that command's commit): renewed each time, where a run's files never are
+    header = [(work / name, records / name) for name in RECORDED]
+    copy_missing(header, replace=True, roots=(work, records))
     record_inference(work / "infer", records / "infer")
 
 
@@ -245,6 +247,9 @@ def run(args: argparse.Namespace, command: str) -> None:
                 structure_file=adopted,
                 quiet=args.quiet,
                 argv=["posetsearch", "compare", name, "--out", str(work)]
+                + ["--structures", ",".join(labels), "--seeds", str(seeds)]
+                + ["--steps", str(args.steps), "--workers", str(args.workers)]
+                + [arg for o in args.overrides for arg in ("--set", o)]
                 + (["--structure-file", str(adopted)] if adopted else []),
             )
             record(work, records)

@@ -309,6 +309,10 @@ def test_figure8_continues_on_a_new_machine_from_its_records(tmp_path):
     summaries = sorted(kept.glob("seeds/*/seed_*/summary.json"))
     assert len(summaries) == 4 and (kept / "infer" / "traces" / "run_0" / "series.csv").exists()
     before = {p: p.read_bytes() for p in summaries}
+    # the recorded header is the latest seed's compare: two seeds, and the command said so
+    header = json.loads((kept / "provenance.json").read_text())
+    assert header["seeds"] == 2 and header["steps"] == 300
+    assert header["command"][header["command"].index("--seeds") + 1] == "2"
 
     assert figure8.main([*study, "--work", str(tmp_path / "second")]) == 0
     second = tmp_path / "second" / "tiny-hopper"
