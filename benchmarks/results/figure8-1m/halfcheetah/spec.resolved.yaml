@@ -68,11 +68,15 @@ probe:
   sigma_statistic: layers
   sigma_orientation: highest-on-top
   runs: 3
+  max_runs: null
   warmup_episodes: 15
   k: 1.5
   score_window: 10
   max_steps: 200000
   stop: score
+  check_every: 10
+  stable_checks: 3
+  check_from: null
   episodes: null
   settle_episodes: 100
   settle_every: 10
