@@ -160,3 +160,18 @@ def test_an_estimator_is_one_registered_class(tmp_path):
         del probes.ESTIMATORS["greedy-gap"]
     np.testing.assert_allclose(probe.series_ME()[:, 0], [-1.0, -0.0])
     assert path.read_text().splitlines() == ["episode,step,return,a,b", "1,1,0.5,-1.0,-0.0"]
+
+
+def test_the_episode_a_stop_rule_ends_the_run_at_is_not_checkpointed(tmp_path):
+    """A checkpoint of the stopping episode, then a kill before the run's summary, resumed
+    past that episode with its rule already reached: one episode more than the run it
+    replays (seen once under Ray). The saver skips that episode, touching no trainer state."""
+    from posetsearch.agent.trainer import EpisodeInfo
+    from posetsearch.probing.probes import EpisodesStopRule, StageCheckpointer
+
+    rule = EpisodesStopRule(3)
+    saver = StageCheckpointer(tmp_path / "checkpoint.pt", None, {"episodes": rule}, 1, 60.0)
+    last = EpisodeInfo(3, 300, 0.0, 100)
+    assert rule.on_episode_end(None, last) is True
+    assert saver.on_episode_end(None, last) is False
+    assert not (tmp_path / "checkpoint.pt").exists()

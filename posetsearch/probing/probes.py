@@ -342,6 +342,14 @@ class StageCheckpointer(PeriodicCheckpoint):
         )
         self.probe, self.rules = probe, rules
 
+    def on_episode_end(self, trainer: Trainer, info: EpisodeInfo) -> bool:
+        # the episode at which a stop rule ends the run is never saved: a run killed after
+        # such a save and before its summary would resume past that episode and, its rule
+        # already reached, train one episode more than the run it replays
+        if any(r.reached and getattr(r, "stops", True) for r in self.rules.values()):
+            return False
+        return super().on_episode_end(trainer, info)
+
     def extra(self, trainer: Trainer) -> dict:
         return {
             "stage1": {
